@@ -70,8 +70,8 @@ class Drone:
         self.set = DroneSet([scenario], [ctrl], rows=[(0, self.index)], log_folder=self.folder)
         self.refs = References(scenario, opts.coupling)
         self.inbox = StateInbox()
-        self.controls: queue.Queue[ControlMessage] = queue.Queue()
-        self.lost_q: queue.Queue[int] = queue.Queue()
+        self.controls: queue.SimpleQueue[ControlMessage] = queue.SimpleQueue()
+        self.lost_q: queue.SimpleQueue[int] = queue.SimpleQueue()
         self.lost: set[int] = set()
         (self.folder / "events.jsonl").unlink(missing_ok=True)
         self.events = EventLog(self.folder / "events.jsonl")
@@ -85,7 +85,7 @@ class Drone:
 
     # ------------------------------------------------------------------ messages
     def message(self, tick: int, flags: int = 0) -> StateMessage:
-        lg, row = self.set.logs, max(self.set.step - 1, 0) // self.s.log_every
+        lg, row = self.set.views, max(self.set.step - 1, 0) // self.s.log_every
         if self.refs.graph.leader == self.index:
             flags |= Flags.LEADER
         return StateMessage(
@@ -119,6 +119,11 @@ class Drone:
     def on_alive(self, drone_id: int, alive: bool) -> None:
         if not alive and drone_id != self.opts.drone_id:
             self.lost_q.put(drone_id)
+            self.inbox.wake()
+
+    def on_control(self, msg: ControlMessage) -> None:
+        self.controls.put(msg)
+        self.inbox.wake()
 
     # ------------------------------------------------------------------ events
     def handle_losses(self) -> None:
@@ -296,7 +301,7 @@ def main(opts: DroneOptions) -> int:
                                                        if m.drone_id != opts.drone_id])
         else:
             bus.subscribe_states(drone.receive)
-        bus.subscribe_control(drone.controls.put)
+        bus.subscribe_control(drone.on_control)
         bus.watch_alive(drone.on_alive)
         end = time.monotonic() + opts.probe_s
         while time.monotonic() < end and not drone.stats["id_conflicts"]:

@@ -230,8 +230,9 @@ class DroneSet:
         rows_t, dt_log = s0.steps // s0.log_every, s0.log_every * self.dt
         self.logs = (Logs.empty(rows_t, m, dt_log) if log_folder is None
                      else Logs.on_disk(log_folder, rows_t, m, dt_log))
-        # Plain ndarray views of the (possibly memory-mapped) logs, for the kernel.
-        self._views = Logs(**{k: np.asarray(v) for k, v in vars(self.logs).items()})
+        # Plain ndarray views of the (possibly memory-mapped) logs: what the kernel
+        # writes, and cheaper to index than np.memmap.
+        self.views = Logs(**{k: np.asarray(v) for k, v in vars(self.logs).items()})
 
     def advance(self, traj: np.ndarray, mode: np.ndarray, base: np.ndarray) -> None:
         """Step every owned drone ``traj.shape[1]`` ticks.
@@ -242,7 +243,7 @@ class DroneSet:
             base: ``(M, 9)`` offset, or consensus position + velocity (+ acceleration
                 feed-forward), or held position.
         """
-        lg = self._views
+        lg = self.views
         advance_kernel(self.x, self.c, self.g, self.p, np.ascontiguousarray(traj),
                        np.ascontiguousarray(mode, dtype=np.int64), np.ascontiguousarray(base),
                        self.dist, self.widx, self.wind_on, self.wparams, self.wmodes,

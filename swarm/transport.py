@@ -35,6 +35,8 @@ import argparse
 import atexit
 import json
 import logging
+import os
+import queue
 import socket
 import threading
 import time
@@ -42,6 +44,13 @@ import weakref
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, fields
 from typing import Any, NamedTuple, Protocol, runtime_checkable
+
+# Zenoh's runtime starts a thread pool per role (rx, tx, net, acceptor, app): some 15
+# threads a process. With a dozen drone processes on a few cores, the wake-ups between
+# them cost more than the work, so every role runs on one app thread unless the user
+# configured the runtime. Read when the first session opens.
+os.environ.setdefault("ZENOH_RUNTIME", "(app: (worker_threads: 1), acc: (handover: app), "
+                      "net: (handover: app), rx: (handover: app), tx: (handover: app))")
 
 import zenoh
 
@@ -915,12 +924,16 @@ class Received(NamedTuple):
 
 
 class StateInbox:
-    """Neighbours' states, buffered by tick for the lock-step barrier (thread-safe).
+    """Neighbours' states, buffered by tick for the lock-step barrier.
 
-    Feed it from a bus callback (``bus.subscribe_states(inbox.put)``). Lock-step mode
-    calls :meth:`wait_for` once per tick k; that drops every message of a tick below
-    k, and later ones below k are dropped on arrival, so memory is bounded by the ticks
-    the other drones are ahead. Real-time mode reads :meth:`latest`.
+    Feed it from a bus callback (``bus.subscribe_states(inbox.put)``) on any thread:
+    :meth:`put` only enqueues, on a C queue, so the transport thread takes no Python
+    lock or condition (which cost the barrier about half its speed). Everything else runs
+    on the one thread that reads it (the drone's loop), which files the queued states as
+    it waits. Lock-step mode calls :meth:`wait_for` once per tick k; that drops every
+    message of a tick below k, and later ones below k are dropped as they are filed, so
+    memory is bounded by the ticks the other drones are ahead. Real-time mode reads
+    :meth:`latest`.
 
     Args:
         ids: if given, only these drones' messages are kept (the neighbours).
@@ -928,7 +941,7 @@ class StateInbox:
 
     def __init__(self, ids: Iterable[int] | None = None) -> None:
         self._ids = None if ids is None else frozenset(ids)
-        self._cond = threading.Condition()
+        self._queue: queue.SimpleQueue[tuple[StateMessage, float] | None] = queue.SimpleQueue()
         self._by_tick: dict[int, dict[int, StateMessage]] = {}
         self._latest: dict[int, Received] = {}
         self._floor = 0
@@ -936,22 +949,38 @@ class StateInbox:
         """Messages that arrived for a tick already passed."""
 
     def put(self, msg: StateMessage) -> None:
-        """Store ``msg`` (a repeat of the same drone and tick replaces the earlier one)."""
-        now = time.monotonic()
-        with self._cond:
-            if self._ids is not None and msg.drone_id not in self._ids:
+        """Queue ``msg`` (any thread). When filed, a repeat of the same drone and tick
+        replaces the earlier one."""
+        self._queue.put((msg, time.monotonic()))
+
+    def wake(self) -> None:
+        """Make a :meth:`wait_for` in progress return now (any thread): an event needs
+        the reader's attention."""
+        self._queue.put(None)
+
+    def _file(self, msg: StateMessage, received_at: float) -> None:
+        if self._ids is not None and msg.drone_id not in self._ids:
+            return
+        prev = self._latest.get(msg.drone_id)
+        if prev is None or msg.tick > prev.msg.tick:
+            self._latest[msg.drone_id] = Received(msg, received_at)
+        if msg.tick < self._floor:
+            self.dropped_stale += 1
+            return
+        self._by_tick.setdefault(msg.tick, {})[msg.drone_id] = msg
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
                 return
-            prev = self._latest.get(msg.drone_id)
-            if prev is None or msg.tick > prev.msg.tick:
-                self._latest[msg.drone_id] = Received(msg, now)
-            if msg.tick < self._floor:
-                self.dropped_stale += 1
-                return
-            self._by_tick.setdefault(msg.tick, {})[msg.drone_id] = msg
-            self._cond.notify_all()
+            if item is not None:
+                self._file(*item)
 
     def wait_for(self, tick: int, ids: Iterable[int], deadline_s: float) -> Gathered:
-        """Block until the tick-``tick`` message of every id in ``ids`` is in.
+        """Block until the tick-``tick`` message of every id in ``ids`` is in, the
+        deadline passes or :meth:`wake` is called.
 
         Drops all messages of ticks below ``tick`` first.
 
@@ -965,30 +994,34 @@ class StateInbox:
         """
         wanted = frozenset(ids)
         deadline = time.monotonic() + deadline_s
-        with self._cond:
-            self.discard_before(tick)
-            while True:
-                have = self._by_tick.get(tick, {})
-                missing = wanted - have.keys()
-                left = deadline - time.monotonic()
-                if not missing or left <= 0:
-                    return Gathered({i: have[i] for i in wanted & have.keys()}, missing)
-                self._cond.wait(left)
+        self.discard_before(tick)
+        while True:
+            have = self._by_tick.get(tick, {})
+            missing = wanted - have.keys()
+            left = deadline - time.monotonic()
+            if missing and left > 0:
+                try:
+                    item = self._queue.get(timeout=left)
+                except queue.Empty:
+                    continue
+                if item is not None:
+                    self._file(*item)
+                    continue
+            return Gathered({i: have[i] for i in wanted & have.keys()}, missing)
 
     def discard_before(self, tick: int) -> None:
         """Forget every message of a tick below ``tick`` (and refuse them from now on)."""
-        with self._cond:
-            if tick > self._floor:
-                self._floor = tick
-            for k in [k for k in self._by_tick if k < self._floor]:
-                del self._by_tick[k]
+        self._drain()
+        self._floor = max(self._floor, tick)
+        for k in [k for k in self._by_tick if k < self._floor]:
+            del self._by_tick[k]
 
     def latest(self, drone_id: int) -> Received | None:
         """The newest (highest tick) message of ``drone_id`` and when it arrived."""
-        with self._cond:
-            return self._latest.get(drone_id)
+        self._drain()
+        return self._latest.get(drone_id)
 
     def ticks(self) -> list[int]:
         """The ticks that have messages buffered, ascending."""
-        with self._cond:
-            return sorted(self._by_tick)
+        self._drain()
+        return sorted(self._by_tick)

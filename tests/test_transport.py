@@ -442,3 +442,13 @@ def test_inbox_drops_old_ticks_and_keeps_latest() -> None:
     assert latest is not None and latest.msg.tick == 4
     assert latest.received_at <= time.monotonic()
     assert inbox.latest(2) is not None and inbox.latest(9) is None
+
+
+def test_inbox_wake_ends_a_wait_early() -> None:
+    inbox = StateInbox()
+    inbox.put(state("r", 1, tick=0))
+    threading.Timer(0.02, inbox.wake).start()
+    t0 = time.monotonic()
+    got = inbox.wait_for(0, {1, 2}, deadline_s=DEADLINE_S)
+    assert got.missing == {2} and list(got.messages) == [1]
+    assert time.monotonic() - t0 < DEADLINE_S / 2
