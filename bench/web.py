@@ -1,7 +1,9 @@
 """Benchmark: CPU share of the web view's server while it streams a live swarm.
 
-A child process runs what ``swarm launch --web`` runs: a :class:`web.sources.LiveSource`
-on a bus fed by a synthetic 3-drone formation at 30 Hz, and :func:`web.app.serve`. This
+A child process runs what ``swarm launch scenarios/triangle_wind.toml --web`` runs: a
+:class:`web.sources.LiveSource` configured from that scenario (its ids, edges and wind
+field, so the wind arrows and grid are drawn) on a bus fed by a synthetic 3-drone
+formation at 30 Hz, and :func:`web.app.serve`. This
 process connects one browser-less websocket client to it (receiving and discarding every
 message, as a browser tab would receive them), or headless Chromium with ``--browser``.
 The child reports ``time.process_time()`` over a wall-clock window, minus the CPU time
@@ -9,13 +11,13 @@ its publisher thread spends making the drones' messages (the bus callbacks that 
 that thread, as they would on a transport thread, count as server), and the share of
 each thread.
 
-``--floor`` measures bare viser instead: three scene-node updates per batch at the same
-pose rate to the same client, no view. That is the cost of streaming at that rate at
-all, which the view cannot go below.
+Each repeat also measures bare viser, three scene-node updates per batch at the same
+pose rate to the same client and no view (``--no-floor`` skips it): the cost of
+streaming at that rate at all, which the view cannot go below, under the same load.
 
 Run from the repository root::
 
-    python bench/web.py [--seconds 20] [--repeat 3] [--pose-hz 30] [--floor] [--browser]
+    python bench/web.py [--seconds 20] [--repeat 3] [--pose-hz 30] [--no-floor] [--browser]
                         [--no-client]
 
 Target: < 10 % of one core. A benchmark prints figures; it does not fail.
@@ -44,6 +46,7 @@ if not __package__:  # run as a script: bench/web.py would shadow the web packag
 
 from swarm.messages import StateMessage
 
+ROOT = Path(__file__).resolve().parent.parent
 RADIUS = 4.0  # circle radius [m]
 LAP_S = 20.0  # one lap [s]
 OFFSETS = np.array([[0.0, 0.0], [-1.5, 1.2], [-1.5, -1.2]])  # heading frame [m]
@@ -130,13 +133,15 @@ def child(warmup_s: float, seconds: float, rate: float, pose_hz: float, floor: b
     """The server process: print its port, then its CPU figures as one JSON line."""
     import viser
 
-    from web.app import ViewConfig, serve
-    from web.sources import LiveSource
+    from swarm.scenario import load_scenario
+    from web.app import ViewConfig, live_source, serve
 
     stop = threading.Event()
     pub_cpu = [0.0]
     bus = _Bus()
-    source = LiveSource(bus, controller="bench")
+    # As `swarm launch scenarios/triangle_wind.toml --web` configures it: that
+    # scenario's ids, edges and wind field (the arrows at each drone and the grid).
+    source = live_source(bus, load_scenario(ROOT / "scenarios" / "triangle_wind.toml"))
     if floor:
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         threading.Thread(target=_floor_streamer, args=(server, pose_hz, stop),
@@ -243,48 +248,62 @@ def run_once(seconds: float = 20.0, rate: float = 30.0, pose_hz: float = 30.0,
     return result
 
 
+def _report(label: str, r: dict[str, Any]) -> None:
+    threads = ", ".join(f"{name} {100 * share:.1f} %" for name, share in
+                        sorted(r["per_thread_cpu_share"].items(), key=lambda kv: -kv[1])
+                        if share >= 0.002)
+    extra = (f", out {r['client_bytes_per_s'] / 1024:.0f} KiB/s"
+             if "client_bytes_per_s" in r else "")
+    print(f"  {label}: {100 * r['server_cpu_share']:5.1f} % of one core over "
+          f"{r['wall_s']:.0f} s (publisher {100 * r['publisher_cpu_share']:.1f} % excluded; "
+          f"{threads}){extra}; update errors {r['step_errors']}")
+
+
 def main(seconds: float = 20.0, rate: float = 30.0, pose_hz: float = 30.0,
-         browser: bool = False, floor: bool = False, repeat: int = 1, client: bool = True
+         browser: bool = False, floor: bool = True, repeat: int = 1, client: bool = True
          ) -> list[dict[str, Any]]:
     """Run the benchmark ``repeat`` times and print the figures.
+
+    Each repeat measures the view and then (unless ``floor`` is False) bare viser at the
+    same rate, each in a fresh process, so the two are compared under the same load:
+    this box's figures move by a third from minute to minute.
 
     Args:
         seconds: the measured window [s].
         rate: the drones' publishing rate [Hz].
         pose_hz: the view's pose update rate [Hz] (``ViewConfig.pose_hz``).
         browser: connect headless Chromium instead of a bare websocket client.
-        floor: measure bare viser streaming at ``pose_hz`` instead of the view.
-        repeat: measurements, each in a fresh process (the median is printed too).
+        floor: measure bare viser beside the view.
+        repeat: measurements of each (medians are printed too).
         client: connect a client at all (False: the cost with nobody watching).
 
     Returns:
-        Each measurement's figures.
+        The view's figures, one dict per repeat.
     """
     who = ("no client" if not client else "headless chromium" if browser
            else "1 websocket client")
-    what = "bare viser (3 node updates per batch)" if floor else "web view server, 3 drones"
-    print(f"{what}, poses at {pose_hz:g} Hz, drones publishing at {rate:g} Hz, {who}:")
-    results = []
+    print(f"web view server (triangle_wind: 3 drones, wind arrows and grid), poses at "
+          f"{pose_hz:g} Hz, drones publishing at {rate:g} Hz, {who}; bare viser = three "
+          "node updates per batch at the same rate:")
+    views, floors = [], []
     for _ in range(repeat):
-        r = run_once(seconds, rate, pose_hz, browser, floor, client=client)
-        results.append(r)
-        threads = ", ".join(f"{name} {100 * share:.1f} %" for name, share in
-                            sorted(r["per_thread_cpu_share"].items(), key=lambda kv: -kv[1])
-                            if share >= 0.002)
-        extra = (f", out {r['client_bytes_per_s'] / 1024:.0f} KiB/s"
-                 if "client_bytes_per_s" in r else "")
-        print(f"  server CPU {100 * r['server_cpu_share']:5.1f} % of one core over "
-              f"{r['wall_s']:.0f} s (publisher {100 * r['publisher_cpu_share']:.1f} % excluded; "
-              f"{threads}){extra}; update errors {r['step_errors']}")
-    if repeat > 1:
-        med = statistics.median(r["server_cpu_share"] for r in results)
-        print(f"  median {100 * med:.1f} %  (target < 10 %)")
+        views.append(run_once(seconds, rate, pose_hz, browser, False, client=client))
+        _report("view      ", views[-1])
+        if floor:
+            floors.append(run_once(seconds, rate, pose_hz, browser, True, client=client))
+            _report("bare viser", floors[-1])
+    med = statistics.median(r["server_cpu_share"] for r in views)
+    line = f"  median: view {100 * med:.1f} % (target < 10 %)"
+    if floors:
+        fmed = statistics.median(r["server_cpu_share"] for r in floors)
+        line += f", bare viser {100 * fmed:.1f} %, view - bare viser {100 * (med - fmed):.1f} %"
+    print(line)
     try:
         load = os.getloadavg()[0]
         print(f"  load average {load:.2f} on {os.cpu_count()} cores")
     except OSError:
         pass
-    return results
+    return views
 
 
 if __name__ == "__main__":
@@ -296,9 +315,9 @@ if __name__ == "__main__":
         parser.add_argument("--rate", type=float, default=30.0, help="publish rate [Hz]")
         parser.add_argument("--pose-hz", type=float, default=30.0, help="view pose rate [Hz]")
         parser.add_argument("--repeat", type=int, default=1, help="measurements")
-        parser.add_argument("--floor", action="store_true", help="bare viser, no view")
+        parser.add_argument("--no-floor", action="store_true", help="skip bare viser")
         parser.add_argument("--browser", action="store_true", help="use headless chromium")
         parser.add_argument("--no-client", action="store_true", help="nobody connects")
         ns = parser.parse_args()
-        main(ns.seconds, ns.rate, ns.pose_hz, ns.browser, ns.floor, ns.repeat,
+        main(ns.seconds, ns.rate, ns.pose_hz, ns.browser, not ns.no_floor, ns.repeat,
              client=not ns.no_client)

@@ -21,7 +21,15 @@ import pytest
 import viser
 import web_helpers as wh
 
-from web.app import DEAD_COLOR, EDGE_DEAD_COLOR, PlaybackClock, SwarmView, drone_color, wind_grid
+from web.app import (
+    DEAD_COLOR,
+    EDGE_DEAD_COLOR,
+    PlaybackClock,
+    SwarmView,
+    assign_array,
+    drone_color,
+    wind_grid,
+)
 from web.sources import (
     FLAG_CRASHED,
     FLAG_LEADER,
@@ -122,6 +130,18 @@ def test_wind_grid_interpolates_the_drones_winds() -> None:
 def test_drone_color_greys_out_the_dead() -> None:
     assert drone_color((1, 2, 3), True) == (1, 2, 3)
     assert drone_color((1, 2, 3), False) == DEAD_COLOR
+
+
+def test_assign_array_keeps_the_state_and_falls_back_on_a_new_shape(server: Any) -> None:
+    h = server.scene.add_line_segments("/assign", np.zeros((2, 2, 3)), (1, 2, 3))
+    new = np.ones((2, 2, 3), dtype=np.float32)
+    assign_array(h, "points", new)
+    assert np.array_equal(h.points, new) and h.points is not new  # the server's own copy
+    new[:] = 5.0  # (the caller promised not to; the stored state must not follow)
+    assert np.array_equal(h.points, np.ones((2, 2, 3)))
+    wider = np.full((3, 2, 3), 2.0, dtype=np.float32)
+    assign_array(h, "points", wider)  # another shape: through viser's own setter
+    assert h.points.shape == (3, 2, 3) and np.all(h.points == 2.0)
 
 
 def test_flag_bits_match_the_wire_format() -> None:
@@ -299,12 +319,13 @@ def test_view_ghosts_edges_and_dead_drone(run_dir: Path, server: Any) -> None:
 def test_view_rotor_choice_rebuilds_chart(run_dir: Path, server: Any) -> None:
     view = SwarmView(server, ReplaySource(run_dir), playing=False)
     view.clock.seek(4.0)
-    for _ in range(6):  # the rotor chart is sent every other chart update
+    every = round(view.cfg.pose_hz / view.cfg.chart_hz)
+    for _ in range(2 * every):  # the rotor chart is sent every other chart update
         view.step()
     assert len(view.plot_rotor.data) == 3  # t, min, max
     assert view.plot_rotor.data[0][-1] == pytest.approx(4.0)
     view.dd_rotor.value = "d1"
-    for _ in range(6):
+    for _ in range(2 * every):
         view.step()
     assert len(view.plot_rotor.data) == 5  # t, four rotors
     f = ReplaySource(run_dir).frame(4.0)

@@ -16,13 +16,12 @@ replay controls (play/pause, speed 0.25x..8x, seek slider, loop); compare layout
 (compare: a second chart with both runs' RMS), altitude per drone, rotor speeds of one
 drone or min/max over all.
 
-Load (``bench/web.py``; three drones at 30 Hz to one client: about 12 % of a core on a
-2-core box, of which viser itself needs about 8 % just to stream 30 batches a second):
-each layer's drones and ghosts are one batched mesh and its lines one node, so a pose
-update is three messages in one ``server.atomic()`` batch, at ``pose_hz``; the error chart,
-trails and time at ``chart_hz``; altitude and rotor charts, labels and the wind grid
-at half that, alternately; the other texts every ``text_every`` chart updates. Charts
-show a rolling window. Nothing is sent while a replay is paused or the bus is silent.
+Load (``bench/web.py``): each layer's drones and ghosts are one batched mesh and its
+lines one node, so a pose update is three messages (four with the wind arrows) in one
+``server.atomic()`` batch, at ``pose_hz``; the error chart, trails, labels and time at
+``chart_hz``; altitude and rotor charts and the wind grid at half that, alternately; the
+other texts every ``text_every`` chart updates. Charts show a rolling window. Nothing is
+sent while a replay is paused or the bus is silent.
 """
 from __future__ import annotations
 
@@ -198,7 +197,7 @@ class ViewConfig:
     """Rates, windows and sizes of the view."""
 
     pose_hz: float = 30.0  # pose update rate [Hz]
-    chart_hz: float = 10.0  # chart, trail and text update rate [Hz]
+    chart_hz: float = 5.0  # chart, trail and text update rate [Hz]
     chart_window_s: float = 20.0  # chart window [s]
     chart_points: int = 200  # samples per chart series
     trail_s: float = 10.0  # trail length [s]
@@ -218,6 +217,26 @@ class ViewConfig:
             raise ValueError(f"rates must be > 0, got {self.pose_hz}, {self.chart_hz}")
         if self.chart_points < 2 or self.trail_points < 2:
             raise ValueError("chart_points and trail_points must be >= 2")
+
+
+def assign_array(handle: Any, name: str, value: np.ndarray) -> None:
+    """``handle.<name> = value`` for a fresh array that the caller will not touch again.
+
+    viser's generic setter casts by type hint, compares with the stored value and copies
+    twice, which made it about half of this view's CPU at 30 Hz. When the stored array
+    has the same dtype and shape, this copies into it (the state later clients get) and
+    queues ``value`` itself; otherwise, or if viser's internals have moved, it falls back
+    to the setter.
+    """
+    impl = getattr(handle, "_impl", None)
+    current = getattr(getattr(impl, "props", None), name, None)
+    queue = getattr(handle, "_queue_update", None)
+    if (not isinstance(current, np.ndarray) or current.dtype != value.dtype
+            or current.shape != value.shape or getattr(impl, "removed", True) or queue is None):
+        setattr(handle, name, value)
+        return
+    current[...] = value
+    queue(name, value)
 
 
 def _rz(angle: float) -> tuple[float, float, float, float]:
@@ -452,21 +471,23 @@ class _Layer:
         angles = np.zeros((3, 2 * n))
         angles[:, :n] = frame.state[:, 6:9].T
         angles[2, n:] = frame.state[:, 8]
-        self.drones.batched_positions = xyz
-        self.drones.batched_wxyzs = quat_wxyz_from_euler(*angles).astype(np.float32)
+        assign_array(self.drones, "batched_positions", xyz)
+        assign_array(self.drones, "batched_wxyzs",
+                     quat_wxyz_from_euler(*angles).astype(np.float32))
         lines = np.empty((self._n_edges + n, 2, 3), dtype=np.float32)
         lines[: self._n_edges, 0] = pos[self._edge_a]
         lines[: self._n_edges, 1] = pos[self._edge_b]
         lines[self._n_edges :, 0], lines[self._n_edges :, 1] = pos, ref
-        self.lines.points = lines
+        assign_array(self.lines, "points", lines)
         if show_wind != self.wind_shown:
             self.wind_handle.visible = self.wind_shown = show_wind
         if show_wind:
             tip = pos + self.cfg.wind_scale * frame.wind
-            self.wind_handle.points = np.stack([pos, tip], axis=1).astype(np.float32)
+            assign_array(self.wind_handle, "points",
+                         np.stack([pos, tip], axis=1).astype(np.float32))
 
     def update_labels(self, frame: Frame) -> None:
-        """Label positions, above each drone (10 Hz)."""
+        """Label positions, above each drone (at ``chart_hz``)."""
         if tuple(int(d) for d in frame.drone_ids) != self.ids:
             return
         lift = np.array([0.0, 0.0, 0.12 * self.cfg.drone_size])
@@ -474,7 +495,7 @@ class _Layer:
             self.labels[d].position = frame.positions[i] + lift
 
     def update_trails(self, hist: History, frame: Frame) -> None:
-        """Trails of the last ``trail_s`` and the leader's path (10 Hz)."""
+        """Trails of the last ``trail_s`` and the leader's path (at ``chart_hz``)."""
         if self.paths is None or hist.positions.shape[1] != len(self.ids) or not len(hist.t):
             return
         k = self.cfg.trail_points
@@ -484,10 +505,10 @@ class _Layer:
         path = (np.asarray(path_fn(frame.leader, frame.t, self.cfg.path_points))
                 if path_fn is not None else np.zeros((0, 3)))
         segs.append(_polyline_segments(_padded(path, self.cfg.path_points)))
-        self.paths.points = np.concatenate(segs).astype(np.float32)
+        assign_array(self.paths, "points", np.concatenate(segs).astype(np.float32))
 
     def update_wind_grid(self, frame: Frame, visible: bool) -> None:
-        """The coarse wind grid around the swarm (10 Hz)."""
+        """The coarse wind grid around the swarm (at half ``chart_hz``)."""
         src_field = self.source.wind_field
         if not visible or (src_field is None and not self.source.has_wind):
             if self.grid_handle is not None:
@@ -508,7 +529,7 @@ class _Layer:
                 f"{self.root}/wind_grid", seg, WIND_GRID_COLOR, shaft_radius=0.02,
                 head_radius=0.06, head_length=0.12)
         else:
-            self.grid_handle.points = seg
+            assign_array(self.grid_handle, "points", seg)
             self.grid_handle.visible = True
 
 
@@ -846,8 +867,8 @@ class SwarmView:
                     layer.update_poses(f, bool(self.cb_wind.value) and layer.source.has_wind)
                 if not slow:
                     return
-                # charts of errors, trails and time at chart_hz; altitude and rotor charts,
-                # labels and the wind grid at half that, on alternate updates
+                # charts of errors, trails, labels and time at chart_hz; altitude and rotor
+                # charts and the wind grid at half that, on alternate updates
                 self._slow_count += 1
                 phase = self._slow_count % 2
                 hists = [layer.source.history(t, self.cfg.chart_window_s, self.cfg.chart_points)
@@ -855,8 +876,8 @@ class SwarmView:
                 self._update_charts(hists, secondary=phase == 0)
                 for layer, f, h in zip(self.layers, frames, hists, strict=True):
                     layer.update_trails(h.since(h.t[-1] - self.cfg.trail_s) if len(h.t) else h, f)
+                    layer.update_labels(f)
                     if phase == 1:
-                        layer.update_labels(f)
                         layer.update_wind_grid(f, bool(self.cb_grid.value))
                 if key != self._half_key:
                     self._half_key = key
