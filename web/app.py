@@ -25,6 +25,8 @@ sent while a replay is paused or the bus is silent.
 """
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import logging
 import math
 import threading
@@ -558,7 +560,7 @@ class SwarmView:
         self.live = any(s.live for s in sources)
         self._lock = threading.RLock()
         self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._started = False
         self._tick = 0
         self._last_key: object = None
         self._rtf_samples: deque[tuple[float, float]] = deque(maxlen=64)
@@ -928,28 +930,32 @@ class SwarmView:
             self.txt_event.value = max(last, key=lambda e: e.t).describe()
 
     def start(self) -> SwarmView:
-        """Run :meth:`step` at ``pose_hz`` on a daemon thread."""
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="swarm-view", daemon=True)
-            self._thread.start()
+        """Run :meth:`step` at ``pose_hz`` on viser's event loop.
+
+        On the loop, not a thread of its own: the thread that sends an update is the one
+        that makes it, so each update wakes one thread instead of two, which on a small
+        box costs more than the update (``bench/web.py``).
+        """
+        if not self._started:
+            self._started = True
+            loop = self.server.get_event_loop()
+            loop.call_soon_threadsafe(self._on_loop, loop, loop.time())
         return self
 
-    def _run(self) -> None:
+    def _on_loop(self, loop: asyncio.AbstractEventLoop, due: float) -> None:
+        if self._stop.is_set():
+            return
+        try:
+            self.step()
+        except Exception:  # keep serving; the counter shows it
+            self.step_errors += 1
+            if self.step_errors <= 3:
+                log.exception("web view update failed")
         period = 1.0 / self.cfg.pose_hz
-        next_t = time.perf_counter()
-        while not self._stop.is_set():
-            try:
-                self.step()
-            except Exception:  # keep serving; the counter shows it
-                self.step_errors += 1
-                if self.step_errors <= 3:
-                    log.exception("web view update failed")
-            next_t += period
-            delay = next_t - time.perf_counter()
-            if delay < -period:  # fell behind: do not try to catch up
-                next_t = time.perf_counter()
-                delay = 0.0
-            self._stop.wait(max(delay, 0.0))
+        due += period
+        if due < loop.time() - period:  # fell behind: do not try to catch up
+            due = loop.time()
+        loop.call_at(due, self._on_loop, loop, due)
 
     @property
     def port(self) -> int:
@@ -964,9 +970,13 @@ class SwarmView:
 
     def close(self) -> None:
         """Stop the loop and the server."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
+        self._stop.set()  # the loop's next call returns without rescheduling
+        loop = self.server.get_event_loop()
+        if self._started and getattr(loop, "_thread_id", None) != threading.get_ident():
+            idle = threading.Event()  # set once an update in progress has finished
+            with contextlib.suppress(RuntimeError):  # (a loop already closed)
+                loop.call_soon_threadsafe(idle.set)
+                idle.wait(timeout=5.0)
         self.server.stop()
 
     def __enter__(self) -> SwarmView:
