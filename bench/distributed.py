@@ -6,21 +6,29 @@ beside the in-process engine on the same scenario, in one run.
 For N = 3, 6, 12 drones (a V behind the triangle_wind leader, comm_hz = 50) it prints
 lock-step ticks per second, the real-time factor, and the in-process engine's factor.
 Wall time counts from the start command to the last drone's last state (process start
-and Zenoh discovery excluded). A benchmark: it prints, it does not fail.
+and Zenoh discovery excluded). Beside each N it measures the bare barrier: N processes
+that only exchange state messages over the same bus (``ZenohBus`` + ``StateInbox``, full
+mesh), no plant, no controller, no recorder: the ceiling the drones work under. A
+benchmark: it prints, it does not fail.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from swarm.launch import LaunchOptions, launch
+from swarm.messages import StateMessage
 from swarm.scenario import DroneSpec, Formation, load_scenario, scenario_to_toml
 from swarm.sim import simulate
+from swarm.transport import Endpoints, StateInbox, ZenohBus, free_tcp_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -40,9 +48,46 @@ def v_formation(n: int, seconds: float):
                    formation=Formation(leader=0, edges=edges))
 
 
+def _barrier_peer(i: int, n: int, hub: str, ticks: int, rates: multiprocessing.Queue) -> None:
+    with ZenohBus("barrier", Endpoints(connect=(hub,))) as bus:
+        inbox = StateInbox()
+        bus.subscribe_states(inbox.put)
+        bus.declare_alive(i)
+        bus.wait_alive(range(n), 60.0)
+        others, warm = set(range(n)) - {i}, min(50, ticks // 10)
+        t0 = time.perf_counter()
+        for k in range(ticks):
+            if k == warm:
+                t0 = time.perf_counter()
+            msg = StateMessage("barrier", i, k, 0.02 * k, np.zeros(12), np.zeros(4),
+                               np.zeros(3), np.zeros(4), 0)
+            bus.publish_state(msg)
+            while inbox.wait_for(k, others, 0.05).missing:
+                bus.publish_state(msg)  # (a late joiner missed it)
+        rates.put((ticks - warm) / (time.perf_counter() - t0))
+        time.sleep(1.0)  # the others may still be waiting for our last state
+
+
+def bare_barrier(n: int, ticks: int) -> float:
+    """Lock-step ticks per second of ``n`` processes that only exchange states."""
+    ctx = multiprocessing.get_context("spawn")  # (a forked Zenoh runtime hangs)
+    rates = ctx.Queue()
+    hub = free_tcp_endpoint()
+    with ZenohBus("barrier", Endpoints(listen=(hub,))):
+        procs = [ctx.Process(target=_barrier_peer, args=(i, n, hub, ticks, rates))
+                 for i in range(n)]
+        for p in procs:
+            p.start()
+        got = [rates.get(timeout=300) for _ in procs]
+        for p in procs:
+            p.join(timeout=30)
+    return min(got)
+
+
 def main(seconds: float) -> None:
     print(f"{'drones':>6} {'topology':>8} {'ticks/s':>9} {'x real time':>12} "
-          f"{'in-process x':>13}")
+          f"{'in-process x':>13} {'bare barrier ticks/s':>21}")
+    bare: dict[int, float] = {}
     for n, topology in ((3, "mesh"), (3, "star"), (6, "mesh"), (6, "star"), (12, "mesh"),
                         (12, "star")):
         s = v_formation(n, seconds)
@@ -61,8 +106,10 @@ def main(seconds: float) -> None:
                        if e["kind"] == "stop" and e.get("drone_id") is not None)
             wall = stop - start
             ticks = seconds * s.comm_hz
-            print(f"{n:>6} {topology:>8} {ticks / wall:>9.0f} {seconds / wall:>12.1f} "
-                  f"{inproc:>13.0f}", flush=True)
+        if n not in bare:
+            bare[n] = bare_barrier(n, int(ticks))
+        print(f"{n:>6} {topology:>8} {ticks / wall:>9.0f} {seconds / wall:>12.1f} "
+              f"{inproc:>13.0f} {bare[n]:>21.0f}", flush=True)
 
 
 if __name__ == "__main__":
