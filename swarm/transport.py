@@ -46,9 +46,10 @@ from dataclasses import dataclass, fields
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 # Zenoh's runtime starts a thread pool per role (rx, tx, net, acceptor, app): some 15
-# threads a process. With a dozen drone processes on a few cores, the wake-ups between
-# them cost more than the work, so every role runs on one app thread unless the user
-# configured the runtime. Read when the first session opens.
+# threads a process. Every role runs on one app thread instead, unless the user
+# configured the runtime: fewer threads to wake, about 10 % more lock-step ticks per
+# second with 12 drone processes on 2 cores (bench/distributed.py). Read when the first
+# session opens.
 os.environ.setdefault("ZENOH_RUNTIME", "(app: (worker_threads: 1), acc: (handover: app), "
                       "net: (handover: app), rx: (handover: app), tx: (handover: app))")
 
@@ -928,12 +929,11 @@ class StateInbox:
 
     Feed it from a bus callback (``bus.subscribe_states(inbox.put)``) on any thread:
     :meth:`put` only enqueues, on a C queue, so the transport thread takes no Python
-    lock or condition (which cost the barrier about half its speed). Everything else runs
-    on the one thread that reads it (the drone's loop), which files the queued states as
-    it waits. Lock-step mode calls :meth:`wait_for` once per tick k; that drops every
-    message of a tick below k, and later ones below k are dropped as they are filed, so
-    memory is bounded by the ticks the other drones are ahead. Real-time mode reads
-    :meth:`latest`.
+    lock and wakes no condition. Everything else runs on the one thread that reads it
+    (the drone's loop), which files the queued states as it waits. Lock-step mode calls
+    :meth:`wait_for` once per tick k; that drops every message of a tick below k, and
+    later ones below k are dropped as they are filed, so memory is bounded by the ticks
+    the other drones are ahead. Real-time mode reads :meth:`latest`.
 
     Args:
         ids: if given, only these drones' messages are kept (the neighbours).

@@ -225,7 +225,7 @@ def assign_array(handle: Any, name: str, value: np.ndarray) -> None:
     """``handle.<name> = value`` for a fresh array that the caller will not touch again.
 
     viser's generic setter casts by type hint, compares with the stored value and copies
-    twice, which made it about half of this view's CPU at 30 Hz. When the stored array
+    twice: about a fifth of the server's CPU at 30 Hz (``bench/web.py``). When the stored array
     has the same dtype and shape, this copies into it (the state later clients get) and
     queues ``value`` itself; otherwise, or if viser's internals have moved, it falls back
     to the setter.
@@ -933,8 +933,7 @@ class SwarmView:
         """Run :meth:`step` at ``pose_hz`` on viser's event loop.
 
         On the loop, not a thread of its own: the thread that sends an update is the one
-        that makes it, so each update wakes one thread instead of two, which on a small
-        box costs more than the update (``bench/web.py``).
+        that makes it, so each update wakes one thread instead of two.
         """
         if not self._started:
             self._started = True
