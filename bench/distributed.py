@@ -6,9 +6,10 @@ beside the in-process engine on the same scenario, in one run.
 For N = 3, 6, 12 drones (a V behind the triangle_wind leader, comm_hz = 50) it prints
 lock-step ticks per second, the real-time factor, and the in-process engine's factor.
 Wall time counts from the start command to the last drone's last state (process start
-and Zenoh discovery excluded). Beside each N it measures the bare barrier: N processes
-that only exchange state messages over the same bus (``ZenohBus`` + ``StateInbox``, full
-mesh), no plant, no controller, no recorder: the ceiling the drones work under. A
+and Zenoh discovery excluded). Beside each row it measures the bare barrier: N processes
+that only exchange state messages over the same bus (``ZenohBus`` + ``StateInbox``, in
+the same topology, the star through the launcher's ``Coordinator``), no plant, no
+controller, no recorder: the ceiling the drones work under. A
 benchmark: it prints, it does not fail.
 """
 
@@ -24,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.launch import LaunchOptions, launch
+from swarm.launch import Coordinator, LaunchOptions, launch
 from swarm.messages import StateMessage
 from swarm.scenario import DroneSpec, Formation, load_scenario, scenario_to_toml
 from swarm.sim import simulate
@@ -48,10 +49,14 @@ def v_formation(n: int, seconds: float):
                    formation=Formation(leader=0, edges=edges))
 
 
-def _barrier_peer(i: int, n: int, hub: str, ticks: int, rates: multiprocessing.Queue) -> None:
+def _barrier_peer(i: int, n: int, hub: str, ticks: int, star: bool,
+                  rates: multiprocessing.Queue) -> None:
     with ZenohBus("barrier", Endpoints(connect=(hub,))) as bus:
         inbox = StateInbox()
-        bus.subscribe_states(inbox.put)
+        if star:
+            bus.subscribe_ticks(lambda _k, states: [inbox.put(m) for m in states])
+        else:
+            bus.subscribe_states(inbox.put)
         bus.declare_alive(i)
         bus.wait_alive(range(n), 60.0)
         others, warm = set(range(n)) - {i}, min(50, ticks // 10)
@@ -68,13 +73,16 @@ def _barrier_peer(i: int, n: int, hub: str, ticks: int, rates: multiprocessing.Q
         time.sleep(1.0)  # the others may still be waiting for our last state
 
 
-def bare_barrier(n: int, ticks: int) -> float:
-    """Lock-step ticks per second of ``n`` processes that only exchange states."""
+def bare_barrier(n: int, ticks: int, star: bool) -> float:
+    """Lock-step ticks per second of ``n`` processes that only exchange states, directly
+    (mesh) or through the launcher's coordinator (star)."""
     ctx = multiprocessing.get_context("spawn")  # (a forked Zenoh runtime hangs)
     rates = ctx.Queue()
     hub = free_tcp_endpoint()
-    with ZenohBus("barrier", Endpoints(listen=(hub,))):
-        procs = [ctx.Process(target=_barrier_peer, args=(i, n, hub, ticks, rates))
+    with ZenohBus("barrier", Endpoints(listen=(hub,))) as bus:
+        if star:
+            bus.subscribe_states(Coordinator(bus, set(range(n))).put)
+        procs = [ctx.Process(target=_barrier_peer, args=(i, n, hub, ticks, star, rates))
                  for i in range(n)]
         for p in procs:
             p.start()
@@ -87,7 +95,6 @@ def bare_barrier(n: int, ticks: int) -> float:
 def main(seconds: float) -> None:
     print(f"{'drones':>6} {'topology':>8} {'ticks/s':>9} {'x real time':>12} "
           f"{'in-process x':>13} {'bare barrier ticks/s':>21}")
-    bare: dict[int, float] = {}
     for n, topology in ((3, "mesh"), (3, "star"), (6, "mesh"), (6, "star"), (12, "mesh"),
                         (12, "star")):
         s = v_formation(n, seconds)
@@ -106,10 +113,9 @@ def main(seconds: float) -> None:
                        if e["kind"] == "stop" and e.get("drone_id") is not None)
             wall = stop - start
             ticks = seconds * s.comm_hz
-        if n not in bare:
-            bare[n] = bare_barrier(n, int(ticks))
+        bare = bare_barrier(n, int(ticks), star=topology == "star")
         print(f"{n:>6} {topology:>8} {ticks / wall:>9.0f} {seconds / wall:>12.1f} "
-              f"{inproc:>13.0f} {bare[n]:>21.0f}", flush=True)
+              f"{inproc:>13.0f} {bare:>21.0f}", flush=True)
 
 
 if __name__ == "__main__":
