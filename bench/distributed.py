@@ -9,8 +9,8 @@ Wall time counts from the start command to the last drone's last state (process 
 and Zenoh discovery excluded). Beside each row it measures the bare barrier: N processes
 that only exchange state messages over the same bus (``ZenohBus`` + ``StateInbox``, in
 the same topology, the star through the launcher's ``Coordinator``), no plant, no
-controller, no recorder: the ceiling the drones work under. A
-benchmark: it prints, it does not fail.
+controller, no recorder: the ceiling the drones work under. A benchmark: it prints, it
+does not fail.
 """
 
 from __future__ import annotations
