@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.messages import Command, ControlMessage, Flags, StateMessage
+from swarm.messages import Command, ControlMessage, Flags, StateMessage, own_state
 from swarm.rundir import EventLog
 from swarm.scenario import Scenario, load_scenario
 from swarm.sim import DroneSet, References, warm_up
-from swarm.transport import Endpoints, IdInUseError, StateInbox, ZenohBus
+from swarm.transport import MONITOR_HZ, Endpoints, IdInUseError, StateInbox, ZenohBus
 
 EXIT_OK, EXIT_ID_IN_USE, EXIT_STALLED, EXIT_NO_START, EXIT_BAD_INPUT = 0, 3, 4, 5, 2
 RESEND_S = 0.05  # re-send the last states when a barrier waits this long [s]
@@ -55,6 +55,7 @@ class DroneOptions:
     # started before the run, skip it.
     probe_s: float = 2.0
     start_timeout_s: float = 60.0  # give up waiting for "start" after this [s]
+    cpu: int | None = None  # pin this process to that CPU (None: the OS schedules it)
 
 
 class Drone:
@@ -69,10 +70,15 @@ class Drone:
                                                                      kind=opts.kind)
         self.set = DroneSet([scenario], [ctrl], rows=[(0, self.index)], log_folder=self.folder)
         self.refs = References(scenario, opts.coupling)
-        self.inbox = StateInbox()
+        self._near: set[int] = set()
+        self._near_for: object = None  # the graph _near was computed for
+        self.lost: set[int] = set()
+        self.neighbours()
+        # Read on this thread, straight from Zenoh (no callback thread between).
+        feed = bus.tick_feed(keep=self.wants) if opts.star else bus.state_feed()
+        self.inbox = StateInbox(feed=feed, own_id=opts.drone_id)
         self.controls: queue.SimpleQueue[ControlMessage] = queue.SimpleQueue()
         self.lost_q: queue.SimpleQueue[int] = queue.SimpleQueue()
-        self.lost: set[int] = set()
         (self.folder / "events.jsonl").unlink(missing_ok=True)
         self.events = EventLog(self.folder / "events.jsonl")
         (self.folder / "pid").write_text(str(os.getpid()))
@@ -80,35 +86,50 @@ class Drone:
         self.stats = {"deadline_misses": 0, "stale_neighbour_states": 0, "max_age_s": 0.0,
                       "resends": 0, "wait_s": 0.0, "compute_s": 0.0, "id_conflicts": 0}
         self.stop = False
-        self._near: set[int] = set()
-        self._near_for: object = None  # the graph _near was computed for
+        self._monitor_due = 0.0  # monotonic time the next state goes to the monitor key
+        self._cpu0: tuple[os.times_result, float] | None = None  # CPU clocks at "start"
 
     # ------------------------------------------------------------------ messages
     def message(self, tick: int, flags: int = 0) -> StateMessage:
         lg, row = self.set.views, max(self.set.step - 1, 0) // self.s.log_every
         if self.refs.graph.leader == self.index:
             flags |= Flags.LEADER
-        return StateMessage(
-            run_id=self.opts.run_id, drone_id=self.opts.drone_id, tick=tick,
-            t=self.set.step * self.s.dt_s, state=self.set.x[0].copy(),
-            disturbance=np.asarray(lg.disturbance_estimate[row, 0]).copy(),
-            reference=np.asarray(lg.reference[row, 0]).copy(),
-            rotor_speed=np.asarray(lg.rotor_speed[row, 0]).copy(), flags=int(flags))
+        return own_state(self.opts.run_id, self.opts.drone_id, tick, self.set.step * self.s.dt_s,
+                         self.set.x[0], lg.disturbance_estimate[row, 0], lg.reference[row, 0],
+                         lg.rotor_speed[row, 0], flags)
 
     def send(self, msg: StateMessage) -> None:
-        self.bus.publish_state(msg)
+        self.publish(msg)
         self.sent = [*self.sent[-1:], msg]
 
-    def receive(self, msg: StateMessage) -> None:
-        """Inbox feed (transport thread). Our own publications never come back (remote
-        origin only), so a state with our id is another process claiming it."""
-        if msg.drone_id == self.opts.drone_id:
-            self.stats["id_conflicts"] += 1
-            if self.stats["id_conflicts"] == 1:
-                self.events.add("id_conflict", t=msg.t, drone_id=msg.drone_id,
-                                detail="another process publishes states with this id")
+    def publish(self, msg: StateMessage) -> None:
+        """To the neighbours every time; to the monitor key at most ``MONITOR_HZ``, and
+        always the last state (the launcher tells a normal end from a loss by it). In a
+        star the launcher's coordinator gets every state: no monitor copies."""
+        self.bus.publish_state(msg)
+        if self.opts.star:
             return
-        self.inbox.put(msg)
+        now = time.monotonic()
+        if now >= self._monitor_due or msg.flags & Flags.STOPPING:
+            self.bus.publish_monitor(msg)
+            self._monitor_due = now + 1.0 / MONITOR_HZ
+
+    def wants(self, drone_id: int, flags: int) -> bool:
+        """Which states of a star's tick message to decode (on the loop's thread): the
+        neighbours', and any drone's last (see :meth:`finished`)."""
+        return drone_id != self.opts.drone_id and (drone_id in self._near
+                                                   or bool(flags & Flags.STOPPING))
+
+    def check_id_conflict(self) -> bool:
+        """Whether another process has published states with our id (our own never
+        come back: the bus publishes to remote sessions only); logged once."""
+        seen = self.inbox.own_id_seen
+        if seen and not self.stats["id_conflicts"]:
+            self.events.add("id_conflict", t=self.set.step * self.s.dt_s,
+                            drone_id=self.opts.drone_id,
+                            detail="another process publishes states with this id")
+        self.stats["id_conflicts"] = seen
+        return seen > 0
 
     def finished(self, drone_id: int) -> bool:
         """Whether ``drone_id`` sent its last state (a normal end, not a loss): its
@@ -190,12 +211,13 @@ class Drone:
                 return None
             needed = self.neighbours()
             got = self.inbox.wait_for(tick, needed, RESEND_S)
+            self.check_id_conflict()
             if not got.missing:
                 return got.messages
             now = time.monotonic()
             if now - last_send >= RESEND_S:
                 for m in self.sent:
-                    self.bus.publish_state(replace(m, flags=m.flags | Flags.RESEND))
+                    self.publish(replace(m, flags=m.flags | Flags.RESEND))
                 self.stats["resends"] += 1
                 last_send = now
             if now - started > self.opts.stall_timeout_s:
@@ -215,6 +237,8 @@ class Drone:
             time.sleep(due - now)
         self.handle_losses()
         self.handle_controls()
+        self.inbox.poll()
+        self.check_id_conflict()
         out = {}
         t_now = tick * self.s.comm_every * self.s.dt_s
         for i in self.ids:
@@ -239,6 +263,7 @@ class Drone:
             return EXIT_NO_START
         self.events.add("start", t=0.0, drone_id=self.opts.drone_id,
                         detail="real-time" if self.opts.realtime else "lock-step")
+        self._cpu0 = (os.times(), time.thread_time())
         tick, total, code = 0, s.steps, EXIT_OK
         while True:
             done = self.set.step >= total
@@ -268,6 +293,15 @@ class Drone:
         self.finish(code)
         return code
 
+    def cpu_since_start(self) -> dict[str, float]:
+        """CPU time of this process since "start" [s]: all threads (user, system), and
+        the tick loop's own thread."""
+        if self._cpu0 is None:
+            return {}
+        (t0, loop0), t1 = self._cpu0, os.times()
+        return {"cpu_user_s": t1.user - t0.user, "cpu_system_s": t1.system - t0.system,
+                "cpu_loop_s": time.thread_time() - loop0}
+
     def finish(self, code: int) -> None:
         for arr in vars(self.set.logs).values():
             if isinstance(arr, np.memmap):
@@ -275,7 +309,10 @@ class Drone:
         summary = {"exit_code": code, "ticks": self.set.step // self.s.comm_every,
                    "steps": self.set.step, "saturated_steps": int(self.set.sat_steps[0]),
                    "bus": dataclasses.asdict(self.bus.stats),
-                   "dropped_stale": self.inbox.dropped_stale, **self.stats}
+                   "dropped_stale": self.inbox.dropped_stale, **self.stats,
+                   **self.cpu_since_start(),
+                   "cpus": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                   else None}
         (self.folder / "done.json").write_text(json.dumps(summary, indent=2, default=str))
         self.events.add("stop", t=self.set.step * self.s.dt_s, drone_id=self.opts.drone_id,
                         detail=f"exit {code}")
@@ -293,21 +330,22 @@ def main(opts: DroneOptions) -> int:
         print(f"drone {opts.drone_id}: {opts.scenario}: no [[drone]] with id {opts.drone_id} "
               f"(ids: {list(scenario.drone_ids)})", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if opts.cpu is not None:
+        try:
+            os.sched_setaffinity(0, {opts.cpu})
+        except (AttributeError, OSError) as exc:  # not Linux, or no such CPU
+            print(f"drone {opts.drone_id}: cannot pin to CPU {opts.cpu}: {exc}", file=sys.stderr)
     warm_up(scenario)  # load the machine code before saying "alive"
     with ZenohBus(opts.run_id, opts.endpoints) as bus:
         drone = Drone(opts, scenario, bus)
-        if opts.star:
-            bus.subscribe_ticks(lambda _tick, states: [drone.inbox.put(m) for m in states
-                                                       if m.drone_id != opts.drone_id])
-        else:
-            bus.subscribe_states(drone.receive)
         bus.subscribe_control(drone.on_control)
         bus.watch_alive(drone.on_alive)
         end = time.monotonic() + opts.probe_s
-        while time.monotonic() < end and not drone.stats["id_conflicts"]:
+        while time.monotonic() < end and not drone.inbox.own_id_seen:
             time.sleep(0.02)
+            drone.inbox.poll()
         try:
-            if drone.stats["id_conflicts"]:
+            if drone.check_id_conflict():
                 raise IdInUseError(f"drone {opts.drone_id} is already alive in run "
                                    f"{opts.run_id!r} (its states are on the bus)")
             bus.declare_alive(opts.drone_id)

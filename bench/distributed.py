@@ -4,12 +4,15 @@ beside the in-process engine on the same scenario, in one run.
     python bench/distributed.py [--seconds 10]
 
 For N = 3, 6, 12 drones (a V behind the triangle_wind leader, comm_hz = 50) it prints
-lock-step ticks per second, the real-time factor, and the in-process engine's factor.
+lock-step ticks per second, the real-time factor, and the in-process engine's factor,
+with the launcher's default CPU pinning (``cpu_plan``), and the 12-drone star once more
+without it.
 Wall time counts from the start command to the last drone's last state (process start
 and Zenoh discovery excluded). Beside each row it measures the bare barrier: N processes
-that only exchange state messages over the same bus (``ZenohBus`` + ``StateInbox``, in
-the same topology, the star through the launcher's ``Coordinator``), no plant, no
-controller, no recorder: the ceiling the drones work under. A benchmark: it prints, it
+that only exchange state messages over the same bus and feed as the drones
+(``ZenohBus`` + ``StateInbox``, in the same topology, the star through the launcher's
+``Coordinator``, each waiting for its own neighbours), no plant, no controller, no
+launcher: the ceiling the drones work under. A benchmark: it prints, it
 does not fail.
 """
 
@@ -18,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
+import os
 import tempfile
 import time
 from dataclasses import replace
@@ -25,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.launch import Coordinator, LaunchOptions, launch
+from swarm.launch import Coordinator, LaunchOptions, cpu_plan, launch
 from swarm.messages import StateMessage
 from swarm.scenario import DroneSpec, Formation, load_scenario, scenario_to_toml
 from swarm.sim import simulate
@@ -49,17 +53,25 @@ def v_formation(n: int, seconds: float):
                    formation=Formation(leader=0, edges=edges))
 
 
-def _barrier_peer(i: int, n: int, hub: str, ticks: int, star: bool,
+def v_neighbours(n: int, i: int) -> set[int]:
+    """Whom drone ``i`` of ``v_formation(n)`` keeps step with (as the drone does: those
+    it listens to and those that listen to it)."""
+    parent = {k: 0 if k <= 2 else k - 2 for k in range(1, n)}
+    return {p for k, p in parent.items() if k == i} | {k for k, p in parent.items() if p == i}
+
+
+def _barrier_peer(i: int, n: int, hub: str, ticks: int, star: bool, cpu: int | None,
                   rates: multiprocessing.Queue) -> None:
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
+    near = v_neighbours(n, i)
     with ZenohBus("barrier", Endpoints(connect=(hub,))) as bus:
-        inbox = StateInbox()
-        if star:
-            bus.subscribe_ticks(lambda _k, states: [inbox.put(m) for m in states])
-        else:
-            bus.subscribe_states(inbox.put)
+        feed = (bus.tick_feed(keep=lambda j, _flags: j in near) if star
+                else bus.state_feed())
+        inbox = StateInbox(near, feed=feed)
         bus.declare_alive(i)
         bus.wait_alive(range(n), 60.0)
-        others, warm = set(range(n)) - {i}, min(50, ticks // 10)
+        warm = min(50, ticks // 10)
         t0 = time.perf_counter()
         for k in range(ticks):
             if k == warm:
@@ -67,23 +79,24 @@ def _barrier_peer(i: int, n: int, hub: str, ticks: int, star: bool,
             msg = StateMessage("barrier", i, k, 0.02 * k, np.zeros(12), np.zeros(4),
                                np.zeros(3), np.zeros(4), 0)
             bus.publish_state(msg)
-            while inbox.wait_for(k, others, 0.05).missing:
+            while inbox.wait_for(k, near, 0.05).missing:
                 bus.publish_state(msg)  # (a late joiner missed it)
         rates.put((ticks - warm) / (time.perf_counter() - t0))
         time.sleep(1.0)  # the others may still be waiting for our last state
 
 
-def bare_barrier(n: int, ticks: int, star: bool) -> float:
+def bare_barrier(n: int, ticks: int, star: bool, pin: str) -> float:
     """Lock-step ticks per second of ``n`` processes that only exchange states, directly
-    (mesh) or through the launcher's coordinator (star)."""
+    (mesh) or through the launcher's coordinator (star), each waiting for its
+    neighbours in ``v_formation(n)``."""
     ctx = multiprocessing.get_context("spawn")  # (a forked Zenoh runtime hangs)
     rates = ctx.Queue()
     hub = free_tcp_endpoint()
     with ZenohBus("barrier", Endpoints(listen=(hub,))) as bus:
         if star:
-            bus.subscribe_states(Coordinator(bus, set(range(n))).put)
-        procs = [ctx.Process(target=_barrier_peer, args=(i, n, hub, ticks, star, rates))
-                 for i in range(n)]
+            bus.subscribe_state_payloads(Coordinator(bus, set(range(n))).put)
+        procs = [ctx.Process(target=_barrier_peer, args=(i, n, hub, ticks, star, cpu, rates))
+                 for i, cpu in enumerate(cpu_plan(n, pin))]
         for p in procs:
             p.start()
         got = [rates.get(timeout=300) for _ in procs]
@@ -93,10 +106,11 @@ def bare_barrier(n: int, ticks: int, star: bool) -> float:
 
 
 def main(seconds: float) -> None:
-    print(f"{'drones':>6} {'topology':>8} {'ticks/s':>9} {'x real time':>12} "
+    print(f"{'drones':>6} {'topology':>8} {'pinned':>6} {'ticks/s':>9} {'x real time':>12} "
           f"{'in-process x':>13} {'bare barrier ticks/s':>21}")
-    for n, topology in ((3, "mesh"), (3, "star"), (6, "mesh"), (6, "star"), (12, "mesh"),
-                        (12, "star")):
+    for n, topology, pin in ((3, "mesh", "auto"), (3, "star", "auto"), (6, "mesh", "auto"),
+                             (6, "star", "auto"), (12, "mesh", "auto"), (12, "star", "auto"),
+                             (12, "star", "off")):
         s = v_formation(n, seconds)
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "s.toml"
@@ -106,15 +120,16 @@ def main(seconds: float) -> None:
             simulate(s)
             inproc = seconds / (time.perf_counter() - t0)
             out = launch(LaunchOptions(scenario=path, out=Path(tmp) / "run", plots=False,
-                                       topology=topology))
+                                       topology=topology, pin=pin))
             events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
             start = min(e["wall"] for e in events if e["kind"] == "start")
             stop = max(e["wall"] for e in events
                        if e["kind"] == "stop" and e.get("drone_id") is not None)
             wall = stop - start
             ticks = seconds * s.comm_hz
-        bare = bare_barrier(n, int(ticks), star=topology == "star")
-        print(f"{n:>6} {topology:>8} {ticks / wall:>9.0f} {seconds / wall:>12.1f} "
+        bare = bare_barrier(n, int(ticks), topology == "star", pin)
+        pinned = "yes" if cpu_plan(n, pin)[0] is not None else "no"
+        print(f"{n:>6} {topology:>8} {pinned:>6} {ticks / wall:>9.0f} {seconds / wall:>12.1f} "
               f"{inproc:>13.0f} {bare:>21.0f}", flush=True)
 
 

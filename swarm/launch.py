@@ -2,9 +2,12 @@
 
 The launcher is a Zenoh peer that listens on loopback (a free port unless told
 otherwise); every drone process connects to it and finds the others through it. It
-waits until all drones are alive, starts them together, records every state message,
-watches liveliness and progress, and at the end writes the same run directory as
-``swarm run`` (from the drones' own ``.npy`` logs, which survive a SIGKILL) plus the
+waits until all drones are alive, starts them together, follows every drone's progress
+on its monitor key (its states, at most ``MONITOR_HZ`` a second: in a mesh the launcher
+stays off the per-tick state traffic, which would cost every drone a third receiver at
+N = 3; in a star it hears every state its coordinator gathers anyway), watches
+liveliness, and at the end writes the same run directory as ``swarm run`` (from
+the drones' own ``.npy`` logs, which hold every state and survive a SIGKILL) plus the
 event log. A stalled drone (no progress for ``stall_timeout_s``) or Ctrl-C ends the run
 cleanly with the data kept.
 """
@@ -26,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm import rundir
-from swarm.messages import Command, ControlMessage, Flags, StateMessage
+from swarm.messages import Command, ControlMessage, Flags, StateHead, StateMessage
 from swarm.report import write_run
 from swarm.scenario import Scenario, load_scenario
 from swarm.sim import Logs, RunResult, controller_name, warm_up
@@ -45,7 +48,9 @@ def make_run_id(name: str) -> str:
 
 @dataclass
 class Recorder:
-    """What the launcher hears: every drone's newest tick and when it came."""
+    """What the launcher hears: every drone's newest tick and when it came. Fed by the
+    monitor keys (within ``1 / MONITOR_HZ`` of a drone's last state before a loss), or
+    in a star by every state the coordinator gathers."""
 
     last_tick: dict[int, int] = field(default_factory=dict)
     last_wall: dict[int, float] = field(default_factory=dict)
@@ -53,7 +58,7 @@ class Recorder:
     received: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def put(self, msg: StateMessage) -> None:
+    def put(self, msg: StateMessage | StateHead) -> None:
         with self.lock:
             self.received += 1
             if msg.tick >= self.last_tick.get(msg.drone_id, -1):
@@ -67,22 +72,23 @@ class Coordinator:
     """The star topology's hub: gathers each tick's states of every live drone and
     publishes them as one message, so a drone receives one message per tick instead of
     one per other drone (``N`` messages a tick through the hub instead of ``N (N - 1)``).
-    Runs on the transport's threads."""
+    It relays the payloads as they came, checked but not decoded. Runs on the
+    transport's threads: feed it with ``bus.subscribe_state_payloads(coordinator.put)``."""
 
     def __init__(self, bus: ZenohBus, expected: set[int]) -> None:
         self.bus, self.expected = bus, set(expected)
-        self.pending: dict[int, dict[int, StateMessage]] = {}
-        self.done: dict[int, list[StateMessage]] = {}  # the last few ticks, for resends
+        self.pending: dict[int, dict[int, bytes]] = {}
+        self.done: dict[int, list[bytes]] = {}  # the last few ticks, for resends
         self.lock = threading.Lock()
 
-    def put(self, msg: StateMessage) -> None:
+    def put(self, head: StateHead, payload: bytes) -> None:
         with self.lock:
-            if msg.tick in self.done:  # a drone missed it: send it again
-                self.bus.publish_tick(msg.tick, self.done[msg.tick])
+            if head.tick in self.done:  # a drone missed it: send it again
+                self.bus.publish_tick(head.tick, self.done[head.tick])
                 return
-            if self.done and msg.tick < min(self.done):
+            if self.done and head.tick < min(self.done):
                 return
-            self.pending.setdefault(msg.tick, {})[msg.drone_id] = msg
+            self.pending.setdefault(head.tick, {})[head.drone_id] = payload
             self._flush()
 
     def drop(self, drone_id: int) -> None:
@@ -96,10 +102,10 @@ class Coordinator:
             have = self.pending[tick]
             if not self.expected <= have.keys():
                 return
-            states = [have[i] for i in sorted(have)]
-            self.bus.publish_tick(tick, states)
+            payloads = [have[i] for i in sorted(have)]
+            self.bus.publish_tick(tick, payloads)
             del self.pending[tick]
-            self.done[tick] = states
+            self.done[tick] = payloads
             for old in [k for k in self.done if k < tick - 2]:
                 del self.done[old]
 
@@ -114,14 +120,32 @@ class LaunchOptions:
     kind: str | None = None
     local_ids: tuple[int, ...] | None = None  # drones to start here (default: all)
     topology: str = "auto"  # "mesh" | "star" | "auto" (star above 4 drones)
+    pin: str = "auto"  # "on" | "off" | "auto": see cpu_plan
     stall_timeout_s: float = 5.0
     alive_timeout_s: float = 60.0
     plots: bool = True
     on_bus: object = None  # callback(bus, scenario, run_id) once the bus is up (web view)
 
 
+def cpu_plan(n: int, pin: str) -> list[int | None]:
+    """The CPU each of ``n`` local drone processes is pinned to (None: not pinned).
+
+    Round-robin over the CPUs this process may use. ``"auto"`` pins only when there are
+    at least twice as many drones as CPUs: then every CPU carries several drones, and
+    keeping each on one CPU saves migrations and cold caches (with 12 drones on 2 CPUs,
+    about 25 % more lock-step ticks per second, ``bench/distributed.py``); with fewer, a
+    fixed split would leave CPUs unevenly loaded (3 drones on 2 CPUs ran 25 % slower).
+    """
+    if pin not in ("auto", "on", "off"):
+        raise ValueError(f"pin: expected 'auto', 'on' or 'off', got {pin!r}")
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if not cpus or pin == "off" or (pin == "auto" and n < 2 * len(cpus)):
+        return [None] * n
+    return [cpus[k % len(cpus)] for k in range(n)]
+
+
 def drone_command(opts: LaunchOptions, drone_id: int, run_id: str, hub: str,
-                  out: Path, star: bool = False) -> list[str]:
+                  out: Path, star: bool = False, cpu: int | None = None) -> list[str]:
     cmd = [sys.executable, "-m", "agents.drone", "--scenario", str(opts.scenario),
            "--id", str(drone_id), "--run-id", run_id, "--connect", hub, "--out", str(out),
            "--stall-timeout", str(opts.stall_timeout_s * 2), "--probe", "0"]
@@ -131,6 +155,8 @@ def drone_command(opts: LaunchOptions, drone_id: int, run_id: str, hub: str,
         cmd += ["--controller", opts.kind]
     if star:
         cmd.append("--star")
+    if cpu is not None:
+        cmd += ["--cpu", str(cpu)]
     cmd += ["--coupling", opts.coupling]
     return cmd
 
@@ -176,22 +202,22 @@ def launch(opts: LaunchOptions) -> Path:
 
         coordinator = Coordinator(bus, set(ids)) if star and not opts.realtime else None
         if coordinator is None:
-            bus.subscribe_states(rec.put)
-        else:
-            def record_and_gather(msg: StateMessage) -> None:
-                rec.put(msg)
-                coordinator.put(msg)
+            bus.subscribe_monitor(rec.put)
+        else:  # every state comes here anyway: the drones send no monitor copies
+            def record_and_gather(head: StateHead, payload: bytes) -> None:
+                rec.put(head)
+                coordinator.put(head, payload)
 
-            bus.subscribe_states(record_and_gather)
+            bus.subscribe_state_payloads(record_and_gather)
         bus.watch_alive(on_alive)
         if opts.on_bus is not None:
             opts.on_bus(bus, scenario, run_id)
-        for i in local:
+        for i, cpu in zip(local, cpu_plan(len(local), opts.pin), strict=True):
             folder = logs / str(i)
             folder.mkdir(exist_ok=True)
             with (folder / "stdout.log").open("w") as f:
                 procs[i] = subprocess.Popen(drone_command(opts, i, run_id, hub, out,
-                                                          coordinator is not None),
+                                                          coordinator is not None, cpu),
                                             stdout=f, stderr=subprocess.STDOUT,
                                             start_new_session=True)
         print(f"run {run_id}: {len(local)} drone processes, hub {hub}, out {out}, "
@@ -220,7 +246,7 @@ def launch(opts: LaunchOptions) -> Path:
             result = _assemble(scenario, out, opts, run_id)
             events.add("stop", t=_sim_time(scenario, max(rec.last_tick.values(), default=0)),
                        detail=f"{status}; wall {time.time() - wall0:.2f} s, "
-                              f"{rec.received} state messages recorded")
+                              f"{rec.received} states heard")
             events.close()
             write_run(result, out, plots=opts.plots, engine="distributed", events=[],
                       alive=np.isfinite(result.logs.state[:, :, 0]), run_id=run_id,

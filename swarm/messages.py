@@ -5,7 +5,7 @@ Every message is little-endian and starts with the same 8-byte header::
     offset  size  field
     0       4     magic  b"LSWM"
     4       2     u16    schema version (``SCHEMA_VERSION``)
-    6       1     u8     kind (1 = state, 2 = control)
+    6       1     u8     kind (1 = state, 2 = control, 3 = tick)
     7       1     u8     n, the run id's length in bytes (1..32)
     8       n     ascii  run id, ``[A-Za-z0-9_-]{1,32}``
 
@@ -14,6 +14,8 @@ then a fixed body per kind:
 * state (206 bytes): u16 drone_id, u32 flags, u64 tick, f64 t, then 23 f64:
   state (12), disturbance (4), reference (3), rotor_speed (4).
 * control (21 bytes): u8 command code, i32 drone_id, f64 t, f64 value.
+* tick (the star topology's combined message): u64 tick, u16 count, then ``count``
+  times a u16 length and a state message of that tick, header included.
 
 A decoder accepts a payload only if its length is exactly the header's plus the body's,
 so any truncation or trailing garbage is rejected. Float arrays may hold any IEEE value
@@ -31,6 +33,7 @@ import re
 import struct
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
@@ -45,13 +48,21 @@ __all__ = [
     "MessageError",
     "MessageKind",
     "SchemaVersionError",
+    "StateHead",
     "StateMessage",
+    "TickEntry",
     "decode",
     "decode_control",
     "decode_state",
+    "decode_tick",
     "encode",
     "encode_control",
     "encode_state",
+    "encode_tick",
+    "join_tick",
+    "own_state",
+    "peek_state",
+    "split_tick",
     "validate_run_id",
 ]
 
@@ -316,6 +327,49 @@ class ControlMessage:
         object.__setattr__(self, "value", float(self.value))
 
 
+# Messages built without __post_init__ (fields valid by construction), arrays as views.
+_new_state = StateMessage.__new__
+_new_control = ControlMessage.__new__
+_set = object.__setattr__
+_I_DIST = STATE_DIM
+_I_REF = _I_DIST + DISTURBANCE_DIM
+_I_ROT = _I_REF + REFERENCE_DIM
+
+
+def own_state(run_id: str, drone_id: int, tick: int, t: float, state: np.ndarray,
+              disturbance: np.ndarray, reference: np.ndarray, rotor_speed: np.ndarray,
+              flags: int = 0) -> StateMessage:
+    """A drone's own state message, built a few times faster than by the constructor
+    (the per-tick path): the arrays are copied into one read-only buffer, their shapes
+    and the time checked; the integers are the caller's (out of range, the encoder
+    refuses them).
+
+    Raises:
+        ValueError: a wrong shape or a non-finite ``t``.
+    """
+    floats = np.concatenate((state, disturbance, reference, rotor_speed), dtype=np.float64)
+    if floats.shape != (_N_FLOATS,) or np.shape(state) != (STATE_DIM,) or np.shape(
+            rotor_speed) != (ROTOR_DIM,) or np.shape(reference) != (REFERENCE_DIM,):
+        raise ValueError(f"state, disturbance, reference, rotor_speed: expected "
+                         f"{STATE_DIM}, {DISTURBANCE_DIM}, {REFERENCE_DIM} and {ROTOR_DIM} "
+                         f"floats, got {floats.shape[0]} in all")
+    t = float(t)
+    if not math.isfinite(t):
+        raise ValueError(f"t: expected a finite number, got {t}")
+    floats.flags.writeable = False
+    msg = _new_state(StateMessage)
+    _set(msg, "run_id", run_id)
+    _set(msg, "drone_id", int(drone_id))
+    _set(msg, "tick", int(tick))
+    _set(msg, "t", t)
+    _set(msg, "state", floats[0:_I_DIST])
+    _set(msg, "disturbance", floats[_I_DIST:_I_REF])
+    _set(msg, "reference", floats[_I_REF:_I_ROT])
+    _set(msg, "rotor_speed", floats[_I_ROT:])
+    _set(msg, "flags", int(flags))
+    return msg
+
+
 def encode_state(msg: StateMessage) -> bytes:
     """Serialise a state message.
 
@@ -374,25 +428,54 @@ _TICK_HEAD = struct.Struct("<QH")  # tick, number of states
 _TICK_ITEM = struct.Struct("<H")  # length of one encoded state
 
 
+class StateHead(NamedTuple):
+    """A state message's scalars, read without decoding its arrays (:func:`peek_state`)."""
+
+    run_id: str
+    drone_id: int
+    tick: int
+    t: float
+    flags: int
+
+
+class TickEntry(NamedTuple):
+    """One state inside a combined tick message (:func:`split_tick`)."""
+
+    drone_id: int
+    flags: int
+    payload: bytes
+    """The state's own encoding, valid for :func:`decode_state`."""
+
+
 def encode_tick(run_id: str, tick: int, states: list[StateMessage]) -> bytes:
     """Serialise one communication tick's states of several drones (the star topology's
     combined message): the header, then each state's own encoding, length-prefixed."""
-    if not 0 <= tick < 2**64:
-        raise ValueError(f"tick: must be in 0..2^64-1, got {tick}")
-    if len(states) >= 2**16:
-        raise ValueError(f"a tick message holds at most 65535 states, got {len(states)}")
-    parts = [_header(run_id, MessageKind.TICK), _TICK_HEAD.pack(tick, len(states))]
     for m in states:
         if m.run_id != run_id or m.tick != tick:
             raise ValueError(f"state of drone {m.drone_id} is of run {m.run_id!r} tick "
                              f"{m.tick}, not {run_id!r} tick {tick}")
-        raw = encode_state(m)
+    return join_tick(run_id, tick, [encode_state(m) for m in states])
+
+
+def join_tick(run_id: str, tick: int, payloads: list[bytes]) -> bytes:
+    """A combined tick message of state payloads as they came (a relay's path: no
+    re-encoding). The caller vouches that each is a valid state of ``run_id`` and
+    ``tick``, e.g. checked by :func:`peek_state`; :func:`split_tick` checks again."""
+    if not 0 <= tick <= _UINT64_MAX:
+        raise ValueError(f"tick: must be in 0..2^64-1, got {tick}")
+    if len(payloads) > 0xFFFF:
+        raise ValueError(f"a tick message holds at most 65535 states, got {len(payloads)}")
+    parts = [_header(run_id, MessageKind.TICK), _TICK_HEAD.pack(tick, len(payloads))]
+    for raw in payloads:
         parts += [_TICK_ITEM.pack(len(raw)), raw]
     return b"".join(parts)
 
 
-def decode_tick(data: bytes | bytearray | memoryview) -> tuple[str, int, list[StateMessage]]:
-    """Parse a combined tick message: ``(run_id, tick, states)``.
+def split_tick(data: bytes | bytearray | memoryview) -> tuple[str, int, list[TickEntry]]:
+    """Parse a combined tick message's framing: ``(run_id, tick, entries)``.
+
+    Every inner state is checked (header, length, run id, tick, finite t) but its arrays
+    are not decoded: a drone decodes only the states it needs.
 
     Raises:
         MessageError: on any malformed, truncated or inconsistent payload.
@@ -404,7 +487,9 @@ def decode_tick(data: bytes | bytearray | memoryview) -> tuple[str, int, list[St
         raise MessageError("truncated: no tick header")
     tick, count = _TICK_HEAD.unpack_from(data, off)
     off += _TICK_HEAD.size
-    states = []
+    prefix = _header(run_id, MessageKind.STATE)
+    size = len(prefix) + _STATE_BODY.size
+    entries = []
     for _ in range(count):
         if len(data) < off + _TICK_ITEM.size:
             raise MessageError("truncated: a state's length is missing")
@@ -412,15 +497,30 @@ def decode_tick(data: bytes | bytearray | memoryview) -> tuple[str, int, list[St
         off += _TICK_ITEM.size
         if len(data) < off + n:
             raise MessageError("truncated: a state ends past the payload")
-        m = decode_state(data[off:off + n])
-        if m.run_id != run_id or m.tick != tick:
-            raise MessageError(f"inner state of run {m.run_id!r} tick {m.tick} in a message "
-                               f"of run {run_id!r} tick {tick}")
-        states.append(m)
+        raw = data[off:off + n]
+        if n != size or not raw.startswith(prefix):  # say what is wrong with it
+            _parse_state(raw)
+            raise MessageError(f"inner state of another run in a message of run {run_id!r}")
+        drone_id, flags, inner_tick, t = _STATE_SCALARS.unpack_from(raw, len(prefix))
+        if inner_tick != tick:
+            raise MessageError(f"inner state of tick {inner_tick} in a message of tick {tick}")
+        if not math.isfinite(t):
+            raise MessageError(f"non-finite simulation time t={t} (drone {drone_id})")
+        entries.append(TickEntry(drone_id, flags, raw))
         off += n
     if off != len(data):
         raise MessageError(f"trailing bytes: {len(data) - off}")
-    return run_id, tick, states
+    return run_id, tick, entries
+
+
+def decode_tick(data: bytes | bytearray | memoryview) -> tuple[str, int, list[StateMessage]]:
+    """Parse a combined tick message: ``(run_id, tick, states)``, every state decoded.
+
+    Raises:
+        MessageError: on any malformed, truncated or inconsistent payload.
+    """
+    run_id, tick, entries = split_tick(data)
+    return run_id, tick, [decode_state(e.payload) for e in entries]
 
 
 def encode(msg: StateMessage | ControlMessage) -> bytes:
@@ -468,12 +568,26 @@ def _check_length(data: bytes, expected: int) -> None:
         raise MessageError(f"wrong length ({what}): {len(data)} bytes, expected {expected}")
 
 
-_new_state = StateMessage.__new__
-_new_control = ControlMessage.__new__
-_set = object.__setattr__
-_I_DIST = STATE_DIM
-_I_REF = _I_DIST + DISTURBANCE_DIM
-_I_ROT = _I_REF + REFERENCE_DIM
+def _parse_state(data: bytes) -> tuple[StateHead, int]:
+    """A state payload's scalars and the offset of its floats, every check made."""
+    kind, run_id, off = _parse_header(data)
+    _check_kind(kind, MessageKind.STATE)
+    _check_length(data, off + _STATE_BODY.size)
+    drone_id, flags, tick, t = _STATE_SCALARS.unpack_from(data, off)
+    if not math.isfinite(t):
+        raise MessageError(f"non-finite simulation time t={t}")
+    return StateHead(run_id, drone_id, tick, t, flags), off + _STATE_SCALARS.size
+
+
+def peek_state(data: bytes | bytearray | memoryview) -> StateHead:
+    """Check a state payload as :func:`decode_state` does, reading only its scalars
+    (a relay that forwards the payload needs no arrays).
+
+    Raises:
+        SchemaVersionError: the header carries another schema version.
+        MessageError: anything else wrong.
+    """
+    return _parse_state(_as_bytes(data))[0]
 
 
 def decode_state(data: bytes | bytearray | memoryview) -> StateMessage:
@@ -490,24 +604,19 @@ def decode_state(data: bytes | bytearray | memoryview) -> StateMessage:
         MessageError: anything else wrong (magic, kind, length, run id, non-finite t).
     """
     data = _as_bytes(data)
-    kind, run_id, off = _parse_header(data)
-    _check_kind(kind, MessageKind.STATE)
-    _check_length(data, off + _STATE_BODY.size)
-    drone_id, flags, tick, t = _STATE_SCALARS.unpack_from(data, off)
-    if not math.isfinite(t):
-        raise MessageError(f"non-finite simulation time t={t}")
-    floats = np.frombuffer(data, dtype="<f8", count=_N_FLOATS, offset=off + _STATE_SCALARS.size)
+    head, off = _parse_state(data)
+    floats = np.frombuffer(data, dtype="<f8", count=_N_FLOATS, offset=off)
     # Built without __post_init__: every field is valid by construction here.
     msg = _new_state(StateMessage)
-    _set(msg, "run_id", run_id)
-    _set(msg, "drone_id", drone_id)
-    _set(msg, "tick", tick)
-    _set(msg, "t", t)
+    _set(msg, "run_id", head.run_id)
+    _set(msg, "drone_id", head.drone_id)
+    _set(msg, "tick", head.tick)
+    _set(msg, "t", head.t)
     _set(msg, "state", floats[0:_I_DIST])
     _set(msg, "disturbance", floats[_I_DIST:_I_REF])
     _set(msg, "reference", floats[_I_REF:_I_ROT])
     _set(msg, "rotor_speed", floats[_I_ROT:])
-    _set(msg, "flags", flags)
+    _set(msg, "flags", head.flags)
     return msg
 
 

@@ -10,7 +10,9 @@ programs against the :class:`Bus` protocol, implemented twice:
 
 Keys (``<run>`` is a run id, ``[A-Za-z0-9_-]{1,32}``)::
 
-    swarm/<run>/drone/<id>/state    StateMessage, one key per drone
+    swarm/<run>/drone/<id>/state    StateMessage, one key per drone, every tick
+    swarm/<run>/drone/<id>/monitor  the same messages, at most MONITOR_HZ (the launcher's)
+    swarm/<run>/tick                the star coordinator's combined tick messages
     swarm/<run>/ctl                 ControlMessage
     swarm/<run>/alive/<id>          liveliness token of a running drone
 
@@ -60,25 +62,30 @@ from swarm.messages import (
     ControlMessage,
     MessageError,
     SchemaVersionError,
+    StateHead,
     StateMessage,
     decode_control,
     decode_state,
-    decode_tick,
     encode_control,
     encode_state,
-    encode_tick,
+    join_tick,
+    peek_state,
+    split_tick,
     validate_run_id,
 )
 
 __all__ = [
     "MODES",
+    "MONITOR_HZ",
     "Bus",
     "BusStats",
     "Endpoints",
+    "Feed",
     "Gathered",
     "IdInUseError",
     "InProcessBus",
     "InProcessHub",
+    "QueueFeed",
     "Received",
     "StateInbox",
     "ZenohBus",
@@ -88,6 +95,8 @@ __all__ = [
     "control_key",
     "endpoints_from_args",
     "free_tcp_endpoint",
+    "monitor_key",
+    "monitor_pattern",
     "state_key",
     "state_pattern",
     "tick_key",
@@ -101,6 +110,9 @@ DEFAULT_PEER_LISTEN = "tcp/127.0.0.1:0"
 """A peer given no listen endpoint listens here: loopback, a port the OS picks."""
 DEFAULT_ROUTER_LISTEN = "tcp/127.0.0.1:7447"
 """A router given no listen endpoint listens on Zenoh's usual port, loopback only."""
+MONITOR_HZ = 60.0
+"""A drone puts at most this many states a second on its monitor key (and always its
+last): enough for a watcher's progress and stall checks, whatever the lock-step speed."""
 
 
 class IdInUseError(RuntimeError):
@@ -291,6 +303,17 @@ def state_pattern(run_id: str) -> str:
     return f"swarm/{validate_run_id(run_id)}/drone/*/state"
 
 
+def monitor_key(run_id: str, drone_id: int) -> str:
+    """``swarm/<run>/drone/<id>/monitor``: drone ``drone_id``'s states, thinned in time,
+    for whoever watches the run without flying in it (the launcher)."""
+    return f"swarm/{validate_run_id(run_id)}/drone/{_check_drone_id(drone_id)}/monitor"
+
+
+def monitor_pattern(run_id: str) -> str:
+    """``swarm/<run>/drone/*/monitor``: every drone's monitor key in the run."""
+    return f"swarm/{validate_run_id(run_id)}/drone/*/monitor"
+
+
 def alive_key(run_id: str, drone_id: int) -> str:
     """``swarm/<run>/alive/<id>``: the liveliness token of a running drone."""
     return f"swarm/{validate_run_id(run_id)}/alive/{_check_drone_id(drone_id)}"
@@ -361,6 +384,14 @@ class Bus(Protocol):
 
         The callback runs on a transport thread (or, in-process, in the publisher's).
         """
+        ...
+
+    def publish_monitor(self, msg: StateMessage) -> None:
+        """Publish a state on ``monitor_key(run, msg.drone_id)``."""
+        ...
+
+    def subscribe_monitor(self, callback: Callable[[StateMessage], None]) -> None:
+        """As :meth:`subscribe_states`, for the monitor keys."""
         ...
 
     def publish_control(self, msg: ControlMessage) -> None:
@@ -449,15 +480,42 @@ class _BusCore:
             return None
         return msg
 
-    def _on_state(self, key: str, payload: bytes, callback: Callable[[StateMessage], None]) -> None:
+    def _state_of(self, key: str, payload: bytes) -> StateMessage | None:
+        """The valid state a sample carries, or None (counted)."""
         msg = self._decode(payload, decode_state)
         if msg is None:
-            return
+            return None
         if _id_from_key(key) != msg.drone_id:
+            self._count("malformed")
+            return None
+        self._count("received")
+        return msg
+
+    def _tick_states(self, payload: bytes, keep: Callable[[int, int], bool] | None
+                     ) -> tuple[int, list[StateMessage]] | None:
+        """The tick and the kept states of a combined tick message, or None (counted)."""
+        got = self._decode(payload, split_tick)
+        if got is None:
+            return None
+        self._count("received")
+        return got[1], [decode_state(e.payload) for e in got[2]
+                        if keep is None or keep(e.drone_id, e.flags)]
+
+    def _on_state(self, key: str, payload: bytes, callback: Callable[[StateMessage], None]) -> None:
+        msg = self._state_of(key, payload)
+        if msg is not None:
+            self._call(callback, msg)
+
+    def _on_state_payload(self, key: str, payload: bytes,
+                          callback: Callable[[StateHead, bytes], None]) -> None:
+        head = self._decode(payload, peek_state)
+        if head is None:
+            return
+        if _id_from_key(key) != head.drone_id:
             self._count("malformed")
             return
         self._count("received")
-        self._call(callback, msg)
+        self._call(callback, head, payload)
 
     def _on_control(self, payload: bytes, callback: Callable[[ControlMessage], None]) -> None:
         msg = self._decode(payload, decode_control)
@@ -465,12 +523,11 @@ class _BusCore:
             self._count("received")
             self._call(callback, msg)
 
-    def _on_tick(self, payload: bytes, callback: Callable[[int, list[StateMessage]], None]
-                 ) -> None:
-        got = self._decode(payload, decode_tick)
+    def _on_tick(self, payload: bytes, callback: Callable[[int, list[StateMessage]], None],
+                 keep: Callable[[int, int], bool] | None) -> None:
+        got = self._tick_states(payload, keep)
         if got is not None:
-            self._count("received")
-            self._call(callback, got[1], got[2])
+            self._call(callback, *got)
 
     def _on_alive(self, key: str, alive: bool, callback: Callable[[int, bool], None]) -> None:
         if self._closed:
@@ -554,6 +611,70 @@ def _close_at_exit(bus: ZenohBus) -> None:
         pass
 
 
+_ALARM_S = 0.005  # how often the alarm thread checks the feeds' timeouts [s]
+_WAKE = b"swarm-wake:"  # a wake-up sample's payload: this, then 8 random bytes
+
+
+class _ChannelFeed:
+    """One Zenoh subscription read on the reader's own thread (a :class:`Feed`).
+
+    A callback subscriber hands every sample from Zenoh's thread to a Python thread,
+    which then wakes the reader: two thread switches a message. Here the reader blocks
+    in the channel's ``recv`` itself (about 1.5x the lock-step ticks per second with 3
+    drones on 2 cores, ``bench/distributed.py``). A ring channel drops its oldest
+    sample when full rather than block Zenoh. The receive has no timeout, so
+    :meth:`wake` puts a sample on the subscription's own key, session-local (the
+    subscription accepts local samples; the bus's publishers send only to remote
+    sessions), and the bus's alarm thread calls it at the reader's deadline.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str,
+                 states_of: Callable[[str, bytes], list[StateMessage]],
+                 local_tokens: set[bytes], capacity: int = 4096) -> None:
+        self._session = session
+        self._states_of = states_of
+        self._wake_key = key.replace("*", "wake")
+        self._token = _WAKE + os.urandom(8)
+        self._local_tokens = local_tokens  # the wake tokens of every feed of this session
+        local_tokens.add(self._token)
+        self.subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+        self.deadline: float | None = None
+        """When the alarm thread should wake the reader (monotonic), while it waits."""
+
+    def wake(self) -> None:
+        """End the reader's wait now (any thread)."""
+        try:
+            self._session.put(self._wake_key, self._token,
+                              allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        except zenoh.ZError:  # the session is closed: nobody waits any more
+            pass
+
+    def get(self, timeout_s: float) -> tuple[list[tuple[StateMessage, float]], bool]:
+        """What arrived (with when it was taken), and whether a wake came: blocks up to
+        ``timeout_s`` for the first sample (0: no wait), then takes all queued."""
+        sub, got, woken = self.subscriber, [], False
+        try:
+            if timeout_s > 0:
+                self.deadline = time.monotonic() + timeout_s
+                try:
+                    sample = sub.recv()
+                finally:
+                    self.deadline = None
+            else:
+                sample = sub.try_recv()
+            while sample is not None:
+                payload = sample.payload.to_bytes()
+                if payload in self._local_tokens:
+                    woken = woken or payload == self._token  # (another feed's: ignored)
+                else:
+                    now = time.monotonic()
+                    got += [(m, now) for m in self._states_of(str(sample.key_expr), payload)]
+                sample = sub.try_recv()
+        except zenoh.ZError:  # undeclared: the bus closed
+            woken = True
+        return got, woken
+
+
 class ZenohBus(_BusCore):
     """A :class:`Bus` over its own Zenoh session.
 
@@ -576,6 +697,9 @@ class ZenohBus(_BusCore):
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[zenoh.Subscriber] = []
         self._tokens: dict[int, zenoh.LivelinessToken] = {}
+        self._feeds: list[_ChannelFeed] = []
+        self._wake_tokens: set[bytes] = set()
+        self._alarm: threading.Thread | None = None
         config = zenoh_config(endpoints)
         try:
             self._session = zenoh.open(config)
@@ -609,7 +733,8 @@ class ZenohBus(_BusCore):
                 pub = self._publishers.get(key)
                 if pub is None:
                     pub = self._session.declare_publisher(
-                        key, express=True, congestion_control=zenoh.CongestionControl.BLOCK
+                        key, express=True, congestion_control=zenoh.CongestionControl.BLOCK,
+                        allowed_destination=zenoh.Locality.REMOTE,  # (our feeds take ANY)
                     )
                     self._publishers[key] = pub
         return pub
@@ -623,6 +748,17 @@ class ZenohBus(_BusCore):
         """
         self._check_outgoing(msg)
         self._publisher(state_key(self.run_id, msg.drone_id)).put(encode_state(msg))
+        self._count("sent")
+
+    def publish_monitor(self, msg: StateMessage) -> None:
+        """Publish ``msg`` on ``monitor_key(run, msg.drone_id)``.
+
+        Raises:
+            ValueError: ``msg`` belongs to another run.
+            RuntimeError: the bus is closed.
+        """
+        self._check_outgoing(msg)
+        self._publisher(monitor_key(self.run_id, msg.drone_id)).put(encode_state(msg))
         self._count("sent")
 
     def publish_control(self, msg: ControlMessage) -> None:
@@ -659,18 +795,88 @@ class ZenohBus(_BusCore):
             lambda s: self._on_state(str(s.key_expr), s.payload.to_bytes(), callback),
         )
 
-    def publish_tick(self, tick: int, states: list[StateMessage]) -> None:
-        """Publish one tick's states of several drones as one message (star topology)."""
-        payload = encode_tick(self.run_id, tick, states)
-        self._publisher(tick_key(self.run_id)).put(payload)
+    def subscribe_state_payloads(self, callback: Callable[[StateHead, bytes], None]) -> None:
+        """As :meth:`subscribe_states` for a relay: ``callback(head, payload)`` gets the
+        scalars of each valid state and its payload as it came, arrays not decoded."""
+        self._declare_subscriber(
+            state_pattern(self.run_id),
+            lambda s: self._on_state_payload(str(s.key_expr), s.payload.to_bytes(), callback),
+        )
+
+    def publish_tick(self, tick: int, payloads: list[bytes]) -> None:
+        """Publish one tick's states of several drones as one message (star topology).
+
+        Args:
+            tick: the communication tick.
+            payloads: the states' payloads as :meth:`subscribe_state_payloads` gave them
+                (each a valid state of this run and tick; receivers check again).
+        """
+        if self._closed:
+            raise RuntimeError("bus is closed")
+        self._publisher(tick_key(self.run_id)).put(join_tick(self.run_id, tick, payloads))
         self._count("sent")
 
-    def subscribe_ticks(self, callback: Callable[[int, list[StateMessage]], None]) -> None:
+    def subscribe_ticks(self, callback: Callable[[int, list[StateMessage]], None],
+                        keep: Callable[[int, int], bool] | None = None) -> None:
         """Call ``callback(tick, states)`` (on a Zenoh thread) for every valid combined
-        tick message of the run; bad payloads are counted and dropped."""
+        tick message of the run; bad payloads are counted and dropped.
 
+        Args:
+            callback: gets the tick and its decoded states.
+            keep: ``keep(drone_id, flags)`` says which states to decode (None: all);
+                every state is checked either way.
+        """
         self._declare_subscriber(
-            tick_key(self.run_id), lambda s: self._on_tick(s.payload.to_bytes(), callback))
+            tick_key(self.run_id),
+            lambda s: self._on_tick(s.payload.to_bytes(), callback, keep))
+
+    def state_feed(self) -> Feed:
+        """The run's states from other sessions, for a :class:`StateInbox` whose thread
+        takes them straight from Zenoh: no callback thread between (see
+        :class:`_ChannelFeed`). Bad payloads are counted and dropped as for
+        :meth:`subscribe_states`."""
+        return self._feed(state_pattern(self.run_id), lambda key, payload: (
+            [] if (m := self._state_of(key, payload)) is None else [m]))
+
+    def tick_feed(self, keep: Callable[[int, int], bool] | None = None) -> Feed:
+        """As :meth:`state_feed`, for the star's combined tick messages; ``keep`` as for
+        :meth:`subscribe_ticks` (called on the reader's thread)."""
+        return self._feed(tick_key(self.run_id), lambda _key, payload: (
+            [] if (got := self._tick_states(payload, keep)) is None else got[1]))
+
+    def _feed(self, key: str, states_of: Callable[[str, bytes], list[StateMessage]]
+              ) -> _ChannelFeed:
+        if self._closed:
+            raise RuntimeError("bus is closed")
+        feed = _ChannelFeed(self._session, key, states_of, self._wake_tokens)
+        with self._lock:
+            self._feeds.append(feed)
+            self._subscribers.append(feed.subscriber)
+            if self._alarm is None:
+                self._alarm = threading.Thread(target=self._ring_alarms, daemon=True,
+                                               name="swarm-feed-alarm")
+                self._alarm.start()
+        return feed
+
+    def _ring_alarms(self) -> None:
+        """Wake each feed whose reader waits past its timeout (Zenoh's blocking receive
+        has none). Polls: the timeouts it serves (re-sends, stalls) are tens of ms."""
+        while not self._closed:
+            time.sleep(_ALARM_S)
+            now = time.monotonic()
+            for feed in list(self._feeds):
+                due = feed.deadline
+                if due is not None and now >= due:
+                    feed.deadline = None
+                    feed.wake()
+
+    def subscribe_monitor(self, callback: Callable[[StateMessage], None]) -> None:
+        """Call ``callback`` (on a Zenoh thread) for every valid state on the run's
+        monitor keys from another session."""
+        self._declare_subscriber(
+            monitor_pattern(self.run_id),
+            lambda s: self._on_state(str(s.key_expr), s.payload.to_bytes(), callback),
+        )
 
     def subscribe_control(self, callback: Callable[[ControlMessage], None]) -> None:
         """Call ``callback`` (on a Zenoh thread) for every valid control message from
@@ -843,6 +1049,13 @@ class InProcessBus(_BusCore):
         self._count("sent")
         self._hub._put(self, state_key(self.run_id, msg.drone_id), payload)
 
+    def publish_monitor(self, msg: StateMessage) -> None:
+        """Publish ``msg`` on its monitor key to the other buses (synchronously)."""
+        self._check_outgoing(msg)
+        payload = encode_state(msg)
+        self._count("sent")
+        self._hub._put(self, monitor_key(self.run_id, msg.drone_id), payload)
+
     def publish_control(self, msg: ControlMessage) -> None:
         """Publish ``msg`` to the other buses of the hub (synchronously)."""
         self._check_outgoing(msg)
@@ -863,6 +1076,16 @@ class InProcessBus(_BusCore):
         self._hub._subscribe(
             self,
             state_pattern(self.run_id),
+            lambda key, payload: self._on_state(key, payload, callback),
+        )
+
+    def subscribe_monitor(self, callback: Callable[[StateMessage], None]) -> None:
+        """Call ``callback`` for every valid state on the monitor keys from another bus."""
+        if self._closed:
+            raise RuntimeError("bus is closed")
+        self._hub._subscribe(
+            self,
+            monitor_pattern(self.run_id),
             lambda key, payload: self._on_state(key, payload, callback),
         )
 
@@ -924,41 +1147,97 @@ class Received(NamedTuple):
     """``time.monotonic()`` when it arrived [s]."""
 
 
+class Feed(Protocol):
+    """Where a :class:`StateInbox` takes its states from."""
+
+    def get(self, timeout_s: float) -> tuple[list[tuple[StateMessage, float]], bool]:
+        """The states that arrived (each with ``time.monotonic()`` of its arrival) and
+        whether :meth:`wake` was called: waits up to about ``timeout_s`` [s] for the
+        first (0: not at all), then takes every one queued. Reader's thread only."""
+        ...
+
+    def wake(self) -> None:
+        """Make a :meth:`get` in progress (or the next one) return (any thread)."""
+        ...
+
+
+class QueueFeed:
+    """A :class:`Feed` that other threads fill with :meth:`put`, e.g. a bus callback:
+    ``bus.subscribe_states(feed.put)``. It only enqueues, on a C queue, so the
+    transport thread takes no Python lock and wakes no condition."""
+
+    def __init__(self) -> None:
+        self._queue: queue.SimpleQueue[tuple[StateMessage, float] | None] = queue.SimpleQueue()
+
+    def put(self, msg: StateMessage) -> None:
+        """Queue ``msg`` (any thread)."""
+        self._queue.put((msg, time.monotonic()))
+
+    def wake(self) -> None:
+        self._queue.put(None)
+
+    def get(self, timeout_s: float) -> tuple[list[tuple[StateMessage, float]], bool]:
+        got, woken = [], False
+        try:
+            item = self._queue.get(timeout=timeout_s) if timeout_s > 0 else self._queue.get_nowait()
+            while True:
+                if item is None:
+                    woken = True
+                else:
+                    got.append(item)
+                item = self._queue.get_nowait()
+        except queue.Empty:
+            pass
+        return got, woken
+
+
 class StateInbox:
     """Neighbours' states, buffered by tick for the lock-step barrier.
 
-    Feed it from a bus callback (``bus.subscribe_states(inbox.put)``) on any thread:
-    :meth:`put` only enqueues, on a C queue, so the transport thread takes no Python
-    lock and wakes no condition. Everything else runs on the one thread that reads it
-    (the drone's loop), which files the queued states as it waits. Lock-step mode calls
-    :meth:`wait_for` once per tick k; that drops every message of a tick below k, and
-    later ones below k are dropped as they are filed, so memory is bounded by the ticks
-    the other drones are ahead. Real-time mode reads :meth:`latest`.
+    It takes them from a :class:`Feed`: a bus's own (``ZenohBus.state_feed()``, read on
+    this thread), or by default a :class:`QueueFeed` that :meth:`put` fills from any
+    thread. Everything else runs on the one thread that reads it (the drone's loop),
+    which files the states as it waits. Lock-step mode calls :meth:`wait_for` once per
+    tick k; that drops every message of a tick below k, and later ones below k are
+    dropped as they are filed, so memory is bounded by the ticks the other drones are
+    ahead. Real-time mode reads :meth:`latest`.
 
     Args:
         ids: if given, only these drones' messages are kept (the neighbours).
+        feed: where the states come from (default: a new :class:`QueueFeed`).
+        own_id: the reader's own drone id: a state that carries it comes from another
+            process claiming that id; it is counted in :attr:`own_id_seen`, not kept.
     """
 
-    def __init__(self, ids: Iterable[int] | None = None) -> None:
+    def __init__(self, ids: Iterable[int] | None = None, feed: Feed | None = None,
+                 own_id: int | None = None) -> None:
         self._ids = None if ids is None else frozenset(ids)
-        self._queue: queue.SimpleQueue[tuple[StateMessage, float] | None] = queue.SimpleQueue()
+        self._feed = QueueFeed() if feed is None else feed
+        self._own_id = own_id
         self._by_tick: dict[int, dict[int, StateMessage]] = {}
         self._latest: dict[int, Received] = {}
         self._floor = 0
         self.dropped_stale = 0
         """Messages that arrived for a tick already passed."""
+        self.own_id_seen = 0
+        """Messages that carried ``own_id``."""
 
     def put(self, msg: StateMessage) -> None:
-        """Queue ``msg`` (any thread). When filed, a repeat of the same drone and tick
-        replaces the earlier one."""
-        self._queue.put((msg, time.monotonic()))
+        """Queue ``msg`` (any thread; only with the default :class:`QueueFeed`). When
+        filed, a repeat of the same drone and tick replaces the earlier one."""
+        if not isinstance(self._feed, QueueFeed):
+            raise TypeError("put() feeds the default QueueFeed; this inbox reads its own")
+        self._feed.put(msg)
 
     def wake(self) -> None:
         """Make a :meth:`wait_for` in progress return now (any thread): an event needs
         the reader's attention."""
-        self._queue.put(None)
+        self._feed.wake()
 
     def _file(self, msg: StateMessage, received_at: float) -> None:
+        if msg.drone_id == self._own_id:
+            self.own_id_seen += 1
+            return
         if self._ids is not None and msg.drone_id not in self._ids:
             return
         prev = self._latest.get(msg.drone_id)
@@ -969,14 +1248,16 @@ class StateInbox:
             return
         self._by_tick.setdefault(msg.tick, {})[msg.drone_id] = msg
 
-    def _drain(self) -> None:
-        while True:
-            try:
-                item = self._queue.get_nowait()
-            except queue.Empty:
-                return
-            if item is not None:
-                self._file(*item)
+    def _take(self, timeout_s: float) -> bool:
+        """File what the feed has (waiting up to ``timeout_s``); whether it was woken."""
+        got, woken = self._feed.get(timeout_s)
+        for msg, at in got:
+            self._file(msg, at)
+        return woken
+
+    def poll(self) -> None:
+        """File whatever has arrived, without waiting."""
+        self._take(0.0)
 
     def wait_for(self, tick: int, ids: Iterable[int], deadline_s: float) -> Gathered:
         """Block until the tick-``tick`` message of every id in ``ids`` is in, the
@@ -998,30 +1279,28 @@ class StateInbox:
         while True:
             have = self._by_tick.get(tick, {})
             missing = wanted - have.keys()
+            if not missing:
+                break
             left = deadline - time.monotonic()
-            if missing and left > 0:
-                try:
-                    item = self._queue.get(timeout=left)
-                except queue.Empty:
-                    continue
-                if item is not None:
-                    self._file(*item)
-                    continue
-            return Gathered({i: have[i] for i in wanted & have.keys()}, missing)
+            if left <= 0 or self._take(left):
+                have = self._by_tick.get(tick, {})
+                missing = wanted - have.keys()
+                break
+        return Gathered({i: have[i] for i in wanted & have.keys()}, frozenset(missing))
 
     def discard_before(self, tick: int) -> None:
         """Forget every message of a tick below ``tick`` (and refuse them from now on)."""
-        self._drain()
+        self.poll()
         self._floor = max(self._floor, tick)
         for k in [k for k in self._by_tick if k < self._floor]:
             del self._by_tick[k]
 
     def latest(self, drone_id: int) -> Received | None:
         """The newest (highest tick) message of ``drone_id`` and when it arrived."""
-        self._drain()
+        self.poll()
         return self._latest.get(drone_id)
 
     def ticks(self) -> list[int]:
         """The ticks that have messages buffered, ascending."""
-        self._drain()
+        self.poll()
         return sorted(self._by_tick)

@@ -276,3 +276,66 @@ def test_tick_message_round_trips_and_rejects_inconsistent_contents():
             decode_tick(raw[:cut])
     with pytest.raises(ValueError, match="tick"):
         encode_tick("r1", 8, states)
+
+
+@given(states.map(encode_state), st.data())
+def test_peek_accepts_exactly_what_decode_accepts(data: bytes, draw: st.DataObject) -> None:
+    """A relay that only peeks forwards nothing a drone would refuse to decode."""
+    from swarm.messages import peek_state
+
+    i = draw.draw(st.integers(0, len(data) - 1))
+    corrupted = data[:i] + bytes([draw.draw(st.integers(0, 255))]) + data[i + 1:]
+    for payload in (data, corrupted, data[:i]):
+        try:
+            msg = decode_state(payload)
+        except MessageError as exc:
+            with pytest.raises(type(exc)):
+                peek_state(payload)
+        else:
+            head = peek_state(payload)
+            assert (head.run_id, head.drone_id, head.tick, head.t, head.flags) == (
+                msg.run_id, msg.drone_id, msg.tick, msg.t, msg.flags)
+
+
+def test_split_tick_checks_every_inner_state_without_decoding_it():
+    from swarm.messages import _TICK_HEAD, decode_tick, join_tick, split_tick
+
+    states = [make_state(drone_id=i, flags=i) for i in range(3)]
+    raw = join_tick("run-1", 7, [encode_state(m) for m in states])
+    run_id, tick, entries = split_tick(raw)
+    assert (run_id, tick) == ("run-1", 7)
+    assert [(e.drone_id, e.flags) for e in entries] == [(0, 0), (1, 1), (2, 2)]
+    assert [decode_state(e.payload) for e in entries] == states == decode_tick(raw)[2]
+    # A relay could join anything: the receiver finds each inconsistency.
+    bad = {
+        "another run": make_state(run_id="run-2"),
+        "tick 8": make_state(tick=8),
+    }
+    for what, inner in bad.items():
+        with pytest.raises(MessageError, match=what):
+            split_tick(join_tick("run-1", 7, [encode_state(states[0]), encode_state(inner)]))
+    wrong_version = bytearray(encode_state(states[1]))
+    wrong_version[4:6] = struct.pack("<H", SCHEMA_VERSION + 1)
+    with pytest.raises(SchemaVersionError):
+        split_tick(join_tick("run-1", 7, [bytes(wrong_version)]))
+    with pytest.raises(MessageError, match="trailing"):
+        split_tick(raw + b"\x00")
+    header = raw[: raw.index(_TICK_HEAD.pack(7, 3))]
+    with pytest.raises(MessageError, match="truncated"):
+        split_tick(header + _TICK_HEAD.pack(7, 4) + raw[len(header) + _TICK_HEAD.size:])
+
+
+def test_own_state_equals_the_checked_constructor_and_copies():
+    from swarm.messages import own_state
+
+    msg = make_state()
+    arrays = [np.array(getattr(msg, f)) for f in ("state", "disturbance", "reference",
+                                                    "rotor_speed")]
+    fast = own_state(msg.run_id, msg.drone_id, msg.tick, msg.t, *arrays, msg.flags)
+    assert fast == msg and decode_state(encode_state(fast)) == msg
+    arrays[0][0] = 99.0  # the sender's arrays move on; the message does not
+    assert fast.state[0] == msg.state[0] and not fast.state.flags.writeable
+    with pytest.raises(ValueError, match="floats"):
+        own_state("r", 1, 0, 0.0, np.zeros(11), *arrays[1:])
+    with pytest.raises(ValueError, match="finite"):
+        own_state("r", 1, 0, float("nan"), *arrays)

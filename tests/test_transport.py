@@ -12,12 +12,13 @@ import textwrap
 import threading
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from swarm.messages import ControlMessage, StateMessage, encode_state
+from swarm.messages import ControlMessage, Flags, StateMessage, decode_state, encode_state
 from swarm.transport import (
     Bus,
     Endpoints,
@@ -31,7 +32,9 @@ from swarm.transport import (
     control_key,
     endpoints_from_args,
     free_tcp_endpoint,
+    monitor_key,
     state_key,
+    tick_key,
     zenoh_config,
 )
 
@@ -243,6 +246,82 @@ def test_malformed_payloads_are_counted_and_dropped(zbus: Callable[..., ZenohBus
     stats = b.stats
     assert (stats.malformed, stats.wrong_version, stats.foreign_run) == (3, 1, 1)
     assert all(m.run_id == "run-a" for m in got.snapshot())
+
+
+def test_a_state_feed_is_read_on_its_own_thread_and_filters_like_a_callback(
+        zbus: Callable[..., ZenohBus]) -> None:
+    a, b = zbus(hub=True), zbus()
+    inbox = StateInbox(feed=b.state_feed(), own_id=7)
+    key = state_key("run-a", 1)
+    assert publish_until(lambda: a.publish_state(state("run-a", 1)),
+                         lambda: inbox.latest(1) is not None)
+    good = encode_state(state("run-a", 1, tick=99))
+    for payload in (b"garbage", good[:50], encode_state(state("run-z", 1))):
+        a.publish_raw(key, payload)
+    a.publish_raw(state_key("run-a", 2), good)  # drone id disagrees with the key
+    a.publish_state(state("run-a", 7, tick=99))  # another process with the reader's id
+    a.publish_raw(key, good)
+    got = inbox.wait_for(99, {1}, deadline_s=DEADLINE_S)
+    assert not got.missing and got.messages[1].tick == 99
+    assert wait_until(lambda: (inbox.poll(), inbox.own_id_seen)[1] == 1)
+    assert (b.stats.malformed, b.stats.foreign_run) == (3, 1)
+    assert inbox.latest(7) is None and inbox.latest(2) is None
+    b.publish_state(state("run-a", 5, tick=99))  # our own: never comes back
+    assert inbox.wait_for(99, {5}, deadline_s=0.2).missing == {5}
+    with pytest.raises(TypeError, match="feed"):
+        inbox.put(state("run-a", 1))
+
+
+def test_a_feed_wait_times_out_and_wakes_early(zbus: Callable[..., ZenohBus]) -> None:
+    bus = zbus(hub=True)
+    inbox = StateInbox(feed=bus.state_feed())
+    t0 = time.monotonic()
+    assert inbox.wait_for(0, {1}, deadline_s=0.1).missing == {1}
+    took = time.monotonic() - t0
+    assert 0.1 <= took < 0.1 + 0.5, took  # the alarm thread's granularity is ms
+    threading.Timer(0.05, inbox.wake).start()
+    t0 = time.monotonic()
+    assert inbox.wait_for(0, {1}, deadline_s=DEADLINE_S).missing == {1}
+    assert time.monotonic() - t0 < DEADLINE_S / 2
+    bus.close()
+    assert inbox.wait_for(0, {1}, deadline_s=DEADLINE_S).missing == {1}  # closed: no hang
+
+
+def test_the_relay_path_forwards_payloads_and_a_tick_feed_decodes_what_it_keeps(
+        zbus: Callable[..., ZenohBus]) -> None:
+    hub, a, b = zbus(hub=True), zbus(), zbus()
+    heads: Inbox = Inbox()
+    hub.subscribe_state_payloads(heads)
+    msgs = {i: state("run-a", i, tick=4) for i in (1, 2, 3)}
+    assert publish_until(lambda: a.publish_state(msgs[1]), heads.snapshot)
+    head, payload = heads.snapshot()[0]
+    assert (head.run_id, head.drone_id, head.tick) == ("run-a", 1, 4)
+    assert decode_state(payload) == msgs[1]
+
+    last = replace(msgs[3], flags=Flags.STOPPING)
+    keep = lambda i, flags: i == 1 or bool(flags & Flags.STOPPING)  # noqa: E731
+    inbox = StateInbox(feed=b.tick_feed(keep=keep))
+    payloads = [encode_state(m) for m in (msgs[1], msgs[2], last)]
+    assert publish_until(lambda: hub.publish_tick(4, payloads),
+                         lambda: inbox.latest(1) is not None)
+    assert inbox.latest(2) is None  # checked, not decoded
+    assert inbox.latest(3) is not None and inbox.latest(3).msg == last
+    a.publish_raw(tick_key("run-a"), payloads[0])  # a state where a tick belongs
+    assert wait_until(lambda: (inbox.poll(), b.stats.malformed)[1] == 1)
+
+
+def test_monitor_keys_are_apart_from_the_state_keys() -> None:
+    hub = InProcessHub()
+    a, b = hub.bus("run-a"), hub.bus("run-a")
+    states, monitor = Inbox(), Inbox()
+    b.subscribe_states(states)
+    b.subscribe_monitor(monitor)
+    a.publish_monitor(state("run-a", 1, tick=3))
+    a.publish_state(state("run-a", 1, tick=4))
+    assert [m.tick for m in monitor.snapshot()] == [3]
+    assert [m.tick for m in states.snapshot()] == [4]
+    a.publish_raw(monitor_key("run-a", 2), encode_state(state("run-a", 1)))
+    assert b.stats.malformed == 1 and len(monitor.snapshot()) == 1
 
 
 def test_runs_are_isolated(zbus: Callable[..., ZenohBus]) -> None:
