@@ -74,9 +74,12 @@ class Drone:
         self._near_for: object = None  # the graph _near was computed for
         self.lost: set[int] = set()
         self.neighbours()
-        # Read on this thread, straight from Zenoh (no callback thread between).
-        feed = bus.tick_feed(keep=self.wants) if opts.star else bus.state_feed()
-        self.inbox = StateInbox(feed=feed, own_id=opts.drone_id)
+        # Read on this thread, straight from Zenoh (no callback thread between); in a mesh
+        # only the states addressed to this drone (its neighbours' and everyone's last).
+        feed = (bus.tick_feed(keep=self.wants) if opts.star
+                else bus.state_feed(for_id=opts.drone_id))
+        self.inbox = StateInbox(feed=feed)
+        self.everyone_else = tuple(i for i in self.ids if i != opts.drone_id)
         self.controls: queue.SimpleQueue[ControlMessage] = queue.SimpleQueue()
         self.lost_q: queue.SimpleQueue[int] = queue.SimpleQueue()
         (self.folder / "events.jsonl").unlink(missing_ok=True)
@@ -103,14 +106,17 @@ class Drone:
         self.sent = [*self.sent[-1:], msg]
 
     def publish(self, msg: StateMessage) -> None:
-        """To the neighbours every time; to the monitor key at most ``MONITOR_HZ``, and
-        always the last state (the launcher tells a normal end from a loss by it). In a
-        star the launcher's coordinator gets every state: no monitor copies."""
-        self.bus.publish_state(msg)
+        """Addressed to the neighbours (the last state to every drone: see
+        :meth:`finished`); to the monitor key at most ``MONITOR_HZ``, and always the last
+        state (the launcher tells a normal end from a loss by it). In a star the
+        launcher's coordinator gets every state: no addressing, no monitor copies."""
         if self.opts.star:
+            self.bus.publish_state(msg)
             return
+        last = msg.flags & Flags.STOPPING
+        self.bus.publish_state(msg, to=self.everyone_else if last else self.neighbours())
         now = time.monotonic()
-        if now >= self._monitor_due or msg.flags & Flags.STOPPING:
+        if now >= self._monitor_due or last:
             self.bus.publish_monitor(msg)
             self._monitor_due = now + 1.0 / MONITOR_HZ
 
@@ -120,16 +126,13 @@ class Drone:
         return drone_id != self.opts.drone_id and (drone_id in self._near
                                                    or bool(flags & Flags.STOPPING))
 
-    def check_id_conflict(self) -> bool:
-        """Whether another process has published states with our id (our own never
-        come back: the bus publishes to remote sessions only); logged once."""
-        seen = self.inbox.own_id_seen
-        if seen and not self.stats["id_conflicts"]:
-            self.events.add("id_conflict", t=self.set.step * self.s.dt_s,
-                            drone_id=self.opts.drone_id,
+    def on_own_id(self, msg: StateMessage) -> None:
+        """A state with our id (transport thread): our own never come back (the bus
+        publishes to remote sessions only), so another process claims the id."""
+        self.stats["id_conflicts"] += 1
+        if self.stats["id_conflicts"] == 1:
+            self.events.add("id_conflict", t=msg.t, drone_id=msg.drone_id,
                             detail="another process publishes states with this id")
-        self.stats["id_conflicts"] = seen
-        return seen > 0
 
     def finished(self, drone_id: int) -> bool:
         """Whether ``drone_id`` sent its last state (a normal end, not a loss): its
@@ -211,7 +214,6 @@ class Drone:
                 return None
             needed = self.neighbours()
             got = self.inbox.wait_for(tick, needed, RESEND_S)
-            self.check_id_conflict()
             if not got.missing:
                 return got.messages
             now = time.monotonic()
@@ -237,8 +239,6 @@ class Drone:
             time.sleep(due - now)
         self.handle_losses()
         self.handle_controls()
-        self.inbox.poll()
-        self.check_id_conflict()
         out = {}
         t_now = tick * self.s.comm_every * self.s.dt_s
         for i in self.ids:
@@ -338,14 +338,14 @@ def main(opts: DroneOptions) -> int:
     warm_up(scenario)  # load the machine code before saying "alive"
     with ZenohBus(opts.run_id, opts.endpoints) as bus:
         drone = Drone(opts, scenario, bus)
+        bus.subscribe_states(drone.on_own_id, sender=opts.drone_id)
         bus.subscribe_control(drone.on_control)
         bus.watch_alive(drone.on_alive)
         end = time.monotonic() + opts.probe_s
-        while time.monotonic() < end and not drone.inbox.own_id_seen:
+        while time.monotonic() < end and not drone.stats["id_conflicts"]:
             time.sleep(0.02)
-            drone.inbox.poll()
         try:
-            if drone.check_id_conflict():
+            if drone.stats["id_conflicts"]:
                 raise IdInUseError(f"drone {opts.drone_id} is already alive in run "
                                    f"{opts.run_id!r} (its states are on the bus)")
             bus.declare_alive(opts.drone_id)

@@ -10,7 +10,10 @@ programs against the :class:`Bus` protocol, implemented twice:
 
 Keys (``<run>`` is a run id, ``[A-Za-z0-9_-]{1,32}``)::
 
-    swarm/<run>/drone/<id>/state    StateMessage, one key per drone, every tick
+    swarm/<run>/drone/<id>/state[/to_<ids>_]
+                                    StateMessage, every tick; ``to_1_4_`` addresses it
+                                    to drones 1 and 4, which subscribe only to what is
+                                    addressed to them (neighbours' traffic only)
     swarm/<run>/drone/<id>/monitor  the same messages, at most MONITOR_HZ (the launcher's)
     swarm/<run>/tick                the star coordinator's combined tick messages
     swarm/<run>/ctl                 ControlMessage
@@ -35,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import functools
 import json
 import logging
 import os
@@ -90,6 +94,7 @@ __all__ = [
     "StateInbox",
     "ZenohBus",
     "add_endpoint_arguments",
+    "addressed_pattern",
     "alive_key",
     "alive_pattern",
     "control_key",
@@ -293,14 +298,32 @@ def _check_drone_id(drone_id: int) -> int:
     return drone_id
 
 
-def state_key(run_id: str, drone_id: int) -> str:
-    """``swarm/<run>/drone/<id>/state``: where drone ``drone_id`` publishes its state."""
-    return f"swarm/{validate_run_id(run_id)}/drone/{_check_drone_id(drone_id)}/state"
+def state_key(run_id: str, drone_id: int, to: Iterable[int] | None = None) -> str:
+    """Where drone ``drone_id`` publishes its state: ``swarm/<run>/drone/<id>/state``,
+    or with ``to`` (drone ids) ``.../state/to_<id>_<id>_``, which also reaches the drones
+    that subscribe with :func:`addressed_pattern`."""
+    return _state_key(run_id, drone_id, None if to is None else tuple(sorted(set(to))))
 
 
-def state_pattern(run_id: str) -> str:
-    """``swarm/<run>/drone/*/state``: every drone's state in the run."""
-    return f"swarm/{validate_run_id(run_id)}/drone/*/state"
+@functools.lru_cache(maxsize=1024)  # (called for every publication)
+def _state_key(run_id: str, drone_id: int, to: tuple[int, ...] | None) -> str:
+    key = f"swarm/{validate_run_id(run_id)}/drone/{_check_drone_id(drone_id)}/state"
+    if to is None:
+        return key
+    return key + "/to_" + "".join(f"{_check_drone_id(i)}_" for i in to)
+
+
+def state_pattern(run_id: str, sender: int | None = None) -> str:
+    """``swarm/<run>/drone/*/state/**``: every state in the run, however addressed (or
+    only drone ``sender``'s)."""
+    who = "*" if sender is None else _check_drone_id(sender)
+    return f"swarm/{validate_run_id(run_id)}/drone/{who}/state/**"
+
+
+def addressed_pattern(run_id: str, drone_id: int) -> str:
+    """``swarm/<run>/drone/*/state/$*_<id>_$*``: the states addressed to ``drone_id``
+    (``$*`` matches any part of a chunk: ``to_1_4_`` matches for 1 and 4, not 14)."""
+    return f"swarm/{validate_run_id(run_id)}/drone/*/state/$*_{_check_drone_id(drone_id)}_$*"
 
 
 def monitor_key(run_id: str, drone_id: int) -> str:
@@ -375,8 +398,8 @@ class Bus(Protocol):
         """A snapshot of the counters."""
         ...
 
-    def publish_state(self, msg: StateMessage) -> None:
-        """Publish a state on ``state_key(run, msg.drone_id)``."""
+    def publish_state(self, msg: StateMessage, to: Iterable[int] | None = None) -> None:
+        """Publish a state on ``state_key(run, msg.drone_id, to)``."""
         ...
 
     def subscribe_states(self, callback: Callable[[StateMessage], None]) -> None:
@@ -620,20 +643,21 @@ class _ChannelFeed:
 
     A callback subscriber hands every sample from Zenoh's thread to a Python thread,
     which then wakes the reader: two thread switches a message. Here the reader blocks
-    in the channel's ``recv`` itself (about 1.5x the lock-step ticks per second with 3
-    drones on 2 cores, ``bench/distributed.py``). A ring channel drops its oldest
-    sample when full rather than block Zenoh. The receive has no timeout, so
-    :meth:`wake` puts a sample on the subscription's own key, session-local (the
-    subscription accepts local samples; the bus's publishers send only to remote
-    sessions), and the bus's alarm thread calls it at the reader's deadline.
+    in the channel's ``recv`` itself: 1.3 to 1.6 times the lock-step ticks per second
+    with 3 drone processes on 2 cores, measured against a callback feed. A ring channel
+    drops its oldest sample when full rather than block Zenoh. The receive has no
+    timeout, so :meth:`wake` puts a sample on a key the subscription matches,
+    session-local (the subscription accepts local samples; the bus's publishers send
+    only to remote sessions), and the bus's alarm thread calls it at the reader's
+    deadline.
     """
 
-    def __init__(self, session: zenoh.Session, key: str,
+    def __init__(self, session: zenoh.Session, key: str, wake_key: str,
                  states_of: Callable[[str, bytes], list[StateMessage]],
                  local_tokens: set[bytes], capacity: int = 4096) -> None:
         self._session = session
         self._states_of = states_of
-        self._wake_key = key.replace("*", "wake")
+        self._wake_key = wake_key  # a key that ``key`` matches
         self._token = _WAKE + os.urandom(8)
         self._local_tokens = local_tokens  # the wake tokens of every feed of this session
         local_tokens.add(self._token)
@@ -739,15 +763,16 @@ class ZenohBus(_BusCore):
                     self._publishers[key] = pub
         return pub
 
-    def publish_state(self, msg: StateMessage) -> None:
-        """Publish ``msg`` on ``state_key(run, msg.drone_id)``.
+    def publish_state(self, msg: StateMessage, to: Iterable[int] | None = None) -> None:
+        """Publish ``msg`` on ``state_key(run, msg.drone_id, to)``: to every state
+        subscriber of the run, and to the drones ``to`` (see :meth:`state_feed`).
 
         Raises:
             ValueError: ``msg`` belongs to another run.
             RuntimeError: the bus is closed.
         """
         self._check_outgoing(msg)
-        self._publisher(state_key(self.run_id, msg.drone_id)).put(encode_state(msg))
+        self._publisher(state_key(self.run_id, msg.drone_id, to)).put(encode_state(msg))
         self._count("sent")
 
     def publish_monitor(self, msg: StateMessage) -> None:
@@ -787,11 +812,12 @@ class ZenohBus(_BusCore):
         with self._lock:
             self._subscribers.append(sub)
 
-    def subscribe_states(self, callback: Callable[[StateMessage], None]) -> None:
+    def subscribe_states(self, callback: Callable[[StateMessage], None],
+                         sender: int | None = None) -> None:
         """Call ``callback`` (on a Zenoh thread) for every valid state of the run from
-        another session."""
+        another session (or only for drone ``sender``'s), however addressed."""
         self._declare_subscriber(
-            state_pattern(self.run_id),
+            state_pattern(self.run_id, sender),
             lambda s: self._on_state(str(s.key_expr), s.payload.to_bytes(), callback),
         )
 
@@ -830,25 +856,35 @@ class ZenohBus(_BusCore):
             tick_key(self.run_id),
             lambda s: self._on_tick(s.payload.to_bytes(), callback, keep))
 
-    def state_feed(self) -> Feed:
+    def state_feed(self, for_id: int | None = None) -> Feed:
         """The run's states from other sessions, for a :class:`StateInbox` whose thread
         takes them straight from Zenoh: no callback thread between (see
         :class:`_ChannelFeed`). Bad payloads are counted and dropped as for
-        :meth:`subscribe_states`."""
-        return self._feed(state_pattern(self.run_id), lambda key, payload: (
+        :meth:`subscribe_states`.
+
+        Args:
+            for_id: only the states addressed to this drone (``publish_state(.., to)``);
+                None: every state.
+        """
+        if for_id is None:
+            key, wake = state_pattern(self.run_id), state_key(self.run_id, 0)
+        else:
+            key, wake = (addressed_pattern(self.run_id, for_id),
+                         state_key(self.run_id, 0, to=(for_id,)))
+        return self._feed(key, wake, lambda key, payload: (
             [] if (m := self._state_of(key, payload)) is None else [m]))
 
     def tick_feed(self, keep: Callable[[int, int], bool] | None = None) -> Feed:
         """As :meth:`state_feed`, for the star's combined tick messages; ``keep`` as for
         :meth:`subscribe_ticks` (called on the reader's thread)."""
-        return self._feed(tick_key(self.run_id), lambda _key, payload: (
+        return self._feed(tick_key(self.run_id), tick_key(self.run_id), lambda _key, payload: (
             [] if (got := self._tick_states(payload, keep)) is None else got[1]))
 
-    def _feed(self, key: str, states_of: Callable[[str, bytes], list[StateMessage]]
-              ) -> _ChannelFeed:
+    def _feed(self, key: str, wake_key: str,
+              states_of: Callable[[str, bytes], list[StateMessage]]) -> _ChannelFeed:
         if self._closed:
             raise RuntimeError("bus is closed")
-        feed = _ChannelFeed(self._session, key, states_of, self._wake_tokens)
+        feed = _ChannelFeed(self._session, key, wake_key, states_of, self._wake_tokens)
         with self._lock:
             self._feeds.append(feed)
             self._subscribers.append(feed.subscriber)
@@ -957,9 +993,13 @@ class ZenohBus(_BusCore):
 
 
 def _key_matches(pattern: str, key: str) -> bool:
-    """Zenoh-style match where ``*`` stands for exactly one non-empty chunk."""
+    """Zenoh-style match where ``*`` stands for exactly one non-empty chunk and a final
+    ``**`` for any number of chunks."""
     p_chunks = pattern.split("/")
     k_chunks = key.split("/")
+    if p_chunks[-1] == "**":
+        p_chunks = p_chunks[:-1]
+        k_chunks = k_chunks[:len(p_chunks)]
     return len(p_chunks) == len(k_chunks) and all(
         p == k or (p == "*" and k != "") for p, k in zip(p_chunks, k_chunks, strict=True)
     )
@@ -1042,12 +1082,12 @@ class InProcessBus(_BusCore):
             lambda key, alive: self._on_alive(key, alive, self._track_alive),
         )
 
-    def publish_state(self, msg: StateMessage) -> None:
+    def publish_state(self, msg: StateMessage, to: Iterable[int] | None = None) -> None:
         """Publish ``msg`` to the other buses of the hub (synchronously)."""
         self._check_outgoing(msg)
         payload = encode_state(msg)
         self._count("sent")
-        self._hub._put(self, state_key(self.run_id, msg.drone_id), payload)
+        self._hub._put(self, state_key(self.run_id, msg.drone_id, to), payload)
 
     def publish_monitor(self, msg: StateMessage) -> None:
         """Publish ``msg`` on its monitor key to the other buses (synchronously)."""
@@ -1205,22 +1245,16 @@ class StateInbox:
     Args:
         ids: if given, only these drones' messages are kept (the neighbours).
         feed: where the states come from (default: a new :class:`QueueFeed`).
-        own_id: the reader's own drone id: a state that carries it comes from another
-            process claiming that id; it is counted in :attr:`own_id_seen`, not kept.
     """
 
-    def __init__(self, ids: Iterable[int] | None = None, feed: Feed | None = None,
-                 own_id: int | None = None) -> None:
+    def __init__(self, ids: Iterable[int] | None = None, feed: Feed | None = None) -> None:
         self._ids = None if ids is None else frozenset(ids)
         self._feed = QueueFeed() if feed is None else feed
-        self._own_id = own_id
         self._by_tick: dict[int, dict[int, StateMessage]] = {}
         self._latest: dict[int, Received] = {}
         self._floor = 0
         self.dropped_stale = 0
         """Messages that arrived for a tick already passed."""
-        self.own_id_seen = 0
-        """Messages that carried ``own_id``."""
 
     def put(self, msg: StateMessage) -> None:
         """Queue ``msg`` (any thread; only with the default :class:`QueueFeed`). When
@@ -1235,9 +1269,6 @@ class StateInbox:
         self._feed.wake()
 
     def _file(self, msg: StateMessage, received_at: float) -> None:
-        if msg.drone_id == self._own_id:
-            self.own_id_seen += 1
-            return
         if self._ids is not None and msg.drone_id not in self._ids:
             return
         prev = self._latest.get(msg.drone_id)

@@ -196,7 +196,7 @@ def test_malformed_and_foreign_messages_are_counted_and_dropped(tmp_path):
         wait_until(lambda: launch.logged_rows(1) >= 50, 60, "the run to fly")
         for _ in range(20):
             for p in payloads:
-                bus.publish_raw(state_key(launch.run_id, 1), p)
+                bus.publish_raw(state_key(launch.run_id, 1, to=(0, 1, 2)), p)
     launch.finish()
     run = read_run(tmp_path / "run")
     assert run.manifest["status"] == "completed"

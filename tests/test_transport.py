@@ -189,6 +189,7 @@ def test_endpoints_validation_and_cli_flags() -> None:
 
 def test_keys_and_run_id_validation() -> None:
     assert state_key("r1", 3) == "swarm/r1/drone/3/state"
+    assert state_key("r1", 3, to=[12, 4, 4]) == "swarm/r1/drone/3/state/to_4_12_"
     assert alive_key("r1", 3) == "swarm/r1/alive/3"
     assert control_key("r1") == "swarm/r1/ctl"
     for bad in ("a/b", "a*", "$x", "", "x" * 33):
@@ -251,7 +252,7 @@ def test_malformed_payloads_are_counted_and_dropped(zbus: Callable[..., ZenohBus
 def test_a_state_feed_is_read_on_its_own_thread_and_filters_like_a_callback(
         zbus: Callable[..., ZenohBus]) -> None:
     a, b = zbus(hub=True), zbus()
-    inbox = StateInbox(feed=b.state_feed(), own_id=7)
+    inbox = StateInbox(feed=b.state_feed())
     key = state_key("run-a", 1)
     assert publish_until(lambda: a.publish_state(state("run-a", 1)),
                          lambda: inbox.latest(1) is not None)
@@ -259,17 +260,29 @@ def test_a_state_feed_is_read_on_its_own_thread_and_filters_like_a_callback(
     for payload in (b"garbage", good[:50], encode_state(state("run-z", 1))):
         a.publish_raw(key, payload)
     a.publish_raw(state_key("run-a", 2), good)  # drone id disagrees with the key
-    a.publish_state(state("run-a", 7, tick=99))  # another process with the reader's id
     a.publish_raw(key, good)
     got = inbox.wait_for(99, {1}, deadline_s=DEADLINE_S)
     assert not got.missing and got.messages[1].tick == 99
-    assert wait_until(lambda: (inbox.poll(), inbox.own_id_seen)[1] == 1)
-    assert (b.stats.malformed, b.stats.foreign_run) == (3, 1)
-    assert inbox.latest(7) is None and inbox.latest(2) is None
+    assert (b.stats.malformed, b.stats.foreign_run) == (2 + 1, 1)
+    assert inbox.latest(2) is None
     b.publish_state(state("run-a", 5, tick=99))  # our own: never comes back
     assert inbox.wait_for(99, {5}, deadline_s=0.2).missing == {5}
     with pytest.raises(TypeError, match="feed"):
         inbox.put(state("run-a", 1))
+
+
+def test_an_addressed_feed_gets_only_what_is_addressed_to_it(
+        zbus: Callable[..., ZenohBus]) -> None:
+    a, b = zbus(hub=True), zbus()
+    to_4, everything = StateInbox(feed=b.state_feed(for_id=4)), Inbox()
+    b.subscribe_states(everything)
+    assert publish_until(lambda: a.publish_state(state("run-a", 1), to=(4, 1)),
+                         lambda: to_4.latest(1) is not None)
+    for sender, to in ((2, (14, 41)), (3, ()), (5, None), (6, (4,)), (7, (3, 4, 5))):
+        a.publish_state(state("run-a", sender, tick=1), to=to)
+    assert wait_until(lambda: {m.drone_id for m in everything.snapshot()} >= {2, 3, 5, 6, 7})
+    assert wait_until(lambda: to_4.latest(6) is not None and to_4.latest(7) is not None)
+    assert [to_4.latest(i) for i in (2, 3, 5)] == [None] * 3  # 14 and 41 are not 4
 
 
 def test_a_feed_wait_times_out_and_wakes_early(zbus: Callable[..., ZenohBus]) -> None:
