@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm import consensus
 from swarm.messages import Command, ControlMessage, Flags, StateMessage, own_state
 from swarm.rundir import EventLog
 from swarm.scenario import Scenario, load_scenario
@@ -55,7 +56,6 @@ class DroneOptions:
     # started before the run, skip it.
     probe_s: float = 2.0
     start_timeout_s: float = 60.0  # give up waiting for "start" after this [s]
-    cpu: int | None = None  # pin this process to that CPU (None: the OS schedules it)
 
 
 class Drone:
@@ -197,12 +197,10 @@ class Drone:
 
         Its reference reads only the first; waiting for the second too keeps every drone
         within a few ticks of its neighbours (the leader cannot run away)."""
-        g, i = self.refs.graph, self.index
+        g = self.refs.graph
         if self._near_for is not g:  # the graph changes only when a drone is lost
-            a = g.adjacency.copy()
-            a[:, g.leader] = np.maximum(a[:, g.leader], g.pinning)
-            near = set(np.flatnonzero(a[i])) | set(np.flatnonzero(a[:, i]))
-            self._near, self._near_for = {self.ids[j] for j in near if j != i}, g
+            self._near = {self.ids[j] for j in consensus.neighbours(g, self.index)}
+            self._near_for = g
         return self._near - self.lost
 
     def gather_lockstep(self, tick: int) -> dict[int, StateMessage] | None:
@@ -310,9 +308,7 @@ class Drone:
                    "steps": self.set.step, "saturated_steps": int(self.set.sat_steps[0]),
                    "bus": dataclasses.asdict(self.bus.stats),
                    "dropped_stale": self.inbox.dropped_stale, **self.stats,
-                   **self.cpu_since_start(),
-                   "cpus": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                   else None}
+                   **self.cpu_since_start()}
         (self.folder / "done.json").write_text(json.dumps(summary, indent=2, default=str))
         self.events.add("stop", t=self.set.step * self.s.dt_s, drone_id=self.opts.drone_id,
                         detail=f"exit {code}")
@@ -330,11 +326,6 @@ def main(opts: DroneOptions) -> int:
         print(f"drone {opts.drone_id}: {opts.scenario}: no [[drone]] with id {opts.drone_id} "
               f"(ids: {list(scenario.drone_ids)})", file=sys.stderr)
         return EXIT_BAD_INPUT
-    if opts.cpu is not None:
-        try:
-            os.sched_setaffinity(0, {opts.cpu})
-        except (AttributeError, OSError) as exc:  # not Linux, or no such CPU
-            print(f"drone {opts.drone_id}: cannot pin to CPU {opts.cpu}: {exc}", file=sys.stderr)
     warm_up(scenario)  # load the machine code before saying "alive"
     with ZenohBus(opts.run_id, opts.endpoints) as bus:
         drone = Drone(opts, scenario, bus)

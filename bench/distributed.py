@@ -4,9 +4,7 @@ beside the in-process engine on the same scenario, in one run.
     python bench/distributed.py [--seconds 10]
 
 For N = 3, 6, 12 drones (a V behind the triangle_wind leader, comm_hz = 50) it prints
-lock-step ticks per second, the real-time factor, and the in-process engine's factor,
-with the launcher's default CPU pinning (``cpu_plan``), and the 12-drone star once more
-without it.
+lock-step ticks per second, the real-time factor, and the in-process engine's factor.
 Wall time counts from the start command to the last drone's last state (process start
 and Zenoh discovery excluded). Beside each row it measures the bare barrier: N processes
 that only exchange state messages over the same bus and feed as the drones
@@ -21,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
-import os
 import tempfile
 import time
 from dataclasses import replace
@@ -29,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.launch import Coordinator, LaunchOptions, cpu_plan, launch
+from swarm.launch import Coordinator, LaunchOptions, launch
 from swarm.messages import StateMessage
 from swarm.scenario import DroneSpec, Formation, load_scenario, scenario_to_toml
 from swarm.sim import simulate
@@ -60,14 +57,13 @@ def v_neighbours(n: int, i: int) -> set[int]:
     return {p for k, p in parent.items() if k == i} | {k for k, p in parent.items() if p == i}
 
 
-def _barrier_peer(i: int, n: int, hub: str, ticks: int, star: bool, cpu: int | None,
+def _barrier_peer(i: int, n: int, hub: str, ticks: int, star: bool,
                   rates: multiprocessing.Queue) -> None:
-    if cpu is not None:
-        os.sched_setaffinity(0, {cpu})
     near = v_neighbours(n, i)
     with ZenohBus("barrier", Endpoints(connect=(hub,))) as bus:
         feed = (bus.tick_feed(keep=lambda j, _flags: j in near) if star
-                else bus.state_feed())
+                else bus.state_feed(for_id=i))
+        to = None if star else near
         inbox = StateInbox(near, feed=feed)
         bus.declare_alive(i)
         bus.wait_alive(range(n), 60.0)
@@ -78,14 +74,14 @@ def _barrier_peer(i: int, n: int, hub: str, ticks: int, star: bool, cpu: int | N
                 t0 = time.perf_counter()
             msg = StateMessage("barrier", i, k, 0.02 * k, np.zeros(12), np.zeros(4),
                                np.zeros(3), np.zeros(4), 0)
-            bus.publish_state(msg)
+            bus.publish_state(msg, to=to)
             while inbox.wait_for(k, near, 0.05).missing:
-                bus.publish_state(msg)  # (a late joiner missed it)
+                bus.publish_state(msg, to=to)  # (a late joiner missed it)
         rates.put((ticks - warm) / (time.perf_counter() - t0))
         time.sleep(1.0)  # the others may still be waiting for our last state
 
 
-def bare_barrier(n: int, ticks: int, star: bool, pin: str) -> float:
+def bare_barrier(n: int, ticks: int, star: bool) -> float:
     """Lock-step ticks per second of ``n`` processes that only exchange states, directly
     (mesh) or through the launcher's coordinator (star), each waiting for its
     neighbours in ``v_formation(n)``."""
@@ -95,8 +91,8 @@ def bare_barrier(n: int, ticks: int, star: bool, pin: str) -> float:
     with ZenohBus("barrier", Endpoints(listen=(hub,))) as bus:
         if star:
             bus.subscribe_state_payloads(Coordinator(bus, set(range(n))).put)
-        procs = [ctx.Process(target=_barrier_peer, args=(i, n, hub, ticks, star, cpu, rates))
-                 for i, cpu in enumerate(cpu_plan(n, pin))]
+        procs = [ctx.Process(target=_barrier_peer, args=(i, n, hub, ticks, star, rates))
+                 for i in range(n)]
         for p in procs:
             p.start()
         got = [rates.get(timeout=300) for _ in procs]
@@ -106,11 +102,10 @@ def bare_barrier(n: int, ticks: int, star: bool, pin: str) -> float:
 
 
 def main(seconds: float) -> None:
-    print(f"{'drones':>6} {'topology':>8} {'pinned':>6} {'ticks/s':>9} {'x real time':>12} "
+    print(f"{'drones':>6} {'topology':>8} {'ticks/s':>9} {'x real time':>12} "
           f"{'in-process x':>13} {'bare barrier ticks/s':>21}")
-    for n, topology, pin in ((3, "mesh", "auto"), (3, "star", "auto"), (6, "mesh", "auto"),
-                             (6, "star", "auto"), (12, "mesh", "auto"), (12, "star", "auto"),
-                             (12, "star", "off")):
+    for n, topology in ((3, "mesh"), (3, "star"), (6, "mesh"), (6, "star"), (12, "mesh"),
+                        (12, "star")):
         s = v_formation(n, seconds)
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "s.toml"
@@ -120,16 +115,15 @@ def main(seconds: float) -> None:
             simulate(s)
             inproc = seconds / (time.perf_counter() - t0)
             out = launch(LaunchOptions(scenario=path, out=Path(tmp) / "run", plots=False,
-                                       topology=topology, pin=pin))
+                                       topology=topology))
             events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
             start = min(e["wall"] for e in events if e["kind"] == "start")
             stop = max(e["wall"] for e in events
                        if e["kind"] == "stop" and e.get("drone_id") is not None)
             wall = stop - start
             ticks = seconds * s.comm_hz
-        bare = bare_barrier(n, int(ticks), topology == "star", pin)
-        pinned = "yes" if cpu_plan(n, pin)[0] is not None else "no"
-        print(f"{n:>6} {topology:>8} {pinned:>6} {ticks / wall:>9.0f} {seconds / wall:>12.1f} "
+        bare = bare_barrier(n, int(ticks), topology == "star")
+        print(f"{n:>6} {topology:>8} {ticks / wall:>9.0f} {seconds / wall:>12.1f} "
               f"{inproc:>13.0f} {bare:>21.0f}", flush=True)
 
 

@@ -82,7 +82,7 @@ def launch_main(args: argparse.Namespace) -> Path:
                          realtime=realtime, endpoints=endpoints_from_args(args),
                          coupling=args.coupling, kind=args.controller, local_ids=local,
                          stall_timeout_s=args.stall_timeout, plots=not args.no_plots,
-                         topology=args.topology, pin=args.pin,
+                         topology=args.topology,
                          on_bus=on_bus)
     try:
         path = launch(opts)
@@ -127,7 +127,7 @@ def agent_main(args: argparse.Namespace) -> int:
         scenario=Path(args.scenario), drone_id=args.id, run_id=args.run_id,
         out=Path(args.out), endpoints=endpoints_from_args(args), realtime=args.realtime,
         coupling=args.coupling, kind=args.controller, stall_timeout_s=args.stall_timeout,
-        star=args.star, probe_s=args.probe, cpu=args.cpu))
+        star=args.star, probe_s=args.probe))
 
 
 def margins_main(scenario_path: str, motor_tau_s: float, as_json: bool) -> dict:
@@ -217,13 +217,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="comma-separated drone ids to start here (others join with "
                          "'swarm agent' from elsewhere)")
     la.add_argument("--topology", choices=("auto", "mesh", "star"), default="auto",
-                    help="lock-step exchange: full peer mesh, or a star through the launcher "
-                         "(auto: star above 4 drones)")
+                    help="lock-step exchange: peers straight to their neighbours, or a star "
+                         "through the launcher (auto: star above 3 neighbours a drone on "
+                         "average)")
     la.add_argument("--stall-timeout", type=float, default=5.0, metavar="S",
                     help="end the run if a drone makes no progress for S seconds")
-    la.add_argument("--pin", choices=("auto", "on", "off"), default="auto",
-                    help="pin drone processes to CPUs, round-robin (auto: when there are "
-                         "at least twice as many drones as CPUs; Linux)")
     la.add_argument("--no-plots", action="store_true")
     add_endpoint_arguments(la)
 
@@ -253,8 +251,6 @@ def build_parser() -> argparse.ArgumentParser:
                     help="listen S seconds for a drone already flying under this id first")
     ag.add_argument("--star", action="store_true",
                     help="take neighbours' states from the launcher's combined messages")
-    ag.add_argument("--cpu", type=int, default=None, metavar="K",
-                    help="pin this process to CPU K (Linux)")
     add_endpoint_arguments(ag)
     return p
 

@@ -77,6 +77,14 @@ class Graph:
         return Graph(self.ids, leader, a, g, self.offsets)
 
 
+def neighbours(graph: Graph, index: int) -> set[int]:
+    """Whom drone ``index`` exchanges states with: those it listens to (the leader too,
+    if pinned) and those that listen to it."""
+    a = graph.adjacency.copy()
+    a[:, graph.leader] = np.maximum(a[:, graph.leader], graph.pinning)
+    return {int(j) for j in np.flatnonzero(a[index] + a[:, index]) if j != index}
+
+
 def build_graph(scenario: Scenario) -> Graph:
     """The scenario's formation graph over drone indices."""
     ids = scenario.drone_ids

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm import rundir
+from swarm import consensus, rundir
 from swarm.messages import Command, ControlMessage, Flags, StateHead, StateMessage
 from swarm.report import write_run
 from swarm.scenario import Scenario, load_scenario
@@ -119,33 +119,34 @@ class LaunchOptions:
     coupling: str = "consensus"
     kind: str | None = None
     local_ids: tuple[int, ...] | None = None  # drones to start here (default: all)
-    topology: str = "auto"  # "mesh" | "star" | "auto" (star above 4 drones)
-    pin: str = "auto"  # "on" | "off" | "auto": see cpu_plan
+    topology: str = "auto"  # "mesh" | "star" | "auto" (see choose_topology)
     stall_timeout_s: float = 5.0
     alive_timeout_s: float = 60.0
     plots: bool = True
     on_bus: object = None  # callback(bus, scenario, run_id) once the bus is up (web view)
 
 
-def cpu_plan(n: int, pin: str) -> list[int | None]:
-    """The CPU each of ``n`` local drone processes is pinned to (None: not pinned).
+STAR_ABOVE_NEIGHBOURS = 3.0
+"""``auto`` picks the star when the drones have more neighbours than this on average."""
 
-    Round-robin over the CPUs this process may use. ``"auto"`` pins only when there are
-    at least twice as many drones as CPUs: then every CPU carries several drones, and
-    keeping each on one CPU saves migrations and cold caches (with 12 drones on 2 CPUs,
-    about 25 % more lock-step ticks per second, ``bench/distributed.py``); with fewer, a
-    fixed split would leave CPUs unevenly loaded (3 drones on 2 CPUs ran 25 % slower).
-    """
-    if pin not in ("auto", "on", "off"):
-        raise ValueError(f"pin: expected 'auto', 'on' or 'off', got {pin!r}")
-    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-    if not cpus or pin == "off" or (pin == "auto" and n < 2 * len(cpus)):
-        return [None] * n
-    return [cpus[k % len(cpus)] for k in range(n)]
+
+def choose_topology(s: Scenario, topology: str = "auto") -> str:
+    """``"mesh"`` or ``"star"`` for lock-step. A mesh delivers each state straight to
+    the sender's neighbours: N k deliveries a tick for k neighbours on average. A star
+    costs 2 N deliveries and a hop through the launcher, which relays every state in
+    one process. Measured with 12 drones on 2 cores (``bench/distributed.py``): in a V
+    (k about 1.8) the mesh ran as fast as the star or faster; with every drone hearing
+    every other (k = 11) the star ran twice as fast. The threshold between is a
+    judgement, not a measurement."""
+    if topology != "auto":
+        return topology
+    g = consensus.build_graph(s)
+    k = sum(len(consensus.neighbours(g, i)) for i in range(g.n)) / g.n
+    return "star" if k > STAR_ABOVE_NEIGHBOURS else "mesh"
 
 
 def drone_command(opts: LaunchOptions, drone_id: int, run_id: str, hub: str,
-                  out: Path, star: bool = False, cpu: int | None = None) -> list[str]:
+                  out: Path, star: bool = False) -> list[str]:
     cmd = [sys.executable, "-m", "agents.drone", "--scenario", str(opts.scenario),
            "--id", str(drone_id), "--run-id", run_id, "--connect", hub, "--out", str(out),
            "--stall-timeout", str(opts.stall_timeout_s * 2), "--probe", "0"]
@@ -155,8 +156,6 @@ def drone_command(opts: LaunchOptions, drone_id: int, run_id: str, hub: str,
         cmd += ["--controller", opts.kind]
     if star:
         cmd.append("--star")
-    if cpu is not None:
-        cmd += ["--cpu", str(cpu)]
     cmd += ["--coupling", opts.coupling]
     return cmd
 
@@ -179,7 +178,7 @@ def launch(opts: LaunchOptions) -> Path:
     ids = scenario.drone_ids
     local = ids if opts.local_ids is None else opts.local_ids
     rec = Recorder()
-    star = opts.topology == "star" or (opts.topology == "auto" and len(ids) > 4)
+    star = choose_topology(scenario, opts.topology) == "star"
     lost_at: dict[int, float] = {}
     procs: dict[int, subprocess.Popen] = {}
     logs = out / "drones"
@@ -212,12 +211,12 @@ def launch(opts: LaunchOptions) -> Path:
         bus.watch_alive(on_alive)
         if opts.on_bus is not None:
             opts.on_bus(bus, scenario, run_id)
-        for i, cpu in zip(local, cpu_plan(len(local), opts.pin), strict=True):
+        for i in local:
             folder = logs / str(i)
             folder.mkdir(exist_ok=True)
             with (folder / "stdout.log").open("w") as f:
                 procs[i] = subprocess.Popen(drone_command(opts, i, run_id, hub, out,
-                                                          coordinator is not None, cpu),
+                                                          coordinator is not None),
                                             stdout=f, stderr=subprocess.STDOUT,
                                             start_new_session=True)
         print(f"run {run_id}: {len(local)} drone processes, hub {hub}, out {out}, "

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -126,3 +128,24 @@ def test_losing_the_leader_hands_the_pinning_to_the_successor():
     with pytest.raises(GraphError):
         g.without(0)
     assert DroneSpec(id=1).offset_m == (0.0, 0.0, 0.0) and Formation().leader == 0
+
+
+def test_neighbours_are_symmetric_and_choose_the_topology():
+    from dataclasses import replace
+
+    from swarm.consensus import build_graph, neighbours
+    from swarm.launch import choose_topology
+    from swarm.scenario import load_scenario
+
+    v7 = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "v7_lemniscate.toml")
+    g = build_graph(v7)
+    near = [neighbours(g, i) for i in range(g.n)]
+    assert all((j in near[i]) == (i in near[j]) for i in range(g.n) for j in range(g.n))
+    assert near[v7.leader_index] == {v7.drone_ids.index(1), v7.drone_ids.index(2)}
+    assert choose_topology(v7) == "mesh" and choose_topology(v7, "star") == "star"
+    ids = v7.drone_ids
+    everyone = replace(v7, formation=Formation(
+        leader=ids[0], edges=tuple((a, b) for a in ids[1:] for b in ids if a != b)))
+    assert all(len(neighbours(build_graph(everyone), i)) == len(ids) - 1
+               for i in range(len(ids)))
+    assert choose_topology(everyone) == "star"

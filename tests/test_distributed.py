@@ -82,11 +82,10 @@ def events(out: Path) -> list[dict]:
     return [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines() if x]
 
 
-@pytest.mark.parametrize("args", [("--topology", "mesh"),
-                                  ("--topology", "star", "--pin", "on")])
-def test_lockstep_equals_the_in_process_engine(tmp_path, args):
+@pytest.mark.parametrize("topology", ["mesh", "star"])
+def test_lockstep_equals_the_in_process_engine(tmp_path, topology):
     path = scenario_file(tmp_path, 6.0)
-    launch = Launch(path, tmp_path / "run", *args)
+    launch = Launch(path, tmp_path / "run", "--topology", topology)
     text = launch.finish()
     assert "completed" in text
     run = read_run(tmp_path / "run")
@@ -97,24 +96,6 @@ def test_lockstep_equals_the_in_process_engine(tmp_path, args):
     assert run.manifest["engine"] == "distributed" and run.manifest["status"] == "completed"
     kinds = [e["kind"] for e in run.events]
     assert "drone_lost" not in kinds and kinds.count("start") == 4  # launcher + 3 drones
-    cpus = [run.manifest["drones"][str(i)]["cpus"] for i in (0, 1, 2)]
-    allowed = sorted(os.sched_getaffinity(0))
-    if "--pin" in args:  # round-robin, one CPU each
-        assert cpus == [[allowed[k % len(allowed)]] for k in range(3)]
-    else:
-        assert cpus == [allowed] * 3
-
-
-def test_cpu_plan_pins_round_robin_only_when_asked_or_crowded():
-    from swarm.launch import cpu_plan
-
-    cpus = sorted(os.sched_getaffinity(0))
-    assert cpu_plan(5, "off") == [None] * 5
-    assert cpu_plan(5, "on") == [cpus[k % len(cpus)] for k in range(5)]
-    assert cpu_plan(2 * len(cpus), "auto") == cpu_plan(2 * len(cpus), "on")
-    assert cpu_plan(2 * len(cpus) - 1, "auto") == [None] * (2 * len(cpus) - 1)
-    with pytest.raises(ValueError, match="pin"):
-        cpu_plan(3, "yes")
 
 
 @pytest.mark.parametrize("topology", ["mesh", "star"])
