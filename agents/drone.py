@@ -283,9 +283,8 @@ class Drone:
                 pos[self.ids.index(i)], vel[self.ids.index(i)] = m.state[0:3], m.state[3:6]
             heard = np.isfinite(pos[:, 0])
             n = min(s.comm_every, total - self.set.step)
-            traj, mode, base = self.refs.rows(self.set.step, n, pos, vel, heard)
-            self.set.advance(traj[None], mode[self.index:self.index + 1],
-                             base[self.index:self.index + 1])
+            traj, mode, base = self.refs.row(self.index, self.set.step, n, pos, vel, heard)
+            self.set.advance(traj[None], mode, base)
             self.stats["compute_s"] += time.perf_counter() - t1
             tick += 1
         self.finish(code)

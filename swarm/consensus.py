@@ -147,6 +147,20 @@ def _weights(graph: Graph, heard: tuple[bool, ...] | None) -> tuple[np.ndarray, 
     return w, has
 
 
+def reference(graph: Graph, index: int, positions: np.ndarray, velocities: np.ndarray,
+              heard: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, bool]:
+    """:func:`references` for one follower (what a drone process needs): its
+    ``(ref_pos (3,), ref_vel (3,), has_ref)`` from ``(N, 3)`` positions and velocities,
+    summing only over whom it hears (the others' rows are not read)."""
+    w, has = _weights(graph, None if heard is None else tuple(heard.tolist()))
+    if not has[index]:
+        return np.full(3, np.nan), np.full(3, np.nan), False
+    js = np.flatnonzero(w[index])
+    wi = w[index, js]
+    ref_p = wi @ (positions[js] - graph.offsets[js]) + graph.offsets[index]
+    return ref_p, wi @ velocities[js], True
+
+
 def references(graph: Graph, positions: np.ndarray, velocities: np.ndarray,
                heard: np.ndarray | None = None,
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -333,6 +333,28 @@ class References:
             base[i, 3:6] = self._ref_v[i]
         return traj, mode, base
 
+    def row(self, index: int, step0: int, n: int, positions: np.ndarray,
+            velocities: np.ndarray, heard: np.ndarray | None = None,
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`rows` for drone ``index`` alone, as a drone process needs it:
+        ``(traj (n, N_REF), mode (1,), base (1, 9))``, the same numbers as row ``index``
+        of :meth:`rows` for a few times less work. Only drone ``index``'s held
+        reference is updated."""
+        traj = self._trajectory(step0, n)
+        base = np.zeros((1, 9))
+        if self.hold is not None:
+            base[0, 0:3] = self.hold[index]
+            return traj, np.array([REF_HOLD]), base
+        if self.coupling == "decentralised" or index == self.graph.leader:
+            base[0, 0:3] = self.graph.offsets[index] - self._origin
+            return traj, np.array([REF_TRAJECTORY]), base
+        ref_p, ref_v, has = consensus.reference(self.graph, index, positions, velocities,
+                                                heard)
+        if has:
+            self._ref_p[index], self._ref_v[index] = ref_p, ref_v
+        base[0, 0:3], base[0, 3:6] = self._ref_p[index], self._ref_v[index]
+        return traj, np.array([REF_CONSENSUS]), base
+
     _BLOCK = 4096  # trajectory rows evaluated at a time
 
     def _trajectory(self, step0: int, n: int) -> np.ndarray:
