@@ -634,7 +634,7 @@ def _close_at_exit(bus: ZenohBus) -> None:
         pass
 
 
-_ALARM_S = 0.005  # how often the alarm thread checks the feeds' timeouts [s]
+_ALARM_S = 0.01  # how often the alarm thread checks the feeds' timeouts [s]
 _WAKE = b"swarm-wake:"  # a wake-up sample's payload: this, then 8 random bytes
 
 
