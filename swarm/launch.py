@@ -71,7 +71,7 @@ class Recorder:
 class Coordinator:
     """The star topology's hub: gathers each tick's states of every live drone and
     publishes them as one message, so a drone receives one message per tick instead of
-    one per other drone (``N`` messages a tick through the hub instead of ``N (N - 1)``).
+    one per neighbour (``2 N`` deliveries a tick through the hub instead of ``N k``).
     It relays the payloads as they came, checked but not decoded. Runs on the
     transport's threads: feed it with ``bus.subscribe_state_payloads(coordinator.put)``."""
 
@@ -135,9 +135,9 @@ def choose_topology(s: Scenario, topology: str = "auto") -> str:
     the sender's neighbours: N k deliveries a tick for k neighbours on average. A star
     costs 2 N deliveries and a hop through the launcher, which relays every state in
     one process. Measured with 12 drones on 2 cores (``bench/distributed.py``): in a V
-    (k about 1.8) the mesh ran as fast as the star or faster; with every drone hearing
-    every other (k = 11) the star ran twice as fast. The threshold between is a
-    judgement, not a measurement."""
+    (k about 1.8) the mesh ran as fast as the star or faster; when every state went to
+    every drone (k = 11, the mesh of earlier versions) the star ran twice as fast. The
+    threshold between is a judgement, not a measurement."""
     if topology != "auto":
         return topology
     g = consensus.build_graph(s)
