@@ -4,7 +4,8 @@ beside the in-process engine on the same scenario, in one run.
     python bench/distributed.py [--seconds 10]
 
 For N = 3, 6, 12 drones (a V behind the triangle_wind leader, comm_hz = 50) it prints
-lock-step ticks per second, the real-time factor, and the in-process engine's factor.
+lock-step ticks per second, the real-time factor, the in-process engine's factor, and
+the CPU a drone process used per tick (all its threads, and its loop's own thread).
 Wall time counts from the start command to the last drone's last state (process start
 and Zenoh discovery excluded). Beside each row it measures the bare barrier: N processes
 that only exchange state messages over the same bus and feed as the drones
@@ -103,7 +104,8 @@ def bare_barrier(n: int, ticks: int, star: bool) -> float:
 
 def main(seconds: float) -> None:
     print(f"{'drones':>6} {'topology':>8} {'ticks/s':>9} {'x real time':>12} "
-          f"{'in-process x':>13} {'bare barrier ticks/s':>21}")
+          f"{'in-process x':>13} {'bare barrier ticks/s':>21} {'drone CPU us/tick':>18} "
+          f"{'loop us/tick':>13}")
     for n, topology in ((3, "mesh"), (3, "star"), (6, "mesh"), (6, "star"), (12, "mesh"),
                         (12, "star")):
         s = v_formation(n, seconds)
@@ -122,9 +124,14 @@ def main(seconds: float) -> None:
                        if e["kind"] == "stop" and e.get("drone_id") is not None)
             wall = stop - start
             ticks = seconds * s.comm_hz
+            done = [json.loads((out / "drones" / str(d.id) / "done.json").read_text())
+                    for d in s.drones]
+            cpu = np.mean([(d["cpu_user_s"] + d["cpu_system_s"]) / d["ticks"] for d in done])
+            loop = np.mean([d["cpu_loop_s"] / d["ticks"] for d in done])
         bare = bare_barrier(n, int(ticks), topology == "star")
         print(f"{n:>6} {topology:>8} {ticks / wall:>9.0f} {seconds / wall:>12.1f} "
-              f"{inproc:>13.0f} {bare:>21.0f}", flush=True)
+              f"{inproc:>13.0f} {bare:>21.0f} {cpu * 1e6:>18.0f} {loop * 1e6:>13.0f}",
+              flush=True)
 
 
 if __name__ == "__main__":
