@@ -772,18 +772,15 @@ class ZenohBus(_BusCore):
             RuntimeError: the bus is closed.
         """
         self._check_outgoing(msg)
-        self._publisher(state_key(self.run_id, msg.drone_id, to)).put(encode_state(msg))
-        self._count("sent")
+        self._put(state_key(self.run_id, msg.drone_id, to), encode_state(msg))
 
     def publish_monitor(self, msg: StateMessage) -> None:
-        """Publish ``msg`` on ``monitor_key(run, msg.drone_id)``.
-
-        Raises:
-            ValueError: ``msg`` belongs to another run.
-            RuntimeError: the bus is closed.
-        """
+        """As :meth:`publish_state`, on ``monitor_key(run, msg.drone_id)``."""
         self._check_outgoing(msg)
-        self._publisher(monitor_key(self.run_id, msg.drone_id)).put(encode_state(msg))
+        self._put(monitor_key(self.run_id, msg.drone_id), encode_state(msg))
+
+    def _put(self, key: str, payload: bytes) -> None:
+        self._publisher(key).put(payload)
         self._count("sent")
 
     def publish_control(self, msg: ControlMessage) -> None:
@@ -794,8 +791,7 @@ class ZenohBus(_BusCore):
             RuntimeError: the bus is closed.
         """
         self._check_outgoing(msg)
-        self._publisher(control_key(self.run_id)).put(encode_control(msg))
-        self._count("sent")
+        self._put(control_key(self.run_id), encode_control(msg))
 
     def publish_raw(self, key: str, payload: bytes) -> None:
         """Put arbitrary bytes on any key (fault injection, tests); not counted."""
@@ -839,8 +835,7 @@ class ZenohBus(_BusCore):
         """
         if self._closed:
             raise RuntimeError("bus is closed")
-        self._publisher(tick_key(self.run_id)).put(join_tick(self.run_id, tick, payloads))
-        self._count("sent")
+        self._put(tick_key(self.run_id), join_tick(self.run_id, tick, payloads))
 
     def subscribe_ticks(self, callback: Callable[[int, list[StateMessage]], None],
                         keep: Callable[[int, int], bool] | None = None) -> None:
@@ -1109,35 +1104,25 @@ class InProcessBus(_BusCore):
             raise RuntimeError("bus is closed")
         self._hub._put(self, key, bytes(payload))
 
-    def subscribe_states(self, callback: Callable[[StateMessage], None]) -> None:
-        """Call ``callback`` for every valid state of the run from another bus."""
+    def _subscribe(self, pattern: str, on_payload: Callable[[str, bytes], None]) -> None:
         if self._closed:
             raise RuntimeError("bus is closed")
-        self._hub._subscribe(
-            self,
-            state_pattern(self.run_id),
-            lambda key, payload: self._on_state(key, payload, callback),
-        )
+        self._hub._subscribe(self, pattern, on_payload)
+
+    def subscribe_states(self, callback: Callable[[StateMessage], None]) -> None:
+        """Call ``callback`` for every valid state of the run from another bus."""
+        self._subscribe(state_pattern(self.run_id),
+                        lambda key, payload: self._on_state(key, payload, callback))
 
     def subscribe_monitor(self, callback: Callable[[StateMessage], None]) -> None:
         """Call ``callback`` for every valid state on the monitor keys from another bus."""
-        if self._closed:
-            raise RuntimeError("bus is closed")
-        self._hub._subscribe(
-            self,
-            monitor_pattern(self.run_id),
-            lambda key, payload: self._on_state(key, payload, callback),
-        )
+        self._subscribe(monitor_pattern(self.run_id),
+                        lambda key, payload: self._on_state(key, payload, callback))
 
     def subscribe_control(self, callback: Callable[[ControlMessage], None]) -> None:
         """Call ``callback`` for every valid control message from another bus."""
-        if self._closed:
-            raise RuntimeError("bus is closed")
-        self._hub._subscribe(
-            self,
-            control_key(self.run_id),
-            lambda _key, payload: self._on_control(payload, callback),
-        )
+        self._subscribe(control_key(self.run_id),
+                        lambda _key, payload: self._on_control(payload, callback))
 
     def declare_alive(self, drone_id: int) -> None:
         """Hold the token ``alive_key(run, drone_id)`` until :meth:`close` (no race here).
