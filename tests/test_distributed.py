@@ -23,7 +23,7 @@ from swarm.messages import SCHEMA_VERSION, StateMessage, encode_state
 from swarm.rundir import read_run
 from swarm.scenario import load_scenario, scenario_to_toml
 from swarm.sim import simulate
-from swarm.transport import Endpoints, ZenohBus, state_key
+from swarm.transport import MONITOR_HZ, Endpoints, ZenohBus, state_key
 
 ROOT = Path(__file__).resolve().parent.parent
 pytestmark = pytest.mark.slow
@@ -96,6 +96,16 @@ def test_lockstep_equals_the_in_process_engine(tmp_path, topology):
     assert run.manifest["engine"] == "distributed" and run.manifest["status"] == "completed"
     kinds = [e["kind"] for e in run.events]
     assert "drone_lost" not in kinds and kinds.count("start") == 4  # launcher + 3 drones
+    # What the launcher heard: in a mesh the monitor keys, at most MONITOR_HZ a drone
+    # (and the last); in a star every state its coordinator relayed.
+    heard, states = run.manifest["stats"]["received"], sum(
+        d["ticks"] + 1 for d in run.manifest["drones"].values())
+    if topology == "mesh":
+        flying = [e["wall"] for e in run.events
+                  if e["kind"] in ("start", "stop") and e.get("source", "").startswith("drone")]
+        assert 3 <= heard <= 3 * (MONITOR_HZ * (max(flying) - min(flying)) + 2) < states
+    else:
+        assert heard >= states
 
 
 @pytest.mark.parametrize("topology", ["mesh", "star"])
