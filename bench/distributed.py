@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm import consensus
 from swarm.launch import Coordinator, LaunchOptions, launch
 from swarm.messages import StateMessage
 from swarm.scenario import DroneSpec, Formation, load_scenario, scenario_to_toml
@@ -51,16 +52,9 @@ def v_formation(n: int, seconds: float):
                    formation=Formation(leader=0, edges=edges))
 
 
-def v_neighbours(n: int, i: int) -> set[int]:
-    """Whom drone ``i`` of ``v_formation(n)`` keeps step with (as the drone does: those
-    it listens to and those that listen to it)."""
-    parent = {k: 0 if k <= 2 else k - 2 for k in range(1, n)}
-    return {p for k, p in parent.items() if k == i} | {k for k, p in parent.items() if p == i}
-
-
 def _barrier_peer(i: int, n: int, hub: str, ticks: int, star: bool,
                   rates: multiprocessing.Queue) -> None:
-    near = v_neighbours(n, i)
+    near = consensus.neighbours(consensus.build_graph(v_formation(n, 1.0)), i)  # as a drone
     with ZenohBus("barrier", Endpoints(connect=(hub,))) as bus:
         feed = (bus.tick_feed(keep=lambda j, _flags: j in near) if star
                 else bus.state_feed(for_id=i))

@@ -503,9 +503,11 @@ class _BusCore:
             return None
         return msg
 
-    def _state_of(self, key: str, payload: bytes) -> StateMessage | None:
-        """The valid state a sample carries, or None (counted)."""
-        msg = self._decode(payload, decode_state)
+    def _state_of(self, key: str, payload: bytes,
+                  decoder: Callable[[bytes], Any] = decode_state) -> Any:
+        """The valid state a sample carries (``decoder``'s result: a message, or only
+        its head), or None (counted)."""
+        msg = self._decode(payload, decoder)
         if msg is None:
             return None
         if _id_from_key(key) != msg.drone_id:
@@ -531,14 +533,9 @@ class _BusCore:
 
     def _on_state_payload(self, key: str, payload: bytes,
                           callback: Callable[[StateHead, bytes], None]) -> None:
-        head = self._decode(payload, peek_state)
-        if head is None:
-            return
-        if _id_from_key(key) != head.drone_id:
-            self._count("malformed")
-            return
-        self._count("received")
-        self._call(callback, head, payload)
+        head = self._state_of(key, payload, peek_state)
+        if head is not None:
+            self._call(callback, head, payload)
 
     def _on_control(self, payload: bytes, callback: Callable[[ControlMessage], None]) -> None:
         msg = self._decode(payload, decode_control)
