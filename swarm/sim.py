@@ -337,9 +337,9 @@ class References:
             velocities: np.ndarray, heard: np.ndarray | None = None,
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`rows` for drone ``index`` alone, as a drone process needs it:
-        ``(traj (n, N_REF), mode (1,), base (1, 9))``, the same numbers as row ``index``
-        of :meth:`rows` for a few times less work. Only drone ``index``'s held
-        reference is updated."""
+        ``(traj (n, N_REF), mode (1,), base (1, 9))``, row ``index`` of :meth:`rows` to
+        round-off (it sums only over whom the drone hears; a test checks 1e-13) in 13 us
+        against 35-48. Only drone ``index``'s held reference is updated."""
         traj = self._trajectory(step0, n)
         base = np.zeros((1, 9))
         if self.hold is not None:
