@@ -77,7 +77,7 @@ same ``(config, seed)`` gives bit-identical packed arrays in every process on th
 machine and numpy build (across machines, to rounding), and :func:`wind_kernel` is the
 only implementation of the field (``WindField.velocity`` loops over points calling it),
 so numpy and JIT paths agree. The mode sum uses :func:`fast_cos` (branch-free
-arithmetic, 2.3e-16 absolute) rather than libm's cos.
+arithmetic, 2.3e-16 absolute) rather than libm's cos, so the compiler vectorises it.
 
 The paper's test signal :func:`paper_signal` lives here too; it is not an air velocity
 (the simulator injects it as an x-axis acceleration).
@@ -118,11 +118,12 @@ DRYDEN_STANDARDS = ("MIL-F-8785C", "MIL-HDBK-1797")
 #  [10] adv_y        turbulence advection velocity y                   [m/s]
 #  [11] layout       PACK_LAYOUT_VERSION                               [-]
 #
-# modes (3 M, MODE_COLUMNS), rows [0, M) the u modes, [M, 2 M) v, [2 M, 3 M) w:
+# modes (MODE_COLUMNS, 3 M), one column per mode (so each quantity is contiguous and the
+# mode sum vectorises), columns [0, M) the u modes, [M, 2 M) v, [2 M, 3 M) w:
 #   [0:3] kx, ky, kz     inertial wavevector                           [rad/m]
 #   [3]   phase          phi_j                                         [rad]
 #   [4]   a              amplitude sqrt(2 sigma_c^2 / M)               [m/s]
-#   (0 rows when turbulence is off or sigma is zero). The kernel sums u, v, w in the
+#   (0 columns when turbulence is off or sigma is zero). The kernel sums u, v, w in the
 #   wind frame and rotates once with e1 = params[0:2], e2 = (-e1y, e1x), e3 = z.
 #
 # gusts (G, GUST_COLUMNS), one row per gust:
@@ -134,7 +135,7 @@ DRYDEN_STANDARDS = ("MIL-F-8785C", "MIL-HDBK-1797")
 #   [11]   two_d         2 d_m, the gust length                        [m]
 #   [12]   pi_over_d     pi / d_m                                      [rad/m]
 # ---------------------------------------------------------------------------------------
-PACK_LAYOUT_VERSION = 1
+PACK_LAYOUT_VERSION = 2
 N_PARAMS = 12
 MODE_COLUMNS = 5
 GUST_COLUMNS = 13
@@ -516,9 +517,9 @@ class WindField:
         self._packed = (_readonly(params), _readonly(modes), _readonly(gusts))
 
     def _draw_modes(self) -> np.ndarray:
-        """Draw the Fourier modes; shape (3 M, MODE_COLUMNS), or (0, MODE_COLUMNS)."""
+        """Draw the Fourier modes; shape (MODE_COLUMNS, 3 M), or (MODE_COLUMNS, 0)."""
         if self.dryden is None or max(self.dryden.sigmas) == 0.0:
-            return np.zeros((0, MODE_COLUMNS))
+            return np.zeros((MODE_COLUMNS, 0))
         m = self.config.n_modes
         rng = np.random.default_rng(self.seed)
         amplitude_scale = math.sqrt(2.0 / m)
@@ -543,11 +544,11 @@ class WindField:
             block[:, 3] = phase
             block[:, 4] = amplitude_scale * sigma
             blocks.append(block)
-        return np.concatenate(blocks)
+        return np.concatenate(blocks).T
 
     @property
     def packed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Packed (params (N_PARAMS,), modes (3 M, 5), gusts (G, 13)) for :func:`wind_kernel`.
+        """Packed (params (N_PARAMS,), modes (5, 3 M), gusts (G, 13)) for :func:`wind_kernel`.
 
         Float64, C-contiguous, read-only; the same objects on every access. The layout is
         documented at the top of this module.
@@ -665,9 +666,10 @@ def fast_cos(x: float) -> float:
     z = r * r
     c = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
     s = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
-    n = int(q) & 3  # cos(r + n pi / 2) = c, -s, -c, s
-    v = s if n & 1 else c
-    return -v if (n + 1) & 2 else v
+    n = q - 4.0 * math.floor(q * 0.25)  # q mod 4, kept a float: the loop vectorises
+    # cos(r + n pi / 2) = c, -s, -c, s
+    v = s if (n == 1.0 or n == 3.0) else c
+    return -v if (n == 1.0 or n == 2.0) else v
 
 
 @numba.njit(cache=True, fastmath=False)
@@ -689,25 +691,31 @@ def _mean_kernel(pz: float, params: np.ndarray) -> tuple[float, float, float]:
 def _turbulence_kernel(
     t: float, px: float, py: float, pz: float, params: np.ndarray, modes: np.ndarray
 ) -> tuple[float, float, float]:
-    n = modes.shape[0] // 3
+    n = modes.shape[1] // 3
     if n == 0:
         return 0.0, 0.0, 0.0
     xs = px - params[9] * t
     ys = py - params[10] * t
-    u = _mode_sum(xs, ys, pz, modes, 0, n)  # along the wind
-    v = _mode_sum(xs, ys, pz, modes, n, 2 * n)  # across
-    w = _mode_sum(xs, ys, pz, modes, 2 * n, 3 * n)  # vertical
+    terms = np.empty(n)
+    u = _mode_sum(xs, ys, pz, modes, 0, n, terms)  # along the wind
+    v = _mode_sum(xs, ys, pz, modes, n, 2 * n, terms)  # across
+    w = _mode_sum(xs, ys, pz, modes, 2 * n, 3 * n, terms)  # vertical
     e1x = params[0]
     e1y = params[1]
     return e1x * u - e1y * v, e1y * u + e1x * v, w
 
 
 @numba.njit(cache=True, fastmath=False)
-def _mode_sum(xs: float, ys: float, zs: float, modes: np.ndarray, start: int, stop: int) -> float:
-    acc = 0.0
+def _mode_sum(xs: float, ys: float, zs: float, modes: np.ndarray, start: int, stop: int,
+              terms: np.ndarray) -> float:
+    # The terms first, then their sum in order: the first loop vectorises (an in-order
+    # float sum cannot), 2x faster here with the same result to the bit.
     for j in range(start, stop):
-        theta = modes[j, 0] * xs + modes[j, 1] * ys + modes[j, 2] * zs + modes[j, 3]
-        acc += modes[j, 4] * fast_cos(theta)
+        theta = modes[0, j] * xs + modes[1, j] * ys + modes[2, j] * zs + modes[3, j]
+        terms[j - start] = modes[4, j] * fast_cos(theta)
+    acc = 0.0
+    for j in range(stop - start):
+        acc += terms[j]
     return acc
 
 
@@ -750,7 +758,7 @@ def wind_kernel(
         py: Position y [m].
         pz: Position z, the altitude [m].
         params: Packed parameters, shape (N_PARAMS,) (see the layout above).
-        modes: Packed Fourier modes, shape (3 M, MODE_COLUMNS).
+        modes: Packed Fourier modes, shape (MODE_COLUMNS, 3 M).
         gusts: Packed gusts, shape (G, GUST_COLUMNS).
 
     Returns:

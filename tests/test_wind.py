@@ -144,7 +144,7 @@ def test_wavenumbers_are_stratified_draws_of_the_dryden_spectra() -> None:
     """
     field = WindField(TURB, 7)
     m = TURB.n_modes
-    _, modes, _ = field.packed
+    modes = field.packed[1].T
     assert modes.shape == (3 * m, MODE_COLUMNS)
     lengths = field.dryden.spectral_lengths_m
     for comp in range(3):
@@ -299,7 +299,7 @@ def test_zero_mean_wind_freezes_turbulence_unless_advection_is_given() -> None:
 def test_no_turbulence_gives_no_modes() -> None:
     for cfg in (WindConfig(w20_mps=7.7), WindConfig(turbulence="dryden", w20_mps=0.0)):
         field = WindField(cfg, 0)
-        assert field.packed[1].shape == (0, MODE_COLUMNS)
+        assert field.packed[1].shape == (MODE_COLUMNS, 0)
         np.testing.assert_array_equal(field.turbulence(1.0, BASE[:5]), 0.0)
 
 
@@ -485,7 +485,7 @@ def test_packed_layout_and_shapes() -> None:
     field = WindField(FULL, 0)
     params, modes, gusts = field.packed
     assert field.packed[1] is modes  # built once
-    assert params.shape == (N_PARAMS,) and modes.shape == (3 * 16, MODE_COLUMNS)
+    assert params.shape == (N_PARAMS,) and modes.shape == (MODE_COLUMNS, 3 * 16)
     assert gusts.shape == (2, GUST_COLUMNS)
     for a in field.packed:
         assert a.dtype == np.float64 and a.flags.c_contiguous and not a.flags.writeable
