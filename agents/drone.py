@@ -1,11 +1,15 @@
 """One drone as one OS process: its own plant, its own flight controller, its own link.
 
-Every communication tick ``k`` (``comm_hz``) the drone publishes its state, gathers its
-neighbours' tick-``k`` states and steps its plant ``comm_every`` physics ticks:
+Every communication tick ``k`` (``comm_hz``) the drone publishes its state, gathers the
+tick-``k`` states its reference reads and steps its plant ``comm_every`` physics ticks:
 
-- **lock-step** (default): it waits until the tick-``k`` state of every graph neighbour
-  is in (re-sending its own last two on a timer, since Zenoh keeps no history for late
-  joiners), so the run equals the in-process engine's to round-off;
+- **lock-step** (default): it waits until the tick-``k`` state of every drone its
+  reference reads (its talkers) is in, so the run equals the in-process engine's to
+  round-off. It may run up to ``SLACK_TICKS`` ahead of the drones that read it (its
+  listeners), which tell it how far they are: a pipeline rather than a barrier, so a
+  drone seldom waits for states that are on their way (on a tree, such as a V, no
+  drone waits for another to finish the same tick). It re-sends its recent states on
+  a timer while it waits, since Zenoh keeps no history for late joiners;
 - **real-time**: it paces ticks to the wall clock and uses the newest state it has of
   each neighbour, ignoring those older than the scenario's staleness bound.
 
@@ -34,7 +38,10 @@ from swarm.sim import DroneSet, References, warm_up
 from swarm.transport import MONITOR_HZ, Endpoints, IdInUseError, StateInbox, ZenohBus
 
 EXIT_OK, EXIT_ID_IN_USE, EXIT_STALLED, EXIT_NO_START, EXIT_BAD_INPUT = 0, 3, 4, 5, 2
-RESEND_S = 0.05  # re-send the last states when a barrier waits this long [s]
+RESEND_S = 0.05  # re-send the recent states when a drone waits this long [s]
+SLACK_TICKS = 8  # how many ticks a drone may run ahead of its listeners
+PACE_TICKS = 4  # a talker that does not read a drone hears from it every this many ticks
+KEEP_SENT = SLACK_TICKS + PACE_TICKS + 2  # the states re-sent: any a listener may lack
 
 
 @dataclass(frozen=True)
@@ -70,10 +77,11 @@ class Drone:
                                                                      kind=opts.kind)
         self.set = DroneSet([scenario], [ctrl], rows=[(0, self.index)], log_folder=self.folder)
         self.refs = References(scenario, opts.coupling)
-        self._near: set[int] = set()
-        self._near_for: object = None  # the graph _near was computed for
+        self._talk: set[int] = set()  # whose states the reference reads
+        self._listen: set[int] = set()  # who reads this drone's state
+        self._graph: object = None  # the graph those were computed for
         self.lost: set[int] = set()
-        self.neighbours()
+        self.talkers()
         # Read on this thread, straight from Zenoh (no callback thread between); in a mesh
         # only the states addressed to this drone (its neighbours' and everyone's last).
         feed = (bus.tick_feed(keep=self.wants) if opts.star
@@ -103,18 +111,32 @@ class Drone:
 
     def send(self, msg: StateMessage) -> None:
         self.publish(msg)
-        self.sent = [*self.sent[-1:], msg]
+        self.sent = [*self.sent[1 - KEEP_SENT:], msg]
+
+    def resend(self) -> None:
+        """Every state of :attr:`sent` again, to every neighbour: one a listener lacks
+        may have been lost (a late joiner) or addressed elsewhere (the graph changed)."""
+        for m in self.sent:
+            self.publish(replace(m, flags=m.flags | Flags.RESEND))
 
     def publish(self, msg: StateMessage) -> None:
-        """Addressed to the neighbours (the last state to every drone: see
-        :meth:`finished`); to the monitor key at most ``MONITOR_HZ``, and always the last
-        state (the launcher tells a normal end from a loss by it). In a star the
-        launcher's coordinator gets every state: no addressing, no monitor copies."""
+        """Addressed to the listeners, and every ``PACE_TICKS`` (or when re-sent) to
+        the talkers too, which only learn from it how far this drone is; the last state
+        to every drone (see :meth:`finished`). To the monitor key at most
+        ``MONITOR_HZ``, and always the last state (the launcher tells a normal end from
+        a loss by it). In a star the launcher's coordinator gets every state: no
+        addressing, no monitor copies."""
         if self.opts.star:
             self.bus.publish_state(msg)
             return
         last = msg.flags & Flags.STOPPING
-        self.bus.publish_state(msg, to=self.everyone_else if last else self.neighbours())
+        if last:
+            to = self.everyone_else
+        elif msg.tick % PACE_TICKS == 0 or msg.flags & Flags.RESEND:
+            to = self.neighbours()
+        else:
+            to = self.listeners()
+        self.bus.publish_state(msg, to=to)
         now = time.monotonic()
         if now >= self._monitor_due or last:
             self.bus.publish_monitor(msg)
@@ -123,7 +145,8 @@ class Drone:
     def wants(self, drone_id: int, flags: int) -> bool:
         """Which states of a star's tick message to decode (on the loop's thread): the
         neighbours', and any drone's last (see :meth:`finished`)."""
-        return drone_id != self.opts.drone_id and (drone_id in self._near
+        return drone_id != self.opts.drone_id and (drone_id in self._talk
+                                                   or drone_id in self._listen
                                                    or bool(flags & Flags.STOPPING))
 
     def on_own_id(self, msg: StateMessage) -> None:
@@ -151,6 +174,12 @@ class Drone:
 
     # ------------------------------------------------------------------ events
     def handle_losses(self) -> None:
+        graph = self.refs.graph
+        self._handle_losses()
+        if self.refs.graph is not graph and not self.opts.realtime:
+            self.resend()  # a new listener (a leader's successor's) may lack them
+
+    def _handle_losses(self) -> None:
         while not self.lost_q.empty():
             lost = self.lost_q.get()
             if lost in self.lost or lost not in self.ids or self.finished(lost):
@@ -192,39 +221,55 @@ class Drone:
         return None
 
     # ------------------------------------------------------------------ the loop
-    def neighbours(self) -> set[int]:
-        """Ids this drone keeps step with: whom it listens to and who listens to it.
-
-        Its reference reads only the first; waiting for the second too keeps every drone
-        within a few ticks of its neighbours (the leader cannot run away)."""
+    def _roles(self) -> None:
         g = self.refs.graph
-        if self._near_for is not g:  # the graph changes only when a drone is lost
-            self._near = {self.ids[j] for j in consensus.neighbours(g, self.index)}
-            self._near_for = g
-        return self._near - self.lost
+        if self._graph is not g:  # the graph changes only when a drone is lost
+            self._talk = {self.ids[j] for j in consensus.talkers(g, self.index)}
+            self._listen = {self.ids[j] for j in consensus.listeners(g, self.index)}
+            self._graph = g
 
-    def gather_lockstep(self, tick: int) -> dict[int, StateMessage] | None:
+    def talkers(self) -> set[int]:
+        """Ids whose tick-k states this drone's reference reads: it waits for them."""
+        self._roles()
+        return self._talk - self.lost
+
+    def listeners(self) -> set[int]:
+        """Ids whose references read this drone's state: it runs at most
+        ``SLACK_TICKS`` ahead of them, so a leader cannot run away."""
+        self._roles()
+        return self._listen - self.lost
+
+    def neighbours(self) -> set[int]:
+        """Ids this drone exchanges states with: its talkers and its listeners."""
+        return self.talkers() | self.listeners()
+
+    def gather_lockstep(self, tick: int, last: bool = False) -> dict[int, StateMessage] | None:
+        """The talkers' tick-``tick`` states, once no listener is more than
+        ``SLACK_TICKS`` behind; None on stop or stall. ``last``: only wait until every
+        listener has sent its last state too, since this drone's leaving before would
+        look like a loss to them."""
         started = last_send = time.monotonic()
         while True:
             self.handle_losses()
             self.handle_controls()
             if self.stop:
                 return None
-            needed = self.neighbours()
-            got = self.inbox.wait_for(tick, needed, RESEND_S)
+            talk = set() if last else self.talkers()
+            got = self.inbox.wait_for(tick, talk, RESEND_S, paced=self.listeners() - talk,
+                                      slack=0 if last else SLACK_TICKS)
             if not got.missing:
                 return got.messages
             now = time.monotonic()
             if now - last_send >= RESEND_S:
-                for m in self.sent:
-                    self.publish(replace(m, flags=m.flags | Flags.RESEND))
+                self.resend()
                 self.stats["resends"] += 1
                 last_send = now
             if now - started > self.opts.stall_timeout_s:
                 self.events.add("stall", t=tick * self.s.comm_every * self.s.dt_s,
                                 drone_id=min(got.missing),
-                                detail=f"no tick-{tick} state from {sorted(got.missing)} "
-                                       f"after {self.opts.stall_timeout_s:g} s")
+                                detail=f"at tick {tick}, still waiting for "
+                                       f"{sorted(got.missing)} after "
+                                       f"{self.opts.stall_timeout_s:g} s")
                 return None
 
     def gather_realtime(self, tick: int, wall0: float) -> dict[int, StateMessage]:
@@ -239,9 +284,7 @@ class Drone:
         self.handle_controls()
         out = {}
         t_now = tick * self.s.comm_every * self.s.dt_s
-        for i in self.ids:
-            if i == self.opts.drone_id or i in self.lost:
-                continue
+        for i in sorted(self.talkers()):
             got = self.inbox.latest(i)
             if got is None:
                 continue
@@ -267,6 +310,8 @@ class Drone:
             done = self.set.step >= total
             self.send(self.message(tick, Flags.STOPPING if done else 0))
             if done:
+                if not self.opts.realtime and self.gather_lockstep(tick, last=True) is None:
+                    code = EXIT_OK if self.stop else EXIT_STALLED
                 break
             t0 = time.perf_counter()
             msgs = (self.gather_realtime(tick, wall0) if self.opts.realtime

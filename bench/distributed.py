@@ -10,8 +10,9 @@ Wall time counts from the start command to the last drone's last state (process 
 and Zenoh discovery excluded). Beside each row it measures the bare barrier: N processes
 that only exchange state messages over the same bus and feed as the drones
 (``ZenohBus`` + ``StateInbox``, in the same topology, the star through the launcher's
-``Coordinator``, each waiting for its own neighbours), no plant, no controller, no
-launcher: the ceiling the drones work under. A benchmark: it prints, it
+``Coordinator``, each waiting as a drone does: for its talkers' tick-k states, with its
+listeners at most ``SLACK_TICKS`` behind), no plant, no controller, no launcher: the
+ceiling the drones work under. A benchmark: it prints, it
 does not fail.
 """
 
@@ -27,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.drone import KEEP_SENT, PACE_TICKS, SLACK_TICKS
 from swarm import consensus
 from swarm.launch import Coordinator, LaunchOptions, launch
 from swarm.messages import StateMessage
@@ -54,26 +56,33 @@ def v_formation(n: int, seconds: float):
 
 def _barrier_peer(i: int, n: int, hub: str, ticks: int, star: bool,
                   rates: multiprocessing.Queue) -> None:
-    near = consensus.neighbours(consensus.build_graph(v_formation(n, 1.0)), i)  # as a drone
+    g = consensus.build_graph(v_formation(n, 1.0))  # who waits for whom, as for a drone
+    talk, listen = consensus.talkers(g, i), consensus.listeners(g, i)
+    near = talk | listen
     with ZenohBus("barrier", Endpoints(connect=(hub,))) as bus:
         feed = (bus.tick_feed(keep=lambda j, _flags: j in near) if star
                 else bus.state_feed(for_id=i))
-        to = None if star else near
         inbox = StateInbox(near, feed=feed)
         bus.declare_alive(i)
         bus.wait_alive(range(n), 60.0)
         warm = min(50, ticks // 10)
         t0 = time.perf_counter()
-        for k in range(ticks):
+        sent: list[StateMessage] = []
+        for k in range(ticks + 1):
             if k == warm:
                 t0 = time.perf_counter()
             msg = StateMessage("barrier", i, k, 0.02 * k, np.zeros(12), np.zeros(4),
                                np.zeros(3), np.zeros(4), 0)
+            to = None if star else (near if k % PACE_TICKS == 0 or k == ticks else listen)
             bus.publish_state(msg, to=to)
-            while inbox.wait_for(k, near, 0.05).missing:
-                bus.publish_state(msg, to=to)  # (a late joiner missed it)
+            sent = [*sent[1 - KEEP_SENT:], msg]
+            last = k == ticks  # then wait for the listeners to finish, as a drone does
+            while inbox.wait_for(k, () if last else talk, 0.05, paced=listen - talk,
+                                 slack=0 if last else SLACK_TICKS).missing:
+                for m in sent:  # (a late joiner missed them)
+                    bus.publish_state(m, to=None if star else near)
         rates.put((ticks - warm) / (time.perf_counter() - t0))
-        time.sleep(1.0)  # the others may still be waiting for our last state
+        time.sleep(1.0)  # the coordinator may still relay our last state
 
 
 def bare_barrier(n: int, ticks: int, star: bool) -> float:

@@ -77,12 +77,22 @@ class Graph:
         return Graph(self.ids, leader, a, g, self.offsets)
 
 
+def talkers(graph: Graph, index: int) -> set[int]:
+    """Whose states drone ``index``'s reference reads: its in-neighbours, and the leader
+    if pinned; none for the leader, which follows the trajectory."""
+    w, _ = _weights(graph, None)
+    return {int(j) for j in np.flatnonzero(w[index])}
+
+
+def listeners(graph: Graph, index: int) -> set[int]:
+    """Whose references read drone ``index``'s state (those it is a talker of)."""
+    w, _ = _weights(graph, None)
+    return {int(j) for j in np.flatnonzero(w[:, index])}
+
+
 def neighbours(graph: Graph, index: int) -> set[int]:
-    """Whom drone ``index`` exchanges states with: those it listens to (the leader too,
-    if pinned) and those that listen to it."""
-    a = graph.adjacency.copy()
-    a[:, graph.leader] = np.maximum(a[:, graph.leader], graph.pinning)
-    return {int(j) for j in np.flatnonzero(a[index] + a[:, index]) if j != index}
+    """Whom drone ``index`` exchanges states with: its talkers and its listeners."""
+    return talkers(graph, index) | listeners(graph, index)
 
 
 def build_graph(scenario: Scenario) -> Graph:

@@ -1236,7 +1236,8 @@ class StateInbox:
         self._latest: dict[int, Received] = {}
         self._floor = 0
         self.dropped_stale = 0
-        """Messages that arrived for a tick already passed."""
+        """Messages that came too late to be of use: for a tick already passed, and not
+        their sender's newest (that one still tells how far the sender is)."""
 
     def put(self, msg: StateMessage) -> None:
         """Queue ``msg`` (any thread; only with the default :class:`QueueFeed`). When
@@ -1254,10 +1255,11 @@ class StateInbox:
         if self._ids is not None and msg.drone_id not in self._ids:
             return
         prev = self._latest.get(msg.drone_id)
-        if prev is None or msg.tick > prev.msg.tick:
+        newest = prev is None or msg.tick > prev.msg.tick
+        if newest:
             self._latest[msg.drone_id] = Received(msg, received_at)
         if msg.tick < self._floor:
-            self.dropped_stale += 1
+            self.dropped_stale += not newest
             return
         self._by_tick.setdefault(msg.tick, {})[msg.drone_id] = msg
 
@@ -1272,34 +1274,46 @@ class StateInbox:
         """File whatever has arrived, without waiting."""
         self._take(0.0)
 
-    def wait_for(self, tick: int, ids: Iterable[int], deadline_s: float) -> Gathered:
-        """Block until the tick-``tick`` message of every id in ``ids`` is in, the
+    def wait_for(self, tick: int, ids: Iterable[int], deadline_s: float,
+                 paced: Iterable[int] = (), slack: int = 0) -> Gathered:
+        """Block until the tick-``tick`` message of every id in ``ids`` is in, and every
+        id in ``paced`` has sent one of tick ``tick - slack`` or later; or until the
         deadline passes or :meth:`wake` is called.
 
         Drops all messages of ticks below ``tick`` first.
 
         Args:
             tick: the communication tick k.
-            ids: the drones to wait for.
+            ids: the drones whose tick-k states are needed.
             deadline_s: how long to wait at most [s], from now.
+            paced: drones that must not fall more than ``slack`` ticks behind.
+            slack: how many ticks behind ``tick`` the ``paced`` drones may be.
 
         Returns:
-            The messages that arrived and the ids that did not.
+            The messages of ``ids`` that arrived, and the ids (of either kind) that are
+            still awaited.
         """
-        wanted = frozenset(ids)
+        wanted, paced, floor = frozenset(ids), frozenset(paced), tick - slack
         deadline = time.monotonic() + deadline_s
         self.discard_before(tick)
         while True:
-            have = self._by_tick.get(tick, {})
-            missing = wanted - have.keys()
+            missing = self._awaited(tick, wanted, paced, floor)
             if not missing:
                 break
             left = deadline - time.monotonic()
             if left <= 0 or self._take(left):
-                have = self._by_tick.get(tick, {})
-                missing = wanted - have.keys()
+                missing = self._awaited(tick, wanted, paced, floor)
                 break
-        return Gathered({i: have[i] for i in wanted & have.keys()}, frozenset(missing))
+        have = self._by_tick.get(tick, {})
+        return Gathered({i: have[i] for i in wanted & have.keys()}, missing)
+
+    def _awaited(self, tick: int, wanted: frozenset[int], paced: frozenset[int],
+                 floor: int) -> frozenset[int]:
+        missing = wanted - self._by_tick.get(tick, {}).keys()
+        if paced:
+            latest = self._latest
+            missing |= {i for i in paced if i not in latest or latest[i].msg.tick < floor}
+        return missing
 
     def discard_before(self, tick: int) -> None:
         """Forget every message of a tick below ``tick`` (and refuse them from now on)."""

@@ -528,12 +528,26 @@ def test_inbox_drops_old_ticks_and_keeps_latest() -> None:
     assert inbox.ticks() == [0, 1, 2, 3, 4]
     inbox.wait_for(3, {1}, deadline_s=0.0)
     assert inbox.ticks() == [3, 4]
-    inbox.put(state("r", 2, tick=1))  # late: below the floor
+    inbox.put(state("r", 1, tick=2))  # late: below the floor, and 1 is further on
+    inbox.put(state("r", 2, tick=1))  # below the floor too, but 2's newest: it tells how far
     assert inbox.ticks() == [3, 4] and inbox.dropped_stale == 1
     latest = inbox.latest(1)
     assert latest is not None and latest.msg.tick == 4
     assert latest.received_at <= time.monotonic()
     assert inbox.latest(2) is not None and inbox.latest(9) is None
+
+
+def test_inbox_waits_for_paced_drones_to_come_within_the_slack() -> None:
+    inbox = StateInbox()
+    inbox.put(state("r", 1, tick=10))
+    inbox.put(state("r", 2, tick=6))
+    got = inbox.wait_for(10, {1}, deadline_s=0.0, paced={2}, slack=3)
+    assert got.missing == {2} and list(got.messages) == [1]  # 2 is 4 ticks behind
+    got = inbox.wait_for(10, {1}, deadline_s=0.0, paced={2, 3}, slack=4)
+    assert got.missing == {3}  # never heard of
+    threading.Timer(0.02, inbox.put, args=(state("r", 3, tick=7),)).start()
+    got = inbox.wait_for(10, {1}, deadline_s=DEADLINE_S, paced={2, 3}, slack=4)
+    assert got.missing == frozenset() and list(got.messages) == [1]
 
 
 def test_inbox_wake_ends_a_wait_early() -> None:
