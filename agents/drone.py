@@ -19,6 +19,7 @@ already logged. Run it through ``swarm agent`` or ``swarm launch``.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -359,6 +360,25 @@ class Drone:
         self.events.close()
 
 
+def batch_scheduling() -> None:
+    """Schedule this process as a batch job (Linux ``SCHED_BATCH``; elsewhere nothing):
+    every thread it has, and those Zenoh starts later, which inherit it.
+
+    A lock-step drone is a throughput job. Under the default policy a drone whose state
+    wakes a neighbour is often preempted by it in the middle of its ``put`` (which then
+    took 120-260 us of wall time for 12-50 us of CPU, 3 drones on 2 cores); a batch
+    task's wake-ups preempt nobody. Measured with 3 drones: 1 431-1 692 ticks/s against
+    1 213-1 290, three alternating pairs; with 6 and 12 no clear difference either way.
+    Real-time drones keep the default: their wake-ups are deadlines."""
+    policy = getattr(os, "SCHED_BATCH", None)
+    if policy is None:
+        return
+    tasks = Path("/proc/self/task")
+    for tid in [int(t.name) for t in tasks.iterdir()] if tasks.is_dir() else [0]:
+        with contextlib.suppress(OSError):  # (a thread that just ended)
+            os.sched_setscheduler(tid, policy, os.sched_param(0))
+
+
 def main(opts: DroneOptions) -> int:
     """Run one drone; returns the process exit code."""
     try:
@@ -370,6 +390,8 @@ def main(opts: DroneOptions) -> int:
         print(f"drone {opts.drone_id}: {opts.scenario}: no [[drone]] with id {opts.drone_id} "
               f"(ids: {list(scenario.drone_ids)})", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if not opts.realtime:
+        batch_scheduling()
     warm_up(scenario)  # load the machine code before saying "alive"
     with ZenohBus(opts.run_id, opts.endpoints) as bus:
         drone = Drone(opts, scenario, bus)

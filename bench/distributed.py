@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.drone import KEEP_SENT, PACE_TICKS, SLACK_TICKS
+from agents.drone import KEEP_SENT, PACE_TICKS, SLACK_TICKS, batch_scheduling
 from swarm import consensus
 from swarm.launch import Coordinator, LaunchOptions, launch
 from swarm.messages import StateMessage
@@ -59,6 +59,7 @@ def _barrier_peer(i: int, n: int, hub: str, ticks: int, star: bool,
     g = consensus.build_graph(v_formation(n, 1.0))  # who waits for whom, as for a drone
     talk, listen = consensus.talkers(g, i), consensus.listeners(g, i)
     near = talk | listen
+    batch_scheduling()  # as a drone
     with ZenohBus("barrier", Endpoints(connect=(hub,))) as bus:
         feed = (bus.tick_feed(keep=lambda j, _flags: j in near) if star
                 else bus.state_feed(for_id=i))

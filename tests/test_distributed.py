@@ -159,6 +159,9 @@ def test_a_hung_drone_stalls_the_run_which_ends_cleanly_with_the_data(tmp_path):
     launch = Launch(scenario_file(tmp_path, 60.0), tmp_path / "run", "--stall-timeout", "2")
     pid = launch.pid(1)
     wait_until(lambda: launch.logged_rows(1) >= 200, 60, "drone 1 to fly 2 s")
+    # A lock-step drone runs as a batch job, Zenoh's threads too (agents.drone.batch_scheduling).
+    threads = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    assert len(threads) > 1 and {os.sched_getscheduler(t) for t in threads} == {os.SCHED_BATCH}
     os.kill(pid, signal.SIGSTOP)
     try:
         text = launch.finish(timeout=90)
