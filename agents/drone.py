@@ -121,9 +121,11 @@ class Drone:
             self.publish(replace(m, flags=m.flags | Flags.RESEND))
 
     def publish(self, msg: StateMessage) -> None:
-        """Addressed to the listeners, and every ``PACE_TICKS`` (or when re-sent) to
-        the talkers too, which only learn from it how far this drone is; the last state
-        to every drone (see :meth:`finished`). To the monitor key at most
+        """Addressed to the listeners, and in lock-step every ``PACE_TICKS`` (or when
+        re-sent) to the talkers too, which only learn from it how far this drone is (in
+        real time every state goes to both: the live view shows them, and their rate is
+        the wall clock's); the last state to every drone (see :meth:`finished`). To the
+        monitor key at most
         ``MONITOR_HZ``, and always the last state (the launcher tells a normal end from
         a loss by it). In a star the launcher's coordinator gets every state: no
         addressing, no monitor copies."""
@@ -133,7 +135,7 @@ class Drone:
         last = msg.flags & Flags.STOPPING
         if last:
             to = self.everyone_else
-        elif msg.tick % PACE_TICKS == 0 or msg.flags & Flags.RESEND:
+        elif self.opts.realtime or msg.tick % PACE_TICKS == 0 or msg.flags & Flags.RESEND:
             to = self.neighbours()
         else:
             to = self.listeners()

@@ -31,7 +31,7 @@ default config listens on all interfaces and scouts by UDP multicast, so
 :func:`zenoh_config` always sets explicit listen endpoints and turns multicast off;
 gossip scouting stays on, so peers that connect to one hub find each other. A message
 published before a remote subscriber is known is lost (no history): a lock-step
-protocol must resend until its barrier passes.
+protocol must resend while it waits.
 """
 
 from __future__ import annotations
@@ -1214,7 +1214,7 @@ class QueueFeed:
 
 
 class StateInbox:
-    """Neighbours' states, buffered by tick for the lock-step barrier.
+    """Neighbours' states, buffered by tick for lock-step.
 
     It takes them from a :class:`Feed`: a bus's own (``ZenohBus.state_feed()``, read on
     this thread), or by default a :class:`QueueFeed` that :meth:`put` fills from any
