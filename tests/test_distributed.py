@@ -134,8 +134,13 @@ def test_killed_follower_is_dropped_and_the_others_fly_on(tmp_path, topology):
     assert any(e["kind"] == "drone_exit" and e["drone_id"] == 2 for e in run.events)
 
 
-def test_killed_leader_hands_over_to_the_successor(tmp_path):
-    launch = Launch(scenario_file(tmp_path, 30.0), tmp_path / "run")
+@pytest.mark.parametrize("edges", [None, ((1, 0), (2, 0))], ids=["triangle", "tree"])
+def test_killed_leader_hands_over_to_the_successor(tmp_path, edges):
+    # In the tree the followers neither read nor pace each other until the loss; then
+    # drone 2 reads drone 1, which must start sending to it.
+    base = load_scenario(ROOT / "scenarios" / "triangle_wind.toml").formation
+    tree = {} if edges is None else {"formation": replace(base, edges=edges)}
+    launch = Launch(scenario_file(tmp_path, 30.0, **tree), tmp_path / "run")
     pid = launch.pid(0)
     # The leader runs ahead of its followers in lock-step; wait until a follower is in.
     wait_until(lambda: launch.logged_rows(1) >= 300, 60, "drone 1 to fly 3 s")
