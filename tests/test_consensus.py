@@ -130,10 +130,10 @@ def test_losing_the_leader_hands_the_pinning_to_the_successor():
     assert DroneSpec(id=1).offset_m == (0.0, 0.0, 0.0) and Formation().leader == 0
 
 
-def test_neighbours_are_symmetric_and_choose_the_topology():
+def test_talkers_listeners_neighbours_and_the_topology():
     from dataclasses import replace
 
-    from swarm.consensus import build_graph, neighbours
+    from swarm.consensus import build_graph, listeners, neighbours, talkers
     from swarm.launch import choose_topology
     from swarm.scenario import load_scenario
 
@@ -141,6 +141,13 @@ def test_neighbours_are_symmetric_and_choose_the_topology():
     g = build_graph(v7)
     near = [neighbours(g, i) for i in range(g.n)]
     assert all((j in near[i]) == (i in near[j]) for i in range(g.n) for j in range(g.n))
+    # Talkers are whom a reference reads; listeners the transpose; neighbours both.
+    talk = [talkers(g, i) for i in range(g.n)]
+    assert talk[v7.leader_index] == set()
+    assert all(talk[i] == {v7.drone_ids.index(b) for a, b in v7.formation.edges
+                           if a == v7.drone_ids[i]} for i in g.followers())
+    assert all(listeners(g, j) == {i for i in range(g.n) if j in talk[i]} for j in range(g.n))
+    assert all(near[i] == talk[i] | listeners(g, i) for i in range(g.n))
     assert near[v7.leader_index] == {v7.drone_ids.index(1), v7.drone_ids.index(2)}
     assert choose_topology(v7) == "mesh" and choose_topology(v7, "star") == "star"
     ids = v7.drone_ids
