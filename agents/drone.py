@@ -11,7 +11,7 @@ tick-``k`` states its reference reads and steps its plant ``comm_every`` physics
   drone waits for another to finish the same tick). It re-sends its recent states on
   a timer while it waits, since Zenoh keeps no history for late joiners;
 - **real-time**: it paces ticks to the wall clock and uses the newest state it has of
-  each neighbour, ignoring those older than the scenario's staleness bound.
+  each talker, ignoring those older than the scenario's staleness bound.
 
 Its logs are ``.npy`` files that the kernel writes in place, so a SIGKILL loses nothing
 already logged. Run it through ``swarm agent`` or ``swarm launch``.
@@ -36,13 +36,34 @@ from swarm.messages import Command, ControlMessage, Flags, StateMessage, own_sta
 from swarm.rundir import EventLog
 from swarm.scenario import Scenario, load_scenario
 from swarm.sim import DroneSet, References, warm_up
-from swarm.transport import MONITOR_HZ, Endpoints, IdInUseError, StateInbox, ZenohBus
+from swarm.transport import MONITOR_HZ, Endpoints, Gathered, IdInUseError, StateInbox, ZenohBus
 
 EXIT_OK, EXIT_ID_IN_USE, EXIT_STALLED, EXIT_NO_START, EXIT_BAD_INPUT = 0, 3, 4, 5, 2
 RESEND_S = 0.05  # re-send the recent states when a drone waits this long [s]
 SLACK_TICKS = 8  # how many ticks a drone may run ahead of its listeners
 PACE_TICKS = 4  # a talker that does not read a drone hears from it every this many ticks
 KEEP_SENT = SLACK_TICKS + PACE_TICKS + 2  # the states re-sent: any a listener may lack
+
+
+def recipients(tick: int, flags: int, talk: set[int], listen: set[int],
+               paced: bool = True) -> set[int]:
+    """Whom a lock-step state goes to: the listeners; every ``PACE_TICKS`` (and when
+    re-sent) the talkers too, which only learn from it how far the sender is; with
+    ``paced`` False (real time) both, every tick. (A last state goes to every drone:
+    the caller sees to that.)"""
+    if not paced or tick % PACE_TICKS == 0 or flags & Flags.RESEND:
+        return talk | listen
+    return listen
+
+
+def wait_turn(inbox: StateInbox, tick: int, talk: set[int], listen: set[int],
+              deadline_s: float, last: bool = False) -> Gathered:
+    """Wait for the talkers' tick-``tick`` states, with no listener more than
+    ``SLACK_TICKS`` behind; ``last``: only until every listener has sent its last state
+    (a drone that left before would look lost to them)."""
+    talk = set() if last else talk
+    return inbox.wait_for(tick, talk, deadline_s, paced=listen - talk,
+                          slack=0 if last else SLACK_TICKS)
 
 
 @dataclass(frozen=True)
@@ -121,11 +142,9 @@ class Drone:
             self.publish(replace(m, flags=m.flags | Flags.RESEND))
 
     def publish(self, msg: StateMessage) -> None:
-        """Addressed to the listeners, and in lock-step every ``PACE_TICKS`` (or when
-        re-sent) to the talkers too, which only learn from it how far this drone is (in
-        real time every state goes to both: the live view shows them, and their rate is
-        the wall clock's); the last state to every drone (see :meth:`finished`). To the
-        monitor key at most
+        """To :func:`recipients` (in real time to talkers and listeners every tick: the
+        live view shows the states, and the wall clock sets their rate); the last state
+        to every drone (see :meth:`finished`). To the monitor key at most
         ``MONITOR_HZ``, and always the last state (the launcher tells a normal end from
         a loss by it). In a star the launcher's coordinator gets every state: no
         addressing, no monitor copies."""
@@ -133,12 +152,9 @@ class Drone:
             self.bus.publish_state(msg)
             return
         last = msg.flags & Flags.STOPPING
-        if last:
-            to = self.everyone_else
-        elif self.opts.realtime or msg.tick % PACE_TICKS == 0 or msg.flags & Flags.RESEND:
-            to = self.neighbours()
-        else:
-            to = self.listeners()
+        to = (self.everyone_else if last else
+              recipients(msg.tick, msg.flags, self.talkers(), self.listeners(),
+                         paced=not self.opts.realtime))
         self.bus.publish_state(msg, to=to)
         now = time.monotonic()
         if now >= self._monitor_due or last:
@@ -242,24 +258,17 @@ class Drone:
         self._roles()
         return self._listen - self.lost
 
-    def neighbours(self) -> set[int]:
-        """Ids this drone exchanges states with: its talkers and its listeners."""
-        return self.talkers() | self.listeners()
-
     def gather_lockstep(self, tick: int, last: bool = False) -> dict[int, StateMessage] | None:
-        """The talkers' tick-``tick`` states, once no listener is more than
-        ``SLACK_TICKS`` behind; None on stop or stall. ``last``: only wait until every
-        listener has sent its last state too, since this drone's leaving before would
-        look like a loss to them."""
+        """:func:`wait_turn`, re-sending on a timer: the talkers' tick-``tick`` states
+        (none if ``last``), or None on stop or stall."""
         started = last_send = time.monotonic()
         while True:
             self.handle_losses()
             self.handle_controls()
             if self.stop:
                 return None
-            talk = set() if last else self.talkers()
-            got = self.inbox.wait_for(tick, talk, RESEND_S, paced=self.listeners() - talk,
-                                      slack=0 if last else SLACK_TICKS)
+            got = wait_turn(self.inbox, tick, self.talkers(), self.listeners(), RESEND_S,
+                            last)
             if not got.missing:
                 return got.messages
             now = time.monotonic()

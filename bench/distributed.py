@@ -10,10 +10,9 @@ Wall time counts from the start command to the last drone's last state (process 
 and Zenoh discovery excluded). Beside each row it measures the bare barrier: N processes
 that only exchange state messages over the same bus and feed as the drones
 (``ZenohBus`` + ``StateInbox``, in the same topology, the star through the launcher's
-``Coordinator``, each waiting as a drone does: for its talkers' tick-k states, with its
-listeners at most ``SLACK_TICKS`` behind), no plant, no controller, no launcher: the
-ceiling the drones work under. A benchmark: it prints, it
-does not fail.
+``Coordinator``, each addressing and waiting as a drone does: ``agents.drone.recipients``
+and ``wait_turn``), no plant, no controller, no launcher: the ceiling the drones work
+under. A benchmark: it prints, it does not fail.
 """
 
 from __future__ import annotations
@@ -28,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.drone import KEEP_SENT, PACE_TICKS, SLACK_TICKS, batch_scheduling
+from agents.drone import KEEP_SENT, RESEND_S, batch_scheduling, recipients, wait_turn
 from swarm import consensus
 from swarm.launch import Coordinator, LaunchOptions, launch
 from swarm.messages import StateMessage
@@ -74,12 +73,11 @@ def _barrier_peer(i: int, n: int, hub: str, ticks: int, star: bool,
                 t0 = time.perf_counter()
             msg = StateMessage("barrier", i, k, 0.02 * k, np.zeros(12), np.zeros(4),
                                np.zeros(3), np.zeros(4), 0)
-            to = None if star else (near if k % PACE_TICKS == 0 or k == ticks else listen)
-            bus.publish_state(msg, to=to)
-            sent = [*sent[1 - KEEP_SENT:], msg]
             last = k == ticks  # then wait for the listeners to finish, as a drone does
-            while inbox.wait_for(k, () if last else talk, 0.05, paced=listen - talk,
-                                 slack=0 if last else SLACK_TICKS).missing:
+            to = near if last else recipients(k, 0, talk, listen)
+            bus.publish_state(msg, to=None if star else to)
+            sent = [*sent[1 - KEEP_SENT:], msg]
+            while wait_turn(inbox, k, talk, listen, RESEND_S, last).missing:
                 for m in sent:  # (a late joiner missed them)
                     bus.publish_state(m, to=None if star else near)
         rates.put((ticks - warm) / (time.perf_counter() - t0))
