@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm import consensus
+from swarm.control.cascade import S_ACC
 from swarm.messages import Command, ControlMessage, Flags, StateMessage, own_state
 from swarm.rundir import EventLog
 from swarm.scenario import Scenario, load_scenario
@@ -129,7 +130,7 @@ class Drone:
             flags |= Flags.LEADER
         return own_state(self.opts.run_id, self.opts.drone_id, tick, self.set.step * self.s.dt_s,
                          self.set.x[0], lg.disturbance_estimate[row, 0], lg.reference[row, 0],
-                         lg.rotor_speed[row, 0], flags)
+                         lg.rotor_speed[row, 0], self.set.c[0, S_ACC:S_ACC + 3], flags)
 
     def send(self, msg: StateMessage) -> None:
         self.publish(msg)
@@ -333,14 +334,14 @@ class Drone:
             if msgs is None:
                 code = EXIT_OK if self.stop else EXIT_STALLED
                 break
-            pos = np.full((len(self.ids), 3), np.nan)
-            vel = np.full((len(self.ids), 3), np.nan)
-            pos[self.index], vel[self.index] = self.set.x[0, 0:3], self.set.x[0, 3:6]
+            kin = np.full((len(self.ids), 9), np.nan)  # as DroneSet.exchanged() rows
+            kin[self.index] = self.set.exchanged()[0]
             for i, m in msgs.items():
-                pos[self.ids.index(i)], vel[self.ids.index(i)] = m.state[0:3], m.state[3:6]
-            heard = np.isfinite(pos[:, 0])
+                row = kin[self.ids.index(i)]
+                row[0:6], row[6:9] = m.state[0:6], m.acceleration
+            heard = np.isfinite(kin[:, 0])
             n = min(s.comm_every, total - self.set.step)
-            traj, mode, base = self.refs.row(self.index, self.set.step, n, pos, vel, heard)
+            traj, mode, base = self.refs.row(self.index, self.set.step, n, kin, heard)
             self.set.advance(traj[None], mode, base)
             self.stats["compute_s"] += time.perf_counter() - t1
             tick += 1

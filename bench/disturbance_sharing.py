@@ -15,12 +15,13 @@ error with and without, per scenario. The verdict and the numbers are in the REA
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from swarm import metrics
 from swarm.control.cascade import S_POS_OBS
+from swarm.report import formation_errors
 from swarm.scenario import Scenario, load_scenario
 from swarm.sim import DroneSet, References
 
@@ -35,14 +36,16 @@ def wind_direction(s: Scenario) -> np.ndarray:
 
 
 def run(s: Scenario, gain: float) -> tuple[float, float]:
-    """(RMS, max) formation error of the followers after take-off [m]."""
+    """(RMS, max) formation error of the followers after take-off [m], under the ``pv``
+    law it was measured with (whose reference has room for an acceleration feed-forward)."""
+    s = replace(s, formation=replace(s.formation, law="pv"))
     drones, refs = DroneSet([s]), References(s)
     g, u = refs.graph, wind_direction(s)
     step = 0
     while step < s.steps:
         n = min(refs.chunk, s.steps - step)
-        pos, vel = drones.x[:, 0:3].copy(), drones.x[:, 3:6].copy()
-        traj, mode, base = refs.rows(step, n, pos, vel)
+        pos = drones.x[:, 0:3].copy()
+        traj, mode, base = refs.rows(step, n, drones.exchanged())
         if gain:
             c = drones.c
             est = np.stack([c[:, S_POS_OBS + 2], c[:, S_POS_OBS + 5], c[:, 2]], axis=1)
@@ -56,9 +59,7 @@ def run(s: Scenario, gain: float) -> tuple[float, float]:
         drones.advance(traj[None], mode, base)
         step += n
     lg, lead = drones.logs, s.leader_index
-    offsets = np.array([d.offset_m for d in s.drones], dtype=float)
-    p = lg.state[:, :, 0:3]
-    fe = np.delete(metrics.formation_error(p, p[:, lead], offsets, offsets[lead]), lead, axis=1)
+    fe = np.delete(formation_errors(s, lg.t, lg.state[:, :, 0:3]), lead, axis=1)
     keep = lg.t >= s.trajectory.start_s
     return float(np.sqrt(np.mean(fe[keep] ** 2))), float(fe[keep].max())
 

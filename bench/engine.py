@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.control.cascade import N_REF
 from swarm.scenario import DroneSpec, Formation, load_scenario
-from swarm.sim import REF_TRAJECTORY, DroneSet
+from swarm.sim import N_BASE, REF_TRAJECTORY, DroneSet
+from swarm.trajectory import N_TRAJ
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -31,10 +31,10 @@ def drone_steps_per_second(n: int, steps: int) -> float:
     s = replace(base, drones=drones, duration_s=steps * base.dt_s, log_hz=10.0,
                 formation=Formation(leader=0, pinned=tuple(range(1, n))))
     ds = DroneSet([s])
-    traj = np.zeros((1, steps, N_REF))
+    traj = np.zeros((1, steps, N_TRAJ))
     traj[:, :, 2] = 5.0  # hover at (0, 0, 5)
     mode = np.full(n, REF_TRAJECTORY)
-    base = np.zeros((n, 9))
+    base = np.zeros((n, N_BASE))
     ds.advance(traj[:, :1], mode, base)  # warm (loads the cached machine code)
     t0 = time.perf_counter()
     ds.advance(traj[:, 1:], mode, base)

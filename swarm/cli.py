@@ -8,20 +8,27 @@ import contextlib
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
-from swarm.scenario import ScenarioError, load_scenario
+from swarm.scenario import FORMATION_LAWS, Scenario, ScenarioError, load_scenario
 from swarm.transport import add_endpoint_arguments
 
 
+def load(path: str, law: str | None = None) -> Scenario:
+    """The scenario at ``path``, its formation law replaced by ``law`` if given."""
+    s = load_scenario(path)
+    return s if law is None else replace(s, formation=replace(s.formation, law=law))
+
+
 def run_main(scenario_path: str, controller: str | None, coupling: str, out: str | None,
-             plots: bool) -> Path:
+             plots: bool, law: str | None = None) -> Path:
     """``swarm run``: the in-process engine; writes and returns the run directory."""
     from swarm import rundir
     from swarm.report import run_metrics, write_run
     from swarm.sim import simulate
 
-    scenario = load_scenario(scenario_path)
+    scenario = load(scenario_path, law)
     t0 = time.perf_counter()
     result = simulate(scenario, kind=controller, coupling=coupling)
     wall = time.perf_counter() - t0
@@ -33,7 +40,10 @@ def run_main(scenario_path: str, controller: str | None, coupling: str, out: str
     m = run_metrics(result)["swarm"]
     print(f"{scenario.name}: {result.controller}, {scenario.duration_s:g} s simulated in "
           f"{wall:.3f} s ({scenario.duration_s / wall:.0f}x real time)")
-    print(f"  RMS tracking error {m['rms_tracking_error_m']:.4f} m, "
+    if len(scenario.drones) > 1:
+        print(f"  RMS formation error {_metres(m['rms_formation_error_m'])}, max "
+              f"{_metres(m['max_formation_error_m'])} ({scenario.formation.law} law)")
+    print(f"  RMS tracking error {_metres(m['rms_tracking_error_m'])}, "
           f"rotor saturation {m['saturation_time_s']:.3f} s")
     print(f"  run directory: {path}")
     return path
@@ -48,16 +58,17 @@ def paper_main(scenario_path: str, as_json: bool) -> dict:
     return result
 
 
-def compare_main(scenario_path: str, out: str | None, plots: bool, as_json: bool) -> dict:
+def compare_main(scenario_path: str, out: str | None, plots: bool, as_json: bool,
+                 law: str | None = None) -> dict:
     """``swarm compare``: consensus-LADRC against decentralised PD on the same wind."""
     from swarm import rundir
     from swarm.compare import compare, table
 
-    scenario = load_scenario(scenario_path)
+    scenario = load(scenario_path, law)
     path = Path(out) if out else rundir.default_run_dir(scenario.name, tag="compare")
     report = compare(scenario, path, plots=plots)
     if as_json:
-        print(json.dumps(report, indent=2, default=float))
+        print(rundir.dumps(report))
     else:
         print(table(report))
         print(f"\nrun directory: {path}")
@@ -98,6 +109,11 @@ def launch_main(args: argparse.Namespace) -> Path:
     return path
 
 
+def _metres(v: float | None) -> str:
+    """A metric in metres, or why there is none (no sample in the metrics' window)."""
+    return "n/a (no sample after the take-off window)" if v is None else f"{v:.4f} m"
+
+
 def _print_launch_summary(path: Path) -> str:
     from swarm.rundir import read_run
 
@@ -106,8 +122,9 @@ def _print_launch_summary(path: Path) -> str:
     print(f"{man['scenario']}: {man['controller']} over {len(man['drone_ids'])} processes "
           f"({'real-time' if man.get('realtime') else 'lock-step'}), {man['status']}, "
           f"wall {man['wall_s']:.2f} s")
-    print(f"  RMS formation error {m['rms_formation_error_m']:.4f} m, max "
-          f"{m['max_formation_error_m']:.4f} m; RMS tracking {m['rms_tracking_error_m']:.4f} m")
+    print(f"  RMS formation error {_metres(m['rms_formation_error_m'])}, max "
+          f"{_metres(m['max_formation_error_m'])}; RMS tracking "
+          f"{_metres(m['rms_tracking_error_m'])}")
     for ev in run.events:
         if ev["kind"] in ("drone_lost", "stall", "drone_exit", "leader_change", "hold",
                           "interrupted", "killed"):
@@ -185,6 +202,8 @@ def build_parser() -> argparse.ArgumentParser:
                    default="consensus", help="how followers get their references")
     r.add_argument("--out", default=None, help="run directory (default runs/<time>-<name>)")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    r.add_argument("--law", choices=FORMATION_LAWS, default=None,
+                   help="consensus law (default: the scenario's formation.law)")
 
     pp = sub.add_parser("paper", help="reproduce the paper's Table 2 beside its values")
     pp.add_argument("scenario", nargs="?", default=_default_scenario("paper_step.toml"))
@@ -194,6 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", default=None, help="run directory (default runs/<time>-<name>-compare)")
     c.add_argument("--no-plots", action="store_true")
     c.add_argument("--json", action="store_true", help="print one JSON object")
+    c.add_argument("--law", choices=FORMATION_LAWS, default=None,
+                   help="consensus law (default: the scenario's formation.law)")
     mg = sub.add_parser("margins", help="roll-loop margins and sensitivity peak at hover")
     mg.add_argument("scenario", nargs="?", default=_default_scenario("paper_step.toml"))
     mg.add_argument("--motor-tau", type=float, default=0.02, metavar="S",
@@ -260,11 +281,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "run":
             run_main(args.scenario, args.controller, args.coupling, args.out,
-                     not args.no_plots)
+                     not args.no_plots, args.law)
         elif args.command == "paper":
             paper_main(args.scenario, args.json)
         elif args.command == "compare":
-            compare_main(args.scenario, args.out, not args.no_plots, args.json)
+            compare_main(args.scenario, args.out, not args.no_plots, args.json, args.law)
         elif args.command == "margins":
             margins_main(args.scenario, args.motor_tau, args.json)
         elif args.command == "launch":

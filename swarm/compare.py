@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm import metrics, rundir
-from swarm.report import formation_metrics, write_run
+from swarm.report import formation_errors, formation_metrics, write_run
 from swarm.scenario import Scenario
 from swarm.sim import RunResult, simulate
 
@@ -86,11 +86,10 @@ def compare(scenario: Scenario, out: Path | None, plots: bool = True) -> dict:
     summary: dict[str, dict] = {}
     errors, tracks = {}, {}
     lead = scenario.leader_index
-    offsets = np.array([d.offset_m for d in scenario.drones], dtype=float)
     for name, res in results.items():
         fm = formation_metrics(res)
         pos = res.logs.state[:, :, 0:3]
-        fe = metrics.formation_error(pos, pos[:, lead], offsets, offsets[lead])
+        fe = formation_errors(scenario, t, pos)
         errors[name], tracks[name] = fe, pos
         swarm_e = metrics.swarm_rms(np.delete(fe, lead, axis=1)) if fe.shape[1] > 1 else fe[:, 0]
         arrivals = gust_arrivals(scenario, pos, t)
@@ -105,6 +104,8 @@ def compare(scenario: Scenario, out: Path | None, plots: bool = True) -> dict:
         **summary,
         "paper": PAPER,
         "scenario": scenario.name,
+        "law": scenario.formation.law,
+        "frame": scenario.formation.frame,
         "seed": scenario.seed,
         "window_s": [scenario.trajectory.start_s, scenario.duration_s],
         "wind_push_mps2": {"peak": float(push[keep].max()),
@@ -130,21 +131,22 @@ def compare(scenario: Scenario, out: Path | None, plots: bool = True) -> dict:
     return report
 
 
-def _f(v: float) -> str:
-    return "  n/a" if v != v else f"{v:.3f}"
+def _f(v: float | None) -> str:
+    return "  n/a" if v is None or v != v else f"{v:.3f}"
 
 
 def table(report: dict) -> str:
     """The comparison as a text table."""
-    lines = [f"{report['scenario']} (seed {report['seed']}), metrics over "
+    lines = [f"{report['scenario']} (seed {report['seed']}, {report['law']} law, offsets in "
+             f"the {report['frame']} frame), metrics over "
              f"{report['window_s'][0]:g}-{report['window_s'][1]:g} s; wind push peak "
              f"{report['wind_push_mps2']['peak']:.2f} m/s^2, RMS "
              f"{report['wind_push_mps2']['rms']:.2f} m/s^2",
              "",
              f"{'controller':22} {'RMS form. [m]':>13} {'max form. [m]':>13} "
              f"{'paper max':>9} {'RMS track [m]':>13} {'max track [m]':>13} "
-             f"{'effort [rad/s]':>14} "
-             f"{'sat. [s]':>8}  settle after gusts [s]"]
+             f"{'effort [rad/s]':>14} {'sat. [s]':>8} {'string gain':>11} "
+             f"{'spacing gain':>12}  settle after gusts [s]"]
     for name in CONTROLLERS:
         r = report[name]
         claim = report["paper"].get(name, {}).get("max_formation_error_m")
@@ -153,16 +155,21 @@ def table(report: dict) -> str:
             f"{_f(r['max_formation_error_m']):>13} {claim if claim else '-':>9} "
             f"{_f(r['rms_tracking_error_m']):>13} {_f(r['max_tracking_error_m']):>13} "
             f"{_f(r['control_effort_rad_s']):>14} "
-            f"{r['saturation_time_s']:>8.3f}  "
+            f"{r['saturation_time_s']:>8.3f} {_f(r['string_gain']):>11} "
+            f"{_f(r['spacing_gain']):>12}  "
             + ", ".join(_f(x) for x in r["settle_after_gust_s"]))
     lines.append("")
-    lines.append("per drone, RMS / max formation error [m]:")
+    lines.append("per drone (hops from the leader), RMS / max formation error [m]:")
     for name in ("consensus_ladrc", "decentralised_pd"):
-        cells = [f"{i}: {_f(d['rms_formation_error_m'])} / {_f(d['max_formation_error_m'])}"
+        cells = [f"{i} ({d['hops']}): {_f(d['rms_formation_error_m'])} / "
+                 f"{_f(d['max_formation_error_m'])}"
                  for i, d in report[name]["drones"].items() if d["role"] == "follower"]
         lines.append(f"  {name:20} " + "   ".join(cells))
     lines.append("")
     lines.append(f"paper: {report['paper']['claim']}")
     lines.append("formation error: distance from the drone's slot relative to the leader's "
                  "actual position; tracking error: distance from its own reference")
+    lines.append("string gain: the largest ratio of the worst max formation error between "
+                 "successive hop levels (<= 1: errors do not grow down the graph); spacing "
+                 "gain: the same of the spacing errors (from the slot the talkers give)")
     return "\n".join(lines)

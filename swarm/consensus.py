@@ -1,25 +1,33 @@
-"""Leader-following second-order consensus: neighbours' states -> formation references.
+"""Leader-following second-order consensus: the graph, and the weighted means over it.
 
 Drone ``i`` (a follower) hears its in-neighbours ``j`` (``a_ij = 1``) and, if pinned
-(``g_i = 1``), the leader ``L``. With formation offsets ``delta`` (relative to the
-trajectory point) its reference is the weighted mean of where its neighbours say it
-should be::
+(``g_i = 1``), the leader ``L``: its talkers, weighted ``w_ij = a_ij / d_i`` (the
+leader's ``g_i / d_i``) with ``d_i = sum_j a_ij + g_i``. With ``S_j`` the slot of drone
+``j`` on the plan (:mod:`swarm.slots`; ``S_i - S_j`` is the offset of ``i`` from ``j``,
+turned with the path in the path frame) its reference is the weighted mean of where
+its talkers say it should be. The ``pva`` law (consensus tracking with a moving leader,
+Ren and Beard) uses their positions, velocities and commanded accelerations::
 
-    d_i   = sum_j a_ij + g_i
-    r_i   = delta_i + (sum_j a_ij (p_j - delta_j) + g_i (p_L - delta_L)) / d_i
-    r_i'  =           (sum_j a_ij  v_j            + g_i  v_L           ) / d_i
+    r_i   = S_i   + sum_j w_ij (p_j - S_j)
+    r_i'  = S_i'  + sum_j w_ij (v_j - S_j')
+    r_i'' = S_i'' + sum_j w_ij (a_j - S_j'')
 
-and its outer PD loop closes ``a_i = kp (r_i - p_i) + kd (r_i' - v_i)``. With ideal
-inner loops and a steady leader the formation error ``xi_i = p_i - delta_i - p_L``
-obeys ``xi'' = -kp Lt xi - kd Lt xi'`` with ``Lt = D^-1 (L + G)`` (``L`` the
-followers' Laplacian, ``G`` the pinning): each eigenvalue ``lambda`` of ``Lt`` gives the
-mode ``s^2 + kd lambda s + kp lambda``, stable whenever every follower can reach the
-leader (then all ``Re(lambda) > 0``).
+so that in the world frame ``r_i'' = sum_j w_ij a_j``; the outer loop closes
+``a_i = kp (r_i - p_i) + kd (r_i' - v_i) + r_i''``. The ``pv`` law (before schema 2) has
+no acceleration: ``r_i'' = 0``. With ideal inner loops and a steady leader the formation
+error ``xi_i = p_i - S_i - (p_L - S_L)`` obeys ``xi'' = -kp Lt xi - kd Lt xi'`` under
+either law, with ``Lt = D^-1 (L + G)`` (``L`` the followers' Laplacian, ``G`` the
+pinning): each eigenvalue ``lambda`` of ``Lt`` gives the mode
+``s^2 + kd lambda s + kp lambda``, stable whenever every follower can reach the leader.
+Under ``pva`` a leader that accelerates drives no formation error at all: each follower
+is told the acceleration it must match, instead of learning it from its own lag.
 
-States are exchanged at ``comm_hz``; between exchanges each neighbour's position is
-predicted with its held velocity (``p_j + v_j tau``) and the reference moves with
-``r_i'``. The same function serves the in-process engine and each drone process, so
-both compute the same numbers.
+States are exchanged at ``comm_hz``. Between exchanges (``tau`` after one) ``pva``
+predicts each talker to move as its slot does, with its deviation from the slot
+extrapolated at constant acceleration, ``D + D' tau + D'' tau^2 / 2``; ``pv`` moves the
+reference with its held velocity. The engines (:mod:`swarm.sim`) build references from
+:func:`talker_means` (in-process) and :func:`talker_mean` (a drone process) of the same
+deviations, so both compute the same numbers.
 """
 
 from __future__ import annotations
@@ -157,43 +165,50 @@ def _weights(graph: Graph, heard: tuple[bool, ...] | None) -> tuple[np.ndarray, 
     return w, has
 
 
-def reference(graph: Graph, index: int, positions: np.ndarray, velocities: np.ndarray,
-              heard: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, bool]:
-    """:func:`references` for one follower (what a drone process needs): its
-    ``(ref_pos (3,), ref_vel (3,), has_ref)`` from ``(N, 3)`` positions and velocities,
+def talker_mean(graph: Graph, index: int, values: np.ndarray,
+                heard: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+    """:func:`talker_means` for one follower (what a drone process needs): the weighted
+    mean ``(K,)`` of its talkers' rows of ``values (N, K)`` and whether it has any,
     summing only over whom it hears (the others' rows are not read)."""
     w, has = _weights(graph, None if heard is None else tuple(heard.tolist()))
     if not has[index]:
-        return np.full(3, np.nan), np.full(3, np.nan), False
+        return np.full(values.shape[-1], np.nan), False
     js = np.flatnonzero(w[index])
-    wi = w[index, js]
-    ref_p = wi @ (positions[js] - graph.offsets[js]) + graph.offsets[index]
-    return ref_p, wi @ velocities[js], True
+    return w[index, js] @ values[js], True
 
 
-def references(graph: Graph, positions: np.ndarray, velocities: np.ndarray,
-               heard: np.ndarray | None = None,
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Formation references from the neighbours' (held) states.
+def talker_means(graph: Graph, values: np.ndarray, heard: np.ndarray | None = None,
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Each follower's weighted mean of its talkers' values.
 
     Args:
         graph: the current graph (lost drones already removed).
-        positions: ``(B, N, 3)`` positions [m] as last exchanged.
-        velocities: ``(B, N, 3)`` velocities [m/s].
+        values: ``(B, N, K)`` per drone, e.g. deviations from the slots as last exchanged.
         heard: ``(N,)`` bool, whose states are fresh (real-time mode); default all.
 
     Returns:
-        ``(ref_pos (B, N, 3), ref_vel (B, N, 3), has_ref (N,) bool)``; rows of the leader
-        and of followers that hear nobody are NaN with ``has_ref`` False (the caller holds
-        their previous reference).
+        ``(means (B, N, K), has (N,) bool)``; rows of the leader and of followers that
+        hear nobody are NaN with ``has`` False (the caller holds what it had).
     """
     w, has = _weights(graph, None if heard is None else tuple(heard.tolist()))
     # Rows nobody listens to may be NaN (not heard): zero them so 0 * NaN cannot leak.
     listened = w.any(axis=0)
-    anchor = np.where(listened[:, None], positions - graph.offsets, 0.0)
-    vel = np.where(listened[:, None], velocities, 0.0)
-    ref_p = np.einsum("ij,bjk->bik", w, anchor) + graph.offsets
-    ref_v = np.einsum("ij,bjk->bik", w, vel)
-    ref_p[:, ~has] = np.nan
-    ref_v[:, ~has] = np.nan
-    return ref_p, ref_v, has
+    out = np.einsum("ij,bjk->bik", w, np.where(listened[:, None], values, 0.0))
+    out[:, ~has] = np.nan
+    return out, has
+
+
+def hops(graph: Graph) -> np.ndarray:
+    """Each drone's graph distance from the leader ``(N,)``: how many exchanges the
+    leader's state takes to reach it along talker edges (0 for the leader, -1 if never)."""
+    w, _ = _weights(graph, None)
+    out = np.full(graph.n, -1)
+    out[graph.leader] = 0
+    frontier, level = [graph.leader], 0
+    while frontier:
+        level += 1
+        nxt = [int(i) for i in np.flatnonzero((w[:, frontier] > 0).any(axis=1))
+               if out[i] < 0]
+        out[nxt] = level
+        frontier = nxt
+    return out

@@ -11,8 +11,8 @@ Every message is little-endian and starts with the same 8-byte header::
 
 then a fixed body per kind:
 
-* state (206 bytes): u16 drone_id, u32 flags, u64 tick, f64 t, then 23 f64:
-  state (12), disturbance (4), reference (3), rotor_speed (4).
+* state (230 bytes): u16 drone_id, u32 flags, u64 tick, f64 t, then 26 f64:
+  state (12), disturbance (4), reference (3), rotor_speed (4), acceleration (3).
 * control (21 bytes): u8 command code, i32 drone_id, f64 t, f64 value.
 * tick (the star topology's combined message): u64 tick, u16 count, then ``count``
   times a u16 length and a state message of that tick, header included.
@@ -31,7 +31,7 @@ import enum
 import math
 import re
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -66,8 +66,9 @@ __all__ = [
     "validate_run_id",
 ]
 
-SCHEMA_VERSION = 1
-"""Bumped on any change of the layout; a decoder rejects every other version."""
+SCHEMA_VERSION = 2
+"""Bumped on any change of the layout; a decoder rejects every other version
+(2: the state carries the commanded acceleration)."""
 
 MAGIC = b"LSWM"
 """The first four bytes of every message (ladrc-swarm message)."""
@@ -80,7 +81,8 @@ STATE_DIM = 12
 DISTURBANCE_DIM = 4
 REFERENCE_DIM = 3
 ROTOR_DIM = 4
-_N_FLOATS = STATE_DIM + DISTURBANCE_DIM + REFERENCE_DIM + ROTOR_DIM  # 23
+ACCELERATION_DIM = 3
+_N_FLOATS = STATE_DIM + DISTURBANCE_DIM + REFERENCE_DIM + ROTOR_DIM + ACCELERATION_DIM  # 26
 
 _HEADER = struct.Struct("<4sHBB")
 _STATE_SCALARS = struct.Struct("<HIQd")  # drone_id, flags, tick, t
@@ -212,7 +214,7 @@ def _check_finite(name: str, value: object) -> None:
         raise ValueError(f"{name}: expected a finite number, got {value}")
 
 
-_ARRAY_FIELDS = ("state", "disturbance", "reference", "rotor_speed")
+_ARRAY_FIELDS = ("state", "disturbance", "reference", "rotor_speed", "acceleration")
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -243,6 +245,10 @@ class StateMessage:
     """(4,) rotor speeds [rad/s]."""
     flags: int = 0
     """:class:`Flags` bits (u32)."""
+    acceleration: np.ndarray = field(default_factory=lambda: np.zeros(ACCELERATION_DIM))
+    """(3,) the acceleration its outer loop commanded in the last sample [m/s^2], world
+    frame, net of the disturbance it expects to cancel: what a neighbour's ``pva``
+    reference feeds forward (zero from a sender that commands none)."""
 
     def __post_init__(self) -> None:
         validate_run_id(self.run_id)
@@ -264,6 +270,8 @@ class StateMessage:
         object.__setattr__(
             self, "rotor_speed", _float_vector("rotor_speed", self.rotor_speed, ROTOR_DIM)
         )
+        object.__setattr__(self, "acceleration",
+                           _float_vector("acceleration", self.acceleration, ACCELERATION_DIM))
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, StateMessage):
@@ -334,25 +342,28 @@ _set = object.__setattr__
 _I_DIST = STATE_DIM
 _I_REF = _I_DIST + DISTURBANCE_DIM
 _I_ROT = _I_REF + REFERENCE_DIM
+_I_ACC = _I_ROT + ROTOR_DIM
 
 
 def own_state(run_id: str, drone_id: int, tick: int, t: float, state: np.ndarray,
               disturbance: np.ndarray, reference: np.ndarray, rotor_speed: np.ndarray,
-              flags: int = 0) -> StateMessage:
-    """A drone's own state message, built in half the constructor's time (4.5 us
-    against 10 here; the per-tick path): the arrays are copied into one read-only
-    buffer, their shapes and the time checked; the integers are the caller's (out of
-    range, the encoder refuses them).
+              acceleration: np.ndarray, flags: int = 0) -> StateMessage:
+    """A drone's own state message, built faster than by the constructor (the per-tick
+    path): the arrays are copied into one read-only buffer, their shapes and the time
+    checked; the integers are the caller's (out of range, the encoder refuses them).
 
     Raises:
         ValueError: a wrong shape or a non-finite ``t``.
     """
-    floats = np.concatenate((state, disturbance, reference, rotor_speed), dtype=np.float64)
+    floats = np.concatenate((state, disturbance, reference, rotor_speed, acceleration),
+                            dtype=np.float64)
     if floats.shape != (_N_FLOATS,) or np.shape(state) != (STATE_DIM,) or np.shape(
-            rotor_speed) != (ROTOR_DIM,) or np.shape(reference) != (REFERENCE_DIM,):
-        raise ValueError(f"state, disturbance, reference, rotor_speed: expected "
-                         f"{STATE_DIM}, {DISTURBANCE_DIM}, {REFERENCE_DIM} and {ROTOR_DIM} "
-                         f"floats, got {floats.shape[0]} in all")
+            rotor_speed) != (ROTOR_DIM,) or np.shape(reference) != (REFERENCE_DIM,) or (
+            np.shape(acceleration) != (ACCELERATION_DIM,)):
+        raise ValueError(f"state, disturbance, reference, rotor_speed, acceleration: "
+                         f"expected {STATE_DIM}, {DISTURBANCE_DIM}, {REFERENCE_DIM}, "
+                         f"{ROTOR_DIM} and {ACCELERATION_DIM} floats, got "
+                         f"{floats.shape[0]} in all")
     t = float(t)
     if not math.isfinite(t):
         raise ValueError(f"t: expected a finite number, got {t}")
@@ -365,7 +376,8 @@ def own_state(run_id: str, drone_id: int, tick: int, t: float, state: np.ndarray
     _set(msg, "state", floats[0:_I_DIST])
     _set(msg, "disturbance", floats[_I_DIST:_I_REF])
     _set(msg, "reference", floats[_I_REF:_I_ROT])
-    _set(msg, "rotor_speed", floats[_I_ROT:])
+    _set(msg, "rotor_speed", floats[_I_ROT:_I_ACC])
+    _set(msg, "acceleration", floats[_I_ACC:])
     _set(msg, "flags", int(flags))
     return msg
 
@@ -377,7 +389,7 @@ def encode_state(msg: StateMessage) -> bytes:
         msg: the message.
 
     Returns:
-        The payload, ``214 + len(run_id)`` bytes.
+        The payload, ``238 + len(run_id)`` bytes.
 
     Raises:
         ValueError: if a field is invalid (a message built by bypassing its constructor).
@@ -394,6 +406,7 @@ def encode_state(msg: StateMessage) -> bytes:
             *msg.disturbance.tolist(),
             *msg.reference.tolist(),
             *msg.rotor_speed.tolist(),
+            *msg.acceleration.tolist(),
         )
     except (struct.error, AttributeError, TypeError) as exc:
         raise ValueError(f"invalid state message: {exc}") from exc
@@ -615,7 +628,8 @@ def decode_state(data: bytes | bytearray | memoryview) -> StateMessage:
     _set(msg, "state", floats[0:_I_DIST])
     _set(msg, "disturbance", floats[_I_DIST:_I_REF])
     _set(msg, "reference", floats[_I_REF:_I_ROT])
-    _set(msg, "rotor_speed", floats[_I_ROT:])
+    _set(msg, "rotor_speed", floats[_I_ROT:_I_ACC])
+    _set(msg, "acceleration", floats[_I_ACC:])
     _set(msg, "flags", head.flags)
     return msg
 

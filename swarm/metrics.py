@@ -70,18 +70,23 @@ def error_norm(position: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.asarray(position) - np.asarray(reference), axis=-1)
 
 
-def formation_error(positions: np.ndarray, leader_positions: np.ndarray,
-                    offsets: np.ndarray, leader_offset: np.ndarray) -> np.ndarray:
+def formation_error(positions: np.ndarray, offsets: np.ndarray, leader: np.ndarray,
+                    ) -> np.ndarray:
     """How far each drone is from its slot relative to the leader's ACTUAL position.
 
     Args:
-        positions: ``(T, N, 3)``; leader_positions: ``(T, 3)``.
-        offsets: ``(N, 3)`` formation offsets; leader_offset: ``(3,)``.
+        positions: ``(T, N, 3)`` [m].
+        offsets: ``(T, N, 3)`` or ``(N, 3)`` each drone's formation offset in the world
+            at each sample [m] (see :func:`swarm.slots.world_offsets`).
+        leader: ``(T,)`` the leader's index at each sample.
 
     Returns:
         ``(T, N)`` [m] (zero for the leader).
     """
-    slot = leader_positions[:, None, :] + (offsets - leader_offset)[None]
+    offsets = np.broadcast_to(offsets, positions.shape)
+    k = np.arange(positions.shape[0])
+    lead = np.asarray(leader, dtype=np.int64)
+    slot = positions[k, lead][:, None, :] + offsets - offsets[k, lead][:, None, :]
     return error_norm(positions, slot)
 
 

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
 
 from swarm import metrics, rundir
-from swarm.consensus import build_graph
+from swarm.consensus import build_graph, hops, talker_means
 from swarm.scenario import Scenario
-from swarm.sim import RunResult
+from swarm.sim import References, RunResult
+from swarm.slots import world_offsets
 
 
 def graph_edges(scenario: Scenario) -> list[list[int]]:
@@ -50,40 +52,154 @@ def step_metrics(scenario: Scenario, t: np.ndarray, state: np.ndarray,
     return {k: float(v) for k, v in out.items()}
 
 
-def formation_metrics(result: RunResult, window_start_s: float | None = None) -> dict:
-    """Formation and tracking errors, control effort and rotor saturation per drone."""
+def alive_mask(state: np.ndarray) -> np.ndarray:
+    """``(T, N)`` which drones have a logged state at each sample (a lost drone's rows
+    after its loss are NaN)."""
+    return np.isfinite(state[:, :, 0])
+
+
+def leaders(scenario: Scenario, alive: np.ndarray) -> np.ndarray:
+    """The formation's leader (a drone index) at each sample ``(T,)``, -1 while there is
+    none (the leader lost under ``leader_loss = "hold"``): the scenario's leader, then,
+    as drones are lost (``alive (T, N)``), its successor by the rule the drones apply."""
+    lead = np.full(alive.shape[0], scenario.leader_index)
+    gone = [(int(np.flatnonzero(~col)[0]), i) for i, col in enumerate(alive.T) if not col.all()]
+    refs = References(scenario)
+    for k, i in sorted(gone):
+        if refs.hold is not None or i in refs.lost:
+            continue
+        was = refs.graph.leader
+        new = refs.lose(i)
+        if i == was:
+            lead[k:] = -1 if new is None else new
+    return lead
+
+
+def formation_errors(scenario: Scenario, t: np.ndarray, positions: np.ndarray,
+                     alive: np.ndarray | None = None) -> np.ndarray:
+    """How far each drone is from its slot relative to the current leader's actual
+    position ``(T, N)`` [m]: zero for the leader, NaN for a drone not alive and at
+    samples with no leader (see :func:`leaders`). ``positions (T, N, 3)``."""
+    alive = np.isfinite(positions[:, :, 0]) if alive is None else np.asarray(alive, bool)
+    lead = leaders(scenario, alive)
+    err = metrics.formation_error(positions, world_offsets(scenario, t), np.maximum(lead, 0))
+    err[np.arange(t.size), np.maximum(lead, 0)] = 0.0  # (not round-off)
+    err[~alive | (lead < 0)[:, None]] = np.nan
+    return err
+
+
+def spacing_errors(scenario: Scenario, t: np.ndarray, positions: np.ndarray,
+                   alive: np.ndarray | None = None) -> np.ndarray:
+    """How far each follower is from the slot its talkers' actual positions give it
+    ``(T, N)`` [m] (the spacing error of string-stability analysis; for a consensus
+    follower its tracking error up to the exchange's sampling): NaN for the leader, and
+    where the drone or any of its talkers is not alive."""
+    alive = np.isfinite(positions[:, :, 0]) if alive is None else np.asarray(alive, bool)
+    off = world_offsets(scenario, t)
+    g = build_graph(scenario)
+    anchors = np.where(alive[:, :, None], positions - off, np.nan)
+    mean, has = talker_means(g, anchors)  # NaN wherever a talker is not alive
+    err = np.linalg.norm(anchors - mean, axis=-1)
+    err[:, ~has] = np.nan
+    return err
+
+
+def _finite_stats(e: np.ndarray) -> tuple[float | None, float | None]:
+    """RMS and max of the finite values of ``e`` (None where there are none)."""
+    e = e[np.isfinite(e)]
+    return (float(np.sqrt(np.mean(e**2))), float(e.max())) if e.size else (None, None)
+
+
+def _by_hop(per_drone: dict[int, float | None], hop: np.ndarray) -> dict[int, float]:
+    """The worst of ``per_drone`` at each hop level > 0."""
+    levels: dict[int, float] = {}
+    for i, m in per_drone.items():
+        if m is not None and hop[i] > 0:
+            levels[int(hop[i])] = max(levels.get(int(hop[i]), 0.0), m)
+    return dict(sorted(levels.items()))
+
+
+def string_stability(form_max: dict[int, float | None], hop: np.ndarray,
+                     spacing_max: dict[int, float | None] | None = None) -> dict:
+    """How errors change with the graph distance from the leader.
+
+    Args:
+        form_max: max formation error per drone index (None: no sample).
+        hop: ``(N,)`` hops from the leader (:func:`swarm.consensus.hops`).
+        spacing_max: max spacing error per drone index (:func:`spacing_errors`).
+
+    Returns:
+        ``max_formation_error_by_hop_m`` (the worst drone at each level) and the
+        ``string_gain``: the largest ratio between successive levels (None with fewer
+        than two follower levels); at or below 1 an error does not grow as it travels
+        down the graph. Likewise ``max_spacing_error_by_hop_m`` and ``spacing_gain`` for
+        the spacing errors, and ``spacing_growth_per_hop``: ``exp`` of the least-squares
+        slope of their log against the level (the per-hop factor, robust to one level's
+        noise).
+    """
+    out: dict = {}
+    for name, per in (("formation", form_max), ("spacing", spacing_max)):
+        if per is None:
+            continue
+        levels = _by_hop(per, hop)
+        ratios = [levels[b] / levels[a] for a, b in itertools.pairwise(levels)
+                  if b == a + 1 and levels[a] > 0]
+        out[f"max_{name}_error_by_hop_m"] = {str(k): v for k, v in levels.items()}
+        out["string_gain" if name == "formation" else "spacing_gain"] = (
+            max(ratios) if ratios else None)
+        if name == "spacing":
+            ks = [k for k, v in levels.items() if v > 0]
+            out["spacing_growth_per_hop"] = (
+                float(np.exp(np.polyfit(ks, np.log([levels[k] for k in ks]), 1)[0]))
+                if len(ks) >= 2 else None)
+    return out
+
+
+def formation_metrics(result: RunResult, window_start_s: float | None = None,
+                      alive: np.ndarray | None = None) -> dict:
+    """Formation and tracking errors, control effort and rotor saturation per drone and
+    for the swarm, over the drones alive at each sample (formation errors against the
+    current leader); a figure with no sample is None."""
     s, lg = result.scenario, result.logs
     t = lg.t
     start = s.trajectory.start_s if window_start_s is None else window_start_s
-    win = (start, s.duration_s + 1.0)
-    lead = s.leader_index
-    offsets = np.array([d.offset_m for d in s.drones], dtype=float)
+    keep = t >= start
     pos = lg.state[:, :, 0:3]
-    form = metrics.formation_error(pos, pos[:, lead], offsets, offsets[lead])
+    alive = alive_mask(lg.state) if alive is None else alive
+    lead = leaders(s, alive)
+    form = formation_errors(s, t, pos, alive)
+    spacing = spacing_errors(s, t, pos, alive)
+    form[np.arange(t.size), np.maximum(lead, 0)] = np.nan  # a leader has no formation error
     track = metrics.error_norm(pos, lg.reference)
-    hover = s.vehicle.hover_rotor_speed_rad_s
-    keep = (t >= win[0]) & (t < win[1])
-    followers = [i for i in range(len(s.drones)) if i != lead]
+    effort = np.sqrt(np.mean((lg.rotor_speed - s.vehicle.hover_rotor_speed_rad_s) ** 2,
+                             axis=-1))
+    hop = hops(build_graph(s))
     per = {}
     for i, d in enumerate(s.drones):
+        f_rms, f_max = _finite_stats(form[keep, i])
+        t_rms, t_max = _finite_stats(track[keep, i])
+        s_rms, s_max = _finite_stats(spacing[keep, i])
         per[str(d.id)] = {
-            "role": "leader" if i == lead else "follower",
-            "rms_formation_error_m": metrics.rms(t, form[:, i], win),
-            "max_formation_error_m": float(form[keep, i].max()) if keep.any() else np.nan,
-            "rms_tracking_error_m": metrics.rms(t, track[:, i], win),
-            "max_tracking_error_m": float(track[keep, i].max()) if keep.any() else np.nan,
-            "control_effort_rad_s": metrics.rms(t, lg.rotor_speed[:, i] - hover, win),
+            "role": "leader" if i == s.leader_index else "follower",
+            "hops": int(hop[i]),
+            "rms_formation_error_m": f_rms, "max_formation_error_m": f_max,
+            "rms_tracking_error_m": t_rms, "max_tracking_error_m": t_max,
+            "rms_spacing_error_m": s_rms, "max_spacing_error_m": s_max,
+            "control_effort_rad_s": _finite_stats(effort[keep, i])[0],
             "saturation_time_s": float(result.saturated_steps[i] * s.dt_s),
         }
-    fk = form[keep][:, followers] if followers else np.zeros((0, 0))
+    f_rms, f_max = _finite_stats(form[keep])
+    t_rms, t_max = _finite_stats(track[keep])
     swarm = {
-        "rms_formation_error_m": float(np.sqrt(np.mean(fk**2))) if fk.size else 0.0,
-        "max_formation_error_m": float(fk.max()) if fk.size else 0.0,
-        "rms_tracking_error_m": metrics.rms(t, track, win),
-        "max_tracking_error_m": float(track[keep].max()) if keep.any() else np.nan,
-        "control_effort_rad_s": metrics.rms(t, lg.rotor_speed - hover, win),
+        "rms_formation_error_m": f_rms, "max_formation_error_m": f_max,
+        "rms_tracking_error_m": t_rms, "max_tracking_error_m": t_max,
+        "control_effort_rad_s": _finite_stats(effort[keep])[0],
         "saturation_time_s": float(result.saturated_steps.sum() * s.dt_s),
-        "window_s": [win[0], s.duration_s],
+        **string_stability({i: per[str(d.id)]["max_formation_error_m"]
+                            for i, d in enumerate(s.drones)}, hop,
+                           {i: per[str(d.id)]["max_spacing_error_m"]
+                            for i, d in enumerate(s.drones)}),
+        "window_s": [start, s.duration_s],
     }
     return {"swarm": swarm, "drones": per}
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import math
 import os
 import platform
 import socket
@@ -94,7 +95,7 @@ class EventLog:
             detail: str = "", **extra: object) -> dict:
         ev = {"t": t, "wall": time.time(), "kind": kind, "drone_id": drone_id,
               "detail": detail, **extra}
-        self._f.write(json.dumps(ev) + "\n")
+        self._f.write(dumps(ev, indent=None) + "\n")
         self._f.flush()
         self.events.append(ev)
         return ev
@@ -115,15 +116,29 @@ def write_trajectory(path: Path, **arrays: np.ndarray) -> None:
 
 def write_json(path: Path, obj: object) -> None:
     tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_jsonable) + "\n")
+    tmp.write_text(dumps(obj) + "\n")
     tmp.replace(path)
 
 
-def _jsonable(o: object) -> object:
-    if isinstance(o, np.generic):
-        return o.item()
+def dumps(obj: object, indent: int | None = 2) -> str:
+    """Strict JSON (RFC 8259): numpy values as plain numbers, and a non-finite float
+    (NaN, infinity: "no value") as ``null``, never as ``NaN`` or ``Infinity``."""
+    return json.dumps(_strict(obj), indent=indent, allow_nan=False)
+
+
+def _strict(o: object) -> object:
+    if isinstance(o, dict):
+        return {k: _strict(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_strict(v) for v in o]
     if isinstance(o, np.ndarray):
-        return o.tolist()
+        return _strict(o.tolist())
+    if isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    if o is None or isinstance(o, str | int | float | bool):
+        return o
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 

@@ -27,6 +27,11 @@ from swarm.wind import WindConfig
 
 TRAJECTORIES = ("hover", "waypoints", "circle", "lemniscate")
 LEADER_LOSS_POLICIES = ("successor", "hold")
+FORMATION_LAWS = ("pva", "pv")
+"""``pva``: neighbours' positions, velocities and accelerations (consensus tracking);
+``pv``: positions and velocities only (the law before schema 2)."""
+FORMATION_FRAMES = ("world", "path")
+"""Offsets fixed in the world, or turning with the path's heading."""
 
 
 class ScenarioError(ValueError):
@@ -69,11 +74,15 @@ class Trajectory:
     ramp_s: float = 5.0  # the lap rate ramps up over this long (no velocity step) [s]
     waypoints_m: tuple[tuple[float, float, float], ...] = ()  # [m]
     speed_mps: float = 1.0  # along the waypoint path [m/s]
+    accel_mps2: float = 2.0  # corner blends' acceleration limit [m/s^2]
+    # How fast the heading (and a path-frame formation with it) may turn at a waypoint
+    # corner: a V 6 m deep turning at 10 deg/s moves its tips 1 m/s faster than its leader.
+    turn_rate_dps: float = 10.0  # [deg/s]
 
     def __post_init__(self) -> None:
         if self.kind not in TRAJECTORIES:
             raise ValueError(f"kind: expected one of {TRAJECTORIES}, got {self.kind!r}")
-        for name in ("radius_m", "period_s", "speed_mps"):
+        for name in ("radius_m", "period_s", "speed_mps", "accel_mps2", "turn_rate_dps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
         if self.ramp_s < 0 or self.start_s < 0:
@@ -126,8 +135,14 @@ class Formation:
     leader_loss: str = "successor"  # "successor" | "hold"
     successor: int = -1  # takes over when the leader is lost; -1 = lowest alive id
     staleness_s: float = 0.5  # real-time mode: older neighbour states are ignored [s]
+    law: str = "pva"  # "pva" | "pv": what of the neighbours' states a reference uses
+    frame: str = "world"  # "world" | "path": offsets fixed, or turning with the heading
 
     def __post_init__(self) -> None:
+        for name, allowed in (("law", FORMATION_LAWS), ("frame", FORMATION_FRAMES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name}: expected one of {allowed}, "
+                                 f"got {getattr(self, name)!r}")
         if self.leader_loss not in LEADER_LOSS_POLICIES:
             raise ValueError(f"leader_loss: expected one of {LEADER_LOSS_POLICIES}, "
                              f"got {self.leader_loss!r}")

@@ -5,7 +5,8 @@ One tick (``dt``, 1 kHz by default), per drone: the wind at the drone's position
 paper's test signal, the flight controller (:func:`swarm.control.cascade.cascade_kernel`)
 and one RK4 step of the plant with rotor speeds and wind held over the step. Every
 ``comm_every`` ticks the formation references are recomputed from the states the
-drones exchanged (:class:`References`). The distributed engine runs exactly these
+drones exchanged (:class:`References`): their positions, velocities and commanded
+accelerations (the :func:`exchanged` rows). The distributed engine runs exactly these
 pieces, one :class:`DroneSet` row per process, so the two agree to round-off.
 """
 
@@ -21,12 +22,15 @@ import numpy as np
 from swarm import consensus, trajectory
 from swarm.control.cascade import (
     N_REF,
+    S_ACC,
     ControllerConfig,
     cascade_kernel,
     initial_controller_state,
 )
 from swarm.dynamics import rk4_kernel
 from swarm.scenario import Scenario
+from swarm.slots import slot_kernel, slots_kernel
+from swarm.trajectory import T_HEADING
 from swarm.wind import WindField, paper_signal_kernel, wind_kernel
 
 COUPLINGS = ("consensus", "decentralised")
@@ -35,22 +39,37 @@ COUPLINGS = ("consensus", "decentralised")
 N_DIST = 6
 
 
-REF_TRAJECTORY, REF_CONSENSUS, REF_HOLD = 0, 1, 2
+# How a drone's reference derives from the trajectory rows over a chunk (``mode``), and
+# what ``base (N_BASE,)`` holds for it:
+REF_TRAJECTORY = 0  # its slot on the plan: base[0:3] its offset from the leader's
+REF_CONSENSUS = 1  # pva: its slot + the talkers' mean deviation D, D', D'' (base[3:12])
+REF_HOLD = 2  # a fixed position base[0:3]
+REF_CONSENSUS_PV = 3  # pv: position base[0:3] moving with velocity base[3:6], and an
+# acceleration feed-forward base[6:9] (zero: bench/disturbance_sharing.py sets one)
+N_BASE = 12
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _reference(traj, mode, base, j, dt, r):
-    """Reference row ``r (N_REF,)`` at tick ``j`` of the chunk (see :class:`References`)."""
+def _reference(traj, mode, base, j, dt, r, slot):
+    """Reference row ``r (N_REF,)`` at tick ``j`` of the chunk (see the modes above);
+    ``slot (9,)`` is scratch."""
     for k in range(N_REF):
         r[k] = traj[j, k]
-    if mode == REF_TRAJECTORY:  # trajectory + this drone's offset
+    tau = j * dt
+    if mode == REF_TRAJECTORY or mode == REF_CONSENSUS:
+        slot_kernel(traj[j], base, slot)
+        for k in range(9):
+            r[k] = slot[k]
+        if mode == REF_CONSENSUS:  # the deviation, at constant acceleration
+            for k in range(3):
+                r[k] += base[3 + k] + base[6 + k] * tau + 0.5 * base[9 + k] * tau * tau
+                r[3 + k] += base[6 + k] + base[9 + k] * tau
+                r[6 + k] += base[9 + k]
+    elif mode == REF_CONSENSUS_PV:
         for k in range(3):
-            r[k] += base[k]
-    elif mode == REF_CONSENSUS:  # consensus reference moving with its velocity
-        for k in range(3):
-            r[k] = base[k] + base[3 + k] * j * dt
+            r[k] = base[k] + base[3 + k] * tau
             r[3 + k] = base[3 + k]
-            r[6 + k] = base[6 + k]  # acceleration feed-forward (zero unless set)
+            r[6 + k] = base[6 + k]
     else:  # hold a position
         for k in range(3):
             r[k] = base[k]
@@ -65,8 +84,8 @@ def advance_kernel(x, c, g, p, traj, mode, base, dist, widx, wind_on, wparams, w
     """Advance ``M`` drones by ``traj.shape[1]`` ticks from global step ``step0``.
 
     Shapes: ``x (M, 12)``, ``c (M, N_CSTATE)``, ``g (M, N_GAINS)``, ``p (M, N_PARAMS)``,
-    ``traj (B, n, N_REF)`` each scenario's trajectory rows, ``mode (M,)`` and
-    ``base (M, 9)`` how each drone's reference derives from them, ``dist (M, N_DIST)``,
+    ``traj (B, n, N_TRAJ)`` each scenario's trajectory rows, ``mode (M,)`` and
+    ``base (M, N_BASE)`` how each drone's reference derives from them, ``dist (M, N_DIST)``,
     ``widx (M,)`` which scenario (wind field, trajectory) a drone belongs to,
     ``wind_on (B,)``, ``wparams/wmodes/wgusts`` stacked per scenario. Logs row
     ``step // log_every`` when ``step % log_every == 0``: the state at the start of the
@@ -77,6 +96,7 @@ def advance_kernel(x, c, g, p, traj, mode, base, dist, widx, wind_on, wparams, w
     wind = np.zeros(3)
     accel = np.zeros(3)
     ref = np.empty(N_REF)
+    slot = np.empty(9)
     w = np.empty(4)
     u = np.empty(4)
     d = np.empty(4)
@@ -95,7 +115,7 @@ def advance_kernel(x, c, g, p, traj, mode, base, dist, widx, wind_on, wparams, w
                 if dist[m, 3] != 0.0:
                     a /= pm[0]
                 accel[int(dist[m, 5])] = a
-            _reference(traj[b], mode[m], base[m], j, dt, ref)
+            _reference(traj[b], mode[m], base[m], j, dt, ref, slot)
             flags = cascade_kernel(xm, ref, cm, gm, pm, dt, w, u, d)
             if flags != 0:
                 sat_steps[m] += 1
@@ -238,10 +258,9 @@ class DroneSet:
         """Step every owned drone ``traj.shape[1]`` ticks.
 
         Args:
-            traj: ``(B, n, N_REF)`` each scenario's trajectory rows for these ticks.
-            mode: ``(M,)`` REF_TRAJECTORY | REF_CONSENSUS | REF_HOLD per owned drone.
-            base: ``(M, 9)`` offset, or consensus position + velocity (+ acceleration
-                feed-forward), or held position.
+            traj: ``(B, n, N_TRAJ)`` each scenario's trajectory rows for these ticks.
+            mode: ``(M,)`` one of the ``REF_*`` modes per owned drone.
+            base: ``(M, N_BASE)`` what the mode reads (see the modes).
         """
         lg = self.views
         advance_kernel(self.x, self.c, self.g, self.p, np.ascontiguousarray(traj),
@@ -252,13 +271,18 @@ class DroneSet:
                        lg.disturbance_estimate, lg.inputs, lg.saturation, self.sat_steps)
         self.step += traj.shape[1]
 
+    def exchanged(self) -> np.ndarray:
+        """What each owned drone tells its neighbours now ``(M, 9)``: position [m],
+        velocity [m/s] and the commanded acceleration of its last sample [m/s^2]."""
+        return np.concatenate((self.x[:, 0:6], self.c[:, S_ACC:S_ACC + 3]), axis=1)
+
 
 def warm_up(scenario: Scenario) -> None:
     """Compile (or load from the cache) the engine's kernels for this scenario's types by
     stepping a throwaway copy of its first drone once; call it before timing matters."""
     one = DroneSet([scenario], rows=[(0, 0)])
     traj = trajectory.evaluate(scenario.trajectory, np.zeros(1))[None]
-    one.advance(traj, np.zeros(1, dtype=np.int64), np.zeros((1, 9)))
+    one.advance(traj, np.zeros(1, dtype=np.int64), np.zeros((1, N_BASE)))
 
 
 def _has_wind(s: Scenario) -> bool:
@@ -268,8 +292,8 @@ def _has_wind(s: Scenario) -> bool:
 
 @dataclass
 class References:
-    """Reference rows for one scenario's drones: the leader on the trajectory, the
-    followers from consensus (or, decentralised, from the trajectory + offset).
+    """Reference rows for one scenario's drones: the leader on its slot of the plan, the
+    followers from consensus (``formation.law``), or, decentralised, each on its slot.
 
     Mutable on purpose: drones can be lost during a distributed run.
     """
@@ -279,18 +303,25 @@ class References:
     graph: consensus.Graph = field(init=False)
     hold: np.ndarray | None = None  # (N, 3) everyone holds these positions (policy "hold")
     lost: set[int] = field(default_factory=set)  # indices of drones lost
-    _ref_p: np.ndarray = field(init=False)  # (N, 3) last consensus reference
-    _ref_v: np.ndarray = field(init=False)
+    # Per follower, what it last heard: pva the talkers' mean deviation from their slots
+    # (D, D', D''), NaN until it first hears someone; pv its reference (position,
+    # velocity), its start until then.
+    _held: np.ndarray = field(init=False)  # (N, 9)
 
     def __post_init__(self) -> None:
         if self.coupling not in COUPLINGS:
             raise ValueError(f"coupling: expected one of {COUPLINGS}, got {self.coupling!r}")
         self.graph = consensus.build_graph(self.scenario)
+        self.law = self.scenario.formation.law
         n = len(self.scenario.drones)
-        start = np.array([d.initial_position_m for d in self.scenario.drones], dtype=float)
-        self._ref_p = start  # until a follower first hears someone, it holds its start
-        self._ref_v = np.zeros((n, 3))
-        self._origin = self.graph.offsets[self.scenario.leader_index].copy()
+        self._start = np.array([d.initial_position_m for d in self.scenario.drones],
+                               dtype=float)
+        self._held = np.full((n, 9), np.nan)
+        if self.law == "pv":  # until a follower first hears someone, it holds its start
+            self._held[:, 0:3], self._held[:, 3:6] = self._start, 0.0
+        # Offsets from the first leader's: a successor keeps the formation where it was.
+        self._rel = self.graph.offsets - self.graph.offsets[self.scenario.leader_index]
+        self._step = 0  # the tick of the last update
 
     @property
     def chunk(self) -> int:
@@ -298,77 +329,123 @@ class References:
         followers = len(self.scenario.drones) > 1 and self.coupling == "consensus"
         return self.scenario.comm_every if followers else min(self.scenario.steps, 1000)
 
-    def rows(self, step0: int, n: int, positions: np.ndarray, velocities: np.ndarray,
-             heard: np.ndarray | None = None,
+    def rows(self, step0: int, n: int, exchanged: np.ndarray, heard: np.ndarray | None = None,
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """How each drone's reference evolves over ticks ``step0 .. step0 + n - 1``.
 
         Args:
-            positions: ``(N, 3)`` the positions exchanged at ``step0`` (rows of drones not
-                heard may be NaN; they are not read unless they are neighbours).
-            velocities: ``(N, 3)`` likewise.
+            exchanged: ``(N, 9)`` the drones' states exchanged at ``step0``
+                (:meth:`DroneSet.exchanged`; rows of drones not heard may be NaN, they
+                are not read).
             heard: ``(N,)`` bool, whose states are fresh enough to use (default all).
 
         Returns:
-            ``(traj (n, N_REF), mode (N,), base (N, 9))`` as :meth:`DroneSet.advance` takes.
+            ``(traj (n, N_TRAJ), mode (N,), base (N, N_BASE))`` as :meth:`DroneSet.advance`
+            takes.
         """
-        s = self.scenario
         traj = self._trajectory(step0, n)
-        nd = len(s.drones)
-        base = np.zeros((nd, 9))
+        self._step = step0
+        nd = len(self.scenario.drones)
+        base = np.zeros((nd, N_BASE))
         if self.hold is not None:
             base[:, 0:3] = self.hold
             return traj, np.full(nd, REF_HOLD), base
-        base[:, 0:3] = self.graph.offsets - self._origin
+        base[:, 0:3] = self._rel
         mode = np.full(nd, REF_TRAJECTORY)
         if self.coupling == "decentralised":
             return traj, mode, base
-        ref_p, ref_v, has = consensus.references(self.graph, positions[None], velocities[None],
-                                                 heard)
-        self._ref_p[has] = ref_p[0, has]
-        self._ref_v[has] = ref_v[0, has]
-        for i in self.graph.followers():
-            mode[i] = REF_CONSENSUS
-            base[i, 0:3] = self._ref_p[i]
-            base[i, 3:6] = self._ref_v[i]
+        followers = self.graph.followers()
+        deviation = exchanged - self._slots(traj[0], range(nd))
+        means, has = consensus.talker_means(self.graph, deviation[None], heard)
+        for i in followers:
+            mode[i], base[i] = self._follow(i, traj[0], means[0, i], bool(has[i]))
         return traj, mode, base
 
-    def row(self, index: int, step0: int, n: int, positions: np.ndarray,
-            velocities: np.ndarray, heard: np.ndarray | None = None,
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def row(self, index: int, step0: int, n: int, exchanged: np.ndarray,
+            heard: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`rows` for drone ``index`` alone, as a drone process needs it:
-        ``(traj (n, N_REF), mode (1,), base (1, 9))``, row ``index`` of :meth:`rows` to
-        round-off (it sums only over whom the drone hears; a test checks 1e-13) in 13 us
-        against 35-48. Only drone ``index``'s held reference is updated."""
+        ``(traj (n, N_TRAJ), mode (1,), base (1, N_BASE))``, row ``index`` of
+        :meth:`rows` to round-off (it sums only over whom the drone hears; a test checks
+        1e-13). Only drone ``index``'s held reference is updated."""
         traj = self._trajectory(step0, n)
-        base = np.zeros((1, 9))
+        self._step = step0
+        base = np.zeros((1, N_BASE))
         if self.hold is not None:
             base[0, 0:3] = self.hold[index]
             return traj, np.array([REF_HOLD]), base
         if self.coupling == "decentralised" or index == self.graph.leader:
-            base[0, 0:3] = self.graph.offsets[index] - self._origin
+            base[0, 0:3] = self._rel[index]
             return traj, np.array([REF_TRAJECTORY]), base
-        ref_p, ref_v, has = consensus.reference(self.graph, index, positions, velocities,
-                                                heard)
+        talk = sorted(consensus.talkers(self.graph, index))
+        deviation = np.full_like(exchanged, np.nan)
+        deviation[talk] = exchanged[talk] - self._slots(traj[0], talk)
+        mean, has = consensus.talker_mean(self.graph, index, deviation, heard)
+        mode, base[0] = self._follow(index, traj[0], mean, has)
+        return traj, np.array([mode]), base
+
+    def _slots(self, row: np.ndarray, which: Sequence[int]) -> np.ndarray:
+        """Slot kinematics ``(K, 9)`` of drones ``which`` at trajectory row ``row``."""
+        out = np.empty((len(which), 9))
+        slots_kernel(row, np.ascontiguousarray(self._rel[list(which)]), out)
+        return out
+
+    def _follow(self, i: int, row: np.ndarray, mean: np.ndarray, has: bool,
+                ) -> tuple[int, np.ndarray]:
+        """Follower ``i``'s mode and base from its talkers' mean deviation ``(9,)`` (if it
+        ``has`` one), else from what it last heard."""
+        base = np.zeros(N_BASE)
+        if self.law == "pv":
+            if has:
+                slot = self._slots(row, [i])[0]
+                self._held[i, 0:6] = slot[0:6] + mean[0:6]
+            base[0:6] = self._held[i, 0:6]
+            return REF_CONSENSUS_PV, base
         if has:
-            self._ref_p[index], self._ref_v[index] = ref_p, ref_v
-        base[0, 0:3], base[0, 3:6] = self._ref_p[index], self._ref_v[index]
-        return traj, np.array([REF_CONSENSUS]), base
+            self._held[i] = mean
+        elif np.isfinite(self._held[i, 0]):
+            self._held[i, 3:9] = 0.0  # keep the last deviation, without extrapolating it
+        else:  # never heard anyone: stay where it started
+            base[0:3] = self._start[i]
+            return REF_HOLD, base
+        base[0:3], base[3:12] = self._rel[i], self._held[i]
+        return REF_CONSENSUS, base
 
     _BLOCK = 4096  # trajectory rows evaluated at a time
 
     def _trajectory(self, step0: int, n: int) -> np.ndarray:
         """Trajectory rows for ticks ``step0 .. step0 + n - 1``, evaluated a block at a
-        time (a pure function of time, so caching changes no number)."""
+        time (a pure function of time, so caching changes no number); in the world frame
+        without the heading (offsets do not turn)."""
         first, last = step0 // self._BLOCK, (step0 + n - 1) // self._BLOCK
         if first != last or getattr(self, "_block", None) != first:
             if first != last:
-                t = (step0 + np.arange(n)) * self.scenario.dt_s
-                return trajectory.evaluate(self.scenario.trajectory, t)
+                return self._evaluate((step0 + np.arange(n)) * self.scenario.dt_s)
             t = (first * self._BLOCK + np.arange(self._BLOCK)) * self.scenario.dt_s
-            self._block, self._rows = first, trajectory.evaluate(self.scenario.trajectory, t)
+            self._block, self._rows = first, self._evaluate(t)
         k = step0 - first * self._BLOCK
         return self._rows[k:k + n]
+
+    def _last_references(self) -> np.ndarray:
+        """Where each drone's reference stood at the last update ``(N, 3)`` [m]: the
+        positions a formation told to hold keeps."""
+        n = len(self.scenario.drones)
+        row = self._trajectory(self._step, 1)[0]
+        out = self._slots(row, range(n))[:, 0:3]
+        if self.coupling == "consensus":
+            for i in self.graph.followers():
+                if self.law == "pv":
+                    out[i] = self._held[i, 0:3]
+                elif np.isfinite(self._held[i, 0]):
+                    out[i] += self._held[i, 0:3]
+                else:
+                    out[i] = self._start[i]
+        return out
+
+    def _evaluate(self, t: np.ndarray) -> np.ndarray:
+        rows = trajectory.evaluate(self.scenario.trajectory, t)
+        if self.scenario.formation.frame == "world":
+            rows[:, T_HEADING:T_HEADING + 3] = 0.0
+        return rows
 
     def lose(self, index: int) -> int | None:
         """Drop drone ``index`` from the graph; returns the new leader's index if the
@@ -379,7 +456,7 @@ class References:
             return None
         succ = self._successor(index)
         if self.scenario.formation.leader_loss == "hold" or succ is None:
-            self.hold = self._ref_p.copy()
+            self.hold = self._last_references()
             self.hold[index] = np.nan
             return None
         self.graph = self.graph.without(index, successor=succ)
@@ -430,9 +507,9 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
     step = 0
     while step < total:
         n = min(chunk, total - step)
-        pos, vel = drones.x[:, 0:3].copy(), drones.x[:, 3:6].copy()
-        plans = [refs[b].rows(step, n, pos[starts[b]:starts[b + 1]],
-                              vel[starts[b]:starts[b + 1]]) for b in range(len(scenarios))]
+        kin = drones.exchanged()
+        plans = [refs[b].rows(step, n, kin[starts[b]:starts[b + 1]])
+                 for b in range(len(scenarios))]
         drones.advance(np.stack([q[0] for q in plans]), np.concatenate([q[1] for q in plans]),
                        np.concatenate([q[2] for q in plans]))
         step += n

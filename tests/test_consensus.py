@@ -14,8 +14,9 @@ from swarm.consensus import (
     GraphError,
     build_graph,
     consensus_matrix,
+    hops,
     laplacian,
-    references,
+    talker_means,
     unreachable,
 )
 from swarm.scenario import DroneSpec, Formation, ScenarioError, parse_scenario
@@ -72,17 +73,67 @@ def test_a_follower_that_cannot_reach_the_leader_is_a_clear_error():
     assert unreachable(cut) == [1, 2, 3]
 
 
+def _references(g: Graph, p: np.ndarray, v: np.ndarray, heard=None):
+    """The world-frame references of the consensus laws (module docstring): the slot
+    ``delta_i`` plus the talkers' mean deviation from theirs, for positions ``(B, N, 3)``
+    and velocities."""
+    dev = np.concatenate([p - g.offsets, v], axis=-1)
+    mean, has = talker_means(g, dev, heard)
+    return mean[..., 0:3] + g.offsets, mean[..., 3:6], has
+
+
 def test_references_put_each_follower_at_its_offset_from_its_neighbours():
     g = build_graph(parse_scenario(CHAIN))
     pos = np.array([[[5.0, 1.0, 2.0], [4.0, 1.0, 2.0], [3.0, 1.0, 2.0], [2.0, 1.0, 2.0]]])
     vel = np.tile([0.5, 0.0, 0.0], (1, 4, 1))
-    ref_p, ref_v, has = references(g, pos, vel)
+    ref_p, ref_v, has = _references(g, pos, vel)
     assert not has[0] and has[1:].all()
     np.testing.assert_allclose(ref_p[0, 1:], pos[0, 1:])  # in formation: stay put
     np.testing.assert_allclose(ref_v[0, 1:], vel[0, 1:])
     heard = np.array([True, False, True, True])  # drone 1 silent: drone 2 hears nobody
-    _, _, has = references(g, pos, vel, heard)
+    _, _, has = _references(g, pos, vel, heard)
     assert not has[2] and has[1]
+    assert hops(g).tolist() == [0, 1, 2, 3]
+
+
+def test_hops_count_exchanges_from_the_leader_through_any_path():
+    # 1 and 2 hear the leader, 3 hears 1 and 2, 4 hears only 3; 2 also hears 4 (a cycle).
+    a = np.zeros((5, 5))
+    a[3, 1] = a[3, 2] = a[4, 3] = a[2, 4] = 1.0
+    g = Graph(tuple(range(5)), 0, a, np.array([0.0, 1.0, 1.0, 0.0, 0.0]), np.zeros((5, 3)))
+    assert hops(g).tolist() == [0, 1, 1, 2, 3]
+    assert hops(g.without(1)).tolist() == [0, -1, 1, 2, 3]
+
+
+@pytest.mark.parametrize("law", ["pva", "pv"])
+def test_pva_holds_a_formation_behind_an_accelerating_leader_and_pv_lags(law):
+    # Double integrators with ideal inner loops, p'' = kp (r - p) + kd (r' - v) + r'',
+    # start in formation behind a leader that accelerates (a_L = sin t, both axes). Under
+    # pva a follower is told the acceleration to match (its talkers' commanded ones, here
+    # from the previous step, dt), so the formation error stays at round-off plus O(dt);
+    # under pv it lags by about a / kp.
+    g = build_graph(parse_scenario(CHAIN.replace("[3, 2]]", "[3, 2], [2, 3]]")))
+    kp, kd, dt, steps = 5.0, 5.0, 1e-3, 8000
+    p, v = g.offsets.copy(), np.zeros((4, 3))
+    a = np.zeros((4, 3))
+    worst = 0.0
+    for k in range(steps):
+        t = k * dt
+        a_lead = np.array([np.sin(t), np.cos(t) - 1.0, 0.0])
+        dev = np.concatenate([p - g.offsets, v, a], axis=1)
+        mean, has = talker_means(g, dev[None])
+        r, rv, ra = mean[0, has, 0:3] + g.offsets[has], mean[0, has, 3:6], mean[0, has, 6:9]
+        new = np.empty_like(a)
+        new[0] = a_lead
+        new[has] = kp * (r - p[has]) + kd * (rv - v[has]) + (ra if law == "pva" else 0.0)
+        a = new
+        v += dt * a
+        p += dt * v
+        worst = max(worst, np.abs(p - p[0] - g.offsets).max())
+    if law == "pva":
+        assert worst < 5e-3  # O(dt) from the one-step-old accelerations
+    else:
+        assert worst > 0.1  # a / kp = 1/5 m at the peaks, roughly
 
 
 def test_formation_converges_at_the_rate_its_eigenvalues_predict():
@@ -105,7 +156,7 @@ def test_formation_converges_at_the_rate_its_eigenvalues_predict():
     p[1:] += xi0
     v = np.zeros_like(p)
     for _ in range(steps):  # semi-implicit Euler, O(dt)
-        rp, rv, has = references(g, p[None], v[None])
+        rp, rv, has = _references(g, p[None], v[None])
         a = np.zeros_like(p)
         a[has] = kp * (rp[0, has] - p[has]) + kd * (rv[0, has] - v[has])
         v += dt * a

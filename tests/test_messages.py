@@ -47,6 +47,7 @@ states = st.builds(
     reference=vectors(3),
     rotor_speed=vectors(4),
     flags=st.integers(0, 2**32 - 1),
+    acceleration=vectors(3),
 )
 controls = st.builds(
     ControlMessage,
@@ -69,6 +70,7 @@ def make_state(**overrides: object) -> StateMessage:
         reference=[1.0, 2.0, 3.0],
         rotor_speed=np.full(4, 400.0),
         flags=Flags.LEADER | Flags.RESEND,
+        acceleration=[0.5, -0.25, 9.0],
     )
     fields.update(overrides)
     return StateMessage(**fields)  # type: ignore[arg-type]
@@ -100,7 +102,7 @@ def test_state_layout_and_helpers() -> None:
     msg = make_state()
     data = encode_state(msg)
     assert data[:4] == MAGIC
-    assert len(data) == 214 + len("run-1")
+    assert len(data) == 238 + len("run-1")
     out = decode_state(data)
     np.testing.assert_array_equal(out.position, [0.0, 1.0, 2.0])
     np.testing.assert_array_equal(out.velocity, [3.0, 4.0, 5.0])
@@ -159,7 +161,8 @@ def test_corrupted_messages_raise_only_message_error(data: bytes, draw: st.DataO
 def test_wrong_version_is_named() -> None:
     data = bytearray(encode_state(make_state()))
     struct.pack_into("<H", data, 4, SCHEMA_VERSION + 1)
-    with pytest.raises(SchemaVersionError, match=r"schema version 2 \(this build speaks 1\)") as e:
+    with pytest.raises(SchemaVersionError, match=rf"schema version {SCHEMA_VERSION + 1} "
+                       rf"\(this build speaks {SCHEMA_VERSION}\)") as e:
         decode_state(bytes(data))
     assert e.value.version == SCHEMA_VERSION + 1
     assert isinstance(e.value, MessageError)
@@ -330,7 +333,7 @@ def test_own_state_equals_the_checked_constructor_and_copies():
 
     msg = make_state()
     arrays = [np.array(getattr(msg, f)) for f in ("state", "disturbance", "reference",
-                                                    "rotor_speed")]
+                                                    "rotor_speed", "acceleration")]
     fast = own_state(msg.run_id, msg.drone_id, msg.tick, msg.t, *arrays, msg.flags)
     assert fast == msg and decode_state(encode_state(fast)) == msg
     arrays[0][0] = 99.0  # the sender's arrays move on; the message does not

@@ -58,14 +58,16 @@ def test_saturation_is_counted(paper):
     assert np.all(r.logs.rotor_speed <= paper.vehicle.rotor_speed_max_rad_s + 1e-9)
 
 
-@pytest.mark.parametrize("policy", ["successor", "hold"])
-def test_one_drones_reference_row_equals_its_row_of_all(policy):
+@pytest.mark.parametrize(("policy", "law", "frame"), [
+    ("successor", "pva", "path"), ("hold", "pva", "world"), ("successor", "pv", "world"),
+    ("hold", "pv", "path")])
+def test_one_drones_reference_row_equals_its_row_of_all(policy, law, frame):
     """What a drone process computes for itself is what the in-process engine does."""
     from swarm.scenario import Formation
     from swarm.sim import References
 
     s = load_scenario(ROOT / "scenarios" / "v7_lemniscate.toml")
-    s = replace(s, formation=replace(s.formation, leader_loss=policy))
+    s = replace(s, formation=replace(s.formation, leader_loss=policy, law=law, frame=frame))
     assert isinstance(s.formation, Formation)
     rng = np.random.default_rng(7)
     every, mine = References(s), [References(s) for _ in s.drones]
@@ -77,12 +79,12 @@ def test_one_drones_reference_row_equals_its_row_of_all(policy):
         if k == 8:
             for r in (every, *mine):
                 r.lose(s.leader_index)
-        pos, vel = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+        kin = rng.normal(size=(n, 9))  # positions, velocities, accelerations
         heard = rng.random(n) > 0.2
-        pos[~heard] = vel[~heard] = np.nan  # what a drone has of those it did not hear
-        traj, mode, base = every.rows(20 * k, 20, pos, vel, heard)
+        kin[~heard] = np.nan  # what a drone has of those it did not hear
+        traj, mode, base = every.rows(20 * k, 20, kin, heard)
         for i, r in enumerate(mine):
-            t_i, m_i, b_i = r.row(i, 20 * k, 20, pos, vel, heard)
+            t_i, m_i, b_i = r.row(i, 20 * k, 20, kin, heard)
             np.testing.assert_array_equal(t_i, traj)
             assert m_i.tolist() == [mode[i]]
             np.testing.assert_allclose(b_i[0], base[i], rtol=1e-13, atol=1e-13)

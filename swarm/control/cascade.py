@@ -66,7 +66,8 @@ N_GAINS = 33
 # Controller state layout (per drone): 4 observers of 3, 4 previous errors, omega_sum.
 S_PREV_ERR, S_WSUM = 12, 16
 S_POS_OBS = 17  # x and y observers of 3 (only with the position observer)
-N_CSTATE = 23
+S_ACC = 23  # the commanded acceleration (3) [m/s^2] of the last sample (what neighbours read)
+N_CSTATE = 26
 
 # Reference layout (per drone, per tick): position, velocity, acceleration, yaw.
 N_REF = 10
@@ -205,17 +206,22 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
     ax = kp * (ref[0] - x[0]) + kd * (ref[3] - x[3]) + ref[6]
     ay = kp * (ref[1] - x[1]) + kd * (ref[4] - x[4]) + ref[7]
     pos_obs = g[G_POS_OBS] != 0.0
+    dx = dy = 0.0
     if pos_obs:  # cancel the estimated horizontal total disturbance
         o = G_POS_OBS
         correct_kernel(c, S_POS_OBS, x[0], g[o + 1], g[o + 2], g[o + 3])
         correct_kernel(c, S_POS_OBS + 3, x[1], g[o + 1], g[o + 2], g[o + 3])
-        ax -= c[S_POS_OBS + 2]
-        ay -= c[S_POS_OBS + 5]
+        dx, dy = c[S_POS_OBS + 2], c[S_POS_OBS + 5]
+        ax -= dx
+        ay -= dy
     a_lim = grav * math.tan(tilt)
     ah = math.sqrt(ax * ax + ay * ay)
     if ah > a_lim:
         ax *= a_lim / ah
         ay *= a_lim / ah
+    # The net acceleration commanded: what the tilt asks for, plus the disturbance it
+    # expects to cancel (a neighbour's feed-forward; the vertical part is set below).
+    c[S_ACC], c[S_ACC + 1] = ax + dx, ay + dy
     sps, cps = math.sin(x[8]), math.cos(x[8])
     af = cps * ax + sps * ay
     al = sps * ax - cps * ay
@@ -232,6 +238,8 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
     a_known_z = -grav if g[G_GFF] != 0.0 else 0.0
     if ladrc:
         u1 = _ladrc_channel(c, g, 0, meas[0], refs[0], ref[5], ref[8], a_known_z, b0z, d_out)
+        wz = g[G_CH]  # the law's own closed loop: the vertical acceleration it commands
+        c[S_ACC + 2] = wz * wz * (refs[0] - c[0]) + 2.0 * wz * (ref[5] - c[1]) + ref[8]
         u2 = _ladrc_channel(c, g, 1, meas[1], refs[1], 0.0, 0.0, 0.0, g[G_CH + 6], d_out)
         u3 = _ladrc_channel(c, g, 2, meas[2], refs[2], 0.0, 0.0, 0.0, g[G_CH + 11], d_out)
         u4 = _ladrc_channel(c, g, 3, meas[3], refs[3], 0.0, 0.0, 0.0, g[G_CH + 16], d_out)
@@ -241,6 +249,7 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
         e0, e1, e2, e3 = (refs[0] - meas[0], refs[1] - meas[1], refs[2] - meas[2],
                           refs[3] - meas[3])
         a0 = pkp * e0 + _pd_rate(c, 0, e0, x[5], ref[5], pkd, on_err, dt) + ref[8]
+        c[S_ACC + 2] = a0
         a1 = pkp * e1 + _pd_rate(c, 1, e1, dth, 0.0, pkd, on_err, dt)
         a2 = pkp * e2 + _pd_rate(c, 2, e2, dph, 0.0, pkd, on_err, dt)
         a3 = pkp * e3 + _pd_rate(c, 3, e3, dps, 0.0, pkd, on_err, dt)

@@ -1,0 +1,166 @@
+"""Formation geometry and metrics: slots in the path frame, errors against the current
+leader, string stability, strict JSON."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm import rundir
+from swarm.report import (
+    formation_errors,
+    formation_metrics,
+    leaders,
+    spacing_errors,
+    string_stability,
+)
+from swarm.scenario import Trajectory, load_scenario
+from swarm.sim import RunResult, simulate
+from swarm.slots import slots_kernel, world_offsets
+from swarm.trajectory import T_HEADING, evaluate
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_slot_velocity_and_acceleration_are_the_derivatives_of_its_position():
+    # A V slot 4 m behind and 2 m beside a lemniscate leader, turned with the heading:
+    # S' and S'' (with the rotating frame's terms) against central differences.
+    traj = Trajectory(kind="lemniscate", radius_m=10.0, period_s=30.0, start_s=1.0,
+                      ramp_s=4.0)
+    dt = 1e-3
+    t = np.arange(6.0, 40.0, dt)  # after the ramp, where r'' is continuous
+    rows = evaluate(traj, t)
+    out = np.empty((t.size, 1, 9))
+    for k in range(t.size):
+        slots_kernel(rows[k], np.array([[-4.0, 2.0, 0.5]]), out[k])
+    s = out[:, 0]
+    fd_v = np.gradient(s[:, 0:3], dt, axis=0)[2:-2]
+    fd_a = np.gradient(s[:, 3:6], dt, axis=0)[2:-2]
+    # Central differences are O(dt^2 |S'''|): micrometres per second here.
+    np.testing.assert_allclose(fd_v, s[2:-2, 3:6], atol=1e-4)
+    np.testing.assert_allclose(fd_a, s[2:-2, 6:9], atol=1e-4)
+    # The offset turns: at two headings 90 deg apart its world direction differs.
+    assert np.ptp(rows[:, T_HEADING]) > 1.0
+
+
+def test_world_offsets_turn_only_in_the_path_frame():
+    s = load_scenario(ROOT / "scenarios" / "v7_lemniscate.toml")
+    t = np.array([0.0, 20.0])
+    path = world_offsets(s, t)
+    world = world_offsets(replace(s, formation=replace(s.formation, frame="world")), t)
+    offsets = np.array([d.offset_m for d in s.drones])
+    np.testing.assert_array_equal(world[1], offsets)
+    np.testing.assert_allclose(np.linalg.norm(path, axis=-1),
+                               np.tile(np.linalg.norm(offsets, axis=-1), (2, 1)))
+    h = evaluate(s.trajectory, t)[:, T_HEADING]
+    c, sn = np.cos(h[1]), np.sin(h[1])
+    np.testing.assert_allclose(path[1, 3, 0:2], [c * offsets[3, 0] - sn * offsets[3, 1],
+                                                 sn * offsets[3, 0] + c * offsets[3, 1]])
+
+
+def test_a_path_frame_v_turning_on_a_circle_holds_its_shape():
+    # A V whose offsets are fixed in the world is sheared by every turn; in the path frame
+    # (with the rotating frame's feed-forward) it keeps its shape round the circle.
+    s = load_scenario(ROOT / "scenarios" / "v7_lemniscate.toml")
+    circle = replace(s.trajectory, kind="circle", radius_m=8.0, period_s=30.0)
+    s = replace(s, duration_s=40.0, trajectory=circle,
+                wind=replace(s.wind, mean_speed_mps=0.0, turbulence="none"))
+    # Every drone starts on its slot about the circle's first heading (+y). (Far off its
+    # slot, a climb that saturates the rotors leaves no authority for attitude.)
+    start = np.array(s.drones[0].initial_position_m) + world_offsets(s, np.zeros(1))[0]
+    s = replace(s, drones=tuple(replace(d, initial_position_m=tuple(p))
+                                for d, p in zip(s.drones, start.tolist(), strict=True)))
+    m = formation_metrics(simulate(s))["swarm"]
+    assert m["max_formation_error_m"] < 0.1
+    # Flown as a world-frame V on the circle's slots the followers ARE off the slots that
+    # turn with the path: the metric sees it.
+    r = simulate(replace(s, formation=replace(s.formation, frame="world")))
+    e = formation_errors(s, r.logs.t, r.logs.state[:, :, 0:3])
+    assert np.nanmax(e[r.logs.t > 20.0]) > 1.0
+
+
+def _v7_with_losses(policy: str) -> tuple[RunResult, np.ndarray]:
+    s = load_scenario(ROOT / "scenarios" / "v7_lemniscate.toml")
+    s = replace(s, duration_s=30.0, formation=replace(s.formation, leader_loss=policy))
+    r = simulate(s)
+    t = r.logs.t
+    alive = np.ones(r.logs.state.shape[:2], dtype=bool)
+    # The leader is lost at 12 s and drone 4 at 20 s: their logged rows end there, as a
+    # launch's do when a process is killed.
+    for i, t_kill in ((s.leader_index, 12.0), (s.drone_ids.index(4), 20.0)):
+        alive[t >= t_kill, i] = False
+        r.logs.state[t >= t_kill, i] = np.nan
+    return r, alive
+
+
+def test_formation_errors_after_losses_are_taken_against_the_successor():
+    r, alive = _v7_with_losses("successor")
+    s, t, pos = r.scenario, r.logs.t, r.logs.state[:, :, 0:3]
+    lead = leaders(s, alive)
+    succ = s.drone_ids.index(s.formation.successor)
+    assert (lead[t < 12.0] == s.leader_index).all() and (lead[t >= 12.0] == succ).all()
+    e = formation_errors(s, t, pos, alive)
+    off = world_offsets(s, t)
+    k, i = np.flatnonzero(t >= 25.0)[0], s.drone_ids.index(2)
+    expected = np.linalg.norm(pos[k, i] - pos[k, succ] - (off[k, i] - off[k, succ]))
+    assert e[k, i] == pytest.approx(expected, rel=1e-12)
+    assert e[k, succ] == 0.0 and np.isnan(e[k, s.leader_index])
+    assert np.isnan(e[k, s.drone_ids.index(4)])
+    # Every figure is finite (survivors only) and the files are strict JSON.
+    m = formation_metrics(r, alive=alive)
+    assert np.isfinite(m["swarm"]["rms_formation_error_m"])
+    assert m["drones"]["3"]["max_formation_error_m"] is not None
+    text = rundir.dumps(m)
+    assert "NaN" not in text and "Infinity" not in text
+    json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON constant {c}"))
+
+
+def test_without_a_successor_there_is_no_formation_error_only_none():
+    r, alive = _v7_with_losses("hold")
+    lead = leaders(r.scenario, alive)
+    assert (lead[r.logs.t >= 12.0] == -1).all()
+    e = formation_errors(r.scenario, r.logs.t, r.logs.state[:, :, 0:3], alive)
+    assert np.isnan(e[r.logs.t >= 12.0]).all()
+    m = formation_metrics(r, window_start_s=12.0, alive=alive)
+    assert m["swarm"]["rms_formation_error_m"] is None
+    assert m["swarm"]["rms_tracking_error_m"] is not None
+
+
+def test_string_gain_is_the_largest_growth_between_successive_hop_levels():
+    hop = np.array([0, 1, 1, 2, 2, 3])
+    got = string_stability({0: None, 1: 0.1, 2: 0.2, 3: 0.3, 4: 0.1, 5: 0.15}, hop)
+    assert got["max_formation_error_by_hop_m"] == {"1": 0.2, "2": 0.3, "3": 0.15}
+    assert got["string_gain"] == pytest.approx(1.5)
+    assert string_stability({0: None, 1: 0.1}, np.array([0, 1]))["string_gain"] is None
+    # Spacing errors halving at every hop: a gain and a fitted growth of 1/2.
+    chain = np.arange(5)
+    got = string_stability({i: None for i in range(5)}, chain,
+                           {0: None, 1: 0.8, 2: 0.4, 3: 0.2, 4: 0.1})
+    assert got["spacing_gain"] == pytest.approx(0.5)
+    assert got["spacing_growth_per_hop"] == pytest.approx(0.5)
+    assert got["string_gain"] is None
+
+
+def test_spacing_errors_are_the_distance_from_the_slot_the_talkers_give():
+    s = load_scenario(ROOT / "scenarios" / "v7_lemniscate.toml")
+    s = replace(s, formation=replace(s.formation, frame="world"))
+    t = np.zeros(1)
+    pos = np.array([d.offset_m for d in s.drones], dtype=float)[None] + 3.0
+    pos[0, s.drone_ids.index(3)] += [0.0, 0.5, 0.0]  # 3 is off its slot behind 1 ...
+    e = spacing_errors(s, t, pos)
+    assert np.isnan(e[0, s.leader_index])
+    assert e[0, s.drone_ids.index(3)] == pytest.approx(0.5)
+    assert e[0, s.drone_ids.index(5)] == pytest.approx(0.5)  # ... and 5 behind it too
+    assert e[0, s.drone_ids.index(1)] == pytest.approx(0.0, abs=1e-12)
+    alive = np.ones((1, len(s.drones)), dtype=bool)
+    alive[0, s.drone_ids.index(3)] = False
+    assert np.isnan(spacing_errors(s, t, pos, alive)[0, s.drone_ids.index(5)])
+
+
+def test_strict_json_turns_non_finite_numbers_into_null():
+    text = rundir.dumps({"a": float("nan"), "b": [np.float64(np.inf), np.int64(2)]}, None)
+    assert text == '{"a": null, "b": [null, 2]}'
