@@ -26,8 +26,8 @@ States are exchanged at ``comm_hz``. Between exchanges (``tau`` after one) ``pva
 predicts each talker to move as its slot does, with its deviation from the slot
 extrapolated at constant acceleration, ``D + D' tau + D'' tau^2 / 2``; ``pv`` moves the
 reference with its held velocity. The engines (:mod:`swarm.sim`) build references from
-:func:`talker_means` (in-process) and :func:`talker_mean` (a drone process) of the same
-deviations, so both compute the same numbers.
+:func:`talker_means` (in-process) and :func:`talker_weights` (a drone process) of the
+same deviations, so both compute the same numbers.
 """
 
 from __future__ import annotations
@@ -165,16 +165,17 @@ def _weights(graph: Graph, heard: tuple[bool, ...] | None) -> tuple[np.ndarray, 
     return w, has
 
 
-def talker_mean(graph: Graph, index: int, values: np.ndarray,
-                heard: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
-    """:func:`talker_means` for one follower (what a drone process needs): the weighted
-    mean ``(K,)`` of its talkers' rows of ``values (N, K)`` and whether it has any,
-    summing only over whom it hears (the others' rows are not read)."""
-    w, has = _weights(graph, None if heard is None else tuple(heard.tolist()))
-    if not has[index]:
-        return np.full(values.shape[-1], np.nan), False
+@functools.lru_cache(maxsize=256)
+def talker_weights(graph: Graph, index: int, heard: tuple[bool, ...] | None = None,
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Whom follower ``index`` averages among those ``heard``, and with what weights:
+    ``(indices (K,), weights (K,))``, empty if nobody: its row of :func:`talker_means`
+    (what a drone process needs, reading only its talkers' states; cached, since it
+    changes only with the graph or whom a real-time drone hears)."""
+    w, _ = _weights(graph, heard)
     js = np.flatnonzero(w[index])
-    return w[index, js] @ values[js], True
+    return js, w[index, js]
+
 
 
 def talker_means(graph: Graph, values: np.ndarray, heard: np.ndarray | None = None,

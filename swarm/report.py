@@ -174,6 +174,10 @@ def formation_metrics(result: RunResult, window_start_s: float | None = None,
     effort = np.sqrt(np.mean((lg.rotor_speed - s.vehicle.hover_rotor_speed_rad_s) ** 2,
                              axis=-1))
     hop = hops(build_graph(s))
+    # Time with a rotor limit binding in the window, from the logged samples (the
+    # take-off's climb saturates by design; afterwards it should not).
+    late_sat = (lg.saturation[keep] != 0) & alive[keep]
+    dt_log = s.log_every * s.dt_s
     per = {}
     for i, d in enumerate(s.drones):
         f_rms, f_max = _finite_stats(form[keep, i])
@@ -187,6 +191,7 @@ def formation_metrics(result: RunResult, window_start_s: float | None = None,
             "rms_spacing_error_m": s_rms, "max_spacing_error_m": s_max,
             "control_effort_rad_s": _finite_stats(effort[keep, i])[0],
             "saturation_time_s": float(result.saturated_steps[i] * s.dt_s),
+            "saturation_after_start_s": float(late_sat[:, i].sum() * dt_log),
         }
     f_rms, f_max = _finite_stats(form[keep])
     t_rms, t_max = _finite_stats(track[keep])
@@ -195,6 +200,7 @@ def formation_metrics(result: RunResult, window_start_s: float | None = None,
         "rms_tracking_error_m": t_rms, "max_tracking_error_m": t_max,
         "control_effort_rad_s": _finite_stats(effort[keep])[0],
         "saturation_time_s": float(result.saturated_steps.sum() * s.dt_s),
+        "saturation_after_start_s": float(late_sat.any(axis=1).sum() * dt_log),
         **string_stability({i: per[str(d.id)]["max_formation_error_m"]
                             for i, d in enumerate(s.drones)}, hop,
                            {i: per[str(d.id)]["max_spacing_error_m"]

@@ -376,20 +376,19 @@ class References:
         if self.coupling == "decentralised" or index == self.graph.leader:
             base[0, 0:3] = self._rel[index]
             return traj, np.array([REF_TRAJECTORY]), base
-        talk = sorted(consensus.talkers(self.graph, index))
-        deviation = np.full_like(exchanged, np.nan)
-        deviation[talk] = exchanged[talk] - self._slots(traj[0], talk)
-        mean, has = consensus.talker_mean(self.graph, index, deviation, heard)
-        mode, base[0] = self._follow(index, traj[0], mean, has)
+        js, wi = consensus.talker_weights(self.graph, index,
+                                          None if heard is None else tuple(heard.tolist()))
+        mean = wi @ (exchanged[js] - self._slots(traj[0], js)) if js.size else None
+        mode, base[0] = self._follow(index, traj[0], mean, js.size > 0)
         return traj, np.array([mode]), base
 
-    def _slots(self, row: np.ndarray, which: Sequence[int]) -> np.ndarray:
+    def _slots(self, row: np.ndarray, which: Sequence[int] | np.ndarray) -> np.ndarray:
         """Slot kinematics ``(K, 9)`` of drones ``which`` at trajectory row ``row``."""
         out = np.empty((len(which), 9))
-        slots_kernel(row, np.ascontiguousarray(self._rel[list(which)]), out)
+        slots_kernel(row, self._rel[np.asarray(which, dtype=np.int64)], out)
         return out
 
-    def _follow(self, i: int, row: np.ndarray, mean: np.ndarray, has: bool,
+    def _follow(self, i: int, row: np.ndarray, mean: np.ndarray | None, has: bool,
                 ) -> tuple[int, np.ndarray]:
         """Follower ``i``'s mode and base from its talkers' mean deviation ``(9,)`` (if it
         ``has`` one), else from what it last heard."""

@@ -158,6 +158,14 @@ def test_killed_leader_hands_over_to_the_successor(tmp_path, edges):
     # Drone 2 keeps its slot relative to the new leader (offsets relative to each other).
     rel = x[-1, 2, 0:3] - x[-1, 1, 0:3]
     assert np.linalg.norm(rel - np.array([0.0, -1.5, 0.0])) < 0.5
+    # The metrics cover the survivors, against the successor: finite, strict JSON.
+    text = (tmp_path / "run" / "metrics.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    m = run.metrics
+    assert np.isfinite(m["swarm"]["rms_formation_error_m"])
+    assert m["drones"]["2"]["max_formation_error_m"] < 0.5
+    # The leader died before the metrics' window (after take-off, 5 s): no figure, null.
+    assert m["drones"]["0"]["rms_tracking_error_m"] is None
 
 
 def test_a_hung_drone_stalls_the_run_which_ends_cleanly_with_the_data(tmp_path):

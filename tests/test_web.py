@@ -4,15 +4,20 @@ served page in headless Chromium (``@pytest.mark.slow``).
 The browser tests use ``swarm.transport.InProcessHub`` for the live feed when that
 module is importable, else the minimal :class:`web_helpers.FakeBus`. Set
 ``SWARM_UPDATE_SCREENSHOT=1`` to rewrite ``docs/live-view.png`` (it is also written
-when missing).
+when missing). Two module fixtures run the simulator (``swarm run`` and
+``swarm.compare.compare`` of :data:`web_helpers.SMALL_PATH_SCENARIO`); the first run
+compiles numba kernels (20-40 s).
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -24,26 +29,32 @@ import web_helpers as wh
 from web.app import (
     DEAD_COLOR,
     EDGE_DEAD_COLOR,
+    LABEL_HEIGHT,
+    LABEL_LIFT,
     PlaybackClock,
     SwarmView,
     assign_array,
     drone_color,
+    label_layout,
     wind_grid,
 )
 from web.sources import (
     FLAG_CRASHED,
     FLAG_LEADER,
     FLAG_RESEND,
+    FORMATION,
+    TRACKING,
     CompareSource,
     LiveSource,
     ReplaySource,
     RunFormatError,
     default_edges,
-    formation_errors,
+    formation_errors_at,
     is_compare_dir,
     load_source,
     quat_wxyz_from_euler,
     swarm_rms,
+    tracking_errors,
 )
 
 REPO = Path(__file__).resolve().parents[1]
@@ -64,6 +75,39 @@ def server() -> Any:
     srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     yield srv
     srv.stop()
+
+
+def _small_scenario(tmp: Path, duration: float) -> Path:
+    path = tmp / "small_path.toml"
+    path.write_text(wh.SMALL_PATH_SCENARIO.format(duration=duration))
+    return path
+
+
+@pytest.fixture(scope="module")
+def swarm_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A run directory written by ``swarm run`` of the small path-frame scenario."""
+    tmp = tmp_path_factory.mktemp("swarm_run")
+    out = tmp / "run"
+    proc = subprocess.run([sys.executable, "-m", "swarm.cli", "run",
+                           str(_small_scenario(tmp, 9.0)), "--out", str(out), "--no-plots"],
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def swarm_compare(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A compare directory written by ``swarm.compare.compare`` (the 2 x 2 design)."""
+    from swarm.compare import compare
+    from swarm.scenario import load_scenario
+
+    tmp = tmp_path_factory.mktemp("swarm_compare")
+    compare(load_scenario(_small_scenario(tmp, 3.0)), tmp / "cmp", plots=False)
+    return tmp / "cmp"
+
+
+def _centroid(frame: Any) -> np.ndarray:
+    return frame.alive_positions.mean(axis=0)
 
 
 def _rot(theta: float, phi: float, psi: float) -> np.ndarray:
@@ -98,10 +142,10 @@ def test_quaternion_is_zyx_euler() -> None:
         np.testing.assert_allclose(_quat_to_matrix(qi), _rot(theta, phi, psi), atol=1e-12)
 
 
-def test_formation_error_and_rms_closed_form() -> None:
+def test_tracking_error_and_rms_closed_form() -> None:
     pos = np.array([[3.0, 0, 0], [0, 4.0, 0], [1.0, 1.0, 1.0]])
     ref = np.array([[0.0, 0, 0], [0, 0, 0], [1.0, 1.0, 1.0]])
-    e = formation_errors(pos, ref)
+    e = tracking_errors(pos, ref)
     np.testing.assert_allclose(e, [3.0, 4.0, 0.0])
     assert swarm_rms(e) == pytest.approx(math.sqrt(25 / 3))
     # a dead drone is left out; if none is alive, all count
@@ -109,6 +153,31 @@ def test_formation_error_and_rms_closed_form() -> None:
     assert swarm_rms(e, np.zeros(3, bool)) == pytest.approx(math.sqrt(25 / 3))
     batch = swarm_rms(np.stack([e, 2 * e]), np.ones((2, 3), bool))
     np.testing.assert_allclose(batch, [math.sqrt(25 / 3), 2 * math.sqrt(25 / 3)])
+    # NaN (a formation error that is undefined) never counts; all NaN gives NaN
+    assert swarm_rms(np.array([3.0, np.nan, 4.0])) == pytest.approx(math.sqrt(25 / 2))
+    assert np.isnan(swarm_rms(np.full(3, np.nan)))
+
+
+def test_formation_errors_at_agrees_with_swarm_report() -> None:
+    """The live view's formation error (leader given, drones in any order and subset)
+    is swarm.report's, in the path frame, before and after a leader handover."""
+    report = pytest.importorskip("swarm.report")
+    scenario = wh.synthetic_scenario(duration=20.0)
+    t = np.linspace(0.0, 10.0, 41)
+    truth = wh.formation_at(t)
+    pos = truth["state"][:, :, 0:3]
+    alive = np.ones((len(t), 3), bool)
+    alive[25:, 0] = False  # the leader is lost: its successor (the lowest id) leads
+    expect = report.formation_errors(scenario, t, pos, alive)
+    leader = np.where(np.arange(len(t)) < 25, 0, 1)
+    got = formation_errors_at(scenario, t, pos[:, ::-1], [2, 1, 0], leader)[:, ::-1]
+    ok = alive
+    np.testing.assert_allclose(got[ok], expect[ok], atol=1e-12)
+    np.testing.assert_allclose(got[:25, 0], 0.0, atol=1e-12)  # the leader, then its successor
+    np.testing.assert_allclose(got[25:, 1], 0.0, atol=1e-12)
+    assert got[:25, 1].max() > 0.05  # the followers lag their slots: not trivially zero
+    only = formation_errors_at(scenario, t, pos[:, 1:], [1, 2], np.zeros(len(t), int))
+    assert np.isnan(only).all()  # the leader never heard: unknown
 
 
 def test_default_edges_complete_then_chain() -> None:
@@ -130,6 +199,18 @@ def test_wind_grid_interpolates_the_drones_winds() -> None:
 def test_drone_color_greys_out_the_dead() -> None:
     assert drone_color((1, 2, 3), True) == (1, 2, 3)
     assert drone_color((1, 2, 3), False) == DEAD_COLOR
+
+
+def test_label_layout_scales_with_the_spacing() -> None:
+    tri = np.array([[0.0, 0, 2], [1.5, 0, 2], [0, 2.0, 2]])
+    h, lift = label_layout(tri, 1.6)
+    assert h == pytest.approx(LABEL_HEIGHT * 1.5) and lift == pytest.approx(LABEL_LIFT * 1.5)
+    # "d0 leader" beside "d1" (glyphs about 0.6 h wide), centred above drones 1.5 m apart
+    assert 0.5 * 0.6 * h * (len("d0 leader") + len("d1")) < 1.5
+    assert label_layout(np.vstack([tri, np.full((1, 3), np.nan)]), 1.6) == (h, lift)
+    assert label_layout(tri * 0.1, 1.6)[0] == pytest.approx(0.04)  # floor: still legible
+    assert label_layout(tri * 10, 1.6)[0] == pytest.approx(0.15 * 1.6)  # cap: the drawing
+    assert label_layout(tri[:1], 1.6)[0] == pytest.approx(0.15 * 1.6)  # a lone drone
 
 
 def test_assign_array_keeps_the_state_and_falls_back_on_a_new_shape(server: Any) -> None:
@@ -171,7 +252,9 @@ def test_replay_frame_at_samples_and_between(run_dir: Path) -> None:
     np.testing.assert_allclose(f.reference, ref[k])
     np.testing.assert_allclose(f.rotor_speed, rotor[k])
     np.testing.assert_allclose(f.wind, wind[k])
-    np.testing.assert_allclose(f.errors, np.linalg.norm(state[k, :, :3] - ref[k], axis=1))
+    np.testing.assert_allclose(f.tracking_errors,
+                               np.linalg.norm(state[k, :, :3] - ref[k], axis=1))
+    np.testing.assert_allclose(f.formation, src.formation[k])
     mid = src.frame(float(t[k] + t[k + 1]) / 2)
     np.testing.assert_allclose(mid.positions, (state[k, :, :3] + state[k + 1, :, :3]) / 2)
     np.testing.assert_allclose(mid.reference, (ref[k] + ref[k + 1]) / 2)
@@ -192,20 +275,36 @@ def test_replay_yaw_interpolates_the_short_way(tmp_path: Path) -> None:
 
 
 def test_replay_history_window_and_errors(run_dir: Path) -> None:
+    report = pytest.importorskip("swarm.report")
     src = ReplaySource(run_dir)
+    assert src.formation_note is None  # the synthetic run has its scenario.toml
     h = src.history(10.0, 4.0, max_points=50)
     assert len(h.t) <= 50 and h.t[-1] == pytest.approx(10.0) and h.t[0] >= 6.0 - 1e-9
-    assert h.errors.shape == (len(h.t), 3) and h.positions.shape == (len(h.t), 3, 3)
-    np.testing.assert_allclose(h.rms, swarm_rms(h.errors))  # all alive before 12 s
+    assert h.tracking.shape == (len(h.t), 3) and h.positions.shape == (len(h.t), 3, 3)
+    np.testing.assert_allclose(h.tracking_rms, swarm_rms(h.tracking))  # all alive before 12 s
+    # formation error: swarm.report's; its RMS over the followers (the leader's is zero)
+    k = np.searchsorted(src.t, h.t)
+    scenario = wh.synthetic_scenario()
+    np.testing.assert_allclose(h.formation, report.formation_errors(
+        scenario, src.t, src.state[:, :, 0:3], src.alive)[k])
+    np.testing.assert_allclose(h.formation[:, 0], 0.0)
+    np.testing.assert_allclose(h.formation_rms, np.sqrt((h.formation[:, 1:] ** 2).mean(axis=1)))
+    assert h.errors(FORMATION)[1] is h.formation_rms and h.errors(TRACKING)[0] is h.tracking
     after = src.history(15.0, 1.0)
-    np.testing.assert_allclose(after.rms, np.sqrt((after.errors[:, :2] ** 2).mean(axis=1)))
+    np.testing.assert_allclose(after.tracking_rms,
+                               np.sqrt((after.tracking[:, :2] ** 2).mean(axis=1)))
+    assert np.isnan(after.formation[:, 2]).all()  # d2 is lost
+    np.testing.assert_allclose(after.formation_rms, after.formation[:, 1])
     assert src.path(0, 5.0).shape[1] == 3
     assert len(src.history(-1.0, 0.5).t) == 0
 
 
 def test_replay_death_from_events_without_alive_array(tmp_path: Path) -> None:
-    d = wh.write_run_dir(tmp_path / "r", lose=(1, 8.0), with_alive=False)
+    d = wh.write_run_dir(tmp_path / "r", lose=(1, 8.0), with_alive=False, scenario=False)
     src = ReplaySource(d)
+    # without scenario.toml the formation error is unknown, and the source says why
+    assert src.formation_note == "no scenario.toml in the run directory"
+    assert src.frame(1.0).formation is None and np.isnan(src.history(5.0, 2.0).formation).all()
     np.testing.assert_array_equal(src.frame(7.9).alive, [True, True, True])
     np.testing.assert_array_equal(src.frame(8.0).alive, [True, False, True])
     assert [e.kind for e in src.events(8.0)] == ["start", "drone_lost"]
@@ -291,12 +390,28 @@ def test_view_ghosts_edges_and_dead_drone(run_dir: Path, server: Any) -> None:
     assert tuple(layer.drones.batched_colors[2]) == layer.color_of(2)
     assert layer.labels[0].text == "d0 leader"
     np.testing.assert_allclose(layer.labels[1].position[:2], f.positions[1, :2], atol=1e-6)
+    # labels sized and lifted by the nearest-neighbour distance, so neighbours' stay apart
+    nn = min(np.linalg.norm(f.positions[i] - f.positions[j]) for i in range(3)
+             for j in range(3) if i != j)
+    assert layer.labels[1].font_size_mode == "scene"
+    height = layer.labels[1].font_scene_height
+    assert height == pytest.approx(min(LABEL_HEIGHT * nn, 0.15 * view.cfg.drone_size))
+    assert layer.labels[1].position[2] - f.positions[1, 2] == pytest.approx(LABEL_LIFT * nn)
     assert view.txt_drones.value == "3/3 alive, leader d0"
     assert view.plot_err.data[0][-1] == pytest.approx(5.0)
     assert [x["label"] for x in view.plot_err.series] == ["t [s]", "d0", "d1", "d2", "swarm RMS"]
+    assert view.plot_err.title == "Formation error [m]" and view.metric == FORMATION
     hist = ReplaySource(run_dir).history(5.0, 20.0, 200)
-    np.testing.assert_allclose(view.plot_err.data[1], hist.errors[:, 0])
-    np.testing.assert_allclose(view.plot_err.data[4], hist.rms)
+    np.testing.assert_allclose(view.plot_err.data[2], hist.formation[:, 1])
+    np.testing.assert_allclose(view.plot_err.data[4], hist.formation_rms)
+    view.set_metric(TRACKING)  # what the dropdown does
+    view._tick = 0
+    view.step()
+    assert view.plot_err.title.startswith("Tracking error")
+    assert view.dd_metric.value.startswith("tracking error")
+    np.testing.assert_allclose(view.plot_err.data[2], hist.tracking[:, 1])
+    np.testing.assert_allclose(view.plot_err.data[4], hist.tracking_rms)
+    view.set_metric(FORMATION)
 
     view.clock.seek(13.0)
     view.step()
@@ -316,6 +431,83 @@ def test_view_ghosts_edges_and_dead_drone(run_dir: Path, server: Any) -> None:
     assert layer.labels[2].text == "d2" and tuple(layer.drones.batched_colors[2]) != DEAD_COLOR
 
 
+def test_view_camera_target_glides_to_the_centroid(run_dir: Path, server: Any) -> None:
+    """Without a browser: the follow target snaps to the centroid after a seek and
+    then lags it by a first-order filter at chart_hz; the ground grid follows in
+    whole 5 m sections."""
+    view = SwarmView(server, ReplaySource(run_dir), playing=False)
+    src = view.layers[0].source
+    assert view.cb_follow.value  # on by default
+    np.testing.assert_allclose(view.camera_target, _centroid(src.frame(0.0)))
+    view.clock.seek(10.0)  # half a lap: 8 m away, a jump
+    view._tick = 0
+    view.step()
+    c10 = _centroid(src.frame(10.0))
+    np.testing.assert_allclose(view.camera_target, c10)
+    assert tuple(view.ground.position) == (round(c10[0] / 5) * 5, round(c10[1] / 5) * 5, 0.0)
+    view.clock.seek(10.5)
+    view._tick = 0
+    view.step()
+    c = _centroid(src.frame(10.5))
+    gain = 1 - math.exp(-1 / (view.cfg.chart_hz * view.cfg.follow_tau_s))
+    np.testing.assert_allclose(view.camera_target, c10 + gain * (c - c10))
+    for _ in range(20):  # paused: it keeps gliding until it is there
+        view._tick = 0
+        view.step()
+    np.testing.assert_allclose(view.camera_target, c, atol=1e-3)
+    r = max(np.linalg.norm(p - c) for p in src.frame(10.5).positions)
+    assert view.camera_radius == pytest.approx(r)
+    assert view.view_distance(r) > r  # the swarm and a margin fit the view
+
+
+def test_replay_of_a_swarm_run_charts_its_formation_error(swarm_run: Path,
+                                                          server: Any) -> None:
+    """The default chart of a ``swarm run`` replay is swarm.report's formation error (path
+    frame), its RMS the one metrics.json reports; the other choice is |p - r|."""
+    from dataclasses import replace
+
+    report = pytest.importorskip("swarm.report")
+    from swarm.scenario import load_scenario
+
+    scenario = load_scenario(swarm_run / "scenario.toml")
+    assert scenario.formation.frame == "path"
+    with np.load(swarm_run / "trajectory.npz") as npz:
+        t, state, ref, alive = npz["t"], npz["state"], npz["reference"], npz["alive"]
+    pos = state[:, :, 0:3]
+    expect = report.formation_errors(scenario, t, pos, alive)
+    # the slots turn at the corner: a world-frame reading would be another measure
+    world = replace(scenario, formation=replace(scenario.formation, frame="world"))
+    assert np.nanmax(np.abs(report.formation_errors(world, t, pos, alive) - expect)) > 0.5
+
+    src = load_source(swarm_run)
+    assert isinstance(src, ReplaySource) and src.formation_note is None
+    np.testing.assert_allclose(src.formation, expect, equal_nan=True)
+    metrics = json.loads((swarm_run / "metrics.json").read_text())["swarm"]
+    keep = t >= scenario.trajectory.start_s
+    pooled = src.formation[keep][:, 1:]  # the followers'
+    assert math.sqrt(np.nanmean(pooled**2)) == pytest.approx(metrics["rms_formation_error_m"])
+
+    view = SwarmView(server, src, playing=False)
+    view.clock.seek(float(t[-1]))
+    view.step()
+    assert view.plot_err.title == "Formation error [m]"
+    ts = np.asarray(view.plot_err.data[0])
+    k = np.searchsorted(t, ts)
+    np.testing.assert_allclose(t[k], ts)  # the chart shows logged samples
+    for i in range(3):
+        np.testing.assert_allclose(view.plot_err.data[1 + i], expect[k, i], equal_nan=True)
+    np.testing.assert_allclose(view.plot_err.data[4],
+                               np.sqrt(np.mean(expect[k, 1:] ** 2, axis=1)))
+    view.set_metric(TRACKING)
+    view._tick = 0
+    view.step()
+    track = np.linalg.norm(pos - ref, axis=-1)
+    for i in range(3):
+        np.testing.assert_allclose(view.plot_err.data[1 + i], track[k, i])
+    np.testing.assert_allclose(view.plot_err.data[4], np.sqrt(np.mean(track[k] ** 2, axis=1)))
+    assert view.plot_err.title == "Tracking error ‖p − r‖ [m]"
+
+
 def test_view_rotor_choice_rebuilds_chart(run_dir: Path, server: Any) -> None:
     view = SwarmView(server, ReplaySource(run_dir), playing=False)
     view.clock.seek(4.0)
@@ -333,30 +525,74 @@ def test_view_rotor_choice_rebuilds_chart(run_dir: Path, server: Any) -> None:
     np.testing.assert_allclose(view.plot_alt.data[2][-1], f.positions[1, 2])
 
 
+RMS_LABELS = ["RMS cons LADRC", "RMS dec PD", "RMS dec LADRC", "RMS cons PD"]
+
+
 def test_compare_mode_loading(tmp_path: Path, server: Any) -> None:
     d = wh.write_compare_dir(tmp_path / "cmp")
     assert is_compare_dir(d) and not is_compare_dir(d / "consensus_ladrc")
     src = load_source(d)
     assert isinstance(src, CompareSource)
-    assert [s.controller for s in src.sources] == ["consensus_ladrc", "decentralised_pd"]
-    assert src.sources[1].rms.mean() > src.sources[0].rms.mean()
+    assert [s.controller for s in src.sources] == list(wh.COMPARE_NOISE)
+    assert src.sources[1].formation_rms.mean() > src.sources[0].formation_rms.mean()
     assert src.duration == pytest.approx(20.0)
     view = SwarmView(server, src, playing=False)
-    assert len(view.layers) == 2
+    assert len(view.layers) == 4
     view.clock.seek(6.0)
     view.step()
-    assert [s["label"] for s in view.plot_rms.series[1:]] == ["RMS LADRC", "RMS PD"]
-    assert len(view.plot_rms.data) == 3 and len(view.plot_err.data) == 7
-    np.testing.assert_allclose(view.layers[1].root_frame.position, 0.0)
-    view.set_layout("side by side")
-    assert view.layers[1].root_frame.position[1] > 5.0
+    assert [s["label"] for s in view.plot_rms.series[1:]] == RMS_LABELS
+    assert len(view.plot_rms.data) == 5 and len(view.plot_err.data) == 13
+    hist = src.sources[3].history(6.0, 20.0, 200)
+    np.testing.assert_allclose(view.plot_rms.data[4], np.interp(view.plot_rms.data[0], hist.t,
+                                                                hist.formation_rms))
+    # side by side (the default): a 2 x 2 grid, one formation's width plus a gap apart
+    pos = np.array([layer.root_frame.position for layer in view.layers])
+    pitch = pos[1, 0]
+    assert pitch >= 2.4 + view.cfg.side_by_side_gap  # the triangle is 2.4 m wide
+    np.testing.assert_allclose(pos, [[0, 0, 0], [pitch, 0, 0], [0, -pitch, 0],
+                                     [pitch, -pitch, 0]])
+    assert [layer.name_label.text for layer in view.layers] == [
+        "consensus LADRC", "decentralised PD", "decentralised LADRC", "consensus PD"]
     view.set_layout("overlaid")
-    np.testing.assert_allclose(view.layers[1].root_frame.position, 0.0)
+    np.testing.assert_allclose([layer.root_frame.position for layer in view.layers], 0.0)
+    view._tick = 0
+    view.step()
+    names_z = [layer.name_label.position[2] for layer in view.layers]
+    assert all(b > a for a, b in itertools.pairwise(names_z))  # stacked, not on one another
+    assert [layer.labels[0].visible for layer in view.layers] == [True, False, False, False]
     with pytest.raises(ValueError, match="layout"):
         view.set_layout("stacked")
-    with pytest.raises(RunFormatError, match="decentralised_pd"):
-        shutil.rmtree(d / "decentralised_pd")
+    shutil.rmtree(d / "decentralised_pd")  # the controllers that exist are shown
+    assert [s.controller for s in CompareSource(d).sources] == [
+        "consensus_ladrc", "decentralised_ladrc", "consensus_pd"]
+    for name in wh.COMPARE_NOISE:
+        shutil.rmtree(d / name, ignore_errors=True)
+    with pytest.raises(RunFormatError, match="none of the run directories"):
         CompareSource(d)
+
+
+def test_compare_of_swarm_compare_shows_all_four(swarm_compare: Path, server: Any) -> None:
+    """``swarm.compare.compare`` writes one run per controller of the 2 x 2 design; the
+    replay shows each, labelled, with one RMS curve per controller."""
+    from swarm.compare import CONTROLLERS
+
+    src = load_source(swarm_compare)
+    assert isinstance(src, CompareSource)
+    assert [s.controller for s in src.sources] == list(CONTROLLERS)
+    view = SwarmView(server, src, playing=False)
+    view.clock.seek(2.0)
+    view.step()
+    assert len(view.layers) == 4 and all(layer.ids == (0, 1, 2) for layer in view.layers)
+    assert [s["label"] for s in view.plot_rms.series[1:]] == RMS_LABELS
+    assert len({layer.root for layer in view.layers}) == 4
+    assert len({tuple(layer.root_frame.position) for layer in view.layers}) == 4
+    assert all(layer.name_label.text for layer in view.layers)
+    assert len({layer.color_of(0) for layer in view.layers}) == 4
+    assert view.plot_rms.title == "Swarm RMS formation error [m]"
+    for k, s in enumerate(src.sources):  # each curve is its run's formation RMS
+        h = s.history(2.0, 20.0, 200)
+        np.testing.assert_allclose(view.plot_rms.data[1 + k],
+                                   np.interp(view.plot_rms.data[0], h.t, h.formation_rms))
 
 
 # ---------------------------------------------------------------------------------------
@@ -404,6 +640,33 @@ def test_live_liveliness_and_crash_grey_out() -> None:
     assert src.frame().alive[2] and src.events()[-1].kind == "drone_back"
 
 
+def test_live_formation_error_with_a_scenario() -> None:
+    """With the scenario, the live source measures each drone against its slot about
+    the flagged leader, as swarm.report does; without, it says it cannot."""
+    report = pytest.importorskip("swarm.report")
+    scenario = wh.synthetic_scenario()
+    bus = wh.FakeBus()
+    src = LiveSource(bus, scenario=scenario, history_dt=0.02)
+    plain = LiveSource(bus)
+    for k in range(150):  # 3 s at 50 Hz
+        t = k * 0.02
+        sample = wh.formation_at(t)
+        for i in range(3):
+            bus.publish_state(wh.make_message("unit", i, k, t, sample, i, i == 0))
+    f = src.frame()
+    expect = report.formation_errors(scenario, np.array([f.t]), f.positions[None])[0]
+    np.testing.assert_allclose(f.formation, expect, atol=1e-9)
+    assert f.formation[0] == 0.0 and f.formation[1] > 0.05
+    h = src.history(None, window=2.0, max_points=40)
+    truth = wh.formation_at(h.t)["state"][:, :, 0:3]
+    np.testing.assert_allclose(h.formation, report.formation_errors(scenario, h.t, truth),
+                               atol=0.02)
+    np.testing.assert_allclose(h.formation_rms, np.sqrt((h.formation[:, 1:] ** 2).mean(axis=1)))
+    assert src.formation_note is None
+    assert plain.frame().formation is None and "no scenario" in plain.formation_note
+    assert np.isnan(plain.history(None, 2.0, 40).formation).all()
+
+
 def test_live_history_is_resampled_and_windowed() -> None:
     bus = wh.FakeBus()
     src = LiveSource(bus, history_s=5.0, history_dt=0.02)
@@ -416,9 +679,9 @@ def test_live_history_is_resampled_and_windowed() -> None:
     h = src.history(None, window=3.0, max_points=61)
     assert h.t.shape == (61,) and h.t[-1] == pytest.approx(7.98) and h.t[0] == pytest.approx(4.98)
     truth = wh.formation_at(h.t)
-    expect = formation_errors(truth["state"][:, :, :3], truth["reference"])
-    np.testing.assert_allclose(h.errors, expect, atol=0.01)
-    np.testing.assert_allclose(h.rms, swarm_rms(h.errors))
+    expect = tracking_errors(truth["state"][:, :, :3], truth["reference"])
+    np.testing.assert_allclose(h.tracking, expect, atol=0.01)
+    np.testing.assert_allclose(h.tracking_rms, swarm_rms(h.tracking))
     assert len(src.path(0)) <= 400
     assert src.path(0)[0] == pytest.approx(wh.formation_at(8 - 5.0)["state"][0, 0, :3], abs=0.1)
 
@@ -438,6 +701,9 @@ def test_live_view_adds_drones_as_they_appear(server: Any) -> None:
     assert view.layers[0].ids == (0, 1, 2)
     assert [s["label"] for s in view.plot_err.series[1:]] == ["d0", "d1", "d2", "swarm RMS"]
     assert view.layers[0].edge_pairs == [(0, 1), (0, 2), (1, 2)]
+    # no scenario: only the tracking error, and the chart says why
+    assert view.metric == TRACKING and "no scenario" in view.plot_err.title
+    assert view.dd_metric.options == (view.dd_metric.value,)
 
 
 # ---------------------------------------------------------------------------------------
@@ -455,7 +721,8 @@ def browser() -> Any:
         b.close()
 
 
-def _check_page(page: Any, url: str, n_drones: int) -> None:
+def _check_page(page: Any, url: str, n_drones: int, title: str = "Formation error [m]"
+                ) -> None:
     """The checks shared by the replay and live pages."""
     wh.open_view(page, url)
     wh.poll(lambda: wh.colored_fraction(wh.scene_pixels(page)) > 0.002, page, 90,
@@ -463,14 +730,14 @@ def _check_page(page: Any, url: str, n_drones: int) -> None:
 
     def error_chart() -> dict[str, Any] | None:
         charts = {c["title"]: c for c in wh.uplot_summary(page)}
-        c = charts.get("Formation error [m]")
+        c = charts.get(title)
         labels = [f"d{i}" for i in range(n_drones)]
         if c and c["labels"][1:1 + n_drones] == labels and len(charts) >= 3 and all(
                 n > 10 for n in c["finite"][1:]):
             return c
         return None
 
-    chart = wh.poll(error_chart, page, 60, what="a formation-error series per drone, with data")
+    chart = wh.poll(error_chart, page, 60, what=f"a series per drone in {title!r}, with data")
     assert chart["labels"][1 + n_drones:] == ["swarm RMS"]
     first = wh.scene_pixels(page)
 
@@ -489,6 +756,78 @@ def test_replay_page_in_browser(browser: Any, tmp_path: Path) -> None:
     page = browser.new_page(viewport={"width": 1280, "height": 800})
     try:
         _check_page(page, view.url, 3)
+        assert view.step_errors == 0
+    finally:
+        page.close()
+        view.close()
+
+
+def _assert_framed(client: Any, frame: Any) -> None:
+    """Every alive drone inside the client's vertical field of view, and the swarm not a
+    speck in it."""
+    look, pos = np.array(client.camera.look_at), np.array(client.camera.position)
+    axis = (look - pos) / np.linalg.norm(look - pos)
+    rays = frame.alive_positions - pos
+    angles = np.arccos(np.clip(rays @ axis / np.linalg.norm(rays, axis=1), -1, 1))
+    half = 0.5 * client.camera.fov
+    assert angles.max() < 0.9 * half, (angles, half)
+    assert angles.max() > 0.1 * half, (angles, half)
+
+
+@pytest.mark.slow
+def test_camera_follows_the_swarm_in_browser(browser: Any, swarm_run: Path) -> None:
+    """A replay of a run that moves > 10 m: the browser's camera looks at the swarm's
+    centroid at two times, framing it; a user's drag turns the view and following keeps
+    the new direction and distance."""
+    from web.app import serve
+
+    src = ReplaySource(swarm_run)
+    t1, t2 = 1.0, src.t_end - 0.5
+    assert np.linalg.norm(_centroid(src.frame(t2)) - _centroid(src.frame(t1))) > 10.0
+    view = serve(src, playing=False)
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    try:
+        wh.open_view(page, view.url)
+        client = wh.poll(lambda: next(iter(view.server.get_clients().values()), None), page,
+                         60, what="the browser to connect")
+
+        def camera() -> tuple[np.ndarray, np.ndarray]:  # as the browser last reported it
+            return np.array(client.camera.look_at), np.array(client.camera.position)
+
+        def settle_at(t: float) -> tuple[np.ndarray, np.ndarray]:
+            with view._lock:
+                view.clock.seek(t)
+            centre = _centroid(src.frame(t))
+
+            def on_swarm() -> Any:  # (a paused replay: the glide converges)
+                look, pos = camera()
+                return np.linalg.norm(look - centre) < 0.05 and (look, pos)
+
+            return wh.poll(on_swarm, page, 60, what=f"the camera on the centroid at t={t}")
+
+        look1, pos1 = settle_at(t1)
+        _assert_framed(client, src.frame(t1))
+        box = wh.scene_region(page)
+        x0, y0 = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        page.mouse.move(x0, y0)
+        page.mouse.down()
+        page.mouse.move(x0 + 160, y0 + 30, steps=10)
+        page.mouse.up()
+
+        last = [pos1 - look1]
+
+        def turned() -> Any:  # orbiting about the look-at, and come to rest (damping)
+            look, pos = camera()
+            back = pos - look
+            still = np.linalg.norm(back - last[0]) < 1e-3  # since the last poll
+            last[0] = back
+            return (np.linalg.norm(back - (pos1 - look1)) > 0.3 and still
+                    and np.linalg.norm(look - look1) < 0.05 and (look, pos))
+
+        look_d, pos_d = wh.poll(turned, page, 30, what="the drag to turn the camera")
+        look2, pos2 = settle_at(t2)
+        np.testing.assert_allclose(pos2 - look2, pos_d - look_d, atol=0.05)  # kept the user's
+        _assert_framed(client, src.frame(t2))
         assert view.step_errors == 0
     finally:
         page.close()
@@ -520,7 +859,9 @@ def test_live_page_in_browser(browser: Any) -> None:
     view = serve(source)
     page = browser.new_page(viewport={"width": 1280, "height": 800})
     try:
-        _check_page(page, view.url, 3)
+        # no scenario given: the live chart can only show, and says it shows, |p - r|
+        _check_page(page, view.url, 3,
+                    "Tracking error ‖p − r‖ [m] (no scenario: formation error unknown)")
         assert source.stats().dropped > 0 and source.stats().late == 0
         publisher.silenced.add(2)
         kill(2)
@@ -560,6 +901,10 @@ def test_live_on_bus_takes_the_scenario() -> None:
             bus.publish_state(_msg(i, 1, 1.0, i=i % 3))
         f = src.frame()
         assert f.leader == scenario.formation.leader
+        # the scenario came along, so the live chart shows the formation error
+        assert src.scenario is scenario and src.formation_note is None
+        assert f.formation[scenario.leader_index] == 0.0 and np.isfinite(f.formation).all()
+        assert view.metric == FORMATION
         np.testing.assert_allclose(f.wind, src.wind_field.velocity(1.0, f.positions))
         assert src.edges == scenario_settings(scenario)["edges"]
         view.step()

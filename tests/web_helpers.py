@@ -1,9 +1,12 @@
 """Helpers for the web view's tests: a synthetic run directory, a synthetic live
-publisher, a minimal fake bus, and headless-Chromium utilities.
+publisher, a minimal fake bus, a small scenario for the simulator, and headless-Chromium
+utilities.
 
 The synthetic swarm: the leader flies a circle of radius 4 m at 2 m altitude (one lap in
 20 s), the followers hold a triangle behind it (offsets in the leader's heading frame),
-tracking their references with a small lag and noise. Nothing here uses the simulator.
+tracking their references with a small lag and noise. Its run directory carries the
+matching ``scenario.toml`` (a circle, offsets in the path frame), so the view can compute
+the formation error; only that file uses ``swarm`` (its scenario types).
 """
 
 from __future__ import annotations
@@ -89,10 +92,27 @@ def formation_at(t: float | np.ndarray, n: int = 3, noise: float = 0.05, seed: i
     return {"state": state, "reference": ref, "rotor_speed": rotor, "wind": wind}
 
 
+def synthetic_scenario(n: int = 3, duration: float = 20.0, seed: int = 0) -> Any:
+    """The ``swarm.scenario.Scenario`` the synthetic swarm flies: a circle of radius
+    :data:`RADIUS` at :data:`ALTITUDE` (a lap in :data:`LAP_S`, no ramp), leader 0, the
+    followers' offsets :data:`OFFSETS` in the path frame."""
+    from swarm.scenario import DroneSpec, Formation, Scenario, Trajectory
+
+    off = OFFSETS.tolist()
+    drones = tuple(DroneSpec(id=i, initial_position_m=(RADIUS + off[i][0], off[i][1], ALTITUDE),
+                             offset_m=tuple(off[i])) for i in range(n))
+    return Scenario(
+        name="synthetic_circle", duration_s=duration, drones=drones, seed=seed,
+        trajectory=Trajectory(kind="circle", position_m=(0.0, 0.0, ALTITUDE),
+                              radius_m=RADIUS, period_s=LAP_S, start_s=0.0, ramp_s=0.0),
+        formation=Formation(leader=0, edges=tuple((i, 0) for i in range(1, n)),
+                            frame="path"))
+
+
 def write_run_dir(path: Path, *, n: int = 3, duration: float = 20.0, rate: float = 50.0,
                   controller: str = "consensus_ladrc", seed: int = 0, noise: float = 0.05,
                   lose: tuple[int, float] | None = None, with_alive: bool = True,
-                  edges: list[list[int]] | None = None) -> Path:
+                  edges: list[list[int]] | None = None, scenario: bool = True) -> Path:
     """Write a synthetic run directory.
 
     Args:
@@ -106,6 +126,7 @@ def write_run_dir(path: Path, *, n: int = 3, duration: float = 20.0, rate: float
         lose: ``(drone_id, t)``: that drone dies at t (alive False, falls, an event).
         with_alive: write the ``alive`` array.
         edges: manifest edges (None: omitted, the view's default rule applies).
+        scenario: write ``scenario.toml`` (:func:`synthetic_scenario`).
 
     Returns:
         ``path``.
@@ -138,18 +159,66 @@ def write_run_dir(path: Path, *, n: int = 3, duration: float = 20.0, rate: float
         manifest["edges"] = edges
     (path / "manifest.json").write_text(json.dumps(manifest, indent=2))
     (path / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+    if scenario:
+        from swarm.scenario import scenario_to_toml
+
+        (path / "scenario.toml").write_text(scenario_to_toml(
+            synthetic_scenario(n, round(float(t[-1]), 3), seed)))
     return path
+
+
+COMPARE_NOISE = {"consensus_ladrc": 0.04, "decentralised_pd": 0.25,
+                 "decentralised_ladrc": 0.12, "consensus_pd": 0.18}
+"""The synthetic compare runs' noise [m], by controller (PD noisier than LADRC)."""
 
 
 def write_compare_dir(path: Path, duration: float = 20.0) -> Path:
-    """A compare run directory: the same flight, with PD noisier than LADRC."""
-    write_run_dir(path / "consensus_ladrc", controller="consensus_ladrc", noise=0.04,
-                  duration=duration)
-    write_run_dir(path / "decentralised_pd", controller="decentralised_pd", noise=0.25,
-                  seed=1, duration=duration)
+    """A compare run directory of the 2 x 2 design: the same flight four times, with
+    :data:`COMPARE_NOISE`, in ``swarm.compare.CONTROLLERS`` order."""
+    for k, (name, noise) in enumerate(COMPARE_NOISE.items()):
+        write_run_dir(path / name, controller=name, noise=noise, seed=k, duration=duration)
     (path / "compare.json").write_text(json.dumps(
-        {"scenario": "synthetic_circle", "runs": ["consensus_ladrc", "decentralised_pd"]}))
+        {"scenario": "synthetic_circle", "runs": list(COMPARE_NOISE)}))
     return path
+
+
+SMALL_PATH_SCENARIO = """\
+# Three drones in a triangle, offsets in the path frame, along an L of waypoints
+# (18 m in about 8 s): the formation turns with the path at the corner.
+name = "web_small_path"
+duration_s = {duration}
+dt_s = 0.002
+log_hz = 50.0
+comm_hz = 50.0
+seed = 3
+
+[trajectory]
+kind = "waypoints"
+waypoints_m = [[0.0, 0.0, 2.0], [12.0, 0.0, 2.0], [12.0, 6.0, 2.0]]
+speed_mps = 3.0
+start_s = 0.5
+
+[formation]
+leader = 0
+edges = [[1, 0], [2, 0]]
+frame = "path"
+
+[[drone]]
+id = 0
+initial_position_m = [0.0, 0.0, 2.0]
+
+[[drone]]
+id = 1
+initial_position_m = [-1.2, 1.0, 2.0]
+offset_m = [-1.2, 1.0, 0.0]
+
+[[drone]]
+id = 2
+initial_position_m = [-1.2, -1.0, 2.0]
+offset_m = [-1.2, -1.0, 0.0]
+"""
+"""A small scenario for ``swarm run`` / ``swarm.compare.compare`` (format with
+``duration``)."""
 
 
 # ---------------------------------------------------------------------------------------

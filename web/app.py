@@ -7,21 +7,31 @@ formation edges; each follower's reference as a translucent, level copy of the d
 (a ghost) with a thin line to it; trails of the last ``trail_s``; the leader's path;
 wind arrows at the drones; a coarse grid of wind arrows around the swarm (the true
 field when the source has one, else an inverse-distance interpolation of the winds
-logged at the drones, and the panel says which); a ground grid. Dead drones turn grey,
-their label says "lost", and their formation edges fade.
+logged at the drones, and the panel says which); a ground grid that moves with the
+swarm. Dead drones turn grey, their label says "lost", and their formation edges fade.
+Labels are sized in the scene, in proportion to the nearest-neighbour distance
+(:func:`label_layout`), so they do not overlap at any zoom.
+
+Camera: it frames the swarm as it is now (its extent plus a margin, not the whole path)
+and, while "Follow swarm" is on, follows the centroid of the alive drones at
+``chart_hz``: each connected client's camera is translated so that it looks at the
+(smoothed) centroid, keeping that client's viewing direction and distance. viser
+reports a user's drag and the echo of our own update alike, so a user who wants to pan
+away turns following off.
 
 Panel: time, real-time factor, controller, message counters, drones alive, last event;
 replay controls (play/pause, speed 0.25x..8x, seek slider, loop); compare layout
-(overlaid or side by side); uPlot charts: formation error per drone with the swarm RMS
-(compare: a second chart with both runs' RMS), altitude per drone, rotor speeds of one
-drone or min/max over all.
+(side by side in a grid, or overlaid); the error measure (formation error, the default,
+or tracking error ``|p - r|``: :mod:`web.sources`); uPlot charts: that error per drone
+with the swarm RMS (compare: a second chart with one RMS curve per controller), altitude
+per drone, rotor speeds of one drone or min/max over all.
 
 Load (``bench/web.py``): each layer's drones and ghosts are one batched mesh and its
 lines one node, so a pose update is three messages (four with the wind arrows) in one
-``server.atomic()`` batch, at ``pose_hz``; the error chart, trails, labels and time at
-``chart_hz``; altitude and rotor charts and the wind grid at half that, alternately; the
-other texts every ``text_every`` chart updates. Charts show a rolling window. Nothing is
-sent while a replay is paused or the bus is silent.
+``server.atomic()`` batch, at ``pose_hz``; the error chart, trails, labels, camera and
+time at ``chart_hz``; altitude and rotor charts and the wind grid at half that,
+alternately; the other texts every ``text_every`` chart updates. Charts show a rolling
+window. Nothing but the camera is sent while a replay is paused or the bus is silent.
 """
 from __future__ import annotations
 
@@ -31,6 +41,7 @@ import logging
 import math
 import threading
 import time
+import warnings
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -41,7 +52,12 @@ import numpy as np
 import viser
 import viser.uplot
 
+from swarm.compare import CONTROLLERS
+from swarm.scenario import Scenario
 from web.sources import (
+    COMPARE_CONTROLLERS,
+    FORMATION,
+    TRACKING,
     CompareSource,
     Frame,
     History,
@@ -53,13 +69,16 @@ from web.sources import (
 )
 
 __all__ = [
+    "COMPARE_COLORS",
     "DEAD_COLOR",
+    "ERROR_CHOICES",
     "PALETTE",
     "SPEEDS",
     "PlaybackClock",
     "SwarmView",
     "ViewConfig",
     "drone_color",
+    "label_layout",
     "live_main",
     "live_on_bus",
     "live_source",
@@ -77,6 +96,10 @@ PALETTE: tuple[tuple[int, int, int], ...] = (
 )
 """Drone colours (matplotlib's tab10), by drone index across all shown swarms."""
 
+COMPARE_COLORS: tuple[tuple[int, int, int], ...] = PALETTE[:4]
+"""Compare mode: one hue per controller, in ``COMPARE_CONTROLLERS`` order; its drones get
+lighter and darker shades of it."""
+
 DEAD_COLOR = (150, 150, 150)
 """The colour of a drone that is no longer alive."""
 
@@ -91,10 +114,52 @@ EDGE_DEAD_COLOR = (205, 205, 205)  # an edge with a dead end
 
 ROTOR_ALL = "all drones: min/max"
 
+ERROR_CHOICES = {FORMATION: "formation error", TRACKING: "tracking error ‖p − r‖"}
+"""The error measures the charts can show (:mod:`web.sources`), by key, as the dropdown
+names them."""
+
+VIEW_DIRECTION = np.array([-0.5, -0.75, 0.5]) / np.linalg.norm([-0.5, -0.75, 0.5])
+"""From the look-at point towards the camera, at first (above, behind and to the left)."""
+
+LABEL_HEIGHT = 0.15  # label text height per nearest-neighbour distance
+LABEL_LIFT = 0.3  # label height above its drone per nearest-neighbour distance
+_SHADES = (0.0, 0.45, -0.35, 0.25, -0.2, 0.6, -0.5, 0.15)  # + towards white, - black
+
 
 def drone_color(base: tuple[int, int, int], alive: bool) -> tuple[int, int, int]:
     """The colour to draw a drone with: its own while alive, :data:`DEAD_COLOR` after."""
     return tuple(base) if alive else DEAD_COLOR  # type: ignore[return-value]
+
+
+def label_layout(positions: np.ndarray, drone_size: float) -> tuple[float, float]:
+    """Text height and lift of the drone labels, in scene metres: fractions of the
+    nearest-neighbour distance, so the labels of neighbours stay apart at any zoom.
+
+    Args:
+        positions: (N, 3) drone positions [m] (non-finite rows are ignored).
+        drone_size: the drawing scale (:attr:`ViewConfig.drone_size`), for a lone drone.
+
+    Returns:
+        ``(height, lift)`` [m]: the text height (0.04 m at least, at most 0.15 of the
+        drawing scale) and the label's height above its drone.
+    """
+    pts = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if len(pts) >= 2:
+        d = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+        np.fill_diagonal(d, np.inf)
+        spacing = float(d.min(axis=1).min())
+    else:
+        spacing = 2.0 * drone_size
+    height = min(max(LABEL_HEIGHT * spacing, 0.04), 0.15 * drone_size)
+    lift = max(LABEL_LIFT * spacing, 0.08 * drone_size)
+    return height, lift
+
+
+def _shade(base: tuple[int, int, int], i: int) -> tuple[int, int, int]:
+    f = _SHADES[i % len(_SHADES)]
+    target = 255.0 if f > 0 else 0.0
+    return tuple(round(c + abs(f) * (target - c)) for c in base)  # type: ignore[return-value]
 
 
 def wind_grid(positions: np.ndarray, winds: np.ndarray, points: np.ndarray,
@@ -208,8 +273,10 @@ class ViewConfig:
     drone_size: float = 1.6  # drawing scale, exaggerated to be seen (1: 0.5 m rotor diagonal)
     wind_scale: float = 0.35  # wind arrow length per air speed [m per m/s]
     wind_grid_n: int = 4  # wind grid points per side
-    side_by_side_gap: float = 3.0  # extra spacing between compared swarms [m]
-    live_view_span: float = 9.0  # width of the area the live camera first frames [m]
+    side_by_side_gap: float = 2.0  # extra spacing between compared swarms [m]
+    min_view_span: float = 4.0  # the camera frames at least this wide an area [m]
+    view_margin: float = 1.5  # framed width per width of the swarm's drawing
+    follow_tau_s: float = 0.3  # time constant of the camera following the swarm [s]
     text_every: int = 5  # status texts every this many chart updates (time: every one)
 
     def __post_init__(self) -> None:
@@ -347,23 +414,38 @@ def quadrotor_mesh(size: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _Layer:
-    """One swarm in the scene (two in compare mode), under its own root frame.
+    """One swarm in the scene (one per controller in compare mode), under its own root
+    frame.
 
     The drones of a layer and their ghosts are one batched mesh; formation edges and
     reference lines share one line-segment node, trails and the leader's path another.
     A pose update is then three messages for any number of drones.
+
+    Args:
+        hue: compare mode: the layer's colour (its drones get shades of it) and
+            ``name`` is shown above the swarm; None: one palette colour per drone from
+            ``color_offset``.
     """
 
-    def __init__(self, server: viser.ViserServer, index: int, source: Source, label: str,
-                 color_offset: int, cfg: ViewConfig) -> None:
+    def __init__(self, server: viser.ViserServer, index: int, source: Source, name: str,
+                 color_offset: int, cfg: ViewConfig,
+                 hue: tuple[int, int, int] | None = None) -> None:
         self.server = server
         self.source = source
-        self.label = label
+        self.name = name
         self.cfg = cfg
         self.color_offset = color_offset
+        self.hue = hue
         self.root = f"/swarm{index}"
-        self.prefix = ""  # before each drone's label (compare mode: the controller)
         self.root_frame = server.scene.add_frame(self.root, show_axes=False)
+        self.name_label: Any = None
+        if hue is not None:
+            self.name_label = server.scene.add_label(
+                f"{self.root}/name", name, font_size_mode="scene",
+                font_scene_height=0.3, anchor="bottom-center")
+        self.stack = 0  # overlaid compare: this layer's name goes this many lines up
+        self.show_drone_labels = True
+        self._label_height: float | None = None
         self.ids: tuple[int, ...] = ()
         self.status: tuple[object, ...] = ()
         self.drones: Any = None
@@ -380,7 +462,14 @@ class _Layer:
         self.trails_visible = True
 
     def color_of(self, i: int) -> tuple[int, int, int]:
+        if self.hue is not None:
+            return _shade(self.hue, i)
         return PALETTE[(self.color_offset + i) % len(PALETTE)]
+
+    @property
+    def offset(self) -> np.ndarray:
+        """(3,) where the layer's root frame sits [m] (compare: side by side)."""
+        return np.asarray(self.root_frame.position, dtype=np.float64)
 
     def colors(self, alive: Sequence[bool]) -> np.ndarray:
         """(N, 3) uint8: each drone's colour, grey where dead."""
@@ -398,6 +487,7 @@ class _Layer:
             if h is not None:
                 h.remove()
         self.ids, self.labels, self.status, self.path_leader = ids, {}, (), None
+        self._label_height = None
         self.drones = self.lines = self.paths = self.wind_handle = None
         n = len(ids)
         if n == 0:
@@ -411,9 +501,11 @@ class _Layer:
             np.concatenate([zeros, zeros]), batched_colors=np.tile(self.colors(alive), (2, 1)),
             batched_opacities=np.repeat([1.0, GHOST_OPACITY], n).astype(np.float32),
             lod="off", flat_shading=True)
-        for d in ids:
+        for d in ids:  # sized in the scene: see update_labels
             self.labels[d] = sc.add_label(f"{self.root}/label_{d}", f"d{d}",
-                                          anchor="bottom-center")
+                                          font_size_mode="scene", font_scene_height=0.1,
+                                          anchor="bottom-center",
+                                          visible=self.show_drone_labels)
         self.edge_pairs = [(a, b) for a, b in self.source.edges if a in ids and b in ids]
         self._n_edges = len(self.edge_pairs)
         self._edge_a = np.array([ids.index(a) for a, _ in self.edge_pairs], dtype=int)
@@ -439,7 +531,7 @@ class _Layer:
         self.drones.batched_scales = np.concatenate(
             [np.ones(len(cols)), frame.follower_mask]).astype(np.float32)
         for d, a in zip(self.ids, alive, strict=True):
-            text = (f"{self.prefix}d{d}" + (" leader" if d == frame.leader else "")
+            text = (f"d{d}" + (" leader" if d == frame.leader else "")
                     + ("" if a else " lost"))
             self.labels[d].text = text
         index = {d: i for i, d in enumerate(self.ids)}
@@ -489,12 +581,34 @@ class _Layer:
                          np.stack([pos, tip], axis=1).astype(np.float32))
 
     def update_labels(self, frame: Frame) -> None:
-        """Label positions, above each drone (at ``chart_hz``)."""
+        """Label positions and sizes (at ``chart_hz``): each drone's label above it, its
+        text height and lift fractions of the nearest-neighbour distance
+        (:func:`label_layout`); compare mode: the layer's name above the swarm."""
         if tuple(int(d) for d in frame.drone_ids) != self.ids:
             return
-        lift = np.array([0.0, 0.0, 0.12 * self.cfg.drone_size])
+        pos = frame.positions
+        height, lift = label_layout(pos, self.cfg.drone_size)
+        # resend the size only when it has changed noticeably
+        resize = (self._label_height is None
+                  or abs(height - self._label_height) > 0.1 * self._label_height)
+        if resize:
+            self._label_height = height
         for i, d in enumerate(self.ids):
-            self.labels[d].position = frame.positions[i] + lift
+            label = self.labels[d]
+            if label.visible != self.show_drone_labels:
+                label.visible = self.show_drone_labels
+            if resize:
+                label.font_scene_height = height
+            if np.isfinite(pos[i]).all():  # a lost drone of a swarm run has no position
+                label.position = pos[i] + np.array([0.0, 0.0, lift])
+        if self.name_label is not None:
+            pts = frame.alive_positions
+            if len(pts):
+                name_h = 1.4 * self._label_height
+                top = float(pts[:, 2].max()) + lift + 2.0 * height + self.stack * 1.4 * name_h
+                self.name_label.position = (*pts[:, :2].mean(axis=0), top)
+                if resize:
+                    self.name_label.font_scene_height = name_h
 
     def update_trails(self, hist: History, frame: Frame) -> None:
         """Trails of the last ``trail_s`` and the leader's path (at ``chart_hz``)."""
@@ -536,7 +650,7 @@ class _Layer:
 
 
 class SwarmView:
-    """A viser scene and panel showing one source (or the two runs of a compare).
+    """A viser scene and panel showing one source (or the runs of a compare).
 
     Call :meth:`step` to update once, or :meth:`start` for the background loop (as
     :func:`serve` does).
@@ -572,6 +686,14 @@ class SwarmView:
         self._half_key: object = None
         self._status: object = None
         self.camera_set = False
+        self.camera_target: np.ndarray | None = None  # (3,) the smoothed look-at [m]
+        self.camera_radius = 0.0  # the swarm's radius about its centroid [m]
+        self._reframe = False  # next follow also sets the distance (the layout changed)
+        # formation error by default where a source can compute it, else tracking error
+        notes = [s.formation_note for s in sources]
+        self.formation_note = next((n for n in notes if n), None)  # why not, for some
+        self.formation_known = not all(notes)
+        self.metric = FORMATION if self.formation_known else TRACKING
 
         server.scene.set_up_direction("+z")
         self.ground = server.scene.add_grid("/ground", width=40.0, height=40.0, plane="xy",
@@ -579,10 +701,13 @@ class SwarmView:
         n0 = 0
         self.layers: list[_Layer] = []
         for k, s in enumerate(sources):
-            label = s.controller if self.compare else (s.name or s.controller)
-            self.layers.append(_Layer(server, k, s, label, n0, self.cfg))
+            hue = None
             if self.compare:
-                self.layers[-1].prefix = f"{_short(s.controller)} "
+                idx = (COMPARE_CONTROLLERS.index(s.controller)
+                       if s.controller in COMPARE_CONTROLLERS else k)
+                hue = COMPARE_COLORS[idx % len(COMPARE_COLORS)]
+            name = _long(s.controller) if self.compare else (s.name or s.controller)
+            self.layers.append(_Layer(server, k, s, name, n0, self.cfg, hue))
             n0 += max(len(s.drone_ids), 3)
 
         self.clock: PlaybackClock | None = None
@@ -593,8 +718,11 @@ class SwarmView:
         self._build_panel()
         for layer in self.layers:
             layer.ensure_drones(layer.source.drone_ids)
+        if self.compare:
+            self.set_layout(self.dd_layout.value)
         self._set_camera()
         self._rebuild_charts()
+        server.on_client_connect(self._on_client_connect)
 
     # -- panel
 
@@ -624,9 +752,13 @@ class SwarmView:
             self.cb_loop.on_update(lambda _: setattr(self.clock, "loop", self.cb_loop.value))
         with gui.add_folder("Scene", order=20, expand_by_default=not self.compare):
             if self.compare:
-                self.dd_layout = gui.add_dropdown("Layout", ("overlaid", "side by side"),
-                                                  initial_value="overlaid")
+                self.dd_layout = gui.add_dropdown("Layout", ("side by side", "overlaid"),
+                                                  initial_value="side by side")
                 self.dd_layout.on_update(lambda _: self.set_layout(self.dd_layout.value))
+            self.cb_follow = gui.add_checkbox(
+                "Follow swarm", True,
+                hint="Keep the camera on the swarm (your view direction and zoom stay); "
+                     "turn off to pan freely.")
             self.cb_trails = gui.add_checkbox("Trails", True)
             self.cb_wind = gui.add_checkbox("Wind at drones", True)
             self.cb_grid = gui.add_checkbox("Wind grid", True)
@@ -642,9 +774,13 @@ class SwarmView:
                 note = "No wind data in this stream."
             gui.add_markdown(f"<small>{note} Arrows: {self.cfg.wind_scale} m per m/s.</small>")
         if self.compare:
-            labels = [f"{layer.source.controller}: {_palette_note(layer)}"
-                      for layer in self.layers]
+            labels = [f"{layer.name}: {_palette_note(layer)}" for layer in self.layers]
             gui.add_markdown("<small>" + "<br/>".join(labels) + "</small>", order=25)
+        options = (tuple(ERROR_CHOICES.values()) if self.formation_known
+                   else (ERROR_CHOICES[TRACKING],))
+        self.dd_metric = gui.add_dropdown("Error chart", options,
+                                          initial_value=ERROR_CHOICES[self.metric], order=29)
+        self.dd_metric.on_update(self._on_metric)
         self.dd_rotor = gui.add_dropdown("Rotor speeds of", (ROTOR_ALL,), initial_value=ROTOR_ALL,
                                          order=30)
         self.dd_rotor.on_update(self._on_rotor_choice)
@@ -671,6 +807,22 @@ class SwarmView:
             self._rotor_choice = self.dd_rotor.value
             self._rotor_rebuild = True
 
+    def _on_metric(self, _: Any) -> None:
+        key = next(k for k, v in ERROR_CHOICES.items() if v == self.dd_metric.value)
+        self.set_metric(key)
+
+    def set_metric(self, metric: str) -> None:
+        """Which error the charts show: :data:`~web.sources.FORMATION` (the default) or
+        :data:`~web.sources.TRACKING`; the swarm RMS follows."""
+        if metric not in ERROR_CHOICES:
+            raise ValueError(f"metric must be one of {tuple(ERROR_CHOICES)}, got {metric!r}")
+        with self._lock:
+            if metric != self.metric:
+                self.metric = metric
+                self._chart_ids = None  # rebuilt (titles) at the next step
+            if self.dd_metric.value != ERROR_CHOICES[metric]:
+                self.dd_metric.value = ERROR_CHOICES[metric]
+
     def toggle_play(self) -> None:
         """Play or pause the replay."""
         if self.clock is None:
@@ -689,41 +841,123 @@ class SwarmView:
                 self.clock.set_speed(speed)
 
     def set_layout(self, layout: str) -> None:
-        """Compare mode: ``"overlaid"`` or ``"side by side"`` (offset along +y)."""
+        """Compare mode: ``"side by side"`` (a grid, two columns for up to four runs,
+        one formation's width plus a gap apart) or ``"overlaid"``."""
         if layout not in ("overlaid", "side by side"):
             raise ValueError(f"layout must be 'overlaid' or 'side by side', got {layout!r}")
-        offset = 0.0
-        for layer in self.layers:
-            layer.root_frame.position = (0.0, offset if layout == "side by side" else 0.0, 0.0)
-            src = layer.source
-            span = (float(np.ptp(src.state[:, :, 1])) if isinstance(src, ReplaySource)
-                    else 5.0)
-            offset += span + self.cfg.side_by_side_gap
+        with self._lock:
+            n = len(self.layers)
+            cols = max(1, math.ceil(math.sqrt(n)))
+            pitch = max(_formation_width(layer.source) for layer in self.layers)
+            pitch += self.cfg.side_by_side_gap + 0.5 * self.cfg.drone_size
+            overlaid = layout == "overlaid"
+            for k, layer in enumerate(self.layers):
+                row, col = divmod(k, cols)
+                layer.root_frame.position = ((0.0, 0.0, 0.0) if overlaid
+                                             else (col * pitch, -row * pitch, 0.0))
+                # overlaid, the swarms coincide: one set of drone labels, names stacked
+                layer.stack = k if overlaid else 0
+                layer.show_drone_labels = not overlaid or k == 0
+            self._reframe = True
+            self._last_key = self._half_key = None
+
+    # -- camera
+
+    def _swarm_extent(self, frames: Sequence[Frame]) -> tuple[np.ndarray, float] | None:
+        """The centroid (3,) of the alive drones of every layer, in the world [m], and
+        the largest distance of one from it [m]; None if no drone has a position."""
+        pts = [f.alive_positions + layer.offset for layer, f in zip(self.layers, frames,
+                                                                    strict=True)]
+        allp = np.concatenate(pts) if pts else np.zeros((0, 3))
+        if not len(allp):
+            return None
+        centre = allp.mean(axis=0)
+        return centre, float(np.linalg.norm(allp - centre, axis=1).max())
+
+    def view_distance(self, radius: float, fov: float = math.radians(75.0)) -> float:
+        """How far from the centroid the camera frames a swarm of ``radius`` [m] (the
+        drawings' size included) with its margin (:attr:`ViewConfig.view_margin`), for a
+        vertical field of view ``fov`` [rad]."""
+        drawn = 2.0 * (radius + self.cfg.drone_size)
+        span = max(drawn * self.cfg.view_margin, self.cfg.min_view_span)
+        return 0.5 * span / math.tan(0.5 * fov)
 
     def _set_camera(self) -> None:
-        frame = self.layers[0].source.frame(self.clock.t if self.clock else None)
-        if frame is None:
+        """The camera new clients start with: on the swarm as it is now."""
+        t = self.current_time()
+        frames = [layer.source.frame(t) for layer in self.layers]
+        box = None if any(f is None for f in frames) else self._swarm_extent(frames)
+        if box is None:
             self.server.initial_camera.position = (-8.0, -8.0, 6.0)
             self.server.initial_camera.look_at = (0.0, 0.0, 1.0)
             return
-        src = self.layers[0].source
-        if isinstance(src, ReplaySource):  # frame the whole run
-            pts = src.state[:, :, 0:3].reshape(-1, 3)
-            min_span = 4.0
-        elif getattr(src, "frame_points", None) is not None:  # the scenario's planned path
-            pts = np.vstack([src.frame_points, frame.positions])
-            min_span = 4.0
-        else:  # the future path is unknown: frame a wider area around the swarm
-            pts = frame.positions
-            min_span = self.cfg.live_view_span
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        centre = (lo + hi) / 2
-        span = max(float(np.max(hi - lo)), min_span)
+        centre, radius = box
+        self.camera_target, self.camera_radius = centre, radius
         self.server.initial_camera.look_at = tuple(centre)
-        self.server.initial_camera.position = tuple(centre + np.array([-0.5, -0.75, 0.5]) * span)
+        self.server.initial_camera.position = tuple(
+            centre + VIEW_DIRECTION * self.view_distance(radius))
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
-        self.ground.position = (round(float(centre[0])), round(float(centre[1])), 0.0)
+        self._move_ground(centre)
         self.camera_set = True
+
+    def _move_ground(self, centre: np.ndarray) -> None:
+        # in whole sections, so the grid lines do not seem to slide under the swarm
+        sec = 5.0
+        pos = (round(float(centre[0]) / sec) * sec, round(float(centre[1]) / sec) * sec, 0.0)
+        if tuple(self.ground.position) != pos:
+            self.ground.position = pos
+
+    def _aim(self, client: Any, reframe: bool = False,
+             direction: np.ndarray | None = None) -> None:
+        """Translate one client's camera onto :attr:`camera_target`, keeping its viewing
+        direction (unless ``direction``, towards the camera, is given) and its distance
+        (``reframe``: the distance that frames the swarm)."""
+        cam = client.camera
+        try:
+            look, pos, fov = np.array(cam.look_at), np.array(cam.position), float(cam.fov)
+        except AssertionError:  # no camera message from this client yet
+            return
+        target = self.camera_target
+        back = pos - look
+        if not reframe and float(np.linalg.norm(target - look)) < 1e-3:
+            return
+        if reframe:
+            norm = float(np.linalg.norm(back))
+            if direction is None:
+                direction = back / norm if norm > 1e-6 else VIEW_DIRECTION
+            back = direction * self.view_distance(self.camera_radius,
+                                                  fov if fov > 0 else math.radians(75.0))
+        with client.atomic():
+            cam.position = target + back  # (viser moves the look-at along with it)
+            cam.look_at = target
+
+    def _follow(self, frames: Sequence[Frame]) -> None:
+        """Move the camera target towards the swarm's centroid and every connected
+        client's camera with it (at ``chart_hz``, while "Follow swarm" is on)."""
+        box = self._swarm_extent(frames)
+        if box is None:
+            return
+        centre, radius = box
+        self.camera_radius = radius
+        far = max(4.0 * radius, self.cfg.min_view_span)
+        if self.camera_target is None or np.linalg.norm(centre - self.camera_target) > far:
+            self.camera_target = centre  # a seek or a jump: no slow glide across the scene
+        else:  # a first-order lag: smooth at chart_hz, one time constant behind
+            gain = 1.0 - math.exp(-1.0 / (self.cfg.chart_hz * self.cfg.follow_tau_s))
+            self.camera_target = self.camera_target + gain * (centre - self.camera_target)
+        self._move_ground(self.camera_target)
+        if not self.cb_follow.value:
+            return
+        reframe, self._reframe = self._reframe, False
+        for client in self.server.get_clients().values():
+            self._aim(client, reframe)
+
+    def _on_client_connect(self, client: Any) -> None:
+        """Start a new client on the swarm as it is now, framed from the default side
+        (its first camera report is viser's default pose, no choice of the user's)."""
+        with self._lock:
+            if self.camera_target is not None:
+                self._aim(client, reframe=True, direction=VIEW_DIRECTION)
 
     # -- charts
 
@@ -734,6 +968,31 @@ class SwarmView:
                 prefix = f"{_short(layer.source.controller)} " if self.compare else ""
                 out.append((f"{prefix}d{d}", layer.color_of(i)))
         return out
+
+    def error_titles(self) -> tuple[str, str]:
+        """The titles of the error chart and (compare) of the RMS chart."""
+        if self.metric == FORMATION:
+            return "Formation error [m]", "Swarm RMS formation error [m]"
+        if not self.formation_known:
+            return ("Tracking error ‖p − r‖ [m] (no scenario: formation error unknown)",
+                    "Swarm RMS tracking error [m] (no scenario)")
+        return "Tracking error ‖p − r‖ [m]", "Swarm RMS tracking error [m]"
+
+    def _error_note(self) -> str:
+        if self.metric == FORMATION:
+            text = ("Formation error: each drone's distance from its slot relative to the "
+                    "current leader's actual position (the slots turn with the path when "
+                    "formation.frame = \"path\"), as metrics.json and compare.json measure "
+                    "it; zero for the leader; swarm RMS over the alive followers.")
+            if self.formation_note:
+                text += f" Unknown for some runs: {self.formation_note}."
+        else:
+            text = ("Tracking error ‖p − r‖: each drone's distance from its own position "
+                    "reference; swarm RMS over the alive drones.")
+            if self.formation_note:
+                text += (f" The formation error needs the scenario ({self.formation_note}; "
+                         "live: swarm web --scenario).")
+        return f"<small>{text}</small>"
 
     def _rebuild_charts(self) -> None:
         gui = self.server.gui
@@ -752,22 +1011,22 @@ class SwarmView:
                                stroke=_css(layer.color_of(0) if self.compare else (0, 0, 0)),
                                width=2.5)
             for layer in self.layers)
-        if self.compare:  # per drone of both runs, then both RMS curves in a chart of their own
-            self.plot_err = gui.add_uplot(empty, (x, *per_drone), title="Formation error [m]",
+        err_title, rms_title = self.error_titles()
+        if self.compare:  # per drone of every run, then the RMS curves in a chart of their own
+            self.plot_err = gui.add_uplot(empty, (x, *per_drone), title=err_title,
                                           scales=scales, aspect=1.8, order=40)
             self.plot_rms = gui.add_uplot(
                 (np.zeros(1),) * (1 + len(rms_series)), (x, *rms_series),
-                title="Swarm RMS formation error [m]", scales=scales, aspect=1.8, order=41)
+                title=rms_title, scales=scales, aspect=1.8, order=41)
         else:  # per drone and the swarm RMS in one chart
             self.plot_err = gui.add_uplot((*empty, np.zeros(1)), (x, *per_drone, *rms_series),
-                                          title="Formation error [m]", scales=scales,
+                                          title=err_title, scales=scales,
                                           aspect=1.8, order=40)
             self.plot_rms = None
         if self._err_note is None:
-            self._err_note = gui.add_markdown(
-                "<small>Formation error here is ‖p − r‖, the distance of each drone to its "
-                "own position reference (what metrics.json calls the tracking error).</small>",
-                order=40.5)
+            self._err_note = gui.add_markdown(self._error_note(), order=40.5)
+        else:
+            self._err_note.content = self._error_note()
         self.plot_alt = gui.add_uplot(empty, (x, *per_drone), title="Altitude z [m]",
                                       scales=scales, aspect=1.8, order=42)
         options = [ROTOR_ALL] + [lab for lab, _ in drones]
@@ -797,8 +1056,8 @@ class SwarmView:
         self._rotor_rebuild = False
 
     def _update_charts(self, hists: list[History], secondary: bool) -> None:
-        """The formation-error (and RMS) charts; the altitude and rotor charts too if
-        ``secondary``."""
+        """The error (and RMS) charts, of :attr:`metric`; the altitude and rotor charts
+        too if ``secondary``."""
         if any(len(h.t) == 0 for h in hists):
             return
         ts = hists[0].t
@@ -811,11 +1070,13 @@ class SwarmView:
 
         errs, alts, rmss, rotors = [], [], [], []
         for h in hists:
-            errs += [on_axis(h, h.errors[:, i]) for i in range(h.errors.shape[1])]
-            alts += [on_axis(h, h.altitude[:, i]) for i in range(h.errors.shape[1])]
-            rmss.append(on_axis(h, h.rms))
+            err, rms = h.errors(self.metric)
+            n = err.shape[1]
+            errs += [on_axis(h, err[:, i]) for i in range(n)]
+            alts += [on_axis(h, h.altitude[:, i]) for i in range(n)]
+            rmss.append(on_axis(h, rms))
             rotors += [np.stack([on_axis(h, h.rotor_speed[:, i, r]) for r in range(4)], axis=1)
-                       for i in range(h.errors.shape[1])]
+                       for i in range(n)]
         if self.plot_rms is None:
             self.plot_err.data = (ts, *errs, *rmss)
         else:
@@ -858,9 +1119,11 @@ class SwarmView:
                 self._last_key = self._half_key = None
             if self.live and not self.camera_set:
                 self._set_camera()
+            if slow:  # the camera too: it may still be gliding onto a paused swarm
+                self._follow(frames)
             status = tuple((tuple(f.alive.tolist()), f.leader) for f in frames)
             key = (tuple(f.t for f in frames), status)
-            if key == self._last_key:  # a paused replay or a silent bus: nothing to send
+            if key == self._last_key:  # a paused replay or a silent bus: nothing more to send
                 if slow and self.live:
                     self._update_text(frames, t, full=True)  # says how long it has been silent
                 return
@@ -986,7 +1249,32 @@ class SwarmView:
 
 
 def _short(controller: str) -> str:
-    return {"consensus_ladrc": "LADRC", "decentralised_pd": "PD"}.get(controller, controller)
+    """``consensus_ladrc`` -> ``cons LADRC``, ``decentralised_pd`` -> ``dec PD``, ..."""
+    spec = CONTROLLERS.get(controller)
+    if spec is None:
+        return controller
+    kind, coupling = spec
+    return f"{'cons' if coupling == 'consensus' else 'dec'} {kind.upper()}"
+
+
+def _long(controller: str) -> str:
+    """``consensus_ladrc`` -> ``consensus LADRC``, ..."""
+    spec = CONTROLLERS.get(controller)
+    return controller if spec is None else f"{spec[1]} {spec[0].upper()}"
+
+
+def _formation_width(source: Source) -> float:
+    """The widest the formation got, horizontally [m]: the largest diagonal of the
+    drones' bounding box at one sample of a replay (a guess for other sources)."""
+    state = getattr(source, "state", None)
+    if state is None:
+        return 5.0
+    xy = state[:, :, 0:2]
+    with warnings.catch_warnings():  # samples with no finite position
+        warnings.simplefilter("ignore", RuntimeWarning)
+        width = np.hypot(*(np.nanmax(xy, axis=1) - np.nanmin(xy, axis=1)).T)
+    width = width[np.isfinite(width)]
+    return float(width.max()) if width.size else 5.0
 
 
 def _css(c: tuple[int, int, int]) -> str:
@@ -1050,11 +1338,14 @@ def replay_main(run_dir: str | Path, host: str = "127.0.0.1", port: int = 8080, 
 def scenario_settings(scenario: Any) -> dict[str, Any]:
     """What the live view takes from a ``swarm.scenario.Scenario`` (duck-typed):
     ``drone_ids``, ``edges`` (formation edges, undirected), ``leader``, ``controller``
-    (the controller kind), ``name`` and ``wind_field`` (``swarm.wind.WindField`` of the
-    scenario's wind and seed, when that module imports)."""
+    (the controller kind), ``name``, ``wind_field`` (``swarm.wind.WindField`` of the
+    scenario's wind and seed, when that module imports) and ``scenario`` itself (a real
+    ``Scenario`` only: the formation error needs its offsets, frame and path)."""
     if scenario is None:
         return {}
     out: dict[str, Any] = {}
+    if isinstance(scenario, Scenario):
+        out["scenario"] = scenario
     ids = getattr(scenario, "drone_ids", None)
     if ids is not None:
         out["drone_ids"] = [int(i) for i in ids]
@@ -1093,8 +1384,9 @@ def live_source(bus: Any, scenario: Any = None, **overrides: Any) -> LiveSource:
 
 
 def planned_path(scenario: Any) -> np.ndarray | None:
-    """Where the scenario's drones are meant to fly, ``(K, 3)``, for framing the camera
-    before they get there (None without a scenario)."""
+    """Where the scenario's drones are meant to fly, ``(K, 3)`` (their world-frame
+    offsets about the path; None without a scenario). Kept on the live source as
+    ``frame_points``; the camera frames the swarm as it is, not this."""
     try:
         from swarm.trajectory import evaluate
     except ImportError:
@@ -1142,7 +1434,8 @@ def live_main(bus: Any, host: str = "127.0.0.1", port: int = 8080, *,
         host: the address to bind.
         port: the TCP port (0: any free one).
         scenario: the run's ``Scenario``, if known: drone ids, formation edges, leader,
-            controller kind and the wind field for the arrows.
+            controller kind, the wind field for the arrows, and what the formation error
+            needs (without it the charts can show only the tracking error).
         drone_ids: the drones to show (None: the scenario's, else all heard from).
         announce: receives the line with the URL.
     """

@@ -3,18 +3,31 @@
 Two sources sit behind one interface (:class:`Source`):
 
 * :class:`ReplaySource` reads a run directory (``trajectory.npz``, ``manifest.json``,
-  ``events.jsonl``) and answers for any simulation time; the app owns the playback clock.
+  ``events.jsonl``, ``scenario.toml``) and answers for any simulation time; the app owns
+  the playback clock.
 * :class:`LiveSource` listens to a bus (anything with ``subscribe_states(callback)`` and
   ``watch_alive(callback)``, see ``swarm/transport.py``), keeps the newest message per
   drone and a rolling history, and counts late, duplicate and dropped messages.
 
-:class:`CompareSource` pairs the replay sources of a compare run directory.
+:class:`CompareSource` holds the replay sources of a compare run directory (one per
+controller of ``swarm.compare.CONTROLLERS`` whose sub-directory exists).
 
 Conventions (those of the run directory): inertial frame, z up, metres; per-drone state
 ``[x, y, z, vx, vy, vz, theta, phi, psi, p_theta, p_phi, p_psi]`` with theta pitch,
 phi roll, psi yaw [rad] and body attitude ``R = Rz(psi) Ry(theta) Rx(phi)`` (ZYX Euler).
-Formation error of drone i: ``e_i = ||p_i - r_i||`` [m]; the swarm RMS error is
-``sqrt(mean_i e_i^2)`` over the drones alive at that time.
+
+Two error measures, as ``metrics.json`` and ``compare.json`` define them (the definitions
+live in ``swarm``; this module imports them rather than restating them):
+
+* formation error (the default): the distance of drone i from its slot relative to the
+  *current* leader's *actual* position, ``|p_i - (p_L + o_i - o_L)|`` with ``o`` the
+  scenario's offsets as they stand in the world (turning with the path when
+  ``formation.frame = "path"``, :func:`swarm.slots.world_offsets`); zero for the leader,
+  NaN for a drone not alive or while there is no leader (:func:`swarm.report.formation_errors`).
+  Its swarm RMS is over the alive followers, as in ``compare.json``. It needs the
+  scenario: a run directory's ``scenario.toml``, or the scenario given to the live source.
+* tracking error: ``|p_i - r_i|``, each drone against its own position reference; its
+  swarm RMS is over the alive drones.
 """
 
 from __future__ import annotations
@@ -32,8 +45,17 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from swarm import metrics
+from swarm import report as swarm_report
+from swarm.compare import CONTROLLERS
+from swarm.messages import Flags
+from swarm.scenario import Scenario, load_scenario
+from swarm.slots import world_offsets
+
 __all__ = [
     "COMPARE_CONTROLLERS",
+    "FORMATION",
+    "TRACKING",
     "CompareSource",
     "Event",
     "Frame",
@@ -45,21 +67,25 @@ __all__ = [
     "SourceStats",
     "WindField",
     "default_edges",
-    "formation_errors",
+    "formation_errors_at",
     "is_compare_dir",
     "load_events",
     "load_source",
     "quat_wxyz_from_euler",
     "swarm_rms",
+    "tracking_errors",
 ]
 
-# Status bits of a state message, as in swarm.messages.Flags (web/ does not import swarm).
-FLAG_LEADER = 1
-FLAG_CRASHED = 4
-FLAG_RESEND = 16
+# Status bits of a state message (swarm.messages.Flags).
+FLAG_LEADER = int(Flags.LEADER)
+FLAG_CRASHED = int(Flags.CRASHED)
+FLAG_RESEND = int(Flags.RESEND)
 
-COMPARE_CONTROLLERS = ("consensus_ladrc", "decentralised_pd")
-"""The sub-directories of a compare run directory, in display order."""
+COMPARE_CONTROLLERS: tuple[str, ...] = tuple(CONTROLLERS)
+"""The sub-directories a compare run directory may hold, in display order."""
+
+FORMATION = "formation"  # the error measures a source offers (see above)
+TRACKING = "tracking"
 
 
 class RunFormatError(ValueError):
@@ -70,35 +96,75 @@ class RunFormatError(ValueError):
 # Pure helpers
 
 
-def formation_errors(positions: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """Formation error per drone.
+def tracking_errors(positions: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Tracking error per drone.
 
     Args:
         positions: (..., N, 3) drone positions [m].
         reference: (..., N, 3) position references [m].
 
     Returns:
-        (..., N) ``||p - r||`` [m].
+        (..., N) ``|p - r|`` [m].
     """
-    return np.linalg.norm(np.asarray(positions) - np.asarray(reference), axis=-1)
+    return metrics.error_norm(positions, reference)
+
+
+def formation_errors_at(scenario: Scenario, t: np.ndarray, positions: np.ndarray,
+                        drone_ids: Sequence[int], leader: np.ndarray) -> np.ndarray:
+    """Formation error of some of a scenario's drones, by the definition of
+    :func:`swarm.report.formation_errors`, with the leader given at each sample (a live
+    view reads it from the messages' ``LEADER`` flag instead of inferring it).
+
+    Args:
+        scenario: the run's scenario (offsets, formation frame, path).
+        t: (K,) simulation time [s].
+        positions: (K, N, 3) positions of the drones ``drone_ids`` [m] (NaN: unknown).
+        drone_ids: (N,) their ids; ids not in the scenario get NaN.
+        leader: (K,) the leader's drone id at each sample.
+
+    Returns:
+        (K, N) [m]: zero for the leader; NaN where the leader or the drone is unknown.
+    """
+    t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+    pos = np.asarray(positions, dtype=np.float64)
+    ids = [int(d) for d in drone_ids]
+    sids = list(scenario.drone_ids)
+    # Scatter into the scenario's drone order, NaN for drones not heard.
+    full = np.full((len(t), len(sids), 3), np.nan)
+    cols = [sids.index(d) if d in sids else -1 for d in ids]
+    for j, c in enumerate(cols):
+        if c >= 0:
+            full[:, c] = pos[:, j]
+    lead_ids = np.asarray(leader, dtype=np.int64).reshape(-1)
+    lead = np.array([sids.index(int(d)) if int(d) in sids else -1 for d in lead_ids])
+    err = metrics.formation_error(full, world_offsets(scenario, t), np.maximum(lead, 0))
+    err[lead < 0] = np.nan
+    out = np.full((len(t), len(ids)), np.nan)
+    for j, c in enumerate(cols):
+        if c >= 0:
+            out[:, j] = err[:, c]
+    return out
 
 
 def swarm_rms(errors: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
-    """Swarm RMS formation error, over the drones alive at each time.
+    """Swarm RMS error, over the drones counted at each time.
 
     Args:
-        errors: (..., N) formation errors [m].
-        alive: (..., N) bool, or None for all alive. Where no drone is alive, all count.
+        errors: (..., N) errors [m]; NaN entries never count.
+        alive: (..., N) bool, which drones count (the alive ones, or the alive
+            followers), or None for all. Where none counts, all finite ones do.
 
     Returns:
-        (...) ``sqrt(mean_i e_i^2)`` [m].
+        (...) ``sqrt(mean e_i^2)`` over the counted drones [m] (NaN where none is finite).
     """
-    e2 = np.square(np.asarray(errors, dtype=np.float64))
-    if alive is None:
-        return np.sqrt(e2.mean(axis=-1))
-    mask = np.asarray(alive, dtype=bool)
-    mask = np.where(mask.any(axis=-1, keepdims=True), mask, True)
-    return np.sqrt((e2 * mask).sum(axis=-1) / mask.sum(axis=-1))
+    e = np.asarray(errors, dtype=np.float64)
+    finite = np.isfinite(e)
+    mask = finite if alive is None else np.asarray(alive, dtype=bool) & finite
+    mask = np.where(mask.any(axis=-1, keepdims=True), mask, finite)
+    e2 = np.where(mask, np.square(np.where(finite, e, 0.0)), 0.0)
+    count = mask.sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(np.where(count > 0, e2.sum(axis=-1) / np.maximum(count, 1), np.nan))
 
 
 def quat_wxyz_from_euler(theta: np.ndarray, phi: np.ndarray, psi: np.ndarray) -> np.ndarray:
@@ -184,15 +250,22 @@ class Frame:
         """(N, 3) ``[x, y, z]`` [m]."""
         return self.state[:, 0:3]
 
-    @property
-    def errors(self) -> np.ndarray:
-        """(N,) formation error [m]."""
-        return formation_errors(self.positions, self.reference)
+    formation: np.ndarray | None = None
+    """(N,) formation error [m] (NaN: not alive, or no leader); None: unknown (no
+    scenario)."""
 
     @property
-    def rms_error(self) -> float:
-        """Swarm RMS formation error over the alive drones [m]."""
-        return float(swarm_rms(self.errors, self.alive))
+    def tracking_errors(self) -> np.ndarray:
+        """(N,) tracking error ``|p - r|`` [m]."""
+        return tracking_errors(self.positions, self.reference)
+
+    @property
+    def alive_positions(self) -> np.ndarray:
+        """(M, 3) the positions of the alive drones with a finite position [m] (all
+        finite ones when none is alive)."""
+        ok = np.isfinite(self.positions).all(axis=1)
+        keep = ok & self.alive if (ok & self.alive).any() else ok
+        return self.positions[keep]
 
     @property
     def quaternions(self) -> np.ndarray:
@@ -213,10 +286,14 @@ class History:
     """(K,) simulation time [s], increasing."""
     positions: np.ndarray
     """(K, N, 3) [m]."""
-    errors: np.ndarray
-    """(K, N) formation error [m]."""
-    rms: np.ndarray
-    """(K,) swarm RMS formation error [m]."""
+    formation: np.ndarray
+    """(K, N) formation error [m] (NaN: not alive, no leader, or no scenario)."""
+    formation_rms: np.ndarray
+    """(K,) swarm RMS formation error over the alive followers [m]."""
+    tracking: np.ndarray
+    """(K, N) tracking error ``|p - r|`` [m]."""
+    tracking_rms: np.ndarray
+    """(K,) swarm RMS tracking error over the alive drones [m]."""
     rotor_speed: np.ndarray
     """(K, N, 4) [rad/s]."""
 
@@ -225,17 +302,25 @@ class History:
         """(K, N) z [m]."""
         return self.positions[:, :, 2]
 
+    def errors(self, metric: str = FORMATION) -> tuple[np.ndarray, np.ndarray]:
+        """``(K, N)`` per-drone errors and ``(K,)`` their swarm RMS [m] of one measure
+        (:data:`FORMATION` or :data:`TRACKING`)."""
+        if metric == FORMATION:
+            return self.formation, self.formation_rms
+        if metric == TRACKING:
+            return self.tracking, self.tracking_rms
+        raise ValueError(f"metric must be {FORMATION!r} or {TRACKING!r}, got {metric!r}")
+
     def since(self, t0: float) -> History:
         """The samples at or after ``t0`` [s]."""
         k = int(np.searchsorted(self.t, t0, side="left"))
-        return History(self.t[k:], self.positions[k:], self.errors[k:], self.rms[k:],
-                       self.rotor_speed[k:])
+        return History(*(getattr(self, f.name)[k:] for f in dataclasses.fields(self)))
 
     @staticmethod
     def empty(n: int) -> History:
         """A window with no samples for ``n`` drones."""
         return History(np.zeros(0), np.zeros((0, n, 3)), np.zeros((0, n)), np.zeros(0),
-                       np.zeros((0, n, 4)))
+                       np.zeros((0, n)), np.zeros(0), np.zeros((0, n, 4)))
 
 
 @dataclass(frozen=True)
@@ -320,6 +405,11 @@ class Source(Protocol):
         """The true wind field, when known (else the view interpolates the drones')."""
         ...
 
+    @property
+    def formation_note(self) -> str | None:
+        """None when the formation error is known; else why not (one line)."""
+        ...
+
     def frame(self, t: float | None = None) -> Frame | None:
         """The swarm at time t (replay) or now (live); None before any data."""
         ...
@@ -394,14 +484,17 @@ def _require(npz: Any, path: Path, key: str, shape: tuple[int | None, ...]) -> n
 class ReplaySource:
     """A recorded run, answering for any simulation time.
 
-    States, references, rotor speeds and winds are interpolated linearly between logged
-    samples (angles along the short way round); ``alive`` is held from the previous
-    sample and also cleared by ``drone_lost`` events.
+    States, references, rotor speeds, winds and formation errors are interpolated
+    linearly between logged samples (angles along the short way round); ``alive`` is held
+    from the previous sample and also cleared by ``drone_lost`` events. The formation
+    error is computed once, with :func:`swarm.report.formation_errors`, from the run's
+    ``scenario.toml`` (without one it is unknown: see :attr:`formation_note`).
 
     Args:
-        run_dir: a run directory (``trajectory.npz``, optional ``manifest.json`` and
-            ``events.jsonl``).
+        run_dir: a run directory (``trajectory.npz``, optional ``manifest.json``,
+            ``events.jsonl`` and ``scenario.toml``).
         wind_field: the true wind field, if the caller can rebuild it (optional).
+        scenario: the run's scenario (None: read ``scenario.toml`` when there is one).
 
     Raises:
         RunFormatError: a missing file or an array of the wrong shape (names the file and
@@ -410,7 +503,8 @@ class ReplaySource:
 
     live = False
 
-    def __init__(self, run_dir: str | Path, wind_field: WindField | None = None) -> None:
+    def __init__(self, run_dir: str | Path, wind_field: WindField | None = None,
+                 scenario: Scenario | None = None) -> None:
         self.run_dir = Path(run_dir)
         traj_path = self.run_dir / "trajectory.npz"
         if not traj_path.exists():
@@ -446,8 +540,14 @@ class ReplaySource:
             if ev.kind == "drone_lost" and ev.drone_id in self._ids:
                 col = int(np.flatnonzero(self._ids == ev.drone_id)[0])
                 self.alive[self.t >= ev.t - 1e-9, col] = False
-        self.errors = formation_errors(self.state[:, :, 0:3], self.reference)
-        self.rms = swarm_rms(self.errors, self.alive)
+        pos = self.state[:, :, 0:3]
+        self.tracking = tracking_errors(pos, self.reference)
+        self.tracking_rms = swarm_rms(self.tracking, self.alive)
+        self.scenario, self._formation_note = self._scenario(scenario)
+        self.formation = np.full((big_t, n), np.nan)
+        self.formation_rms = np.full(big_t, np.nan)
+        if self.scenario is not None:
+            self._formation_errors(self.scenario)
         leader = self.manifest.get("leader")
         self._leader0 = int(leader) if leader is not None else int(self._ids[0])
         raw_edges = self.manifest.get("edges")
@@ -456,6 +556,34 @@ class ReplaySource:
                                   for a, b in raw_edges if int(a) != int(b)})
         else:
             self._edges = default_edges(self._ids, self.state[0, :, 0:3])
+
+    def _scenario(self, given: Scenario | None) -> tuple[Scenario | None, str | None]:
+        """The run's scenario and None, or None and why there is none."""
+        scenario = given
+        if scenario is None:
+            path = self.run_dir / "scenario.toml"
+            if not path.exists():
+                return None, "no scenario.toml in the run directory"
+            try:
+                scenario = load_scenario(path)
+            except (OSError, ValueError) as exc:  # e.g. written by another version
+                return None, f"scenario.toml unreadable: {exc}"
+        if sorted(scenario.drone_ids) != sorted(self._ids.tolist()):
+            return None, "scenario.toml names other drones than trajectory.npz"
+        return scenario, None
+
+    def _formation_errors(self, scenario: Scenario) -> None:
+        """Fill ``formation`` (T, N) and ``formation_rms`` (T,) in the run's drone order."""
+        order = [list(self._ids).index(d) for d in scenario.drone_ids]  # scenario -> run
+        pos = self.state[:, order, 0:3]
+        alive = self.alive[:, order]
+        err = swarm_report.formation_errors(scenario, self.t, pos, alive)
+        lead = swarm_report.leaders(scenario, alive)
+        followers = alive & (np.arange(len(order))[None, :] != lead[:, None])
+        self.formation[:, order] = err
+        self.formation_rms = swarm_rms(err, followers)
+        # no leader, or no follower left: the formation has no error to show
+        self.formation_rms[(lead < 0) | ~followers.any(axis=1)] = np.nan
 
     # -- the Source interface
 
@@ -474,6 +602,10 @@ class ReplaySource:
     @property
     def wind_field(self) -> WindField | None:
         return self._wind_field
+
+    @property
+    def formation_note(self) -> str | None:
+        return self._formation_note
 
     @property
     def t_start(self) -> float:
@@ -520,8 +652,11 @@ class ReplaySource:
             d_ang = _wrap(self.state[k + 1, :, 6:9] - self.state[k, :, 6:9])
             state[:, 6:9] = self.state[k, :, 6:9] + w * d_ang
             ref, rotor, wind = lerp(self.reference), lerp(self.rotor_speed), lerp(self.wind)
+        form = (self.formation[k].copy() if w <= 0.0
+                else self.formation[k] + w * (self.formation[k + 1] - self.formation[k]))
         return Frame(t=t, drone_ids=self._ids, state=state, reference=ref, rotor_speed=rotor,
-                     wind=wind, alive=self.alive[k].copy(), leader=self.leader_at(t))
+                     wind=wind, alive=self.alive[k].copy(), leader=self.leader_at(t),
+                     formation=None if self.scenario is None else form)
 
     def frame_at(self, t: float) -> Frame:
         """The swarm at time t [s] (clamped to the log); the same as :meth:`frame`."""
@@ -536,7 +671,8 @@ class ReplaySource:
         step = max(1, math.ceil((hi - lo) / max_points))
         idx = np.arange(hi - 1, lo - 1, -step)[::-1]  # always keeps the newest sample
         return History(t=self.t[idx], positions=self.state[idx, :, 0:3],
-                       errors=self.errors[idx], rms=self.rms[idx],
+                       formation=self.formation[idx], formation_rms=self.formation_rms[idx],
+                       tracking=self.tracking[idx], tracking_rms=self.tracking_rms[idx],
                        rotor_speed=self.rotor_speed[idx])
 
     def path(self, drone_id: int, t_end: float | None, max_points: int = 400) -> np.ndarray:
@@ -558,20 +694,23 @@ class ReplaySource:
 
 
 def is_compare_dir(path: str | Path) -> bool:
-    """Whether ``path`` is a compare run directory (``compare.json`` or both sub-runs)."""
+    """Whether ``path`` is a compare run directory: ``compare.json`` and no run of its
+    own, or at least two controllers' sub-runs."""
     p = Path(path)
-    subs = all((p / c / "trajectory.npz").exists() for c in COMPARE_CONTROLLERS)
-    return subs or ((p / "compare.json").exists() and not (p / "trajectory.npz").exists())
+    subs = sum((p / c / "trajectory.npz").exists() for c in COMPARE_CONTROLLERS)
+    return subs >= 2 or ((p / "compare.json").exists() and not (p / "trajectory.npz").exists())
 
 
 class CompareSource:
-    """The two runs of a compare run directory, on one clock.
+    """The runs of a compare run directory (``swarm compare --out DIR``), on one clock:
+    one per controller of ``swarm.compare.CONTROLLERS`` whose sub-directory exists, in
+    that order.
 
     Args:
-        compare_dir: holds ``consensus_ladrc/``, ``decentralised_pd/`` and ``compare.json``.
+        compare_dir: holds ``<controller>/`` run directories and ``compare.json``.
 
     Raises:
-        RunFormatError: a sub-run is missing or malformed.
+        RunFormatError: no sub-run, or a malformed one.
     """
 
     def __init__(self, compare_dir: str | Path) -> None:
@@ -579,12 +718,12 @@ class CompareSource:
         meta_path = self.compare_dir / "compare.json"
         self.meta: dict[str, Any] = (json.loads(meta_path.read_text())
                                      if meta_path.exists() else {})
-        self.runs: dict[str, ReplaySource] = {}
-        for name in COMPARE_CONTROLLERS:
-            sub = self.compare_dir / name
-            if not sub.is_dir():
-                raise RunFormatError(f"{self.compare_dir}: no {name}/ run directory")
-            self.runs[name] = ReplaySource(sub)
+        self.runs: dict[str, ReplaySource] = {
+            name: ReplaySource(self.compare_dir / name) for name in COMPARE_CONTROLLERS
+            if (self.compare_dir / name).is_dir()}
+        if not self.runs:
+            raise RunFormatError(f"{self.compare_dir}: none of the run directories "
+                                 f"{', '.join(n + '/' for n in COMPARE_CONTROLLERS)}")
 
     @property
     def sources(self) -> list[ReplaySource]:
@@ -703,7 +842,10 @@ class LiveSource:
         edges: formation edges (None: :func:`default_edges`).
         controller: a name for the panel.
         wind_field: the shared wind field, to show wind arrows (None: no wind shown).
-        leader: the leader until a message carries the ``LEADER`` flag (None: lowest id).
+        leader: the leader until a message carries the ``LEADER`` flag (None: the
+            scenario's, else the lowest id).
+        scenario: the run's scenario, for the formation error (None: only the tracking
+            error is known).
         history_s: how much history to keep [s].
         history_dt: the finest history spacing kept [s].
         clock: wall clock [s] (for tests).
@@ -714,7 +856,8 @@ class LiveSource:
     def __init__(self, bus: Any, drone_ids: Iterable[int] | None = None, *,
                  edges: Sequence[tuple[int, int]] | None = None, controller: str = "live",
                  wind_field: WindField | None = None, leader: int | None = None,
-                 history_s: float = 60.0, history_dt: float = 0.02,
+                 scenario: Scenario | None = None, history_s: float = 60.0,
+                 history_dt: float = 0.02,
                  clock: Callable[[], float] = time.monotonic) -> None:
         if history_s <= 0 or history_dt <= 0:
             raise ValueError(f"history_s and history_dt must be > 0, got {history_s}, "
@@ -736,7 +879,11 @@ class LiveSource:
         self._stats = SourceStats()
         self._events: list[Event] = []
         self._leader: int | None = None
+        self.scenario = scenario
+        if leader is None and scenario is not None:
+            leader = scenario.formation.leader
         self._leader_default = leader
+        self._leader_changes: list[tuple[float, int]] = []  # (t, id) from the LEADER flag
         self._version = 0  # bumped by every change a frame shows
         self._frame_cache: tuple[int, Frame] | None = None
         self._t_latest = 0.0
@@ -789,11 +936,12 @@ class LiveSource:
                 if self._leader is not None:
                     self._events.append(Event(t, "leader_change", drone, "leader flag"))
                 self._leader = drone
+                self._leader_changes.append((t, drone))
             if t >= track.last_hist_t + self._history_dt * 0.999 or t < track.last_hist_t:
                 row = np.empty(_H_WIDTH)
                 row[_H_T] = t
                 row[_H_POS] = state[0:3]
-                row[_H_ERR] = float(np.linalg.norm(state[0:3] - ref))
+                row[_H_ERR] = float(np.linalg.norm(state[0:3] - ref))  # tracking error
                 row[_H_ROT] = rotor
                 track.ring.append(row)
                 track.last_hist_t = t
@@ -847,6 +995,37 @@ class LiveSource:
     def wind_field(self) -> WindField | None:
         return self._wind_field
 
+    @property
+    def formation_note(self) -> str | None:
+        return None if self.scenario is not None else "no scenario given to the live view"
+
+    def _leaders_at(self, ts: np.ndarray, fallback: int) -> np.ndarray:
+        """(K,) the leader's id at times ``ts`` (K,): the newest ``LEADER`` flag at or
+        before each, else the first flagged (or ``fallback``)."""
+        with self._lock:
+            changes = list(self._leader_changes)
+        if not changes:
+            return np.full(len(ts), fallback, dtype=np.int64)
+        times = np.array([c[0] for c in changes])
+        ids = np.array([c[1] for c in changes], dtype=np.int64)
+        k = np.searchsorted(times, ts, side="right") - 1
+        return ids[np.maximum(k, 0)]
+
+    def _formation(self, ts: np.ndarray, positions: np.ndarray, ids: Sequence[int],
+                   alive: np.ndarray, leaders: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(K, N)`` formation errors and ``(K,)`` their RMS over the alive followers
+        at ``ts`` (K,) for ``positions`` (K, N, 3) and ``alive`` (K, N); NaN without a
+        scenario."""
+        k, n = positions.shape[:2]
+        if self.scenario is None:
+            return np.full((k, n), np.nan), np.full(k, np.nan)
+        err = formation_errors_at(self.scenario, ts, positions, ids, leaders)
+        err = np.where(alive, err, np.nan)
+        followers = alive & (np.asarray(ids)[None, :] != leaders[:, None])
+        rms = swarm_rms(err, followers)
+        rms[~followers.any(axis=1)] = np.nan
+        return err, rms
+
     def frame(self, t: float | None = None) -> Frame | None:
         """The newest message of every drone (``t`` is ignored); None before any.
 
@@ -868,10 +1047,14 @@ class LiveSource:
         wind = np.zeros((len(ids), 3))
         if self._wind_field is not None:
             wind = np.asarray(self._wind_field.velocity(t_now, state[:, 0:3]), dtype=float)
+        formation = None
+        if self.scenario is not None:
+            formation = self._formation(np.array([t_now]), state[None, :, 0:3], ids,
+                                        alive[None], np.array([leader]))[0][0]
         frame = Frame(t=t_now, drone_ids=np.array(ids, dtype=np.int64), state=state,
                       reference=np.stack([r[2] for r in rows]),
                       rotor_speed=np.stack([r[3] for r in rows]), wind=wind, alive=alive,
-                      leader=leader)
+                      leader=leader, formation=formation)
         with self._lock:
             self._frame_cache = (version, frame)
         return frame
@@ -899,9 +1082,18 @@ class LiveSource:
         k = max_points if newest > lo else 1
         ts = np.linspace(lo, newest, k)
         cols = np.stack([_interp_rows(ts, rings[d]) for d in ids], axis=1)  # (k, n, width)
-        errors = cols[:, :, _H_ERR]
-        return History(t=ts, positions=cols[:, :, _H_POS], errors=errors,
-                       rms=swarm_rms(errors, np.broadcast_to(alive, errors.shape)),
+        tracking = cols[:, :, _H_ERR]
+        alive_k = np.broadcast_to(alive, tracking.shape)
+        positions = cols[:, :, _H_POS]
+        # Formation error from the resampled positions: all drones on one time axis, so
+        # each is measured against where the leader was at that same time.
+        fallback = next((x for x in (self._leader, self._leader_default) if x is not None),
+                        ids[0])
+        formation, formation_rms = self._formation(ts, positions, ids, alive_k,
+                                                   self._leaders_at(ts, fallback))
+        return History(t=ts, positions=positions, formation=formation,
+                       formation_rms=formation_rms, tracking=tracking,
+                       tracking_rms=swarm_rms(tracking, alive_k),
                        rotor_speed=cols[:, :, _H_ROT])
 
     def path(self, drone_id: int, t_end: float | None = None, max_points: int = 400

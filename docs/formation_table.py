@@ -1,0 +1,79 @@
+"""The README's formation table, generated from what the commands print.
+
+    python docs/formation_table.py           # print the table (Markdown)
+    python docs/formation_table.py --write   # replace it in README.md
+
+Per scenario, the rows of ``swarm compare SCENARIO --json`` (the pva law, the default)
+and ``swarm compare SCENARIO --law pv --json`` (consensus-LADRC under the law before):
+RMS and max formation error, the string gain and the spacing errors' growth per hop.
+``tests/test_readme.py`` checks that README.md holds this table, to the printed digits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+from dataclasses import replace
+from pathlib import Path
+
+from swarm.compare import compare
+from swarm.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = ("triangle_wind", "v7_lemniscate", "v5_corners", "chain12_corners",
+             "v24_lemniscate")
+BEGIN, END = "<!-- formation-table: begin -->", "<!-- formation-table: end -->"
+ROWS = (("consensus_ladrc", "pva", "consensus-LADRC, pva"),
+        ("consensus_ladrc", "pv", "consensus-LADRC, pv"),
+        ("decentralised_pd", "pva", "decentralised PD"))
+
+
+def reports() -> dict[str, dict[str, dict]]:
+    """``{scenario: {law: compare report}}`` for every shipped formation scenario."""
+    out: dict[str, dict[str, dict]] = {}
+    for name in SCENARIOS:
+        s = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+        out[name] = {law: compare(replace(s, formation=replace(s.formation, law=law)), None)
+                     for law in ("pva", "pv")}
+    return out
+
+
+def _cell(v: float | None, digits: int = 3) -> str:
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def table(reps: dict[str, dict[str, dict]]) -> str:
+    """The Markdown table of :func:`reports`."""
+    lines = ["| scenario | controller | RMS formation [m] | max formation [m] | string gain "
+             "| spacing growth per hop |",
+             "| --- | --- | ---: | ---: | ---: | ---: |"]
+    for name, by_law in reps.items():
+        for ctrl, law, label in ROWS:
+            r = by_law[law][ctrl]
+            lines.append(f"| {name} | {label} | {_cell(r['rms_formation_error_m'])} | "
+                         f"{_cell(r['max_formation_error_m'])} | {_cell(r['string_gain'], 2)} "
+                         f"| {_cell(r['spacing_growth_per_hop'], 2)} |")
+    return "\n".join(lines)
+
+
+def replace_in(text: str, new_table: str) -> str:
+    """``text`` with the block between the markers replaced by ``new_table``."""
+    pattern = re.compile(re.escape(BEGIN) + r".*?" + re.escape(END), re.S)
+    if not pattern.search(text):
+        raise ValueError(f"README.md has no {BEGIN} ... {END} block")
+    return pattern.sub(lambda _: f"{BEGIN}\n{new_table}\n{END}", text)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--write", action="store_true", help="replace the table in README.md")
+    args = p.parse_args()
+    text = table(reports())
+    if args.write:
+        readme = ROOT / "README.md"
+        readme.write_text(replace_in(readme.read_text(), text))
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
