@@ -33,13 +33,16 @@ import numpy as np
 
 from swarm import consensus
 from swarm.control.cascade import S_ACC
+from swarm.launch import DroneExit
 from swarm.messages import Command, ControlMessage, Flags, StateMessage, own_state
 from swarm.rundir import EventLog
 from swarm.scenario import Scenario, load_scenario
 from swarm.sim import DroneSet, References, warm_up
 from swarm.transport import MONITOR_HZ, Endpoints, Gathered, IdInUseError, StateInbox, ZenohBus
 
-EXIT_OK, EXIT_ID_IN_USE, EXIT_STALLED, EXIT_NO_START, EXIT_BAD_INPUT = 0, 3, 4, 5, 2
+EXIT_OK, EXIT_ID_IN_USE, EXIT_STALLED, EXIT_NO_START, EXIT_BAD_INPUT, EXIT_CRASHED = (
+    DroneExit.OK, DroneExit.ID_IN_USE, DroneExit.STALLED, DroneExit.NO_START,
+    DroneExit.BAD_INPUT, DroneExit.CRASHED)
 RESEND_S = 0.05  # re-send the recent states when a drone waits this long [s]
 SLACK_TICKS = 8  # how many ticks a drone may run ahead of its listeners
 PACE_TICKS = 4  # a talker that does not read a drone hears from it every this many ticks
@@ -181,7 +184,16 @@ class Drone:
         """Whether ``drone_id`` sent its last state (a normal end, not a loss): its
         buffered states stay usable."""
         got = self.inbox.latest(drone_id)
-        return got is not None and bool(got.msg.flags & Flags.STOPPING)
+        return got is not None and got.msg.flags & (Flags.STOPPING | Flags.CRASHED) == (
+            Flags.STOPPING)
+
+    def drop_crashed(self, messages: dict[int, StateMessage]) -> bool:
+        """Queue the loss of every sender of a ``CRASHED`` state among ``messages`` (its
+        state is not one to follow); whether there was one."""
+        crashed = [i for i, m in messages.items() if m.flags & Flags.CRASHED]
+        for i in crashed:
+            self.lost_q.put(i)
+        return bool(crashed)
 
     def on_alive(self, drone_id: int, alive: bool) -> None:
         if not alive and drone_id != self.opts.drone_id:
@@ -221,7 +233,7 @@ class Drone:
     def handle_controls(self) -> None:
         while not self.controls.empty():
             c = self.controls.get()
-            if c.command in (Command.STOP, Command.ABORT):
+            if c.command == Command.STOP:
                 self.stop = True
             elif c.command == Command.DROP and c.drone_id >= 0:
                 self.lost_q.put(c.drone_id)
@@ -236,7 +248,7 @@ class Drone:
                 continue
             if c.command == Command.START:
                 return c.value if c.value > 0 else time.time()
-            if c.command in (Command.STOP, Command.ABORT):
+            if c.command == Command.STOP:
                 return None
         return None
 
@@ -270,6 +282,8 @@ class Drone:
                 return None
             got = wait_turn(self.inbox, tick, self.talkers(), self.listeners(), RESEND_S,
                             last)
+            if self.drop_crashed(got.messages):
+                continue  # dropped from the graph, then wait for the others
             if not got.missing:
                 return got.messages
             now = time.monotonic()
@@ -303,6 +317,8 @@ class Drone:
                 continue
             age = t_now - got.msg.t
             self.stats["max_age_s"] = max(self.stats["max_age_s"], age)
+            if self.drop_crashed({i: got.msg}):
+                continue
             if age <= self.s.formation.staleness_s:
                 out[i] = got.msg
             else:
@@ -319,9 +335,19 @@ class Drone:
                         detail="real-time" if self.opts.realtime else "lock-step")
         self._cpu0 = (os.times(), time.thread_time())
         tick, total, code = 0, s.steps, EXIT_OK
+        saturated = 0  # Flags.SATURATED if a rotor limit bound in the last period
         while True:
-            done = self.set.step >= total
-            self.send(self.message(tick, Flags.STOPPING if done else 0))
+            crashed = self.set.crash_step[0] >= 0
+            done = self.set.step >= total or crashed
+            flags = saturated | (Flags.STOPPING if done else 0) | (
+                Flags.CRASHED if crashed else 0)
+            self.send(self.message(tick, flags))
+            if crashed:  # its neighbours drop it: nobody waits for its last state
+                c = self.set.crashes()[0]
+                self.events.add("crashed", t=c["t"], drone_id=self.opts.drone_id,
+                                detail=f"left the flight envelope: {c['reason']}")
+                code = EXIT_CRASHED
+                break
             if done:
                 if not self.opts.realtime and self.gather_lockstep(tick, last=True) is None:
                     code = EXIT_OK if self.stop else EXIT_STALLED
@@ -342,7 +368,9 @@ class Drone:
             heard = np.isfinite(kin[:, 0])
             n = min(s.comm_every, total - self.set.step)
             traj, mode, base = self.refs.row(self.index, self.set.step, n, kin, heard)
+            sat0 = self.set.sat_steps[0]
             self.set.advance(traj[None], mode, base)
+            saturated = Flags.SATURATED if self.set.sat_steps[0] > sat0 else 0
             self.stats["compute_s"] += time.perf_counter() - t1
             tick += 1
         self.finish(code)
@@ -364,7 +392,8 @@ class Drone:
         summary = {"exit_code": code, "ticks": self.set.step // self.s.comm_every,
                    "steps": self.set.step, "saturated_steps": int(self.set.sat_steps[0]),
                    "bus": dataclasses.asdict(self.bus.stats),
-                   "dropped_stale": self.inbox.dropped_stale, **self.stats,
+                   "dropped_stale": self.inbox.dropped_stale, "crashes": self.set.crashes(),
+                   **self.stats,
                    **self.cpu_since_start()}
         (self.folder / "done.json").write_text(json.dumps(summary, indent=2, default=str))
         self.events.add("stop", t=self.set.step * self.s.dt_s, drone_id=self.opts.drone_id,

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
+from swarm.envelope import DivergenceError
 from swarm.scenario import FORMATION_LAWS, Scenario, ScenarioError, load_scenario
 from swarm.transport import add_endpoint_arguments
 
@@ -37,6 +37,8 @@ def run_main(scenario_path: str, controller: str | None, coupling: str, out: str
                      {"t": scenario.duration_s, "kind": "stop",
                       "detail": f"wall {wall:.3f} s"}]
     write_run(result, path, plots=plots, wall_s=wall)
+    if result.crashes:
+        raise DivergenceError(f"{result.crash_line()}; its data so far is in {path}")
     m = run_metrics(result)["swarm"]
     print(f"{scenario.name}: {result.controller}, {scenario.duration_s:g} s simulated in "
           f"{wall:.3f} s ({scenario.duration_s / wall:.0f}x real time)")
@@ -51,10 +53,11 @@ def run_main(scenario_path: str, controller: str | None, coupling: str, out: str
 
 def paper_main(scenario_path: str, as_json: bool) -> dict:
     """``swarm paper``: the paper's Table 2 beside ours, for every disturbance reading."""
+    from swarm import rundir
     from swarm.paper import reproduce, table
 
     result = reproduce(load_scenario(scenario_path))
-    print(json.dumps(result, indent=2) if as_json else table(result))
+    print(rundir.dumps(result) if as_json else table(result))
     return result
 
 
@@ -62,7 +65,7 @@ def compare_main(scenario_path: str, out: str | None, plots: bool, as_json: bool
                  law: str | None = None) -> dict:
     """``swarm compare``: consensus-LADRC against decentralised PD on the same wind."""
     from swarm import rundir
-    from swarm.compare import compare, table
+    from swarm.compare import CONTROLLERS, compare, table
 
     scenario = load(scenario_path, law)
     path = Path(out) if out else rundir.default_run_dir(scenario.name, tag="compare")
@@ -71,6 +74,12 @@ def compare_main(scenario_path: str, out: str | None, plots: bool, as_json: bool
         print(rundir.dumps(report))
     else:
         print(table(report))
+    crashed = [n for n in CONTROLLERS if report[n]["crashes"]]
+    if crashed:
+        c = report[crashed[0]]["crashes"][0]
+        raise DivergenceError(f"{scenario.name}: {', '.join(crashed)}: drone {c['drone_id']} "
+                              f"left the flight envelope at t = {c['t']:.3f} s "
+                              f"({c['reason']}); the runs so far are in {path}")
         print(f"\nrun directory: {path}")
     return report
 
@@ -125,11 +134,21 @@ def _print_launch_summary(path: Path) -> str:
     print(f"  RMS formation error {_metres(m['rms_formation_error_m'])}, max "
           f"{_metres(m['max_formation_error_m'])}; RMS tracking "
           f"{_metres(m['rms_tracking_error_m'])}")
+    for f in man.get("faults", []):
+        t = "?" if f["t"] is None else f"{f['t']:.2f}"
+        seen = ("" if f["detected_in_s"] is None
+                else f", seen in {f['detected_in_s'] * 1e3:.0f} ms")
+        role = "the leader " if f["was_leader"] else ""
+        took = (f"; drone {f['taken_over_by']} took over" if f["taken_over_by"] is not None
+                else "; the formation holds" if f["was_leader"] else "")
+        print(f"  lost: {role}drone {f['drone_id']} at t = {t} s ({f['why']}{seen}){took}")
     for ev in run.events:
-        if ev["kind"] in ("drone_lost", "stall", "drone_exit", "leader_change", "hold",
-                          "interrupted", "killed"):
+        if ev["kind"] in ("stall", "interrupted", "killed"):
             print(f"  event: {ev['kind']} drone {ev.get('drone_id')} at t={ev.get('t')}: "
                   f"{ev.get('detail')}")
+    if man.get("faults"):
+        print(f"  survivors: RMS formation error {_metres(m['rms_formation_error_m'])}, max "
+              f"{_metres(m['max_formation_error_m'])} (against the current leader)")
     print(f"  run directory: {path}")
     return man["status"]
 
@@ -149,17 +168,37 @@ def agent_main(args: argparse.Namespace) -> int:
 
 def margins_main(scenario_path: str, motor_tau_s: float, as_json: bool) -> dict:
     """``swarm margins``: gain/phase margins and sensitivity peak of the roll loop."""
+    from swarm import rundir
     from swarm.margins import roll_margins, table
 
     s = load_scenario(scenario_path)
     res = roll_margins(s.vehicle, s.controller.ladrc.phi, s.controller.pd.kp,
                        s.controller.pd.kd, s.dt_s, motor_tau_s)
-    print(json.dumps(res, indent=2) if as_json else table(res))
+    # Strict JSON: an infinite margin (no crossover) and a figure that has none are null.
+    print(rundir.dumps(res) if as_json else table(res))
     return res
 
 
 class CliError(Exception):
     """A user error the command reports in one line (exit code 2)."""
+
+
+def check_main(scenario_path: str, as_json: bool) -> Scenario:
+    """``swarm check``: validate without flying; print the scenario with every default
+    explicit (what a run would keep), then ``SCENARIO: ok (N drones, D s, ...)``."""
+    import dataclasses
+    import json
+
+    from swarm.scenario import scenario_to_toml, summary
+
+    s = load_scenario(scenario_path)  # a bad file raises ScenarioError: exit 2
+    if as_json:
+        print(json.dumps({"scenario": scenario_path, "ok": True, "summary": summary(s),
+                          "config": dataclasses.asdict(s)}, indent=2))
+    else:
+        print(scenario_to_toml(s))
+        print(f"{scenario_path}: ok ({summary(s)})")
+    return s
 
 
 def replay_main(run_dir: str, host: str, port: int) -> None:
@@ -259,6 +298,10 @@ def build_parser() -> argparse.ArgumentParser:
     wb.add_argument("--port", type=int, default=8080, help="TCP port, 0 = any free one")
     add_endpoint_arguments(wb)
 
+    ck = sub.add_parser("check", help="validate a scenario without flying it; print it in full")
+    ck.add_argument("scenario")
+    ck.add_argument("--json", action="store_true", help="print one JSON object")
+
     ag = sub.add_parser("agent", help="run one drone against a launch (here or elsewhere)")
     ag.add_argument("--scenario", required=True)
     ag.add_argument("--id", type=int, required=True, help="drone id in the scenario")
@@ -286,6 +329,8 @@ def main(argv: list[str] | None = None) -> int:
             paper_main(args.scenario, args.json)
         elif args.command == "compare":
             compare_main(args.scenario, args.out, not args.no_plots, args.json, args.law)
+        elif args.command == "check":
+            check_main(args.scenario, args.json)
         elif args.command == "margins":
             margins_main(args.scenario, args.motor_tau, args.json)
         elif args.command == "launch":
@@ -299,6 +344,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, CliError) as exc:
         print(f"swarm: {exc}", file=sys.stderr)
         return 2
+    except DivergenceError as exc:  # a drone left its flight envelope
+        print(f"swarm: {exc}", file=sys.stderr)
+        return 3
 
     return 0
 

@@ -96,6 +96,7 @@ def compare(scenario: Scenario, out: Path | None, plots: bool = True) -> dict:
         summary[name] = {
             **{k: v for k, v in fm["swarm"].items() if k != "window_s"},
             "settle_after_gust_s": [settle_after(t, swarm_e, a) for a in arrivals],
+            "crashes": res.crashes,
             "drones": fm["drones"],
         }
     push = wind_push(results["consensus_ladrc"])
@@ -158,6 +159,10 @@ def table(report: dict) -> str:
             f"{r['saturation_time_s']:>8.3f} {_f(r['string_gain']):>11} "
             f"{_f(r['spacing_gain']):>12}  "
             + ", ".join(_f(x) for x in r["settle_after_gust_s"]))
+    for name in CONTROLLERS:
+        for c in report[name]["crashes"]:
+            lines.append(f"  {name}: drone {c['drone_id']} left the flight envelope at "
+                         f"t = {c['t']:.3f} s ({c['reason']}); its run stopped there")
     lines.append("")
     lines.append("per drone (hops from the leader), RMS / max formation error [m]:")
     for name in ("consensus_ladrc", "decentralised_pd"):

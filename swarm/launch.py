@@ -15,6 +15,7 @@ cleanly with the data kept.
 from __future__ import annotations
 
 import contextlib
+import enum
 import json
 import os
 import secrets
@@ -55,6 +56,7 @@ class Recorder:
     last_tick: dict[int, int] = field(default_factory=dict)
     last_wall: dict[int, float] = field(default_factory=dict)
     finished: set[int] = field(default_factory=set)  # sent their last (STOPPING) state
+    crashed: set[int] = field(default_factory=set)  # ... and it said CRASHED
     received: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -64,7 +66,9 @@ class Recorder:
             if msg.tick >= self.last_tick.get(msg.drone_id, -1):
                 self.last_tick[msg.drone_id] = msg.tick
             self.last_wall[msg.drone_id] = time.monotonic()
-            if msg.flags & Flags.STOPPING:
+            if msg.flags & Flags.CRASHED:
+                self.crashed.add(msg.drone_id)
+            elif msg.flags & Flags.STOPPING:
                 self.finished.add(msg.drone_id)
 
 
@@ -193,9 +197,10 @@ def launch(opts: LaunchOptions) -> Path:
                     return  # a normal end
                 last = rec.last_wall.get(drone_id)
                 delay = None if last is None else lost_at[drone_id] - last
+                why = ("it crashed (left the flight envelope)" if drone_id in rec.crashed
+                       else "liveliness token gone")
                 events.add("drone_lost", t=_sim_time(scenario, rec.last_tick.get(drone_id)),
-                           drone_id=drone_id, detail="liveliness token gone",
-                           detection_delay_s=delay)
+                           drone_id=drone_id, detail=why, detection_delay_s=delay)
                 if coordinator is not None:
                     coordinator.drop(drone_id)
 
@@ -247,12 +252,54 @@ def launch(opts: LaunchOptions) -> Path:
                        detail=f"{status}; wall {time.time() - wall0:.2f} s, "
                               f"{rec.received} states heard")
             events.close()
+            faults = fault_summary(scenario, rundir.read_events(out / "events.jsonl"))
             write_run(result, out, plots=opts.plots, engine="distributed", events=[],
                       alive=np.isfinite(result.logs.state[:, :, 0]), run_id=run_id,
                       status=status, realtime=opts.realtime,
                       drones=_drone_summaries(out, ids), wall_s=time.time() - wall0,
-                      stats={"received": rec.received})
+                      stats={"received": rec.received}, faults=faults)
     return out
+
+
+class DroneExit(enum.IntEnum):
+    """A drone process's exit codes (``agents/drone.py``), and what the launcher says."""
+
+    OK = 0
+    BAD_INPUT = 2  # the scenario or the id is unusable
+    ID_IN_USE = 3  # another process flies this id
+    STALLED = 4  # its neighbours went silent
+    NO_START = 5  # no "start" came
+    CRASHED = 6  # its plant left the flight envelope (swarm.envelope)
+
+
+def fault_summary(s: Scenario, events: list[dict]) -> list[dict]:
+    """One entry per drone lost during the run, from its events: ``drone_id``, ``t`` (the
+    simulated time the launcher last heard of it) [s], ``detected_in_s`` (wall time from
+    its last state to the loss being seen; None if unknown), ``why``, ``was_leader`` and
+    ``taken_over_by`` (the successor's id, or None: a formation told to hold)."""
+    out = []
+    leader = s.formation.leader
+    for ev in events:
+        if ev["kind"] != "drone_lost" or ev.get("source") is not None:
+            continue  # (the drones log the losses they see too; the launcher's is one)
+        i = ev["drone_id"]
+        crash = next((e for e in events if e["kind"] == "crashed" and e["drone_id"] == i), None)
+        took = next((e["drone_id"] for e in events if e["kind"] == "leader_change"
+                     and e.get("detail", "").endswith(f"from {i}")), None)
+        out.append({"drone_id": i, "t": crash["t"] if crash else ev.get("t"),
+                    "detected_in_s": ev.get("detection_delay_s"),
+                    "why": crash["detail"] if crash else ev.get("detail"),
+                    "was_leader": i == leader, "taken_over_by": took})
+        if i == leader and took is not None:
+            leader = took
+    return out
+
+
+def _exit_reason(code: int) -> str:
+    if code < 0:
+        return f"killed by signal {-code}"
+    known = {int(e): e.name.lower().replace("_", " ") for e in DroneExit}
+    return f"exit code {code}" + (f" ({known[code]})" if code in known else "")
 
 
 def _sim_time(s: Scenario, tick: int | None) -> float | None:
@@ -272,8 +319,7 @@ def _watch(opts: LaunchOptions, s: Scenario, bus: ZenohBus, run_id: str, rec: Re
                 reported.add(i)
                 if code != 0:
                     events.add("drone_exit", t=_sim_time(s, rec.last_tick.get(i)), drone_id=i,
-                               detail=f"exit code {code}" if code > 0
-                               else f"killed by signal {-code}")
+                               detail=_exit_reason(code))
         if all(p.poll() is not None for p in procs.values()):
             return "completed" if all(p.returncode == 0 for p in procs.values()) else "faults"
         alive = [i for i in s.drone_ids if i not in lost_at]

@@ -126,26 +126,28 @@ class Flags(enum.IntFlag):
     STOPPING = 2
     """The sender is finishing its run (last messages)."""
     CRASHED = 4
-    """The sender's plant left its envelope (ground contact, NaN state, ...)."""
+    """The sender's plant left its flight envelope (:mod:`swarm.envelope`: ground, flip,
+    a diverged state): its last message; the others drop it as a lost drone."""
     SATURATED = 8
-    """At least one rotor speed was clipped at its limit during the last tick."""
+    """A rotor limit bound during the last communication period."""
     RESEND = 16
     """A repeat of an already sent tick, sent on a timer for late joiners."""
 
 
 class Command(enum.StrEnum):
-    """The closed set of :class:`ControlMessage` commands."""
+    """The closed set of :class:`ControlMessage` commands.
+
+    (Schema 1 also had ``abort``, handled as ``stop``, and ``leader``, which nothing
+    sent: a leader's successor is chosen by every drone alike, by the scenario's rule,
+    on the tick it sees the loss, so a command could only race it.)
+    """
 
     START = "start"
     """Begin the run (drone_id -1) at simulation time ``t``."""
     STOP = "stop"
     """Finish the run gracefully: write results and exit."""
-    ABORT = "abort"
-    """Emergency stop: exit now, results may be partial."""
     DROP = "drop"
     """Remove ``drone_id`` from the communication graph (simulated link or drone loss)."""
-    LEADER = "leader"
-    """``drone_id`` is the new formation leader."""
 
 
 _COMMAND_CODES: dict[str, int] = {c.value: i + 1 for i, c in enumerate(Command)}

@@ -167,7 +167,11 @@ def read_run(path: str | Path) -> RunData:
     man = json.loads((path / "manifest.json").read_text())
     met_path = path / "metrics.json"
     met = json.loads(met_path.read_text()) if met_path.exists() else {}
-    ev_path = path / "events.jsonl"
-    events = ([json.loads(line) for line in ev_path.read_text().splitlines() if line.strip()]
-              if ev_path.exists() else [])
-    return RunData(path, man, met, events, arrays)
+    return RunData(path, man, met, read_events(path / "events.jsonl"), arrays)
+
+
+def read_events(path: Path) -> list[dict]:
+    """The events of an ``events.jsonl`` (none if there is no file)."""
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]

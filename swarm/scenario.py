@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 import types
 import typing
@@ -23,6 +24,8 @@ from typing import Any
 
 from swarm.control.cascade import ControllerConfig
 from swarm.dynamics import Vehicle
+from swarm.envelope import Envelope
+from swarm.ranges import check_ranges, fmt, spec
 from swarm.wind import WindConfig
 
 TRAJECTORIES = ("hover", "waypoints", "circle", "lemniscate")
@@ -32,6 +35,16 @@ FORMATION_LAWS = ("pva", "pv")
 ``pv``: positions and velocities only (the law before schema 2)."""
 FORMATION_FRAMES = ("world", "path")
 """Offsets fixed in the world, or turning with the path's heading."""
+
+# Shared ranges (see swarm.ranges): a small quadrotor's world is 100 km across and its
+# runs last days at most.
+POSITION_M = 1e5  # |coordinate| limit [m]
+OFFSET_M = 1e4  # |formation offset| limit [m]
+TIME_S = 604800.0  # a week [s]
+MAX_ID = 65535  # drone ids travel as 16 bits
+MAX_DRONE_STEPS = 1e9  # physics steps x drones: about half an hour of compute at most
+# Logged samples x drones: each drone-sample is 31 float64 of logs, so about 5 GB.
+MAX_LOGGED_SAMPLES = 2e7
 
 
 class ScenarioError(ValueError):
@@ -51,33 +64,49 @@ def _vec3(name: str, v: tuple[float, ...]) -> None:
 class DroneSpec:
     """One drone: its id, where it starts, where it sits in the formation."""
 
-    id: int  # drone id, unique in the scenario
-    initial_position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m]
-    initial_yaw_rad: float = 0.0  # [rad]
-    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # formation offset from the leader [m]
+    id: int = spec(lo=0, hi=MAX_ID, doc="drone id, unique in the scenario")
+    initial_position_m: tuple[float, float, float] = spec(  # [m]
+        (0.0, 0.0, 0.0), lo=-POSITION_M, hi=POSITION_M, unit="m", doc="where it starts, at rest")
+    initial_yaw_rad: float = spec(0.0, lo=-math.tau, hi=math.tau, unit="rad",  # [rad]
+                                  doc="its yaw at the start")
+    offset_m: tuple[float, float, float] = spec(  # [m]
+        (0.0, 0.0, 0.0), lo=-OFFSET_M, hi=OFFSET_M, unit="m",
+        doc="formation offset from the leader (world or path frame: formation.frame)")
 
     def __post_init__(self) -> None:
-        if self.id < 0 or self.id > 65535:
-            raise ValueError(f"id: must be in 0..65535, got {self.id}")
+        check_ranges(self)
 
 
 @dataclass(frozen=True)
 class Trajectory:
     """The leader's path (a single drone's reference)."""
 
-    kind: str = "hover"  # "hover" | "waypoints" | "circle" | "lemniscate"
-    position_m: tuple[float, float, float] = (0.0, 0.0, 5.0)  # hover point / centre [m]
-    yaw_rad: float = 0.0  # yaw reference for every drone [rad]
-    radius_m: float = 5.0  # circle radius / lemniscate half-width [m]
-    period_s: float = 40.0  # one lap [s]
-    start_s: float = 0.0  # hover at the first point until then [s]
-    ramp_s: float = 5.0  # the lap rate ramps up over this long (no velocity step) [s]
-    waypoints_m: tuple[tuple[float, float, float], ...] = ()  # [m]
-    speed_mps: float = 1.0  # along the waypoint path [m/s]
-    accel_mps2: float = 2.0  # corner blends' acceleration limit [m/s^2]
+    kind: str = spec("hover", choices=TRAJECTORIES,  # "hover" | "waypoints" | ...
+                     doc="the path's shape")
+    position_m: tuple[float, float, float] = spec(  # [m]
+        (0.0, 0.0, 5.0), lo=-POSITION_M, hi=POSITION_M, unit="m",
+        doc="hover point, or the centre of a circle or lemniscate")
+    yaw_rad: float = spec(0.0, lo=-math.tau, hi=math.tau, unit="rad",  # [rad]
+                          doc="yaw reference for every drone")
+    radius_m: float = spec(5.0, lo=0.01, hi=1e4, unit="m",  # [m]
+                           doc="circle radius / lemniscate half-width")
+    period_s: float = spec(40.0, lo=0.1, hi=TIME_S, unit="s", doc="one lap")  # [s]
+    start_s: float = spec(0.0, lo=0.0, hi=TIME_S, unit="s",  # [s]
+                          doc="hover at the first point until then")
+    ramp_s: float = spec(5.0, lo=0.0, hi=TIME_S, unit="s",  # [s]
+                         doc="the lap rate ramps up over this long (no velocity step)")
+    waypoints_m: tuple[tuple[float, float, float], ...] = spec(  # [m]
+        (), lo=-POSITION_M, hi=POSITION_M, unit="m",
+        doc="the waypoint path's corners, [[x, y, z], ...] (kind = \"waypoints\")")
+    # Racing quadrotors reach 50 m/s and 5 g; twice that is the limit.
+    speed_mps: float = spec(1.0, lo=0.01, hi=100.0, unit="m/s",  # [m/s]
+                            doc="speed along the waypoint path")
+    accel_mps2: float = spec(2.0, lo=0.01, hi=100.0, unit="m/s^2",  # [m/s^2]
+                             doc="corner blends' acceleration limit")
     # How fast the heading (and a path-frame formation with it) may turn at a waypoint
     # corner: a V 6 m deep turning at 10 deg/s moves its tips 1 m/s faster than its leader.
-    turn_rate_dps: float = 10.0  # [deg/s]
+    turn_rate_dps: float = spec(10.0, lo=0.01, hi=3600.0, unit="deg/s",  # [deg/s]
+                                doc="heading rate limit at a waypoint corner")
 
     def __post_init__(self) -> None:
         if self.kind not in TRAJECTORIES:
@@ -88,6 +117,7 @@ class Trajectory:
         if self.ramp_s < 0 or self.start_s < 0:
             raise ValueError("ramp_s: must be >= 0" if self.ramp_s < 0
                              else "start_s: must be >= 0")
+        check_ranges(self)
         if self.kind == "waypoints" and len(self.waypoints_m) < 2:
             raise ValueError("waypoints_m: a waypoint path needs at least 2 points")
 
@@ -100,12 +130,15 @@ class Disturbance:
     argument is ``t`` or ``t - start``; both are options here.
     """
 
-    enabled: bool = False
-    start_s: float = 5.0  # switched on at [s]
-    axis: str = "x"  # "x" | "y" | "z"
-    unit: str = "acceleration"  # "acceleration" (d in m/s^2) | "force" (d in N, / m)
-    time: str = "absolute"  # "absolute": d(t) | "shifted": d(t - start_s)
-    scale: float = 1.0  # multiplies d
+    enabled: bool = spec(False, doc="inject d(t) at all")
+    start_s: float = spec(5.0, lo=0.0, hi=TIME_S, unit="s", doc="switched on at")  # [s]
+    axis: str = spec("x", choices=("x", "y", "z"), doc="the channel d enters")
+    unit: str = spec("acceleration", choices=("acceleration", "force"),
+                     doc="d in m/s^2, or d in N (divided by the mass)")
+    time: str = spec("absolute", choices=("absolute", "shifted"),
+                     doc="d(t), or d(t - start_s)")
+    # d peaks at about 2.7: 100 times that is 27 g, past any quadrotor's thrust.
+    scale: float = spec(1.0, lo=-100.0, hi=100.0, doc="multiplies d")  # [-]
 
     def __post_init__(self) -> None:
         for name, allowed in (("axis", ("x", "y", "z")),
@@ -114,6 +147,7 @@ class Disturbance:
             if getattr(self, name) not in allowed:
                 raise ValueError(
                     f"{name}: expected one of {allowed}, got {getattr(self, name)!r}")
+        check_ranges(self)
 
     @property
     def reading(self) -> str:
@@ -129,14 +163,20 @@ class Formation:
     ``pinned`` are the followers that hear the leader directly.
     """
 
-    leader: int = 0  # leader's drone id
-    edges: tuple[tuple[int, int], ...] = ()  # [listener, talker] drone ids
-    pinned: tuple[int, ...] = ()  # followers that hear the leader
-    leader_loss: str = "successor"  # "successor" | "hold"
-    successor: int = -1  # takes over when the leader is lost; -1 = lowest alive id
-    staleness_s: float = 0.5  # real-time mode: older neighbour states are ignored [s]
-    law: str = "pva"  # "pva" | "pv": what of the neighbours' states a reference uses
-    frame: str = "world"  # "world" | "path": offsets fixed, or turning with the heading
+    leader: int = spec(0, lo=0, hi=MAX_ID, doc="the leader's drone id")
+    edges: tuple[tuple[int, int], ...] = spec(
+        (), lo=0, hi=MAX_ID, doc="[listener, talker] drone ids: the listener hears the talker")
+    pinned: tuple[int, ...] = spec((), lo=0, hi=MAX_ID, doc="followers that hear the leader")
+    leader_loss: str = spec("successor", choices=LEADER_LOSS_POLICIES,
+                            doc="when the leader is lost: a successor leads, or all hold")
+    successor: int = spec(-1, lo=-1, hi=MAX_ID,
+                          doc="takes over when the leader is lost; -1 = lowest alive id")
+    staleness_s: float = spec(0.5, lo=1e-3, hi=3600.0, unit="s",  # [s]
+                              doc="real-time mode: older neighbour states are ignored")
+    law: str = spec("pva", choices=FORMATION_LAWS,
+                    doc="what of the neighbours' states a reference uses")
+    frame: str = spec("world", choices=FORMATION_FRAMES,
+                      doc="offsets fixed in the world, or turning with the heading")
 
     def __post_init__(self) -> None:
         for name, allowed in (("law", FORMATION_LAWS), ("frame", FORMATION_FRAMES)):
@@ -151,34 +191,44 @@ class Formation:
                 raise ValueError(f"edges: each edge is [listener, talker], got {list(e)}")
         if not self.staleness_s > 0:
             raise ValueError(f"staleness_s: must be > 0, got {self.staleness_s}")
+        check_ranges(self)
 
 
 @dataclass(frozen=True)
 class Scenario:
     """A whole run: vehicles, controllers, drones, formation, wind and timing."""
 
-    name: str
-    duration_s: float  # [s]
-    drones: tuple[DroneSpec, ...] = field(metadata={"toml": "drone"})
-    description: str = ""
-    seed: int = 0  # seeds the wind field
-    dt_s: float = 0.001  # physics and control step [s]
-    log_hz: float = 100.0  # rate of the logged time series [Hz]
-    comm_hz: float = 50.0  # neighbour-state exchange rate [Hz]
+    name: str = spec(doc="names the run (and its run directory)")
+    duration_s: float = spec(lo=1e-5, hi=TIME_S, unit="s", doc="simulated time")  # [s]
+    drones: tuple[DroneSpec, ...] = spec(toml="drone", doc="the drones, one [[drone]] each")
+    description: str = spec("", doc="one line for people")
+    seed: int = spec(0, lo=0, hi=2**63 - 1, doc="seeds the wind field")  # numpy wants >= 0
+    # A step of 0.1 s is already too slow for the attitude loops; 10 us is plenty fine.
+    dt_s: float = spec(0.001, lo=1e-5, hi=0.1, unit="s",  # [s]
+                       doc="physics and control step")
+    log_hz: float = spec(100.0, lo=1e-6, hi=1e5, unit="Hz",  # [Hz]
+                         doc="rate of the logged time series; divides 1/dt_s")
+    comm_hz: float = spec(50.0, lo=1e-6, hi=1e5, unit="Hz",  # [Hz]
+                          doc="neighbour-state exchange rate; divides 1/dt_s")
     vehicle: Vehicle = field(default_factory=Vehicle)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     trajectory: Trajectory = field(default_factory=Trajectory)
     disturbance: Disturbance = field(default_factory=Disturbance)
     wind: WindConfig = field(default_factory=WindConfig)
     formation: Formation = field(default_factory=Formation)
+    envelope: Envelope = field(default_factory=Envelope)  # when a drone has crashed
 
     def __post_init__(self) -> None:
         for name in ("duration_s", "dt_s", "log_hz", "comm_hz"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
+        check_ranges(self)
         if not self.drones:
             raise ValueError("drone: a scenario needs at least one [[drone]]")
         for name, hz in (("log_hz", self.log_hz), ("comm_hz", self.comm_hz)):
+            if hz * self.dt_s > 1.0 + 1e-9:
+                raise ValueError(f"{name}: {fmt(hz)} Hz is faster than the step rate "
+                                 f"{fmt(1 / self.dt_s)} Hz (1/dt_s)")
             ratio = 1.0 / (hz * self.dt_s)
             if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
                 raise ValueError(f"{name}: must divide the step rate {1 / self.dt_s:g} Hz, "
@@ -187,6 +237,7 @@ class Scenario:
         if abs(steps - round(steps)) > 1e-6:
             raise ValueError(f"duration_s: must be a whole number of dt_s steps, "
                              f"got {self.duration_s}")
+        self._check_size()
         ids = [d.id for d in self.drones]
         for i, d in enumerate(self.drones):
             if ids.index(d.id) != i:
@@ -210,6 +261,26 @@ class Scenario:
             raise ValueError(f"formation.edges: followers {lost} cannot reach the leader "
                              f"{f.leader} (add edges or pin them)")
 
+    def _check_size(self) -> None:
+        """At least one logged sample and one exchange, and a run that fits memory."""
+        for what, every in (("log", self.log_every), ("communication", self.comm_every)):
+            if self.steps < every:
+                raise ValueError(
+                    f"duration_s: {fmt(self.duration_s)} s is shorter than one {what} period "
+                    f"({fmt(every * self.dt_s)} s); lengthen it or raise "
+                    f"{'log_hz' if what == 'log' else 'comm_hz'}")
+        n = len(self.drones)
+        if self.steps * n > MAX_DRONE_STEPS:
+            raise ValueError(
+                f"duration_s: {self.steps} steps x {n} drones is more than "
+                f"{fmt(MAX_DRONE_STEPS)} drone-steps; shorten duration_s or raise dt_s")
+        samples = self.steps // self.log_every + 1
+        if samples * n > MAX_LOGGED_SAMPLES:
+            raise ValueError(
+                f"log_hz: {samples} logged samples x {n} drones is more than "
+                f"{fmt(MAX_LOGGED_SAMPLES)} (about 5 GB of logs); lower log_hz or "
+                f"shorten duration_s")
+
     @property
     def steps(self) -> int:
         """Number of physics steps."""
@@ -232,6 +303,14 @@ class Scenario:
     @property
     def leader_index(self) -> int:
         return self.drone_ids.index(self.formation.leader)
+
+
+def summary(s: Scenario) -> str:
+    """``3 drones, 60 s, dt 0.001 s (60000 steps), log 100 Hz, comm 50 Hz, ladrc, circle``."""
+    n = len(s.drones)
+    return (f"{n} drone{'s' if n != 1 else ''}, {fmt(s.duration_s)} s, dt {fmt(s.dt_s)} s "
+            f"({s.steps} steps), log {fmt(s.log_hz)} Hz, comm {fmt(s.comm_hz)} Hz, "
+            f"{s.controller.kind}, {s.trajectory.kind}")
 
 
 def unreachable_followers(f: Formation, ids: list[int]) -> list[int]:
@@ -270,13 +349,23 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+        raise ScenarioError(f"{source}: not valid TOML: {exc}{_toml_line(text, exc)}") from None
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         scenario = _build(Scenario, data, "", source)
     for w in caught:
         warnings.warn(f"{source}: {w.message}", ScenarioWarning, stacklevel=2)
     return scenario
+
+
+def _toml_line(text: str, exc: tomllib.TOMLDecodeError) -> str:
+    """``: 'the line'`` the parser stopped at (a duplicate key is then named), or ''."""
+    m = re.search(r"\(at line (\d+), column \d+\)", str(exc))
+    lines = text.splitlines()
+    if m is None or not 0 < int(m.group(1)) <= len(lines):
+        return ""
+    line = lines[int(m.group(1)) - 1].strip()
+    return f": {line[:80]!r}" if line else ""
 
 
 def scenario_to_toml(scenario: Scenario) -> str:
@@ -351,6 +440,9 @@ def _convert(tp: Any, value: Any, path: str, source: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ScenarioError(f"{source}: {path}: expected a number, got {_describe(value)}")
+        if isinstance(value, int) and abs(value) > 10**300:
+            raise ScenarioError(f"{source}: {path}: expected a finite number, got an "
+                                f"integer of {len(str(abs(value)))} digits")
         if not math.isfinite(value):
             raise ScenarioError(f"{source}: {path}: expected a finite number, got {value}")
         return float(value)

@@ -28,6 +28,8 @@ from swarm.control.cascade import (
     initial_controller_state,
 )
 from swarm.dynamics import rk4_kernel
+from swarm.envelope import BREACHES, breach_kernel
+from swarm.envelope import DivergenceError as DivergenceError  # (where users look for it)
 from swarm.scenario import Scenario
 from swarm.slots import slot_kernel, slots_kernel
 from swarm.trajectory import T_HEADING
@@ -79,17 +81,20 @@ def _reference(traj, mode, base, j, dt, r, slot):
 
 @numba.njit(cache=True, error_model="numpy")
 def advance_kernel(x, c, g, p, traj, mode, base, dist, widx, wind_on, wparams, wmodes,
-                   wgusts, step0, dt, log_every, log_x, log_ref, log_w, log_wind, log_d,
-                   log_u, log_sat, sat_steps):
+                   wgusts, env, halted, crash_step, crash_why, step0, dt, log_every, log_x,
+                   log_ref, log_w, log_wind, log_d, log_u, log_sat, sat_steps):
     """Advance ``M`` drones by ``traj.shape[1]`` ticks from global step ``step0``.
 
     Shapes: ``x (M, 12)``, ``c (M, N_CSTATE)``, ``g (M, N_GAINS)``, ``p (M, N_PARAMS)``,
     ``traj (B, n, N_TRAJ)`` each scenario's trajectory rows, ``mode (M,)`` and
     ``base (M, N_BASE)`` how each drone's reference derives from them, ``dist (M, N_DIST)``,
     ``widx (M,)`` which scenario (wind field, trajectory) a drone belongs to,
-    ``wind_on (B,)``, ``wparams/wmodes/wgusts`` stacked per scenario. Logs row
-    ``step // log_every`` when ``step % log_every == 0``: the state at the start of the
-    tick and what was applied over it.
+    ``wind_on (B,)``, ``wparams/wmodes/wgusts`` stacked per scenario, ``env (B,
+    N_ENVELOPE)`` each scenario's flight envelope. Logs row ``step // log_every`` when
+    ``step % log_every == 0``: the state at the start of the tick and what was applied
+    over it. A drone whose state leaves the envelope gets ``crash_step`` (the step it
+    did) and ``crash_why`` (:data:`swarm.envelope.BREACHES`) and is stepped no more; nor
+    is one ``halted``.
     """
     n = traj.shape[1]
     work = np.empty((5, 12))
@@ -101,6 +106,8 @@ def advance_kernel(x, c, g, p, traj, mode, base, dist, widx, wind_on, wparams, w
     u = np.empty(4)
     d = np.empty(4)
     for m in range(x.shape[0]):
+        if halted[m] or crash_step[m] >= 0:
+            continue
         xm, cm, gm, pm, b = x[m], c[m], g[m], p[m], widx[m]
         for j in range(n):
             step = step0 + j
@@ -130,6 +137,10 @@ def advance_kernel(x, c, g, p, traj, mode, base, dist, widx, wind_on, wparams, w
                     log_u[r, m] = u
                     log_sat[r, m] = flags
             rk4_kernel(xm, w, pm, wind, accel, dt, work)
+            why = breach_kernel(xm, env[b])
+            if why != 0:
+                crash_step[m], crash_why[m] = step + 1, why
+                break
 
 
 def _disturbance_row(scenario: Scenario) -> np.ndarray:
@@ -245,6 +256,10 @@ class DroneSet:
             raise ValueError("a batch must share the wind field's structure "
                              "(n_modes, number of gusts)") from None
         self.wind_on = np.array([_has_wind(s) for s in scenarios])
+        self.env = np.stack([s.envelope.packed for s in scenarios])
+        self.halted = np.zeros(m, dtype=np.bool_)  # not stepped any more
+        self.crash_step = np.full(m, -1, dtype=np.int64)  # the step a drone crashed
+        self.crash_why = np.zeros(m, dtype=np.int64)  # why (swarm.envelope.BREACHES)
         self.widx = np.array([b for b, _ in self.rows], dtype=np.int64)
         self.sat_steps = np.zeros(m, dtype=np.int64)
         rows_t, dt_log = s0.steps // s0.log_every, s0.log_every * self.dt
@@ -266,10 +281,18 @@ class DroneSet:
         advance_kernel(self.x, self.c, self.g, self.p, np.ascontiguousarray(traj),
                        np.ascontiguousarray(mode, dtype=np.int64), np.ascontiguousarray(base),
                        self.dist, self.widx, self.wind_on, self.wparams, self.wmodes,
-                       self.wgusts, self.step, self.dt, self.scenarios[0].log_every,
+                       self.wgusts, self.env, self.halted, self.crash_step, self.crash_why,
+                       self.step, self.dt, self.scenarios[0].log_every,
                        lg.state, lg.reference, lg.rotor_speed, lg.wind,
                        lg.disturbance_estimate, lg.inputs, lg.saturation, self.sat_steps)
         self.step += traj.shape[1]
+
+    def crashes(self) -> list[dict]:
+        """The owned drones that left the flight envelope: ``{"row", "t", "reason"}`` each
+        (``row`` an index into :attr:`rows`; ``t`` the time of the state that left it)."""
+        return [{"row": int(r), "t": float(self.crash_step[r] * self.dt),
+                 "reason": BREACHES[self.crash_why[r]]}
+                for r in np.flatnonzero(self.crash_step >= 0)]
 
     def exchanged(self) -> np.ndarray:
         """What each owned drone tells its neighbours now ``(M, 9)``: position [m],
@@ -479,6 +502,17 @@ class RunResult:
     logs: Logs
     saturated_steps: np.ndarray  # (N,) ticks with any rotor limit binding
     events: list[dict] = field(default_factory=list)
+    # Drones that left the flight envelope: {"drone_id", "t" [s], "reason"}; the run
+    # stopped there (its logs end with NaN rows).
+    crashes: list[dict] = field(default_factory=list)
+
+    def crash_line(self) -> str | None:
+        """One line naming the first crash, or None."""
+        if not self.crashes:
+            return None
+        c = self.crashes[0]
+        return (f"{self.scenario.name} ({self.controller}): drone {c['drone_id']} left the "
+                f"flight envelope at t = {c['t']:.3f} s ({c['reason']}); the run stopped")
 
 
 def controller_name(kind: str, coupling: str, n_drones: int) -> str:
@@ -504,7 +538,7 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
     total = scenarios[0].steps
     chunk = min(r.chunk for r in refs)
     step = 0
-    while step < total:
+    while step < total and not drones.halted.all():
         n = min(chunk, total - step)
         kin = drones.exchanged()
         plans = [refs[b].rows(step, n, kin[starts[b]:starts[b + 1]])
@@ -512,6 +546,9 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
         drones.advance(np.stack([q[0] for q in plans]), np.concatenate([q[1] for q in plans]),
                        np.concatenate([q[2] for q in plans]))
         step += n
+        for c in drones.crashes():  # a crash ends its scenario's run (not the batch's)
+            b = drones.widx[c["row"]]
+            drones.halted[starts[b]:starts[b + 1]] = True
     out = []
     for b, s in enumerate(scenarios):
         sl = slice(starts[b], starts[b + 1])
@@ -519,8 +556,11 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
         sub = Logs(lg.t, lg.state[:, sl], lg.reference[:, sl], lg.rotor_speed[:, sl],
                    lg.wind[:, sl], lg.disturbance_estimate[:, sl], lg.inputs[:, sl],
                    lg.saturation[:, sl])
+        crashes = [{"drone_id": s.drone_ids[c["row"] - starts[b]], "t": c["t"],
+                    "reason": c["reason"]} for c in drones.crashes()
+                   if starts[b] <= c["row"] < starts[b + 1]]
         out.append(RunResult(s, controller_name(ctrls[b].kind, coupling, n_of[b]), sub,
-                             drones.sat_steps[sl].copy()))
+                             drones.sat_steps[sl].copy(), crashes=crashes))
     return out
 
 

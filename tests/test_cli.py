@@ -48,8 +48,10 @@ def test_paper_json_has_both_controllers_the_paper_and_every_reading():
     res = json.loads(swarm("paper", "--json").stdout)
     for ctrl in ("ladrc", "pd"):
         for key in ("settling_s.x", "settling_s.y", "settling_s.z", "disturbance_rms_m"):
-            assert isinstance(res[ctrl][key], float)
+            # Strict JSON: a signal that never settles has null, not NaN.
+            assert isinstance(res[ctrl][key], float) or (ctrl, key) == ("pd", "settling_s.y")
             assert key in res["paper"][ctrl]
+    assert res["pd"]["settling_s.y"] is None  # (the README's "not settled")
     assert set(res["readings"]) == {"acceleration/t", "acceleration/t-5", "force/t",
                                     "force/t-5"}
     # The force reading divides d by m = 0.2 kg: 5x the push, so a larger error.

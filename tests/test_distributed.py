@@ -134,6 +134,30 @@ def test_killed_follower_is_dropped_and_the_others_fly_on(tmp_path, topology):
     assert any(e["kind"] == "drone_exit" and e["drone_id"] == 2 for e in run.events)
 
 
+def test_a_crashed_drone_says_so_and_the_others_drop_it_and_fly_on(tmp_path):
+    # Drone 2 starts below the ground: it leaves its flight envelope on its first step.
+    from swarm.envelope import Envelope
+
+    s = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
+    drones = (*s.drones[:2], replace(s.drones[2], initial_position_m=(4.7, -0.75, -1.0)))
+    path = scenario_file(tmp_path, 8.0, drones=drones, envelope=Envelope(ground_z_m=-0.5))
+    launch = Launch(path, tmp_path / "run")
+    text = launch.finish()
+    run = read_run(tmp_path / "run")
+    assert run.manifest["status"] == "faults"
+    (fault,) = run.manifest["faults"]
+    assert fault["drone_id"] == 2 and "hit the ground" in fault["why"]
+    assert not fault["was_leader"] and fault["taken_over_by"] is None
+    assert "lost: drone 2 at t = 0.00 s" in text and "survivors:" in text
+    assert any(e["kind"] == "crashed" and e["drone_id"] == 2 for e in run.events)
+    assert any(e["kind"] == "drone_lost" and e["drone_id"] == 2 and e.get("source") == "drone 1"
+               for e in run.events)  # drone 1 listened to it, and dropped it
+    x = run.arrays["state"]
+    assert np.isfinite(x[-1, :2]).all() and not np.isfinite(x[-1, 2]).any()
+    m = run.metrics["swarm"]
+    assert np.isfinite(m["rms_formation_error_m"]) and m["max_formation_error_m"] < 0.5
+
+
 @pytest.mark.parametrize("edges", [None, ((1, 0), (2, 0))], ids=["triangle", "tree"])
 def test_killed_leader_hands_over_to_the_successor(tmp_path, edges):
     # In the tree the followers neither read nor pace each other until the loss; then

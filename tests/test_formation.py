@@ -69,18 +69,23 @@ def test_a_path_frame_v_turning_on_a_circle_holds_its_shape():
     circle = replace(s.trajectory, kind="circle", radius_m=8.0, period_s=30.0)
     s = replace(s, duration_s=40.0, trajectory=circle,
                 wind=replace(s.wind, mean_speed_mps=0.0, turbulence="none"))
-    # Every drone starts on its slot about the circle's first heading (+y). (Far off its
-    # slot, a climb that saturates the rotors leaves no authority for attitude.)
-    start = np.array(s.drones[0].initial_position_m) + world_offsets(s, np.zeros(1))[0]
-    s = replace(s, drones=tuple(replace(d, initial_position_m=tuple(p))
-                                for d, p in zip(s.drones, start.tolist(), strict=True)))
+    s = _on_slots(s)
     m = formation_metrics(simulate(s))["swarm"]
     assert m["max_formation_error_m"] < 0.1
-    # Flown as a world-frame V on the circle's slots the followers ARE off the slots that
-    # turn with the path: the metric sees it.
-    r = simulate(replace(s, formation=replace(s.formation, frame="world")))
+    # Flown as a world-frame V the followers are off the slots that turn with the path
+    # once it has turned: the metric sees it.
+    r = simulate(_on_slots(replace(s, formation=replace(s.formation, frame="world"))))
+    assert not r.crashes
     e = formation_errors(s, r.logs.t, r.logs.state[:, :, 0:3])
     assert np.nanmax(e[r.logs.t > 20.0]) > 1.0
+
+
+def _on_slots(s):
+    """``s`` with every drone starting on its slot about the path's first heading. (Far
+    off its slot, a climb that saturates the rotors leaves no authority for attitude.)"""
+    start = np.array(s.drones[0].initial_position_m) + world_offsets(s, np.zeros(1))[0]
+    return replace(s, drones=tuple(replace(d, initial_position_m=tuple(p))
+                                   for d, p in zip(s.drones, start.tolist(), strict=True)))
 
 
 def _v7_with_losses(policy: str) -> tuple[RunResult, np.ndarray]:

@@ -112,9 +112,11 @@ def test_state_layout_and_helpers() -> None:
 
 
 def test_control_accepts_plain_strings() -> None:
-    msg = ControlMessage("run-1", "leader", drone_id=2)
-    assert msg.command is Command.LEADER
-    assert decode_control(encode_control(msg)).command == "leader"
+    msg = ControlMessage("run-1", "drop", drone_id=2)
+    assert msg.command is Command.DROP
+    assert decode_control(encode_control(msg)).command == "drop"
+    with pytest.raises(ValueError, match="command"):
+        ControlMessage("run-1", "abort")  # (schema 1's; removed in 2)
 
 
 def test_constructor_copies_arrays() -> None:

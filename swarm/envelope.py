@@ -1,0 +1,75 @@
+"""The flight envelope: the states a drone may be in before it counts as crashed.
+
+A drone whose state leaves it has crashed (or the simulation of it has diverged): the
+engine stops stepping it, names it and the time, and keeps the data logged so far
+(:mod:`swarm.sim`); a drone process also tells its neighbours (``Flags.CRASHED``), which
+drop it as they would a lost one. The checks run after every physics step, in the
+compiled loop, so a NaN or a runaway state never reaches a log row or a metric.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+BREACHES = ("", "the state is not finite", "it flipped past the tilt limit",
+            "it hit the ground", "it ran away (speed)", "it ran away (distance)",
+            "it spins too fast")
+"""Why a drone left the envelope, by the code :func:`breach_kernel` returns (0: it did not)."""
+
+class DivergenceError(RuntimeError):
+    """A run stopped because a drone left its flight envelope; the commands raise it
+    after writing what was logged, so that they exit non-zero with one line."""
+
+
+# Packed envelope row (per scenario): cos(tilt limit), ground z, speed, distance, rate.
+N_ENVELOPE = 5
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Limits past which a drone has crashed. The defaults catch a flip and a diverged
+    simulation, and no state a flying drone reaches (the paper has no ground)."""
+
+    tilt_max_deg: float = 90.0  # beyond this tilt it is upside down [deg]
+    ground_z_m: float | None = None  # below this altitude it hit the ground [m]; None: none
+    speed_max_mps: float = 100.0  # faster than this it has run away [m/s]
+    distance_max_m: float = 1e5  # farther than this from the origin [m]
+    rate_max_rad_s: float = 200.0  # a body rate above this [rad/s]
+
+    def __post_init__(self) -> None:
+        if not 0 < self.tilt_max_deg <= 180:
+            raise ValueError(f"tilt_max_deg: must be in (0, 180], got {self.tilt_max_deg}")
+        for name in ("speed_max_mps", "distance_max_m", "rate_max_rad_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
+
+    @property
+    def packed(self) -> np.ndarray:
+        """``(N_ENVELOPE,)`` as :func:`breach_kernel` reads it."""
+        ground = -math.inf if self.ground_z_m is None else self.ground_z_m
+        return np.array([math.cos(math.radians(self.tilt_max_deg)), ground,
+                         self.speed_max_mps, self.distance_max_m, self.rate_max_rad_s])
+
+
+@numba.njit(cache=True, error_model="numpy")
+def breach_kernel(x: np.ndarray, env: np.ndarray) -> int:
+    """0 if state ``x (12,)`` is inside the packed envelope ``env``, else the code of the
+    first limit it breaks (an index into :data:`BREACHES`)."""
+    for k in range(12):
+        if not math.isfinite(x[k]):
+            return 1
+    if math.cos(x[6]) * math.cos(x[7]) < env[0]:
+        return 2
+    if x[2] < env[1]:
+        return 3
+    if x[3] * x[3] + x[4] * x[4] + x[5] * x[5] > env[2] * env[2]:
+        return 4
+    if x[0] * x[0] + x[1] * x[1] + x[2] * x[2] > env[3] * env[3]:
+        return 5
+    if max(abs(x[9]), abs(x[10]), abs(x[11])) > env[4]:
+        return 6
+    return 0
