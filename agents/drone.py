@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import os
 import queue
 import sys
@@ -31,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm import consensus
+from swarm import consensus, rundir
 from swarm.control.cascade import S_ACC
 from swarm.launch import DroneExit
 from swarm.messages import Command, ControlMessage, Flags, StateMessage, own_state
@@ -120,7 +119,11 @@ class Drone:
         self.events = EventLog(self.folder / "events.jsonl")
         (self.folder / "pid").write_text(str(os.getpid()))
         self.sent: list[StateMessage] = []
-        self.stats = {"deadline_misses": 0, "stale_neighbour_states": 0, "max_age_s": 0.0,
+        self._used: dict[int, int] = {}  # the tick of each talker's state last flown on
+        # Real time, in wall time: how long a state took from its sender to this drone's
+        # inbox, and how old it was when this drone flew on it.
+        self.delay, self.staleness = Spread(), Spread()
+        self.stats = {"deadline_misses": 0, "stale_neighbour_states": 0,
                       "resends": 0, "wait_s": 0.0, "compute_s": 0.0, "id_conflicts": 0}
         self.stop = False
         self._monitor_due = 0.0  # monotonic time the next state goes to the monitor key
@@ -133,7 +136,8 @@ class Drone:
             flags |= Flags.LEADER
         return own_state(self.opts.run_id, self.opts.drone_id, tick, self.set.step * self.s.dt_s,
                          self.set.x[0], lg.disturbance_estimate[row, 0], lg.reference[row, 0],
-                         lg.rotor_speed[row, 0], self.set.c[0, S_ACC:S_ACC + 3], flags)
+                         lg.rotor_speed[row, 0], self.set.c[0, S_ACC:S_ACC + 3], flags,
+                         time.time())
 
     def send(self, msg: StateMessage) -> None:
         self.publish(msg)
@@ -305,8 +309,8 @@ class Drone:
         now = time.time()
         if now > due + period:
             self.stats["deadline_misses"] += 1
-        elif now < due:
-            time.sleep(due - now)
+        elif now < due:  # file the states as they come: their arrival times are true
+            self.inbox.poll(due - now)
         self.handle_losses()
         self.handle_controls()
         out = {}
@@ -315,11 +319,15 @@ class Drone:
             got = self.inbox.latest(i)
             if got is None:
                 continue
-            age = t_now - got.msg.t
-            self.stats["max_age_s"] = max(self.stats["max_age_s"], age)
             if self.drop_crashed({i: got.msg}):
                 continue
-            if age <= self.s.formation.staleness_s:
+            if got.msg.wall_s > 0 and got.msg.tick != self._used.get(i):  # once a state
+                wall_now = time.time()
+                arrived = wall_now - (time.monotonic() - got.received_at)
+                self.delay.add(arrived - got.msg.wall_s)
+                self.staleness.add(wall_now - got.msg.wall_s)
+                self._used[i] = got.msg.tick
+            if t_now - got.msg.t <= self.s.formation.staleness_s:
                 out[i] = got.msg
             else:
                 self.stats["stale_neighbour_states"] += 1
@@ -393,12 +401,38 @@ class Drone:
                    "steps": self.set.step, "saturated_steps": int(self.set.sat_steps[0]),
                    "bus": dataclasses.asdict(self.bus.stats),
                    "dropped_stale": self.inbox.dropped_stale, "crashes": self.set.crashes(),
-                   **self.stats,
+                   "message_delay_s": self.delay.summary(),
+                   "staleness_s": self.staleness.summary(), **self.stats,
                    **self.cpu_since_start()}
-        (self.folder / "done.json").write_text(json.dumps(summary, indent=2, default=str))
+        (self.folder / "done.json").write_text(rundir.dumps(summary))
         self.events.add("stop", t=self.set.step * self.s.dt_s, drone_id=self.opts.drone_id,
                         detail=f"exit {code}")
         self.events.close()
+
+
+class Spread:
+    """A running sample of durations [s]: the median, 99th percentile and max of the last
+    ``keep`` (and the max and count of all)."""
+
+    def __init__(self, keep: int = 20000) -> None:
+        self._buf: list[float] = []
+        self._keep, self._next, self.count, self.max = keep, 0, 0, 0.0
+
+    def add(self, x: float) -> None:
+        self.count += 1
+        self.max = max(self.max, x)
+        if len(self._buf) < self._keep:
+            self._buf.append(x)
+        else:  # a ring: the newest replace the oldest
+            self._buf[self._next] = x
+            self._next = (self._next + 1) % self._keep
+
+    def summary(self) -> dict[str, float | int | None]:
+        if not self._buf:
+            return {"median": None, "p99": None, "max": None, "count": 0}
+        a = np.asarray(self._buf)
+        return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)),
+                "max": self.max, "count": self.count}
 
 
 def batch_scheduling() -> None:

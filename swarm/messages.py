@@ -11,8 +11,9 @@ Every message is little-endian and starts with the same 8-byte header::
 
 then a fixed body per kind:
 
-* state (230 bytes): u16 drone_id, u32 flags, u64 tick, f64 t, then 26 f64:
-  state (12), disturbance (4), reference (3), rotor_speed (4), acceleration (3).
+* state (238 bytes): u16 drone_id, u32 flags, u64 tick, f64 t, then 27 f64:
+  state (12), disturbance (4), reference (3), rotor_speed (4), acceleration (3),
+  wall_s (1).
 * control (21 bytes): u8 command code, i32 drone_id, f64 t, f64 value.
 * tick (the star topology's combined message): u64 tick, u16 count, then ``count``
   times a u16 length and a state message of that tick, header included.
@@ -68,7 +69,7 @@ __all__ = [
 
 SCHEMA_VERSION = 2
 """Bumped on any change of the layout; a decoder rejects every other version
-(2: the state carries the commanded acceleration)."""
+(2: the state carries the commanded acceleration and the sender's wall clock)."""
 
 MAGIC = b"LSWM"
 """The first four bytes of every message (ladrc-swarm message)."""
@@ -82,7 +83,7 @@ DISTURBANCE_DIM = 4
 REFERENCE_DIM = 3
 ROTOR_DIM = 4
 ACCELERATION_DIM = 3
-_N_FLOATS = STATE_DIM + DISTURBANCE_DIM + REFERENCE_DIM + ROTOR_DIM + ACCELERATION_DIM  # 26
+_N_FLOATS = STATE_DIM + DISTURBANCE_DIM + REFERENCE_DIM + ROTOR_DIM + ACCELERATION_DIM + 1
 
 _HEADER = struct.Struct("<4sHBB")
 _STATE_SCALARS = struct.Struct("<HIQd")  # drone_id, flags, tick, t
@@ -251,6 +252,9 @@ class StateMessage:
     """(3,) the acceleration its outer loop commanded in the last sample [m/s^2], world
     frame, net of the disturbance it expects to cancel: what a neighbour's ``pva``
     reference feeds forward (zero from a sender that commands none)."""
+    wall_s: float = 0.0
+    """The sender's wall clock (Unix time) when it built the message [s]; 0: not given.
+    Across machines a receiver's delay figures are only as good as the clocks' sync."""
 
     def __post_init__(self) -> None:
         validate_run_id(self.run_id)
@@ -274,6 +278,7 @@ class StateMessage:
         )
         object.__setattr__(self, "acceleration",
                            _float_vector("acceleration", self.acceleration, ACCELERATION_DIM))
+        object.__setattr__(self, "wall_s", float(self.wall_s))
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, StateMessage):
@@ -288,6 +293,8 @@ class StateMessage:
                 np.array_equal(getattr(self, f), getattr(other, f), equal_nan=True)
                 for f in _ARRAY_FIELDS
             )
+            and (self.wall_s == other.wall_s or (self.wall_s != self.wall_s
+                                                  and other.wall_s != other.wall_s))
         )
 
     __hash__ = None  # type: ignore[assignment]
@@ -345,11 +352,12 @@ _I_DIST = STATE_DIM
 _I_REF = _I_DIST + DISTURBANCE_DIM
 _I_ROT = _I_REF + REFERENCE_DIM
 _I_ACC = _I_ROT + ROTOR_DIM
+_I_WALL = _I_ACC + ACCELERATION_DIM
 
 
 def own_state(run_id: str, drone_id: int, tick: int, t: float, state: np.ndarray,
               disturbance: np.ndarray, reference: np.ndarray, rotor_speed: np.ndarray,
-              acceleration: np.ndarray, flags: int = 0) -> StateMessage:
+              acceleration: np.ndarray, flags: int = 0, wall_s: float = 0.0) -> StateMessage:
     """A drone's own state message, built faster than by the constructor (the per-tick
     path): the arrays are copied into one read-only buffer, their shapes and the time
     checked; the integers are the caller's (out of range, the encoder refuses them).
@@ -357,15 +365,15 @@ def own_state(run_id: str, drone_id: int, tick: int, t: float, state: np.ndarray
     Raises:
         ValueError: a wrong shape or a non-finite ``t``.
     """
-    floats = np.concatenate((state, disturbance, reference, rotor_speed, acceleration),
-                            dtype=np.float64)
+    floats = np.concatenate((state, disturbance, reference, rotor_speed, acceleration,
+                             (wall_s,)), dtype=np.float64)
     if floats.shape != (_N_FLOATS,) or np.shape(state) != (STATE_DIM,) or np.shape(
             rotor_speed) != (ROTOR_DIM,) or np.shape(reference) != (REFERENCE_DIM,) or (
             np.shape(acceleration) != (ACCELERATION_DIM,)):
         raise ValueError(f"state, disturbance, reference, rotor_speed, acceleration: "
                          f"expected {STATE_DIM}, {DISTURBANCE_DIM}, {REFERENCE_DIM}, "
                          f"{ROTOR_DIM} and {ACCELERATION_DIM} floats, got "
-                         f"{floats.shape[0]} in all")
+                         f"{floats.shape[0] - 1} in all")
     t = float(t)
     if not math.isfinite(t):
         raise ValueError(f"t: expected a finite number, got {t}")
@@ -379,7 +387,8 @@ def own_state(run_id: str, drone_id: int, tick: int, t: float, state: np.ndarray
     _set(msg, "disturbance", floats[_I_DIST:_I_REF])
     _set(msg, "reference", floats[_I_REF:_I_ROT])
     _set(msg, "rotor_speed", floats[_I_ROT:_I_ACC])
-    _set(msg, "acceleration", floats[_I_ACC:])
+    _set(msg, "acceleration", floats[_I_ACC:_I_WALL])
+    _set(msg, "wall_s", float(wall_s))
     _set(msg, "flags", int(flags))
     return msg
 
@@ -391,7 +400,7 @@ def encode_state(msg: StateMessage) -> bytes:
         msg: the message.
 
     Returns:
-        The payload, ``238 + len(run_id)`` bytes.
+        The payload, ``246 + len(run_id)`` bytes.
 
     Raises:
         ValueError: if a field is invalid (a message built by bypassing its constructor).
@@ -409,6 +418,7 @@ def encode_state(msg: StateMessage) -> bytes:
             *msg.reference.tolist(),
             *msg.rotor_speed.tolist(),
             *msg.acceleration.tolist(),
+            msg.wall_s,
         )
     except (struct.error, AttributeError, TypeError) as exc:
         raise ValueError(f"invalid state message: {exc}") from exc
@@ -631,7 +641,8 @@ def decode_state(data: bytes | bytearray | memoryview) -> StateMessage:
     _set(msg, "disturbance", floats[_I_DIST:_I_REF])
     _set(msg, "reference", floats[_I_REF:_I_ROT])
     _set(msg, "rotor_speed", floats[_I_ROT:_I_ACC])
-    _set(msg, "acceleration", floats[_I_ACC:])
+    _set(msg, "acceleration", floats[_I_ACC:_I_WALL])
+    _set(msg, "wall_s", float(floats[_I_WALL]))
     _set(msg, "flags", head.flags)
     return msg
 

@@ -1270,9 +1270,14 @@ class StateInbox:
             self._file(msg, at)
         return woken
 
-    def poll(self) -> None:
-        """File whatever has arrived, without waiting."""
-        self._take(0.0)
+    def poll(self, wait_s: float = 0.0) -> None:
+        """File whatever has arrived, and what arrives in the next ``wait_s`` [s] as it
+        comes (so its arrival time is when it came, not when it was read)."""
+        end = time.monotonic() + wait_s
+        while True:
+            self._take(max(end - time.monotonic(), 0.0))
+            if time.monotonic() >= end:
+                return
 
     def wait_for(self, tick: int, ids: Iterable[int], deadline_s: float,
                  paced: Iterable[int] = (), slack: int = 0) -> Gathered:

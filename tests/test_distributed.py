@@ -277,9 +277,18 @@ def test_realtime_mode_paces_to_the_wall_clock_and_counts_message_ages(tmp_path)
     stops = [e["wall"] for e in run.events if e["kind"] == "stop" and e.get("source")]
     assert max(stops) - min(starts) >= 3.0 * 0.95  # paced: no faster than real time
     assert time.monotonic() - t0 < 60
-    for summary in run.manifest["drones"].values():
-        assert {"deadline_misses", "stale_neighbour_states", "max_age_s"} <= set(summary)
-        assert 0.0 <= summary["max_age_s"] < 0.5  # neighbours' states were fresh
+    for i, summary in run.manifest["drones"].items():
+        assert {"deadline_misses", "stale_neighbour_states"} <= set(summary)
+        if int(i) == 0:  # the leader reads nobody
+            assert summary["message_delay_s"]["count"] == 0
+            continue
+        # In wall time, from the sender's clock (one machine here): the wire's delay is
+        # positive and well under a period; a state is flown on within ~2 periods of it.
+        delay, stale = summary["message_delay_s"], summary["staleness_s"]
+        assert delay["count"] > 100 and stale["count"] == delay["count"]
+        assert 0.0 < delay["median"] <= delay["p99"] <= delay["max"] < 0.5
+        assert delay["median"] < 0.02 and stale["median"] < 2.5 / 50
+        assert stale["median"] >= delay["median"]
     # Zero-order hold on real messages: close to, not equal to, the lock-step result.
     ref = simulate(load_scenario(path)).logs.state
     err = np.abs(run.arrays["state"][..., 0:3] - ref[..., 0:3])
