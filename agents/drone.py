@@ -24,6 +24,7 @@ import dataclasses
 import os
 import queue
 import sys
+import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -37,7 +38,15 @@ from swarm.messages import Command, ControlMessage, Flags, StateMessage, own_sta
 from swarm.rundir import EventLog
 from swarm.scenario import Scenario, load_scenario
 from swarm.sim import DroneSet, References, warm_up
-from swarm.transport import MONITOR_HZ, Endpoints, Gathered, IdInUseError, StateInbox, ZenohBus
+from swarm.transport import (
+    MONITOR_HZ,
+    Endpoints,
+    Gathered,
+    IdInUseError,
+    StateInbox,
+    ZenohBus,
+    logs_key,
+)
 
 EXIT_OK, EXIT_ID_IN_USE, EXIT_STALLED, EXIT_NO_START, EXIT_BAD_INPUT, EXIT_CRASHED = (
     DroneExit.OK, DroneExit.ID_IN_USE, DroneExit.STALLED, DroneExit.NO_START,
@@ -88,6 +97,9 @@ class DroneOptions:
     # started before the run, skip it.
     probe_s: float = 2.0
     start_timeout_s: float = 60.0  # give up waiting for "start" after this [s]
+    # A drone on another machine than the launcher serves its logs this long after its
+    # run (until the launcher says it has them), so the run directory is whole.
+    serve_logs_s: float = 0.0  # [s]; 0: the launcher reads them from the disk
 
 
 class Drone:
@@ -484,7 +496,26 @@ def main(opts: DroneOptions) -> int:
         except IdInUseError as exc:
             print(f"drone {opts.drone_id}: {exc}", file=sys.stderr)
             return EXIT_ID_IN_USE
-        return drone.run()
+        code = drone.run()
+        if opts.serve_logs_s > 0:
+            serve_logs(bus, drone.folder, logs_key(opts.run_id, opts.drone_id),
+                       opts.serve_logs_s)
+        return code
+
+
+def serve_logs(bus: ZenohBus, folder: Path, key: str, timeout_s: float) -> bool:
+    """Serve the files of ``folder`` on ``key`` (:meth:`ZenohBus.serve_files`) until the
+    launcher says it has them, or ``timeout_s`` [s]; whether it did."""
+    files = {p.name: p.read_bytes() for p in sorted(folder.iterdir())
+             if p.is_file() and not p.name.startswith(".")}
+    fetched = threading.Event()
+    bus.serve_files(key, files, fetched.set)
+    print(f"drone: serving its logs on {key} for up to {timeout_s:g} s", flush=True)
+    ok = fetched.wait(timeout_s)
+    if not ok:
+        print(f"drone: nobody fetched its logs; they stay in {folder} "
+              f"(merge them with 'swarm gather RUN_DIR {folder}')", file=sys.stderr)
+    return ok
 
 
 if __name__ == "__main__":

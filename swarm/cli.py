@@ -101,6 +101,7 @@ def launch_main(args: argparse.Namespace) -> Path:
     opts = LaunchOptions(scenario=Path(args.scenario), out=Path(args.out) if args.out else None,
                          realtime=realtime, endpoints=endpoints_from_args(args),
                          coupling=args.coupling, kind=args.controller, local_ids=local,
+                         fetch_timeout_s=args.fetch_timeout,
                          stall_timeout_s=args.stall_timeout, plots=not args.no_plots,
                          topology=args.topology,
                          on_bus=on_bus)
@@ -157,13 +158,18 @@ def agent_main(args: argparse.Namespace) -> int:
     """``swarm agent``: one drone process (what ``swarm launch`` starts per drone)."""
     from agents.drone import DroneOptions
     from agents.drone import main as drone_main
+    from swarm.messages import validate_run_id
     from swarm.transport import endpoints_from_args
 
+    try:
+        validate_run_id(args.run_id)
+    except ValueError as exc:
+        raise CliError(f"--run-id: {exc} (the launch prints its run id)") from None
     return drone_main(DroneOptions(
         scenario=Path(args.scenario), drone_id=args.id, run_id=args.run_id,
         out=Path(args.out), endpoints=endpoints_from_args(args), realtime=args.realtime,
         coupling=args.coupling, kind=args.controller, stall_timeout_s=args.stall_timeout,
-        star=args.star, probe_s=args.probe))
+        star=args.star, probe_s=args.probe, serve_logs_s=args.serve_logs))
 
 
 def margins_main(scenario_path: str, motor_tau_s: float, as_json: bool) -> dict:
@@ -199,6 +205,19 @@ def check_main(scenario_path: str, as_json: bool) -> Scenario:
         print(scenario_to_toml(s))
         print(f"{scenario_path}: ok ({summary(s)})")
     return s
+
+
+def gather_main(run_dir: str, folders: list[str], plots: bool) -> list[int]:
+    """``swarm gather``: merge drones' logs copied from other machines into a run."""
+    from swarm.launch import gather
+
+    try:
+        merged = gather(Path(run_dir), [Path(f) for f in folders], plots=plots)
+    except (OSError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    print(f"{run_dir}: merged drones {merged}")
+    _print_launch_summary(Path(run_dir))
+    return merged
 
 
 def replay_main(run_dir: str, host: str, port: int) -> None:
@@ -280,10 +299,18 @@ def build_parser() -> argparse.ArgumentParser:
                     help="lock-step exchange: peers straight to their neighbours, or a star "
                          "through the launcher (auto: star above 3 neighbours a drone on "
                          "average)")
+    la.add_argument("--fetch-timeout", type=float, default=20.0, metavar="S",
+                    help="with --local: wait up to S seconds for each remote drone's logs")
     la.add_argument("--stall-timeout", type=float, default=5.0, metavar="S",
                     help="end the run if a drone makes no progress for S seconds")
     la.add_argument("--no-plots", action="store_true")
     add_endpoint_arguments(la)
+
+    ga = sub.add_parser("gather", help="merge logs copied from drones that flew elsewhere")
+    ga.add_argument("run_dir", help="the launch's run directory")
+    ga.add_argument("folders", nargs="+",
+                    help="each a remote drone's --out folder (or its drones/<id>/)")
+    ga.add_argument("--no-plots", action="store_true")
 
     rp = sub.add_parser("replay", help="web view of a run directory (play, pause, seek)")
     rp.add_argument("run_dir")
@@ -315,6 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="listen S seconds for a drone already flying under this id first")
     ag.add_argument("--star", action="store_true",
                     help="take neighbours' states from the launcher's combined messages")
+    ag.add_argument("--serve-logs", type=float, default=60.0, metavar="S",
+                    help="after the run, serve this drone's logs to the launcher for up to "
+                         "S seconds (0: not at all; the launcher's own drones: 0)")
     add_endpoint_arguments(ag)
     return p
 
@@ -337,6 +367,8 @@ def main(argv: list[str] | None = None) -> int:
             launch_main(args)
         elif args.command == "agent":
             return agent_main(args)
+        elif args.command == "gather":
+            gather_main(args.run_dir, args.folders, not args.no_plots)
         elif args.command == "replay":
             replay_main(args.run_dir, args.host, args.port)
         elif args.command == "web":

@@ -16,14 +16,17 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import hashlib
 import json
 import os
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,7 +37,7 @@ from swarm.messages import Command, ControlMessage, Flags, StateHead, StateMessa
 from swarm.report import write_run
 from swarm.scenario import Scenario, load_scenario
 from swarm.sim import Logs, RunResult, controller_name, warm_up
-from swarm.transport import Endpoints, ZenohBus, free_tcp_endpoint
+from swarm.transport import Endpoints, ZenohBus, free_tcp_endpoint, logs_key
 
 
 class LaunchError(RuntimeError):
@@ -126,6 +129,7 @@ class LaunchOptions:
     topology: str = "auto"  # "mesh" | "star" | "auto" (see choose_topology)
     stall_timeout_s: float = 5.0
     alive_timeout_s: float = 60.0
+    fetch_timeout_s: float = 20.0  # how long to wait for a remote drone's logs [s]
     plots: bool = True
     on_bus: object = None  # callback(bus, scenario, run_id) once the bus is up (web view)
 
@@ -153,7 +157,8 @@ def drone_command(opts: LaunchOptions, drone_id: int, run_id: str, hub: str,
                   out: Path, star: bool = False) -> list[str]:
     cmd = [sys.executable, "-m", "agents.drone", "--scenario", str(opts.scenario),
            "--id", str(drone_id), "--run-id", run_id, "--connect", hub, "--out", str(out),
-           "--stall-timeout", str(opts.stall_timeout_s * 2), "--probe", "0"]
+           "--stall-timeout", str(opts.stall_timeout_s * 2), "--probe", "0",
+           "--serve-logs", "0"]  # (the launcher reads its own drones' logs from the disk)
     if opts.realtime:
         cmd.append("--realtime")
     if opts.kind:
@@ -181,6 +186,7 @@ def launch(opts: LaunchOptions) -> Path:
                           lease_ms=opts.endpoints.lease_ms)
     ids = scenario.drone_ids
     local = ids if opts.local_ids is None else opts.local_ids
+    remote = [i for i in ids if i not in local]  # joined with 'swarm agent' from elsewhere
     rec = Recorder()
     star = choose_topology(scenario, opts.topology) == "star"
     lost_at: dict[int, float] = {}
@@ -240,6 +246,7 @@ def launch(opts: LaunchOptions) -> Path:
             events.add("start", t=0.0, detail=f"{len(ids)} drones, "
                        f"{'real-time' if opts.realtime else 'lock-step'}, run {run_id}")
             status = _watch(opts, scenario, bus, run_id, rec, procs, lost_at, events)
+            _await_last_states(rec, remote, lost_at, opts.stall_timeout_s)
         except KeyboardInterrupt:
             status = "interrupted"
             events.add("interrupted", detail="Ctrl-C: stopping every drone")
@@ -247,7 +254,11 @@ def launch(opts: LaunchOptions) -> Path:
             with contextlib.suppress(Exception):
                 bus.publish_control(ControlMessage(run_id, Command.STOP, -1, 0.0, 0.0))
             _reap(procs, events, scenario, rec)
-            result = _assemble(scenario, out, opts, run_id)
+            remote_logs = {str(i): fetch_logs(bus, run_id, i, logs / str(i),
+                                              opts.fetch_timeout_s) for i in remote}
+            kind = opts.kind or scenario.controller.kind
+            result = _assemble(scenario, out, controller_name(kind, opts.coupling, len(ids)),
+                               merge_events_of=ids)
             events.add("stop", t=_sim_time(scenario, max(rec.last_tick.values(), default=0)),
                        detail=f"{status}; wall {time.time() - wall0:.2f} s, "
                               f"{rec.received} states heard")
@@ -257,7 +268,8 @@ def launch(opts: LaunchOptions) -> Path:
                       alive=np.isfinite(result.logs.state[:, :, 0]), run_id=run_id,
                       status=status, realtime=opts.realtime,
                       drones=_drone_summaries(out, ids), wall_s=time.time() - wall0,
-                      stats={"received": rec.received}, faults=faults)
+                      stats={"received": rec.received}, faults=faults,
+                      remote_logs=remote_logs)
     return out
 
 
@@ -270,6 +282,41 @@ class DroneExit(enum.IntEnum):
     STALLED = 4  # its neighbours went silent
     NO_START = 5  # no "start" came
     CRASHED = 6  # its plant left the flight envelope (swarm.envelope)
+
+
+def _await_last_states(rec: Recorder, ids: list[int], lost_at: dict[int, float],
+                       timeout_s: float) -> None:
+    """Until every drone of ``ids`` (on other machines: no process here to wait for) has
+    sent its last state, or is lost, or ``timeout_s`` [s] passed."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and any(
+            i not in rec.finished and i not in rec.crashed and i not in lost_at for i in ids):
+        time.sleep(0.02)  # (polling the recorder, which the transport's threads fill)
+
+
+def fetch_logs(bus: ZenohBus, run_id: str, drone_id: int, folder: Path,
+               timeout_s: float = 20.0) -> str:
+    """Fetch the logs a drone on another machine serves after its run
+    (``agents.drone.serve_logs``) into ``folder``, each file checked against its
+    SHA-256; then tell it so. Returns ``"fetched"``, or why not (the manifest keeps it;
+    ``swarm gather`` merges a copied folder later)."""
+    key = logs_key(run_id, drone_id)
+    end = time.monotonic() + timeout_s
+    index = None
+    while index is None and time.monotonic() < end:
+        index = bus.fetch(f"{key}/index", min(2.0, max(end - time.monotonic(), 0.1)))
+    if index is None:
+        return f"missing: drone {drone_id} served no logs within {timeout_s:g} s"
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, meta in json.loads(index).items():
+        data = bus.fetch(f"{key}/file/{name}", max(end - time.monotonic(), 1.0))
+        if data is None or hashlib.sha256(data).hexdigest() != meta["sha256"]:
+            return f"missing: {name} did not arrive whole"
+        tmp = folder / f".{name}.part"
+        tmp.write_bytes(data)
+        tmp.replace(folder / name)
+    bus.fetch(f"{key}/bye", 2.0)
+    return "fetched"
 
 
 def fault_summary(s: Scenario, events: list[dict]) -> list[dict]:
@@ -358,8 +405,10 @@ def _reap(procs: dict[int, subprocess.Popen], events: rundir.EventLog, s: Scenar
             p.wait()
 
 
-def _assemble(s: Scenario, out: Path, opts: LaunchOptions, run_id: str) -> RunResult:
-    """The run's logs from every drone's ``.npy`` files (NaN rows where none exist)."""
+def _assemble(s: Scenario, out: Path, controller: str,
+              merge_events_of: Iterable[int]) -> RunResult:
+    """The run's logs from every drone's ``.npy`` files (NaN rows where none exist); the
+    events of the drones ``merge_events_of`` join the run's ``events.jsonl``."""
     rows, dt_log = s.steps // s.log_every, s.log_every * s.dt_s
     whole = Logs.empty(rows, len(s.drones), dt_log)
     sat = np.zeros(len(s.drones), dtype=np.int64)
@@ -374,10 +423,11 @@ def _assemble(s: Scenario, out: Path, opts: LaunchOptions, run_id: str) -> RunRe
         done = folder / "done.json"
         sat[i] = (json.loads(done.read_text())["saturated_steps"] if done.exists()
                   else int((part.saturation[:, 0] != 0).sum() * s.log_every))
-    kind = opts.kind or s.controller.kind
     events: list[dict] = []
     for d in s.drones:
         ev = out / "drones" / str(d.id) / "events.jsonl"
+        if d.id not in merge_events_of:
+            continue
         if ev.exists():
             events += [{**json.loads(x), "source": f"drone {d.id}"}
                        for x in ev.read_text().splitlines() if x.strip()]
@@ -386,7 +436,41 @@ def _assemble(s: Scenario, out: Path, opts: LaunchOptions, run_id: str) -> RunRe
         for ev in sorted(events, key=lambda e: e.get("wall", 0.0)):
             log.add(**ev)
         log.close()
-    return RunResult(s, controller_name(kind, opts.coupling, len(s.drones)), whole, sat)
+    return RunResult(s, controller, whole, sat)
+
+
+def gather(run_dir: Path, folders: Iterable[Path], plots: bool = True) -> list[int]:
+    """Merge the logs of drones that flew elsewhere (their ``--out`` folders, copied
+    here: each a ``drones/<id>/`` folder or a folder that holds one) into the run
+    directory, and write its trajectory and metrics again. Returns the ids merged."""
+    run = rundir.read_run(run_dir)
+    s = load_scenario(run_dir / "scenario.toml")
+    merged = []
+    for f in folders:
+        f = Path(f)
+        found = [f] if (f / "state.npy").exists() else sorted(
+            p for p in (f / "drones").glob("*") if (p / "state.npy").exists())
+        if not found:
+            raise FileNotFoundError(f"{f}: no drone logs (no state.npy here or in drones/*/)")
+        for d in found:
+            if not d.name.isdigit() or int(d.name) not in s.drone_ids:
+                raise ValueError(f"{d}: not a drone of {s.name} (ids {list(s.drone_ids)})")
+            dest = run_dir / "drones" / d.name
+            dest.mkdir(parents=True, exist_ok=True)
+            for p in d.iterdir():
+                if p.is_file():
+                    shutil.copyfile(p, dest / p.name)
+            merged.append(int(d.name))
+    man = run.manifest
+    result = _assemble(s, run_dir, man["controller"], merge_events_of=merged)
+    base = rundir.manifest(s, "", "", [])  # what write_run writes anew; the rest is kept
+    extra = {k: v for k, v in man.items() if k not in base}
+    extra["remote_logs"] = {**man.get("remote_logs", {}),
+                            **{str(i): "gathered" for i in merged}}
+    extra["drones"] = _drone_summaries(run_dir, s.drone_ids)
+    write_run(result, run_dir, plots=plots, engine=man.get("engine", "distributed"),
+              events=[], **extra)
+    return merged
 
 
 def _drone_summaries(out: Path, ids: tuple[int, ...]) -> dict[str, object]:

@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import atexit
 import functools
+import hashlib
 import json
 import logging
 import os
@@ -100,6 +101,7 @@ __all__ = [
     "control_key",
     "endpoints_from_args",
     "free_tcp_endpoint",
+    "logs_key",
     "monitor_key",
     "monitor_pattern",
     "state_key",
@@ -335,6 +337,12 @@ def monitor_key(run_id: str, drone_id: int) -> str:
 def monitor_pattern(run_id: str) -> str:
     """``swarm/<run>/drone/*/monitor``: every drone's monitor key in the run."""
     return f"swarm/{validate_run_id(run_id)}/drone/*/monitor"
+
+
+def logs_key(run_id: str, drone_id: int) -> str:
+    """``swarm/<run>/drone/<id>/logs``: where a drone that flew on another machine serves
+    its log files once its run is over (:meth:`ZenohBus.serve_files`)."""
+    return f"swarm/{validate_run_id(run_id)}/drone/{_check_drone_id(drone_id)}/logs"
 
 
 def alive_key(run_id: str, drone_id: int) -> str:
@@ -965,6 +973,39 @@ class ZenohBus(_BusCore):
         )
         with self._lock:
             self._subscribers.append(sub)
+
+    def serve_files(self, key: str, files: dict[str, bytes],
+                    on_bye: Callable[[], None]) -> None:
+        """Answer queries on ``key/**`` (Zenoh thread): ``key/index`` with a JSON object
+        ``{name: {"sha256", "bytes"}}``, ``key/file/<name>`` with that file's bytes, and
+        ``key/bye`` (the fetcher has all it needs) by calling ``on_bye``."""
+        if self._closed:
+            raise RuntimeError("bus is closed")
+        index = json.dumps({n: {"sha256": hashlib.sha256(b).hexdigest(), "bytes": len(b)}
+                            for n, b in files.items()}).encode()
+
+        def answer(query: zenoh.Query) -> None:
+            what = str(query.key_expr)[len(key) + 1:]
+            if what == "index":
+                query.reply(f"{key}/index", index)
+            elif what == "bye":
+                query.reply(f"{key}/bye", b"")
+                on_bye()
+            elif what.startswith("file/") and what[5:] in files:
+                query.reply(f"{key}/{what}", files[what[5:]])
+
+        q = self._session.declare_queryable(f"{key}/**", answer)
+        with self._lock:
+            self._subscribers.append(q)
+
+    def fetch(self, key: str, timeout_s: float) -> bytes | None:
+        """The first answer to a query on ``key`` within ``timeout_s`` [s], or None."""
+        if self._closed:
+            raise RuntimeError("bus is closed")
+        for reply in self._session.get(key, timeout=timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        return None
 
     def close(self) -> None:
         """Undeclare everything and close the session (its tokens vanish); idempotent."""

@@ -308,3 +308,61 @@ def test_ctrl_c_stops_every_drone_and_still_writes_the_run(tmp_path):
     for pid in pids:  # no drone outlives its launch
         wait_until(lambda p=pid: not Path(f"/proc/{p}").exists() or
                    "zombie" in Path(f"/proc/{p}/status").read_text().lower(), 10, f"pid {pid}")
+
+
+def _agent(path: Path, launch: Launch, out: Path, *args: str) -> subprocess.Popen:
+    """``swarm agent`` for drone 2, joining ``launch`` as from another machine."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "swarm.cli", "agent", "--scenario", str(path), "--id", "2",
+         "--run-id", launch.run_id, "--connect", launch.hub, "--out", str(out), *args],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def test_a_two_machine_run_is_whole_and_equals_a_local_launch(tmp_path):
+    # The README's recipe on loopback: drones 0 and 1 here, drone 2 joining with
+    # 'swarm agent'; its logs come back over Zenoh, checked, so the run directory has
+    # every drone: the same, bit for bit, as a launch of all three here.
+    path = scenario_file(tmp_path, 6.0)  # (metrics are taken after start_s, 5 s)
+    local = Launch(path, tmp_path / "local")
+    local.finish()
+    launch = Launch(path, tmp_path / "run", "--local", "0,1")
+    agent = _agent(path, launch, tmp_path / "remote")
+    text = launch.finish()
+    out, _ = agent.communicate(timeout=60)
+    assert agent.returncode == 0, out
+    run, ref = read_run(tmp_path / "run"), read_run(tmp_path / "local")
+    assert run.manifest["remote_logs"] == {"2": "fetched"}, text
+    for name in ("state", "reference", "rotor_speed", "wind", "saturation"):
+        np.testing.assert_array_equal(run.arrays[name], ref.arrays[name], err_msg=name)
+    assert run.metrics["swarm"] == ref.metrics["swarm"]
+    assert run.metrics["drones"]["2"]["rms_formation_error_m"] is not None
+    assert run.manifest["drones"]["2"]["exit_code"] == 0
+    assert any(e.get("source") == "drone 2" for e in run.events)  # its events came too
+
+
+def test_logs_that_could_not_be_fetched_are_said_and_gathered_later(tmp_path):
+    path = scenario_file(tmp_path, 6.0)
+    launch = Launch(path, tmp_path / "run", "--local", "0,1", "--fetch-timeout", "1")
+    agent = _agent(path, launch, tmp_path / "remote", "--serve-logs", "0")
+    launch.finish()
+    agent.communicate(timeout=60)
+    run = read_run(tmp_path / "run")
+    assert run.manifest["remote_logs"]["2"].startswith("missing")
+    assert run.metrics["drones"]["2"]["rms_tracking_error_m"] is None  # no data for it
+    p = subprocess.run([sys.executable, "-m", "swarm.cli", "gather", str(tmp_path / "run"),
+                        str(tmp_path / "remote"), "--no-plots"], cwd=ROOT, text=True,
+                       capture_output=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    run = read_run(tmp_path / "run")
+    assert run.manifest["remote_logs"]["2"] == "gathered"
+    ref = simulate(load_scenario(path)).logs.state
+    assert np.max(np.abs(run.arrays["state"] - ref)) <= 1e-9
+    assert run.metrics["drones"]["2"]["rms_tracking_error_m"] is not None
+
+
+def test_an_agent_with_a_bad_run_id_says_so(tmp_path):
+    path = scenario_file(tmp_path, 1.0)
+    p = subprocess.run([sys.executable, "-m", "swarm.cli", "agent", "--scenario", str(path),
+                        "--id", "2", "--run-id", "", "--connect", "tcp/127.0.0.1:1"],
+                       cwd=ROOT, text=True, capture_output=True, timeout=60)
+    assert p.returncode == 2 and "--run-id" in p.stderr and "Traceback" not in p.stderr
