@@ -40,6 +40,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from swarm.ranges import check_ranges, spec
+
 # Indices into the packed per-drone parameter vector (see Vehicle.packed).
 P_MASS, P_ARM, P_IX, P_IY, P_IZ, P_IR = 0, 1, 2, 3, 4, 5
 P_K1, P_K2, P_K3, P_K4, P_K5, P_K6 = 6, 7, 8, 9, 10, 11
@@ -51,19 +53,36 @@ N_PARAMS = 17
 class Vehicle:
     """Physical parameters of one quadrotor (the paper's values by default)."""
 
-    mass_kg: float = 0.2  # m [kg]
-    arm_m: float = 0.2  # l [m]
-    inertia_kg_m2: tuple[float, float, float] = (1.25e-3, 1.25e-3, 1.25e-3)  # Ix, Iy, Iz
+    # Ranges: from a 10 g micro quadrotor to a 25 kg one, with margin (see swarm.ranges).
+    mass_kg: float = spec(0.2, lo=0.01, hi=50.0, unit="kg",  # m [kg]
+                          doc="m, the whole vehicle's mass")
+    arm_m: float = spec(0.2, lo=0.01, hi=5.0, unit="m",  # l [m]
+                        doc="l, centre to rotor axis")
+    inertia_kg_m2: tuple[float, float, float] = spec(  # Ix, Iy, Iz [kg m^2]
+        (1.25e-3, 1.25e-3, 1.25e-3), lo=1e-7, hi=100.0, unit="kg m^2",
+        doc="Ix, Iy, Iz, the body's principal moments of inertia")
     # I_r is not given in the paper: a 5-inch propeller + rotor bell is about 6e-6 kg m^2.
-    rotor_inertia_kg_m2: float = 6.0e-6  # I_r [kg m^2]
-    drag: tuple[float, float, float, float, float, float] = (0.01,) * 6  # K1..K6 [N s/m]
-    thrust_coeff: float = 1.5e-5  # b [N s^2]
-    yaw_coeff: float = 2.0e-7  # d [N m s^2]
+    rotor_inertia_kg_m2: float = spec(6.0e-6, lo=0.0, hi=0.1, unit="kg m^2",  # I_r [kg m^2]
+                                      doc="I_r, one rotor's inertia (gyroscopic term)")
+    # Real linear drag is 0.01 to 0.5; 10 N s/m on 10 g is already a 1 ms time constant.
+    drag: tuple[float, float, float, float, float, float] = spec(  # K1..K6 [N s/m]
+        (0.01,) * 6, lo=0.0, hi=10.0, unit="N s/m",
+        doc="K1..K6, linear drag: K1..K3 on the body rates, K4..K6 on the air-relative "
+            "velocity")
+    thrust_coeff: float = spec(1.5e-5, lo=1e-9, hi=1e-3, unit="N s^2",  # b [N s^2]
+                               doc="b, thrust per squared rotor speed")
+    yaw_coeff: float = spec(2.0e-7, lo=1e-12, hi=1e-4, unit="N m s^2",  # d [N m s^2]
+                            doc="d, drag torque per squared rotor speed")
     # Not given in the paper: 260 rad/s gives a thrust-to-weight ratio of about 2.07.
-    rotor_speed_max_rad_s: float = 260.0  # [rad/s]
-    gravity_mps2: float = 9.81  # g [m/s^2]
-    quadratic_drag_area_m2: float = 0.0  # C_d A, 0 = linear drag only [m^2]
-    air_density_kg_m3: float = 1.225  # rho [kg/m^3]
+    rotor_speed_max_rad_s: float = spec(260.0, lo=10.0, hi=1e4, unit="rad/s",  # [rad/s]
+                                        doc="rotor speed limit (about 95 000 rpm at most)")
+    gravity_mps2: float = spec(9.81, lo=0.0, hi=30.0, unit="m/s^2",  # g [m/s^2]
+                               doc="g (Jupiter's 24.8 fits)")
+    quadratic_drag_area_m2: float = spec(0.0, lo=0.0, hi=2.0, unit="m^2",  # C_d A [m^2]
+                                         doc="C_d A of the quadratic drag, 0 = linear drag "
+                                             "only")
+    air_density_kg_m3: float = spec(1.225, lo=0.01, hi=2.0, unit="kg/m^3",  # rho [kg/m^3]
+                                    doc="rho, for the quadratic drag (Mars' 0.02 fits)")
 
     def __post_init__(self) -> None:
         for name in ("mass_kg", "arm_m", "thrust_coeff", "yaw_coeff",
@@ -77,6 +96,8 @@ class Vehicle:
                 raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
         if min(self.drag) < 0:
             raise ValueError(f"drag: must be >= 0, got {self.drag}")
+        # Ranges before the cross-field check: an arm of 1e9 m is named as such.
+        check_ranges(self)
         if self.max_thrust_n <= self.hover_thrust_n:
             raise ValueError(
                 f"rotor_speed_max_rad_s: {self.rotor_speed_max_rad_s} rad/s cannot lift "

@@ -10,14 +10,22 @@ input, negative feedback ``u = -C(s) y``:
 
 Each is evaluated bare, with one sample of delay (``exp(-s T)``, 3rd-order Pade) and with
 a first-order motor lag ``1 / (tau s + 1)`` as well. The figures are checked against
-each other: at the phase crossover ``|1 + L| = 1 - 1/GM``, so the sensitivity peak
-``Ms >= GM / (GM - 1)``; and ``PM >= 2 asin(1 / (2 Ms))`` bounds ``Ms`` by the phase
-margin. The paper's own numbers fail the first check (see :data:`PAPER`).
+each other: at the phase crossover ``|1 + L| = |1 - 1/GM|``, so the sensitivity peak
+``Ms >= GM / |GM - 1|`` (``sensitivity_peak_bound_db``); and ``PM >= 2 asin(1 / (2 Ms))``
+bounds ``Ms`` by the phase margin. The paper's own numbers fail the first check (see
+:data:`PAPER`).
+
+**No crossover.** A margin is infinite when its crossover does not exist: the gain
+margin when the phase never crosses -180 deg, the phase margin when ``|L|`` never crosses
+1. The text table prints ``inf``; ``swarm margins --json`` (strict JSON) prints ``null``
+for the margin and for its crossover frequency, which does not exist either. With an
+infinite gain margin the bound on ``Ms`` is 0 dB (``GM / (GM - 1) -> 1``).
 """
 
 from __future__ import annotations
 
 import math
+import textwrap
 
 import control as ct
 import numpy as np
@@ -29,15 +37,22 @@ from swarm.dynamics import Vehicle
 PAPER = {"ladrc": {"gain_margin_db": 10.0, "phase_margin_deg": 60.0, "sensitivity_peak_db": 2.0},
          "pd": {"gain_margin_db": 6.0, "phase_margin_deg": 45.0, "sensitivity_peak_db": 5.0}}
 
+CASES = ("bare", "sample_delay", "delay_and_motor_lag")
+
 
 def db(x: float) -> float:
     return 20.0 * math.log10(x) if x > 0 else float("-inf")
 
 
-def ms_lower_bound_db(gain_margin_db: float) -> float:
-    """The least sensitivity peak a gain margin allows: ``GM / (GM - 1)``, in dB."""
+def ms_lower_bound_db(gain_margin_db: float | None) -> float:
+    """The least sensitivity peak a gain margin allows, ``GM / |GM - 1|``, in dB.
+
+    ``None`` (JSON's null) or infinity is no phase crossover: the bound is then 0 dB. A
+    gain margin of exactly 0 dB puts a closed-loop pole on the axis: no finite bound."""
+    if gain_margin_db is None or math.isinf(gain_margin_db):
+        return 0.0
     gm = 10.0 ** (gain_margin_db / 20.0)
-    return db(gm / (gm - 1.0)) if gm > 1 else float("inf")
+    return db(gm / abs(gm - 1.0)) if gm != 1 else float("inf")
 
 
 def ladrc_controller(g: LadrcGains, b0: float) -> ct.StateSpace:
@@ -52,71 +67,100 @@ def ladrc_controller(g: LadrcGains, b0: float) -> ct.StateSpace:
 
 
 def loop_figures(loop: ct.LTI) -> dict[str, float]:
-    """Gain margin [dB], phase margin [deg], their frequencies, the peak of |S| [dB], and
-    whether the closed loop is stable at all (margins of an unstable loop mean nothing)."""
+    """Gain margin [dB], phase margin [deg], their frequencies, the peak of |S| [dB] and
+    the least peak the gain margin allows [dB], and whether the closed loop is stable at
+    all (margins of an unstable loop mean nothing)."""
     poles = ct.poles(ct.feedback(loop, 1))
     gm, pm, wg, wp = ct.margin(loop)
     w = np.logspace(-2, 5, 6000)
     resp = ct.frequency_response(loop, w)
     lj = np.squeeze(resp.complex)
-    ms = float(np.max(1.0 / np.abs(1.0 + lj)))
-    return {"gain_margin_db": db(gm) if np.isfinite(gm) else float("inf"),
+    # sup |S| includes w -> inf, where S -> 1 / (1 + D): on a finite grid a peak that is
+    # that limit would read as a hair below it (-0.00 dB).
+    d_inf = float(np.squeeze(ct.ss(loop).D))
+    ms = max(float(np.max(1.0 / np.abs(1.0 + lj))), 1.0 / abs(1.0 + d_inf))
+    gm_db = db(gm) if np.isfinite(gm) else float("inf")
+    return {"gain_margin_db": gm_db,
             "phase_margin_deg": float(pm), "phase_crossover_rad_s": float(wg),
             "gain_crossover_rad_s": float(wp), "sensitivity_peak_db": db(ms),
+            "sensitivity_peak_bound_db": ms_lower_bound_db(gm_db),
             "stable": bool(np.all(poles.real < 0)),
             "slowest_closed_loop_pole": float(poles.real.max())}
 
 
-def roll_margins(vehicle: Vehicle, ladrc: LadrcGains, pd_kp: float, pd_kd: float,
-                 dt: float = 1e-3, motor_tau_s: float = 0.02) -> dict:
-    """Figures of both controllers, bare / with sample delay / with delay and motor lag."""
+def _b0(vehicle: Vehicle, g: LadrcGains) -> float:
+    return 1.0 / vehicle.inertia_kg_m2[1] if g.b0 is None else g.b0
+
+
+def roll_loops(vehicle: Vehicle, ladrc: LadrcGains, pd_kp: float, pd_kd: float,
+               dt: float = 1e-3, motor_tau_s: float = 0.02) -> dict[str, dict[str, ct.LTI]]:
+    """The open loops ``L = C P``: ``{controller: {case: L}}`` (cases :data:`CASES`)."""
     iy = vehicle.inertia_kg_m2[1]
     drag = vehicle.arm_m * vehicle.drag[1] / iy
     plant = ct.tf([1.0 / iy], [1.0, drag, 0.0])
     plant_comp = ct.tf([1.0 / iy], [1.0, 0.0, 0.0])  # PD cancels the known drag
     delay = ct.tf(*ct.pade(dt, 3))
     motor = ct.tf([1.0], [motor_tau_s, 1.0])
-    b0 = 1.0 / iy if ladrc.b0 is None else ladrc.b0
+    b0 = _b0(vehicle, ladrc)
     controllers = {"ladrc": (ct.ss2tf(ladrc_controller(ladrc, b0)), plant),
                    "pd": (ct.tf([iy * pd_kd, iy * pd_kp], [1.0]), plant_comp)}
-    out: dict = {"motor_tau_s": motor_tau_s, "dt_s": dt}
-    for name, (c, p) in controllers.items():
-        out[name] = {
-            "bare": loop_figures(c * p),
-            "sample_delay": loop_figures(c * p * delay),
-            "delay_and_motor_lag": loop_figures(c * p * delay * motor),
-        }
-    out["paper"] = PAPER
+    return {name: dict(zip(CASES, (c * p, c * p * delay, c * p * delay * motor), strict=True))
+            for name, (c, p) in controllers.items()}
+
+
+def roll_margins(vehicle: Vehicle, ladrc: LadrcGains, pd_kp: float, pd_kd: float,
+                 dt: float = 1e-3, motor_tau_s: float = 0.02) -> dict:
+    """Figures of both controllers, bare / with sample delay / with delay and motor lag,
+    with the gains they were computed for; the ``swarm margins --json`` object."""
+    loops = roll_loops(vehicle, ladrc, pd_kp, pd_kd, dt, motor_tau_s)
+    out: dict = {"motor_tau_s": motor_tau_s, "dt_s": dt,
+                 "gains": {"ladrc": {"omega_c": ladrc.omega_c, "omega_o": ladrc.omega_o,
+                                     "b0": _b0(vehicle, ladrc)},
+                           "pd": {"kp": pd_kp, "kd": pd_kd}}}
+    for name, cases in loops.items():
+        out[name] = {case: loop_figures(loop) for case, loop in cases.items()}
+    out["paper"] = {name: p | {"sensitivity_peak_bound_db": ms_lower_bound_db(
+        p["gain_margin_db"])} for name, p in PAPER.items()}
     out["paper_consistent"] = {
-        name: PAPER[name]["sensitivity_peak_db"] >= ms_lower_bound_db(
-            PAPER[name]["gain_margin_db"])
-        for name in PAPER}
+        name: p["sensitivity_peak_db"] >= p["sensitivity_peak_bound_db"]
+        for name, p in out["paper"].items()}
     return out
 
 
+def _fig(v: float | None, spec: str) -> str:
+    """A figure of :func:`roll_margins` or of its JSON: None (null) is no crossover, an
+    infinite margin."""
+    return format(float("inf") if v is None else v, spec)
+
+
 def table(res: dict) -> str:
+    """The text table of :func:`roll_margins`'s result, or of that result read back from
+    its JSON (where an infinite margin is null)."""
     lines = [f"Roll loop at hover (loop broken at the plant input; delay = one {res['dt_s']:g} s "
              f"sample, motor lag tau = {res['motor_tau_s']:g} s)",
              f"{'controller / case':34} {'GM [dB]':>8} {'PM [deg]':>9} {'Ms [dB]':>8} "
              f"{'Ms >= (GM) [dB]':>16}"]
     for name in ("ladrc", "pd"):
-        for case, f in res[name].items():
+        for case in CASES:
+            f = res[name][case]
             if not f["stable"]:
                 lines.append(f"{name + ' / ' + case:34} {'closed loop UNSTABLE (pole at '}"
                              f"{f['slowest_closed_loop_pole']:+.1f} rad/s)")
                 continue
-            lines.append(f"{name + ' / ' + case:34} {f['gain_margin_db']:>8.2f} "
-                         f"{f['phase_margin_deg']:>9.2f} {f['sensitivity_peak_db']:>8.2f} "
-                         f"{ms_lower_bound_db(f['gain_margin_db']):>16.2f}")
+            lines.append(f"{name + ' / ' + case:34} {_fig(f['gain_margin_db'], '>8.2f')} "
+                         f"{_fig(f['phase_margin_deg'], '>9.2f')} "
+                         f"{_fig(f['sensitivity_peak_db'], '>8.2f')} "
+                         f"{_fig(f['sensitivity_peak_bound_db'], '>16.2f')}")
         p = res["paper"][name]
         lines.append(f"{name + ' / paper':34} {p['gain_margin_db']:>8.2f} "
                      f"{p['phase_margin_deg']:>9.2f} {p['sensitivity_peak_db']:>8.2f} "
-                     f"{ms_lower_bound_db(p['gain_margin_db']):>16.2f}")
+                     f"{p['sensitivity_peak_bound_db']:>16.2f}")
     for name, ok in res["paper_consistent"].items():
         if not ok:
             p = res["paper"][name]
-            lines.append(f"paper's {name}: a {p['gain_margin_db']:g} dB gain margin forces "
-                         f"Ms >= {ms_lower_bound_db(p['gain_margin_db']):.2f} dB, but it "
-                         f"reports {p['sensitivity_peak_db']:g} dB: the figures contradict "
-                         "each other")
+            lines.append(textwrap.fill(
+                f"paper's {name}: a {p['gain_margin_db']:g} dB gain margin forces "
+                f"Ms >= {p['sensitivity_peak_bound_db']:.2f} dB, but it reports "
+                f"{p['sensitivity_peak_db']:g} dB: the figures contradict each other",
+                width=92, subsequent_indent="  "))
     return "\n".join(lines)

@@ -42,7 +42,7 @@ POSITION_M = 1e5  # |coordinate| limit [m]
 OFFSET_M = 1e4  # |formation offset| limit [m]
 TIME_S = 604800.0  # a week [s]
 MAX_ID = 65535  # drone ids travel as 16 bits
-MAX_DRONE_STEPS = 1e9  # physics steps x drones: about half an hour of compute at most
+MAX_DRONE_STEPS = 1e9  # physics steps x drones: 8 min at the benchmark's 2.2 M drone-steps/s
 # Logged samples x drones: each drone-sample is 31 float64 of logs, so about 5 GB.
 MAX_LOGGED_SAMPLES = 2e7
 
@@ -105,7 +105,8 @@ class Trajectory:
                              doc="corner blends' acceleration limit")
     # How fast the heading (and a path-frame formation with it) may turn at a waypoint
     # corner: a V 6 m deep turning at 10 deg/s moves its tips 1 m/s faster than its leader.
-    turn_rate_dps: float = spec(10.0, lo=0.01, hi=3600.0, unit="deg/s",  # [deg/s]
+    # A huge limit is no limit (the turn then spans just the corner's blend): 1e5 allowed.
+    turn_rate_dps: float = spec(10.0, lo=0.01, hi=1e5, unit="deg/s",  # [deg/s]
                                 doc="heading rate limit at a waypoint corner")
 
     def __post_init__(self) -> None:

@@ -91,6 +91,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from swarm.ranges import check_ranges, spec
+
 FT_M = 0.3048  # one foot [m]
 DEFAULT_GUST_FRONT_SPEED_MPS = 5.0  # gust front speed when unset and the mean wind is 0 [m/s]
 POWER_LAW_MIN_ALTITUDE_M = 0.1  # altitude clamp for the power-law profile [m]
@@ -172,13 +174,23 @@ def _check_vector3(name: str, value: object) -> tuple[float, float, float]:
 class GustConfig:
     """One discrete 1-cosine gust (see the module docstring for the formula)."""
 
-    start_s: float  # time the front passes origin_m [s]
-    origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # where the front is at start_s [m]
-    heading_deg: float = 0.0  # direction the front travels, from +x toward +y [deg]
-    speed_mps: float | None = None  # front speed [m/s]; None: mean_speed_mps, or 5 if that is 0
-    amplitude_mps: float = 3.0  # V_m, peak gust velocity [m/s]
-    direction: tuple[float, float, float] = (1.0, 0.0, 0.0)  # gust velocity direction [-]
-    half_length_m: float = 10.0  # d_m, half the gust length [m]
+    # Ranges: a small quadrotor's weather (fronts up to 100 m/s, peaks up to 50 m/s).
+    start_s: float = spec(lo=-604800.0, hi=604800.0, unit="s",  # [s]
+                          doc="time the front passes origin_m (before 0: already on its way)")
+    origin_m: tuple[float, float, float] = spec(  # [m]
+        (0.0, 0.0, 0.0), lo=-1e5, hi=1e5, unit="m", doc="where the front is at start_s")
+    heading_deg: float = spec(0.0, lo=-360.0, hi=360.0, unit="deg",  # [deg]
+                              doc="direction the front travels, from +x toward +y")
+    speed_mps: float | None = spec(  # [m/s]
+        None, lo=0.01, hi=100.0, unit="m/s",
+        doc="front speed; unset: wind.mean_speed_mps, or 5 m/s if that is 0")
+    amplitude_mps: float = spec(3.0, lo=0.0, hi=50.0, unit="m/s",  # V_m [m/s]
+                                doc="V_m, peak gust velocity")
+    direction: tuple[float, float, float] = spec(  # [-]
+        (1.0, 0.0, 0.0), lo=-1000.0, hi=1000.0,
+        doc="gust velocity direction (normalised, so only its direction matters)")
+    half_length_m: float = spec(10.0, lo=0.1, hi=1e4, unit="m",  # d_m [m]
+                                doc="d_m, half the gust length")
 
     def __post_init__(self) -> None:
         _check_finite("start_s", self.start_s)
@@ -194,6 +206,7 @@ class GustConfig:
         object.__setattr__(self, "direction", direction)
         if _check_finite("half_length_m", self.half_length_m) <= 0:
             _fail("half_length_m", f"must be > 0 [m], got {self.half_length_m!r}")
+        check_ranges(self)
 
     @property
     def unit_direction(self) -> tuple[float, float, float]:
@@ -213,19 +226,36 @@ class GustConfig:
 class WindConfig:
     """The whole wind field: mean wind, shear, turbulence and gusts."""
 
-    mean_speed_mps: float = 0.0  # mean wind at ref_height_m [m/s]
-    direction_deg: float = 0.0  # direction the wind blows TOWARD, from +x toward +y [deg]
-    shear: str = "none"  # "none" | "power" | "log"
-    ref_height_m: float = 6.096  # height where the mean speed is mean_speed_mps (20 ft) [m]
-    shear_exponent: float = 1 / 7  # power-law alpha [-]
-    roughness_m: float = 0.046  # log-profile z0 [m]
-    turbulence: str = "none"  # "none" | "dryden"
-    standard: str = "MIL-F-8785C"  # "MIL-F-8785C" | "MIL-HDBK-1797"
-    w20_mps: float = 0.0  # wind speed at 20 ft setting the intensities, 0 = none [m/s]
-    turbulence_altitude_m: float = 5.0  # altitude of the intensities and scales [m]
-    n_modes: int = 64  # Fourier modes per turbulence component [-]
-    advection_speed_mps: float | None = None  # turbulence advection; None: mean at turb alt [m/s]
-    gusts: tuple[GustConfig, ...] = ()  # discrete gusts (a list or dicts are converted)
+    # Ranges: beyond 50 m/s of wind (a hurricane is 33) no small quadrotor flies.
+    mean_speed_mps: float = spec(0.0, lo=0.0, hi=50.0, unit="m/s",  # [m/s]
+                                 doc="mean wind at ref_height_m")
+    direction_deg: float = spec(0.0, lo=-360.0, hi=360.0, unit="deg",  # [deg]
+                                doc="direction the wind blows TOWARD, from +x toward +y")
+    shear: str = spec("none", choices=SHEAR_MODELS,  # "none" | "power" | "log"
+                      doc="mean-wind profile with altitude")
+    ref_height_m: float = spec(6.096, lo=0.1, hi=1e4, unit="m",  # [m]
+                               doc="height where the mean speed is mean_speed_mps (20 ft)")
+    shear_exponent: float = spec(1 / 7, lo=0.0, hi=1.0,  # power-law alpha [-]
+                                 doc="power-law alpha")
+    roughness_m: float = spec(0.046, lo=1e-5, hi=10.0, unit="m",  # z0 [m]
+                              doc="log-profile z0 (open water 2e-4, city centre 2)")
+    turbulence: str = spec("none", choices=TURBULENCE_MODELS,  # "none" | "dryden"
+                           doc="turbulence model")
+    standard: str = spec("MIL-F-8785C", choices=DRYDEN_STANDARDS,
+                         doc="which Dryden standard the length scales follow")
+    w20_mps: float = spec(0.0, lo=0.0, hi=50.0, unit="m/s",  # [m/s]
+                          doc="wind speed at 20 ft setting the intensities, 0 = none "
+                              "(severe: 15)")
+    turbulence_altitude_m: float = spec(5.0, lo=0.1, hi=1e4, unit="m",  # [m]
+                                        doc="altitude of the intensities and length scales")
+    # Each mode is a cosine per drone per step: 4096 of them is already slow.
+    n_modes: int = spec(64, lo=1, hi=4096,  # [-]
+                        doc="Fourier modes per turbulence component")
+    advection_speed_mps: float | None = spec(  # [m/s]
+        None, lo=0.0, hi=100.0, unit="m/s",
+        doc="turbulence advection; unset: the mean wind at turbulence_altitude_m")
+    gusts: tuple[GustConfig, ...] = spec(  # a list or dicts are converted
+        (), doc="discrete 1-cosine gusts")
 
     def __post_init__(self) -> None:
         if _check_finite("mean_speed_mps", self.mean_speed_mps) < 0:
@@ -277,6 +307,7 @@ class WindConfig:
                 _fail(f"gusts[{i}]", f"expected a GustConfig, got {gust!r}")
             gusts.append(gust)
         object.__setattr__(self, "gusts", tuple(gusts))
+        check_ranges(self)
 
 
 @dataclass(frozen=True)

@@ -44,8 +44,21 @@ def test_run_writes_a_complete_run_directory(tmp_path):
     np.testing.assert_array_equal(read_run(tmp_path / "again").arrays["state"], a["state"])
 
 
+def strict_json(text: str) -> object:
+    """``text`` parsed as RFC 8259 JSON: ``NaN`` or ``Infinity`` anywhere fails."""
+    def refuse(constant: str) -> None:
+        raise AssertionError(f"not strict JSON: {constant}")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_margins_json_is_strict_and_says_null_for_no_crossover():
+    res = strict_json(swarm("margins", "--json").stdout)
+    assert res  # (the PD loop's bare gain margin is infinite: null, not Infinity)
+    assert "null" in swarm("margins", "--json").stdout
+
+
 def test_paper_json_has_both_controllers_the_paper_and_every_reading():
-    res = json.loads(swarm("paper", "--json").stdout)
+    res = strict_json(swarm("paper", "--json").stdout)
     for ctrl in ("ladrc", "pd"):
         for key in ("settling_s.x", "settling_s.y", "settling_s.z", "disturbance_rms_m"):
             # Strict JSON: a signal that never settles has null, not NaN.

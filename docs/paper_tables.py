@@ -1,0 +1,93 @@
+"""The README's Table 2 and roll-margins tables, generated from what the commands print.
+
+    python docs/paper_tables.py           # print both blocks
+    python docs/paper_tables.py --write   # replace them in README.md
+
+``swarm paper --json`` and ``swarm margins --json`` on the paper's scenario are read
+back (strict JSON: a figure that does not exist is null) and laid out by the commands'
+own text tables, ``swarm.paper.table`` and ``swarm.margins.table``, each between its
+markers in README.md (``<!-- paper-table: begin -->`` ... ``<!-- paper-table: end -->``,
+likewise ``margins-table``). ``tests/test_published.py`` checks that README.md holds
+these blocks, to the printed digits, and that the figures its prose quotes are these.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import re
+from pathlib import Path
+
+from swarm import cli, margins, paper
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIO = ROOT / "scenarios" / "paper_step.toml"
+BLOCKS = ("paper-table", "margins-table")
+# The README's prose quotes the margins with a faster motor too (--motor-tau 0.005).
+FAST_MOTOR_TAU_S = 0.005
+
+
+def markers(name: str) -> tuple[str, str]:
+    return f"<!-- {name}: begin -->", f"<!-- {name}: end -->"
+
+
+def command_json(*argv: str) -> dict:
+    """What ``swarm ARGV --json`` prints, read back."""
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        rc = cli.main([*argv, "--json"])
+    if rc != 0:
+        raise RuntimeError(f"swarm {' '.join(argv)} --json exited with {rc}")
+    return json.loads(out.getvalue())
+
+
+def results() -> dict[str, dict]:
+    """``swarm paper --json``, ``swarm margins --json`` (the default motor lag) and
+    ``swarm margins --motor-tau 0.005 --json``, all on the paper's scenario."""
+    return {"paper": command_json("paper", str(SCENARIO)),
+            "margins": command_json("margins", str(SCENARIO)),
+            "margins_fast_motor": command_json("margins", str(SCENARIO),
+                                               "--motor-tau", f"{FAST_MOTOR_TAU_S:g}")}
+
+
+def blocks(res: dict[str, dict]) -> dict[str, str]:
+    """The README blocks' contents (text tables in fences) from :func:`results`."""
+    # The "why rows differ" notes are the README's own bullets, with their figures checked.
+    return {"paper-table": f"```\n{paper.table(res['paper'], with_notes=False)}\n```",
+            "margins-table": f"```\n{margins.table(res['margins'])}\n```"}
+
+
+def block(text: str, name: str) -> str | None:
+    """What README ``text`` holds between ``name``'s markers, None if it has none."""
+    begin, end = markers(name)
+    m = re.search(re.escape(begin) + r"\n(.*?)\n" + re.escape(end), text, re.S)
+    return None if m is None else m.group(1)
+
+
+def replace_in(text: str, name: str, body: str) -> str:
+    """``text`` with the block between ``name``'s markers replaced by ``body``."""
+    begin, end = markers(name)
+    pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
+    if not pattern.search(text):
+        raise ValueError(f"README.md has no {begin} ... {end} block")
+    return pattern.sub(lambda _: f"{begin}\n{body}\n{end}", text)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--write", action="store_true", help="replace the blocks in README.md")
+    args = p.parse_args()
+    new = blocks(results())
+    if args.write:
+        readme = ROOT / "README.md"
+        text = readme.read_text()
+        for name, body in new.items():
+            text = replace_in(text, name, body)
+        readme.write_text(text)
+    print("\n\n".join(new.values()))
+
+
+if __name__ == "__main__":
+    main()
