@@ -62,8 +62,11 @@ def settle_after(t: np.ndarray, e: np.ndarray, t_event: float, tol_m: float = 0.
                  hold_s: float = 1.0, before_s: float = 3.0) -> float:
     """Seconds from ``t_event`` until ``e`` is back within ``tol_m`` of its level in the
     ``before_s`` before the event, for at least ``hold_s``; NaN if it never is."""
-    base = np.median(e[(t >= t_event - before_s) & (t < t_event)])
+    before = (t >= t_event - before_s) & (t < t_event)
     after = t >= t_event
+    if not before.any() or not after.any() or not np.isfinite(t_event):
+        return float("nan")  # (the event falls outside the run: nothing to measure)
+    base = np.median(e[before])
     ok = e[after] <= base + tol_m
     ta = t[after]
     dt = t[1] - t[0]
@@ -109,8 +112,10 @@ def compare(scenario: Scenario, out: Path | None, plots: bool = True) -> dict:
         "frame": scenario.formation.frame,
         "seed": scenario.seed,
         "window_s": [scenario.trajectory.start_s, scenario.duration_s],
-        "wind_push_mps2": {"peak": float(push[keep].max()),
-                           "rms": float(np.sqrt(np.mean(push[keep] ** 2)))},
+        # (None when the run ends before the metrics' window starts)
+        "wind_push_mps2": {"peak": float(push[keep].max()) if keep.any() else None,
+                           "rms": float(np.sqrt(np.mean(push[keep] ** 2)))
+                           if keep.any() else None},
         "gust_arrival_s": gust_arrivals(scenario, tracks["consensus_ladrc"], t),
     }
     if out is not None:
@@ -141,8 +146,8 @@ def table(report: dict) -> str:
     lines = [f"{report['scenario']} (seed {report['seed']}, {report['law']} law, offsets in "
              f"the {report['frame']} frame), metrics over "
              f"{report['window_s'][0]:g}-{report['window_s'][1]:g} s; wind push peak "
-             f"{report['wind_push_mps2']['peak']:.2f} m/s^2, RMS "
-             f"{report['wind_push_mps2']['rms']:.2f} m/s^2",
+             f"{_f(report['wind_push_mps2']['peak'])} m/s^2, RMS "
+             f"{_f(report['wind_push_mps2']['rms'])} m/s^2",
              "",
              f"{'controller':22} {'RMS form. [m]':>13} {'max form. [m]':>13} "
              f"{'paper max':>9} {'RMS track [m]':>13} {'max track [m]':>13} "

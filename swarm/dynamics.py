@@ -160,11 +160,16 @@ def _largest_fraction(s0: tuple, d: tuple, s_max: float) -> float:
 @numba.njit(cache=True, error_model="numpy")
 def allocate_kernel(u1: float, u2: float, u3: float, u4: float, p: np.ndarray,
                     w_out: np.ndarray) -> int:
-    """Thrust-first allocation of ``(u1..u4)`` to rotor speeds within ``[0, w_max]``.
+    """Attitude-first allocation of ``(u1..u4)`` to rotor speeds within ``[0, w_max]``.
 
-    The collective thrust is clamped to what the rotors can give; then the roll/pitch
-    torques are scaled down together until every rotor fits, then yaw with what room is
-    left. Returns a bit mask: 1 thrust clamped, 2 roll/pitch scaled, 4 yaw scaled.
+    The exact inverse of the mixer when every rotor can deliver it. Otherwise roll and
+    pitch come first: the collective thrust (clamped to what the rotors give) moves as
+    little as it must for the roll/pitch torques to fit, and only torques wider than the
+    rotors' whole range are scaled down (together, keeping their direction); then yaw
+    with what room is left. A thrust-first order leaves no attitude authority at all
+    while the climb saturates every rotor, and a drone that starts tilted or off its
+    slot then flips. Returns a bit mask: 1 thrust changed, 2 roll/pitch scaled, 4 yaw
+    scaled.
     """
     b, lb, d = p[P_B], p[P_ARM] * p[P_B], p[P_D]
     s_max = p[P_WMAX] * p[P_WMAX]
@@ -188,9 +193,20 @@ def allocate_kernel(u1: float, u2: float, u3: float, u4: float, p: np.ndarray,
         for i in range(4):
             w_out[i] = math.sqrt(min(max(base + drp[i] + dyw[i], 0.0), s_max))
         return flags
-    alpha = _largest_fraction((base, base, base, base), drp, s_max)
-    if alpha < 1.0:
+    # Roll/pitch first: move the collective (the thrust gives way) so that the torques
+    # fit; only torques wider than the rotors' whole range are scaled down.
+    lo = min(drp[0], drp[1], drp[2], drp[3])
+    hi = max(drp[0], drp[1], drp[2], drp[3])
+    if hi - lo <= s_max:
+        alpha = 1.0
+        fitted = min(max(base, -lo), s_max - hi)
+    else:
+        alpha = s_max / (hi - lo)
+        fitted = -alpha * lo
         flags |= 2
+    if abs(fitted - base) > 1e-12 * s_max:  # (not round-off)
+        flags |= 1
+    base = fitted
     after_rp = (base + alpha * drp[0], base + alpha * drp[1], base + alpha * drp[2],
                 base + alpha * drp[3])
     beta = _largest_fraction(after_rp, dyw, s_max)

@@ -84,17 +84,39 @@ def test_allocation_inverts_the_mixer_within_limits(speeds):
 
 @settings(max_examples=200, deadline=None)
 @given(st.floats(0.0, 3.0), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-0.1, 0.1))
-def test_allocation_respects_limits_and_keeps_thrust_first(u1, u2, u3, u4):
+def test_allocation_respects_limits_and_keeps_roll_and_pitch_first(u1, u2, u3, u4):
     w, flags = allocate(np.array([u1, u2, u3, u4]), V)
     assert np.all(w >= 0) and np.all(w <= V.rotor_speed_max_rad_s + 1e-9)
     got = mix(w, V)
-    if u1 <= V.max_thrust_n:
-        assert math.isclose(got[0], u1, rel_tol=1e-9, abs_tol=1e-9)  # thrust is kept
-    if flags & 2 == 0:  # roll/pitch not scaled: delivered exactly
+    s_max = V.rotor_speed_max_rad_s**2
+    lb = V.arm_m * V.thrust_coeff
+    span = max(abs(u2), abs(u3)) / lb  # the widest opposite pair's spread of squares
+    if span <= s_max * (1 - 1e-9):  # the torques fit the rotors' range: delivered exactly
         np.testing.assert_allclose(got[1:3], [u2, u3], atol=1e-9)
-    else:  # scaled down together: same direction, smaller size
+        assert flags & 2 == 0
+    if flags & 2:  # scaled down together: same direction, smaller size
         assert np.hypot(*got[1:3]) <= np.hypot(u2, u3) + 1e-12
         assert got[1] * u2 >= -1e-15 and got[2] * u3 >= -1e-15
+    if flags & 1 == 0:  # the thrust untouched: delivered exactly
+        assert math.isclose(got[0], u1, rel_tol=1e-9, abs_tol=1e-9)
+    else:  # it gave way only where the roll/pitch torques did not fit around it
+        base = min(max(u1 / V.thrust_coeff / 4, 0.0), s_max)
+        spread = np.array([-u3, -u2, u3, u2]) / lb / 2
+        assert u1 < 0 or u1 > V.max_thrust_n or not (
+            (base + spread >= -1e-12 * s_max).all()  # (the kernel's round-off allowance)
+            and (base + spread <= s_max * (1 + 1e-12)).all())
+
+
+def test_a_saturating_climb_keeps_the_roll_and_pitch_it_asks_for():
+    # Twice the rotors' thrust, and a roll torque: thrust-first allocation would give
+    # every rotor its maximum and no torque; roll/pitch first gives the torque exactly
+    # and the most thrust that leaves room for it.
+    u = np.array([2.0 * V.max_thrust_n, 0.0, 0.02, 0.0])
+    w, flags = allocate(u, V)
+    got = mix(w, V)
+    assert flags & 1 and not flags & 2
+    np.testing.assert_allclose(got[1:3], u[1:3], atol=1e-12)
+    assert got[0] < V.max_thrust_n and np.isclose(w.max(), V.rotor_speed_max_rad_s)
 
 
 def test_batch_of_n_equals_n_single_calls():
@@ -120,3 +142,12 @@ def test_wind_enters_as_drag_on_air_relative_velocity():
     dq = derivatives(x, w, quad, wind=wind)
     extra = 0.5 * quad.air_density_kg_m3 * 0.02 * np.linalg.norm(wind) * wind / quad.mass_kg
     np.testing.assert_allclose(dq[3:6] - dx[3:6], extra, atol=1e-12)
+
+
+def test_the_readmes_rotor_figures():
+    # README, "Rotor limits": hover needs 180.8 rad/s per rotor, and w_max = 260 rad/s
+    # gives a thrust-to-weight of 2.07 (printed to those digits).
+    v = Vehicle()
+    assert round(v.hover_rotor_speed_rad_s, 1) == 180.8
+    assert v.rotor_speed_max_rad_s == 260.0
+    assert round(v.max_thrust_n / v.hover_thrust_n, 2) == 2.07

@@ -219,7 +219,8 @@ CLAIMS = [
     ("paper", r"g tan\((\d+) deg\) = (\d+\.\d+) m/s\^2 the tilt limit allows",
      [lambda r: r["paper"]["analysis"]["tilt_max_deg"],
       lambda r: r["paper"]["analysis"]["tilt_limited_accel_mps2"]]),
-    ("paper", r"peak pitch \((\d+\.\d+) deg under\s+LADRC\) is the clamp, not (\d+\.\d+) deg",
+    ("paper", r"peak pitch \((\d+\.\d+) deg under\s+LADRC\) is the clamp's doing, not "
+              r"(\d+\.\d+) deg",
      [lambda r: r["paper"]["ladrc"]["peak_deg.theta.manoeuvre"],
       lambda r: r["paper"]["paper"]["ladrc"]["peak_deg.theta"]]),
     ("paper", r"gives its\s+(\d+\.\d+)/(\d+\.\d+) deg",
@@ -314,8 +315,10 @@ def test_the_proses_claims_hold(generated):
     assert p["ladrc"]["settling_s.y"] is not None
     alim = a["tilt_limited_accel_mps2"]
     assert a["initial_demand_mps2"]["x"] > alim  # "far beyond"
-    assert a["tilt_max_deg"] - 1.0 < p["ladrc"]["peak_deg.theta.manoeuvre"] <= a[
-        "tilt_max_deg"]  # "is the clamp"
+    # "the clamp's doing": the demand is cut to the tilt limit, and the pitch peaks near
+    # it (the attitude loop follows the clamped command with its own lag).
+    assert 0.8 * a["tilt_max_deg"] < p["ladrc"]["peak_deg.theta.manoeuvre"] <= a[
+        "tilt_max_deg"]
     over = {k for k, v in a["disturbance_peak_mps2"].items() if v > alim}
     assert over == {"force/t", "force/t-5"}  # "neither controller holds x" only there
     m, fast = res["margins"], res["margins_fast_motor"]

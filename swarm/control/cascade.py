@@ -24,7 +24,7 @@ Inner loops, per drone, one of:
 - **Compensated PD** (:mod:`swarm.control.pd`): ``u = I (kp e + kd e' - known terms)``
   for the angles and ``u1 = m (kp e + kd e' + g + K6 z'/m) / (cos(theta) cos(phi))``.
 
-Then thrust-first allocation to rotor speeds (:func:`swarm.dynamics.allocate_kernel`).
+Then attitude-first allocation to rotor speeds (:func:`swarm.dynamics.allocate_kernel`).
 """
 
 from __future__ import annotations
