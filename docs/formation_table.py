@@ -12,9 +12,10 @@ RMS and max formation error, the string gain and the spacing errors' growth per 
 from __future__ import annotations
 
 import argparse
-import re
 from dataclasses import replace
 from pathlib import Path
+
+import readme_blocks
 
 from swarm.compare import compare
 from swarm.scenario import load_scenario
@@ -22,7 +23,7 @@ from swarm.scenario import load_scenario
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ("triangle_wind", "v7_lemniscate", "v5_corners", "chain12_corners",
              "v24_lemniscate")
-BEGIN, END = "<!-- formation-table: begin -->", "<!-- formation-table: end -->"
+BLOCK = "formation-table"  # its name in README.md (readme_blocks)
 ROWS = (("consensus_ladrc", "pva", "consensus-LADRC, pva"),
         ("consensus_ladrc", "pv", "consensus-LADRC, pv"),
         ("decentralised_pd", "pva", "decentralised PD"))
@@ -56,22 +57,13 @@ def table(reps: dict[str, dict[str, dict]]) -> str:
     return "\n".join(lines)
 
 
-def replace_in(text: str, new_table: str) -> str:
-    """``text`` with the block between the markers replaced by ``new_table``."""
-    pattern = re.compile(re.escape(BEGIN) + r".*?" + re.escape(END), re.S)
-    if not pattern.search(text):
-        raise ValueError(f"README.md has no {BEGIN} ... {END} block")
-    return pattern.sub(lambda _: f"{BEGIN}\n{new_table}\n{END}", text)
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--write", action="store_true", help="replace the table in README.md")
     args = p.parse_args()
     text = table(reports())
     if args.write:
-        readme = ROOT / "README.md"
-        readme.write_text(replace_in(readme.read_text(), text))
+        readme_blocks.write({BLOCK: text})
     print(text)
 
 

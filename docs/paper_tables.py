@@ -17,8 +17,9 @@ import argparse
 import contextlib
 import io
 import json
-import re
 from pathlib import Path
+
+import readme_blocks
 
 from swarm import cli, margins, paper
 
@@ -27,10 +28,6 @@ SCENARIO = ROOT / "scenarios" / "paper_step.toml"
 BLOCKS = ("paper-table", "margins-table")
 # The README's prose quotes the margins with a faster motor too (--motor-tau 0.005).
 FAST_MOTOR_TAU_S = 0.005
-
-
-def markers(name: str) -> tuple[str, str]:
-    return f"<!-- {name}: begin -->", f"<!-- {name}: end -->"
 
 
 def command_json(*argv: str) -> dict:
@@ -59,33 +56,13 @@ def blocks(res: dict[str, dict]) -> dict[str, str]:
             "margins-table": f"```\n{margins.table(res['margins'])}\n```"}
 
 
-def block(text: str, name: str) -> str | None:
-    """What README ``text`` holds between ``name``'s markers, None if it has none."""
-    begin, end = markers(name)
-    m = re.search(re.escape(begin) + r"\n(.*?)\n" + re.escape(end), text, re.S)
-    return None if m is None else m.group(1)
-
-
-def replace_in(text: str, name: str, body: str) -> str:
-    """``text`` with the block between ``name``'s markers replaced by ``body``."""
-    begin, end = markers(name)
-    pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
-    if not pattern.search(text):
-        raise ValueError(f"README.md has no {begin} ... {end} block")
-    return pattern.sub(lambda _: f"{begin}\n{body}\n{end}", text)
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--write", action="store_true", help="replace the blocks in README.md")
     args = p.parse_args()
     new = blocks(results())
     if args.write:
-        readme = ROOT / "README.md"
-        text = readme.read_text()
-        for name, body in new.items():
-            text = replace_in(text, name, body)
-        readme.write_text(text)
+        readme_blocks.write(new)
     print("\n\n".join(new.values()))
 
 

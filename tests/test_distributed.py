@@ -113,8 +113,8 @@ def test_killed_follower_is_dropped_and_the_others_fly_on(tmp_path, topology):
     launch = Launch(scenario_file(tmp_path, 30.0), tmp_path / "run", "--topology", topology)
     pid = launch.pid(2)
     wait_until(lambda: launch.logged_rows(2) >= 300, 60, "drone 2 to fly 3 s")
+    killed_at = time.time()  # (before: the others may see the loss before we look)
     os.kill(pid, signal.SIGKILL)
-    killed_at = time.time()
     launch.finish()
     run = read_run(tmp_path / "run")
     lost = [e for e in run.events if e["kind"] == "drone_lost" and e["drone_id"] == 2]

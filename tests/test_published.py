@@ -5,7 +5,6 @@ against a fresh run, and each number in those sections' prose against the comman
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import re
@@ -14,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.signal
+from docs_scripts import readme_blocks
 from scipy.optimize import brentq
 
 from swarm.margins import ms_lower_bound_db, roll_loops
@@ -28,17 +28,9 @@ SECTIONS = {"paper": "## The paper's Table 2 against ours",
 NUMBER = re.compile(r"(?<![\w^.\-])[-+]?\d+(?:\.\d+)?")
 
 
-def _generator():
-    spec = importlib.util.spec_from_file_location("paper_tables",
-                                                  ROOT / "docs" / "paper_tables.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.fixture(scope="module")
 def generated():
-    gen = _generator()
+    gen = readme_blocks.load("paper_tables")
     return gen, gen.results()  # one `swarm paper --json` run (several 20 s simulations)
 
 
@@ -146,7 +138,7 @@ def test_the_readme_blocks_are_the_generated_ones(generated):
     gen, res = generated
     text = (ROOT / "README.md").read_text()
     for name, body in gen.blocks(res).items():
-        shown = gen.block(text, name)
+        shown = readme_blocks.block(text, name)
         assert shown is not None, f"README.md lacks the generated {name} block"
         (words, nums), (swords, snums) = _tokens(body), _tokens(shown)
         assert words == swords, f"{name}: the text differs; run python docs/paper_tables.py --write"

@@ -2,24 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
-import re
 from pathlib import Path
 
 import pytest
+from docs_scripts import readme_blocks
 
 ROOT = Path(__file__).resolve().parent.parent
 # The table prints metres to 3 decimals and gains to 2: a figure may differ by one unit
 # in its last digit (another CPU or BLAS rounding the same run differently), no more.
 TOL = {2: 0.011, 3: 0.0011}
-
-
-def _generator():
-    spec = importlib.util.spec_from_file_location("formation_table",
-                                                  ROOT / "docs" / "formation_table.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _rows(table: str) -> dict[tuple[str, str], list[str]]:
@@ -32,7 +23,7 @@ def _rows(table: str) -> dict[tuple[str, str], list[str]]:
 
 @pytest.fixture(scope="module")
 def generated():
-    gen = _generator()
+    gen = readme_blocks.load("formation_table")
     reps = gen.reports()
     return gen, reps, gen.table(reps)
 
@@ -40,9 +31,9 @@ def generated():
 def test_the_readme_formation_table_is_the_generated_one(generated):
     gen, _, table = generated
     text = (ROOT / "README.md").read_text()
-    block = re.search(re.escape(gen.BEGIN) + r"\n(.*?)\n" + re.escape(gen.END), text, re.S)
+    block = readme_blocks.block(text, gen.BLOCK)
     assert block, "README.md lacks the generated formation table"
-    ours, theirs = _rows(table), _rows(block.group(1))
+    ours, theirs = _rows(table), _rows(block)
     assert ours.keys() == theirs.keys()
     for key, cells in ours.items():
         for got, shown in zip(cells, theirs[key], strict=True):
