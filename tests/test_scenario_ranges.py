@@ -33,8 +33,8 @@ from swarm.wind import GustConfig, WindConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
-# The dataclasses whose ranges this task owns (ControllerConfig's parts and the envelope
-# belong to other modules: docs/scenarios.md shows what they lack).
+# The dataclasses whose every number has a range (ControllerConfig's parts and the
+# envelope have none yet: docs/scenarios.md shows what they lack).
 RANGED = (Scenario, DroneSpec, Trajectory, Disturbance, Formation, Vehicle, WindConfig,
           GustConfig)
 TRIANGLE = (ROOT / "scenarios" / "triangle_wind.toml").read_text()
