@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from swarm.ranges import check_ranges, spec
+
 BREACHES = ("", "the state is not finite", "it flipped past the tilt limit",
             "it hit the ground", "it ran away (speed)", "it ran away (distance)",
             "it spins too fast")
@@ -34,13 +36,20 @@ class Envelope:
     """Limits past which a drone has crashed. The defaults catch a flip and a diverged
     simulation, and no state a flying drone reaches (the paper has no ground)."""
 
-    tilt_max_deg: float = 90.0  # beyond this tilt it is upside down [deg]
-    ground_z_m: float | None = None  # below this altitude it hit the ground [m]; None: none
-    speed_max_mps: float = 100.0  # faster than this it has run away [m/s]
-    distance_max_m: float = 1e5  # farther than this from the origin [m]
-    rate_max_rad_s: float = 200.0  # a body rate above this [rad/s]
+    tilt_max_deg: float = spec(90.0, lo=1.0, hi=180.0, unit="deg",  # [deg]
+                               doc="beyond this tilt it has flipped (90: upside down)")
+    ground_z_m: float | None = spec(None, lo=-1e5, hi=1e5, unit="m",  # [m]
+                                    doc="below this altitude it hit the ground; unset: "
+                                        "no ground (the paper has none)")
+    speed_max_mps: float = spec(100.0, lo=0.1, hi=1e4, unit="m/s",  # [m/s]
+                                doc="faster than this it has run away")
+    distance_max_m: float = spec(1e5, lo=1.0, hi=1e7, unit="m",  # [m]
+                                 doc="farther than this from the origin it has run away")
+    rate_max_rad_s: float = spec(200.0, lo=0.1, hi=1e5, unit="rad/s",  # [rad/s]
+                                 doc="a body rate above this: it spins out of control")
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         if not 0 < self.tilt_max_deg <= 180:
             raise ValueError(f"tilt_max_deg: must be in (0, 180], got {self.tilt_max_deg}")
         for name in ("speed_max_mps", "distance_max_m", "rate_max_rad_s"):

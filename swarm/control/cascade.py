@@ -53,6 +53,7 @@ from swarm.dynamics import (
     allocate_kernel,
     mix_kernel,
 )
+from swarm.ranges import check_ranges, spec
 
 CONTROLLERS = ("ladrc", "pd")
 
@@ -77,13 +78,19 @@ N_REF = 10
 class PositionGains:
     """Outer PD position loop (the paper: kp = kd = 5 on x and y)."""
 
-    kp: float = 5.0  # [1/s^2]
-    kd: float = 5.0  # [1/s]
-    tilt_max_deg: float = 30.0  # limit on the commanded pitch and roll [deg]
+    kp: float = spec(5.0, lo=1e-3, hi=1e3, unit="1/s^2",  # [1/s^2]
+                     doc="proportional gain on position")
+    kd: float = spec(5.0, lo=1e-3, hi=1e3, unit="1/s",  # [1/s]
+                     doc="derivative gain on position")
+    tilt_max_deg: float = spec(30.0, lo=1.0, hi=89.0, unit="deg",  # [deg]
+                               doc="limit on the commanded pitch and roll")
     # Not in the paper: a LESO on x and y that estimates the horizontal total disturbance
     # (wind, drag, d(t)) and cancels it in the outer loop; 0 = off (the paper's PD).
     # Used by the LADRC controller only (the PD baseline has no observer).
-    observer_omega_o: float = 0.0  # [rad/s]
+    observer_omega_o: float = spec(0.0, lo=0.0, hi=500.0, unit="rad/s",  # [rad/s]
+                                   doc="bandwidth of a LESO on x and y that cancels the "
+                                       "horizontal disturbance (not in the paper; 0: "
+                                       "off; LADRC only)")
 
     def __post_init__(self) -> None:
         if not self.kp > 0:
@@ -94,6 +101,7 @@ class PositionGains:
             raise ValueError(f"tilt_max_deg: must be in (0, 90), got {self.tilt_max_deg}")
         if self.observer_omega_o < 0:
             raise ValueError(f"observer_omega_o: must be >= 0, got {self.observer_omega_o}")
+        check_ranges(self)
 
 
 @dataclass(frozen=True)

@@ -30,14 +30,19 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from swarm.ranges import check_ranges, spec
+
 
 @dataclass(frozen=True)
 class LadrcGains:
     """Bandwidths of one LADRC channel."""
 
-    omega_c: float  # controller bandwidth [rad/s]
-    omega_o: float  # observer bandwidth [rad/s]
-    b0: float | None = None  # input gain estimate; None = nominal from the vehicle
+    omega_c: float = spec(lo=1e-2, hi=1e3, unit="rad/s",  # [rad/s]
+                          doc="controller bandwidth")
+    omega_o: float = spec(lo=1e-2, hi=5e3, unit="rad/s",  # [rad/s]
+                          doc="observer bandwidth")
+    b0: float | None = spec(None, lo=-1e8, hi=1e8,  # [1/(kg m^2)] or [1/kg]
+                            doc="input gain estimate; unset: nominal from the vehicle")
 
     def __post_init__(self) -> None:
         if not self.omega_c > 0:
@@ -46,6 +51,7 @@ class LadrcGains:
             raise ValueError(f"omega_o: must be > 0, got {self.omega_o}")
         if self.b0 is not None and self.b0 == 0:
             raise ValueError("b0: must be non-zero")
+        check_ranges(self)
         if self.omega_c >= self.omega_o:
             warnings.warn(f"omega_c: {self.omega_c} >= omega_o {self.omega_o}: the observer "
                           "should be faster than the controller (typically 3x)", stacklevel=2)

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from swarm.ranges import check_ranges, spec
+
 DERIVATIVE_MODES = ("measurement", "error")
 
 
@@ -27,11 +29,15 @@ DERIVATIVE_MODES = ("measurement", "error")
 class PdGains:
     """Gains of the compensated PD inner loops (the paper: kp = kd = 15, all channels)."""
 
-    kp: float = 15.0  # proportional gain [1/s^2]
-    kd: float = 15.0  # derivative gain [1/s]
-    derivative: str = "error"  # "error" | "measurement"
+    kp: float = spec(15.0, lo=1e-3, hi=1e4, unit="1/s^2",  # [1/s^2]
+                     doc="proportional gain")
+    kd: float = spec(15.0, lo=1e-3, hi=1e4, unit="1/s",  # [1/s]
+                     doc="derivative gain")
+    derivative: str = spec("error", choices=DERIVATIVE_MODES,
+                           doc="where the derivative acts: on the error or the measurement")
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         if not self.kp > 0:
             raise ValueError(f"kp: must be > 0, got {self.kp}")
         if not self.kd > 0:
