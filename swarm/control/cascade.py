@@ -35,7 +35,13 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from swarm.control.ladrc import LadrcGains, correct_kernel, law_kernel, predict_kernel
+from swarm.control.ladrc import (
+    LadrcGains,
+    correct_kernel,
+    law_kernel,
+    observer_gains,
+    predict_kernel,
+)
 from swarm.control.pd import PdGains
 from swarm.dynamics import (
     P_ARM,
@@ -56,6 +62,7 @@ from swarm.dynamics import (
 from swarm.ranges import check_ranges, spec
 
 CONTROLLERS = ("ladrc", "pd")
+OBSERVER_MIN_RAD_S = 0.01  # the slowest LESO bandwidth a scenario may set [rad/s]
 
 # Packed gain vector layout (per drone).
 G_KIND, G_POS_KP, G_POS_KD, G_TILT = 0, 1, 2, 3
@@ -102,6 +109,9 @@ class PositionGains:
         if self.observer_omega_o < 0:
             raise ValueError(f"observer_omega_o: must be >= 0, got {self.observer_omega_o}")
         check_ranges(self)
+        if 0 < self.observer_omega_o < OBSERVER_MIN_RAD_S:  # (slower is no observer at all)
+            raise ValueError(f"observer_omega_o: {self.observer_omega_o:g} is neither 0 (off) "
+                             f"nor in [{OBSERVER_MIN_RAD_S:g}, 500] rad/s")
 
 
 @dataclass(frozen=True)
@@ -151,7 +161,7 @@ class ControllerConfig:
         wo = self.position.observer_omega_o
         if wo > 0 and self.kind == "ladrc":
             g[G_POS_OBS] = 1.0
-            g[G_POS_OBS + 1 : G_POS_OBS + 4] = LadrcGains(1.0, wo).observer_gains(dt)
+            g[G_POS_OBS + 1 : G_POS_OBS + 4] = observer_gains(wo, dt)
         return g
 
 

@@ -68,10 +68,16 @@ class LadrcGains:
 
     def observer_gains(self, dt: float) -> tuple[float, float, float]:
         """Discrete current-observer gains ``(l1, l2, l3)`` for sample time ``dt`` [s]."""
-        beta = math.exp(-self.omega_o * dt)
-        return (1.0 - beta**3,
-                1.5 / dt * (1.0 - beta) ** 2 * (1.0 + beta),
-                (1.0 - beta) ** 3 / dt**2)
+        return observer_gains(self.omega_o, dt)
+
+
+def observer_gains(omega_o: float, dt: float) -> tuple[float, float, float]:
+    """The current observer's gains ``(l1, l2, l3)`` for bandwidth ``omega_o`` [rad/s] at
+    sample time ``dt`` [s] (the module docstring's equations)."""
+    beta = math.exp(-omega_o * dt)
+    return (1.0 - beta**3,
+            1.5 / dt * (1.0 - beta) ** 2 * (1.0 + beta),
+            (1.0 - beta) ** 3 / dt**2)
 
 
 @numba.njit(cache=True, error_model="numpy")
