@@ -27,8 +27,9 @@ class DivergenceError(RuntimeError):
     after writing what was logged, so that they exit non-zero with one line."""
 
 
-# Packed envelope row (per scenario): cos(tilt limit), ground z, speed, distance, rate.
-N_ENVELOPE = 5
+# Packed envelope row (per scenario): cos(tilt limit), ground z, speed, distance, rate,
+# and the pitch/roll below which the tilt cannot exceed the limit (no trigonometry then).
+N_ENVELOPE = 6
 
 
 @dataclass(frozen=True)
@@ -60,18 +61,24 @@ class Envelope:
     def packed(self) -> np.ndarray:
         """``(N_ENVELOPE,)`` as :func:`breach_kernel` reads it."""
         ground = -math.inf if self.ground_z_m is None else self.ground_z_m
-        return np.array([math.cos(math.radians(self.tilt_max_deg)), ground,
-                         self.speed_max_mps, self.distance_max_m, self.rate_max_rad_s])
+        c = math.cos(math.radians(self.tilt_max_deg))
+        # cos(theta) cos(phi) >= cos(a)^2 while |theta|, |phi| <= a: the tilt stays
+        # within the limit if cos(a)^2 >= c, i.e. a = acos(sqrt(c)) (for c >= 0).
+        fast = math.acos(math.sqrt(c)) if c > 0 else math.radians(min(self.tilt_max_deg, 90))
+        return np.array([c, ground, self.speed_max_mps, self.distance_max_m,
+                         self.rate_max_rad_s, fast])
 
 
 @numba.njit(cache=True, error_model="numpy")
 def breach_kernel(x: np.ndarray, env: np.ndarray) -> int:
     """0 if state ``x (12,)`` is inside the packed envelope ``env``, else the code of the
     first limit it breaks (an index into :data:`BREACHES`)."""
+    total = 0.0  # any NaN or infinity makes the sum so (inf - inf too)
     for k in range(12):
-        if not math.isfinite(x[k]):
-            return 1
-    if math.cos(x[6]) * math.cos(x[7]) < env[0]:
+        total += x[k]
+    if not math.isfinite(total):
+        return 1
+    if max(abs(x[6]), abs(x[7])) > env[5] and math.cos(x[6]) * math.cos(x[7]) < env[0]:
         return 2
     if x[2] < env[1]:
         return 3

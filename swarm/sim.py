@@ -59,9 +59,14 @@ def _reference(traj, mode, base, j, dt, r, slot):
         r[k] = traj[j, k]
     tau = j * dt
     if mode == REF_TRAJECTORY or mode == REF_CONSENSUS:
-        slot_kernel(traj[j], base, slot)
-        for k in range(9):
-            r[k] = slot[k]
+        h = T_HEADING
+        if traj[j, h] == 0.0 and traj[j, h + 1] == 0.0 and traj[j, h + 2] == 0.0:
+            for k in range(3):  # offsets that do not turn: the same numbers, no trigonometry
+                r[k] += base[k]
+        else:
+            slot_kernel(traj[j], base, slot)
+            for k in range(9):
+                r[k] = slot[k]
         if mode == REF_CONSENSUS:  # the deviation, at constant acceleration
             for k in range(3):
                 r[k] += base[3 + k] + base[6 + k] * tau + 0.5 * base[9 + k] * tau * tau

@@ -30,7 +30,7 @@ def slot_kernel(row: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """Slot kinematics ``out (9,)`` ``[S, S', S'']`` for body offset ``b (3,)`` at the
     trajectory row ``row (N_TRAJ,)``."""
     h, w, al = row[T_HEADING], row[T_HEADING + 1], row[T_HEADING + 2]
-    ch, sh = math.cos(h), math.sin(h)
+    ch, sh = (1.0, 0.0) if h == 0.0 else (math.cos(h), math.sin(h))  # (world frame: 0)
     ox = ch * b[0] - sh * b[1]
     oy = sh * b[0] + ch * b[1]
     out[0], out[1], out[2] = row[0] + ox, row[1] + oy, row[2] + b[2]
