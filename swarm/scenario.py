@@ -110,8 +110,6 @@ class Trajectory:
                                 doc="heading rate limit at a waypoint corner")
 
     def __post_init__(self) -> None:
-        if self.kind not in TRAJECTORIES:
-            raise ValueError(f"kind: expected one of {TRAJECTORIES}, got {self.kind!r}")
         for name in ("radius_m", "period_s", "speed_mps", "accel_mps2", "turn_rate_dps"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
@@ -142,13 +140,7 @@ class Disturbance:
     scale: float = spec(1.0, lo=-100.0, hi=100.0, doc="multiplies d")  # [-]
 
     def __post_init__(self) -> None:
-        for name, allowed in (("axis", ("x", "y", "z")),
-                              ("unit", ("acceleration", "force")),
-                              ("time", ("absolute", "shifted"))):
-            if getattr(self, name) not in allowed:
-                raise ValueError(
-                    f"{name}: expected one of {allowed}, got {getattr(self, name)!r}")
-        check_ranges(self)
+        check_ranges(self)  # (the choices of axis, unit and time too)
 
     @property
     def reading(self) -> str:
@@ -180,19 +172,12 @@ class Formation:
                       doc="offsets fixed in the world, or turning with the heading")
 
     def __post_init__(self) -> None:
-        for name, allowed in (("law", FORMATION_LAWS), ("frame", FORMATION_FRAMES)):
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"{name}: expected one of {allowed}, "
-                                 f"got {getattr(self, name)!r}")
-        if self.leader_loss not in LEADER_LOSS_POLICIES:
-            raise ValueError(f"leader_loss: expected one of {LEADER_LOSS_POLICIES}, "
-                             f"got {self.leader_loss!r}")
         for e in self.edges:
             if len(e) != 2:
                 raise ValueError(f"edges: each edge is [listener, talker], got {list(e)}")
         if not self.staleness_s > 0:
             raise ValueError(f"staleness_s: must be > 0, got {self.staleness_s}")
-        check_ranges(self)
+        check_ranges(self)  # (the choices of leader_loss, law and frame too)
 
 
 @dataclass(frozen=True)

@@ -37,11 +37,8 @@ class PdGains:
                            doc="where the derivative acts: on the error or the measurement")
 
     def __post_init__(self) -> None:
-        check_ranges(self)
         if not self.kp > 0:
             raise ValueError(f"kp: must be > 0, got {self.kp}")
         if not self.kd > 0:
             raise ValueError(f"kd: must be > 0, got {self.kd}")
-        if self.derivative not in DERIVATIVE_MODES:
-            raise ValueError(
-                f"derivative: expected one of {DERIVATIVE_MODES}, got {self.derivative!r}")
+        check_ranges(self)  # (the choice of derivative too)
