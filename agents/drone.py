@@ -241,7 +241,8 @@ class Drone:
             if was_leader:
                 if new is not None:
                     self.events.add("leader_change", t=t, drone_id=self.ids[new],
-                                    detail=f"drone {self.ids[new]} takes over from {lost}")
+                                    detail=f"drone {self.ids[new]} takes over from {lost}",
+                                    replaces=lost)
                 else:
                     self.events.add("hold", t=t, drone_id=lost,
                                     detail="leader lost: every drone holds position")

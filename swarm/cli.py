@@ -193,14 +193,14 @@ def check_main(scenario_path: str, as_json: bool) -> Scenario:
     """``swarm check``: validate without flying; print the scenario with every default
     explicit (what a run would keep), then ``SCENARIO: ok (N drones, D s, ...)``."""
     import dataclasses
-    import json
 
+    from swarm import rundir
     from swarm.scenario import scenario_to_toml, summary
 
     s = load_scenario(scenario_path)  # a bad file raises ScenarioError: exit 2
     if as_json:
-        print(json.dumps({"scenario": scenario_path, "ok": True, "summary": summary(s),
-                          "config": dataclasses.asdict(s)}, indent=2))
+        print(rundir.dumps({"scenario": scenario_path, "ok": True, "summary": summary(s),
+                            "config": dataclasses.asdict(s)}))
     else:
         print(scenario_to_toml(s))
         print(f"{scenario_path}: ok ({summary(s)})")

@@ -332,7 +332,7 @@ def fault_summary(s: Scenario, events: list[dict]) -> list[dict]:
         i = ev["drone_id"]
         crash = next((e for e in events if e["kind"] == "crashed" and e["drone_id"] == i), None)
         took = next((e["drone_id"] for e in events if e["kind"] == "leader_change"
-                     and e.get("detail", "").endswith(f"from {i}")), None)
+                     and e.get("replaces") == i), None)
         out.append({"drone_id": i, "t": crash["t"] if crash else ev.get("t"),
                     "detected_in_s": ev.get("detection_delay_s"),
                     "why": crash["detail"] if crash else ev.get("detail"),

@@ -173,6 +173,9 @@ def test_killed_leader_hands_over_to_the_successor(tmp_path, edges):
     run = read_run(tmp_path / "run")
     changes = [e for e in run.events if e["kind"] == "leader_change"]
     assert changes and all(e["drone_id"] == 1 for e in changes)  # the named successor
+    assert all(e["replaces"] == 0 for e in changes)
+    (fault,) = run.manifest["faults"]
+    assert fault["drone_id"] == 0 and fault["was_leader"] and fault["taken_over_by"] == 1
     for ch in changes:  # the switch happens on the tick the loss is seen
         seen = [e for e in run.events if e["kind"] == "drone_lost" and e["drone_id"] == 0
                 and e.get("source") == ch.get("source")]
