@@ -76,12 +76,14 @@ def leaders(scenario: Scenario, alive: np.ndarray) -> np.ndarray:
 
 
 def formation_errors(scenario: Scenario, t: np.ndarray, positions: np.ndarray,
-                     alive: np.ndarray | None = None) -> np.ndarray:
+                     alive: np.ndarray | None = None, leader: np.ndarray | None = None,
+                     ) -> np.ndarray:
     """How far each drone is from its slot relative to the current leader's actual
     position ``(T, N)`` [m]: zero for the leader, NaN for a drone not alive and at
-    samples with no leader (see :func:`leaders`). ``positions (T, N, 3)``."""
+    samples with no leader. ``positions (T, N, 3)``; ``leader (T,)`` the leader's index
+    at each sample, -1 for none (default: :func:`leaders`; a live view knows it)."""
     alive = np.isfinite(positions[:, :, 0]) if alive is None else np.asarray(alive, bool)
-    lead = leaders(scenario, alive)
+    lead = leaders(scenario, alive) if leader is None else np.asarray(leader, np.int64)
     err = metrics.formation_error(positions, world_offsets(scenario, t), np.maximum(lead, 0))
     err[np.arange(t.size), np.maximum(lead, 0)] = 0.0  # (not round-off)
     err[~alive | (lead < 0)[:, None]] = np.nan
@@ -167,7 +169,7 @@ def formation_metrics(result: RunResult, window_start_s: float | None = None,
     pos = lg.state[:, :, 0:3]
     alive = alive_mask(lg.state) if alive is None else alive
     lead = leaders(s, alive)
-    form = formation_errors(s, t, pos, alive)
+    form = formation_errors(s, t, pos, alive, lead)
     spacing = spacing_errors(s, t, pos, alive)
     form[np.arange(t.size), np.maximum(lead, 0)] = np.nan  # a leader has no formation error
     track = metrics.error_norm(pos, lg.reference)

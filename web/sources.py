@@ -50,7 +50,6 @@ from swarm import report as swarm_report
 from swarm.compare import CONTROLLERS
 from swarm.messages import Flags
 from swarm.scenario import Scenario, load_scenario
-from swarm.slots import world_offsets
 
 __all__ = [
     "COMPARE_CONTROLLERS",
@@ -137,8 +136,7 @@ def formation_errors_at(scenario: Scenario, t: np.ndarray, positions: np.ndarray
             full[:, c] = pos[:, j]
     lead_ids = np.asarray(leader, dtype=np.int64).reshape(-1)
     lead = np.array([sids.index(int(d)) if int(d) in sids else -1 for d in lead_ids])
-    err = metrics.formation_error(full, world_offsets(scenario, t), np.maximum(lead, 0))
-    err[lead < 0] = np.nan
+    err = swarm_report.formation_errors(scenario, t, full, leader=lead)
     out = np.full((len(t), len(ids)), np.nan)
     for j, c in enumerate(cols):
         if c >= 0:
