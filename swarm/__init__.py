@@ -30,7 +30,7 @@ def _use_numba_cache_for_this_source() -> None:
     if "numba" in sys.modules:
         from numba.core import config
 
-        config.CACHE_DIR = folder
+        config.CACHE_DIR = folder  # type: ignore[attr-defined]
 
 
 _use_numba_cache_for_this_source()

@@ -104,6 +104,7 @@ def compare(scenario: Scenario, out: Path | None, plots: bool = True) -> dict:
         }
     push = wind_push(results["consensus_ladrc"])
     keep = t >= scenario.trajectory.start_s
+    marks = gust_arrivals(scenario, tracks["consensus_ladrc"], t)
     report = {
         **summary,
         "paper": PAPER,
@@ -116,7 +117,7 @@ def compare(scenario: Scenario, out: Path | None, plots: bool = True) -> dict:
         "wind_push_mps2": {"peak": float(push[keep].max()) if keep.any() else None,
                            "rms": float(np.sqrt(np.mean(push[keep] ** 2)))
                            if keep.any() else None},
-        "gust_arrival_s": gust_arrivals(scenario, tracks["consensus_ladrc"], t),
+        "gust_arrival_s": marks,
     }
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -126,7 +127,6 @@ def compare(scenario: Scenario, out: Path | None, plots: bool = True) -> dict:
         if plots:
             from swarm.plots import compare_plots
 
-            marks = report["gust_arrival_s"]
             compare_plots(out, t, {k: errors[k] for k in ("consensus_ladrc",
                                                           "decentralised_pd")},
                           {k: tracks[k] for k in ("consensus_ladrc", "decentralised_pd")},

@@ -193,7 +193,7 @@ def talker_means(graph: Graph, values: np.ndarray, heard: np.ndarray | None = No
     """
     w, has = _weights(graph, None if heard is None else tuple(heard.tolist()))
     # Rows nobody listens to may be NaN (not heard): zero them so 0 * NaN cannot leak.
-    listened = w.any(axis=0)
+    listened = np.asarray(w.any(axis=0))
     out = np.einsum("ij,bjk->bik", w, np.where(listened[:, None], values, 0.0))
     out[:, ~has] = np.nan
     return out, has

@@ -33,10 +33,11 @@ from pathlib import Path
 import numpy as np
 
 from swarm import consensus, rundir
+from swarm.logs import Logs
 from swarm.messages import Command, ControlMessage, Flags, StateHead, StateMessage
 from swarm.report import write_run
 from swarm.scenario import Scenario, load_scenario
-from swarm.sim import Logs, RunResult, controller_name, warm_up
+from swarm.sim import RunResult, controller_name, warm_up
 from swarm.transport import Endpoints, ZenohBus, free_tcp_endpoint, logs_key
 
 
@@ -417,9 +418,7 @@ def _assemble(s: Scenario, out: Path, controller: str,
         if not (folder / "state.npy").exists():
             continue
         part = Logs.load(folder, dt_log)
-        for name in ("state", "reference", "rotor_speed", "wind", "disturbance_estimate",
-                     "inputs", "saturation"):
-            getattr(whole, name)[:, i] = getattr(part, name)[:, 0]
+        whole.put(i, part)
         done = folder / "done.json"
         sat[i] = (json.loads(done.read_text())["saturated_steps"] if done.exists()
                   else int((part.saturation[:, 0] != 0).sum() * s.log_every))

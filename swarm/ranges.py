@@ -51,8 +51,12 @@ def fmt(x: float) -> str:
     if isinstance(x, int) and not isinstance(x, bool):
         if abs(x) < 10**20:
             return str(x)
-        x = Decimal(x)  # a TOML integer may have 400 digits: no float holds it
-    s = f"{x:.6g}"
+        return _short(f"{Decimal(x):.6g}")  # a TOML integer may have 400 digits
+    return _short(f"{x:.6g}")
+
+
+def _short(s: str) -> str:
+    """``1e+09`` as ``1e9``, ``1.50000e-300`` as ``1.5e-300``."""
     if "e" in s:
         mantissa, exponent = s.split("e")
         if "." in mantissa:

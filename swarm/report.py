@@ -180,7 +180,7 @@ def formation_metrics(result: RunResult, window_start_s: float | None = None,
     # take-off's climb saturates by design; afterwards it should not).
     late_sat = (lg.saturation[keep] != 0) & alive[keep]
     dt_log = s.log_every * s.dt_s
-    per = {}
+    per: dict[str, dict] = {}
     for i, d in enumerate(s.drones):
         f_rms, f_max = _finite_stats(form[keep, i])
         t_rms, t_max = _finite_stats(track[keep, i])
@@ -232,11 +232,8 @@ def write_run(result: RunResult, out: Path, plots: bool = True, engine: str = "i
         s, result.controller, engine, graph_edges(s), **manifest_extra))
     if alive is None:
         alive = ~np.isnan(lg.state[:, :, 0])
-    rundir.write_trajectory(
-        out / "trajectory.npz", t=lg.t, state=lg.state, reference=lg.reference,
-        rotor_speed=lg.rotor_speed, wind=lg.wind,
-        disturbance_estimate=lg.disturbance_estimate, inputs=lg.inputs,
-        saturation=lg.saturation, alive=alive, drone_ids=np.array(s.drone_ids))
+    rundir.write_trajectory(out / "trajectory.npz", t=lg.t, **lg.arrays(), alive=alive,
+                            drone_ids=np.array(s.drone_ids))
     rundir.write_json(out / "metrics.json", run_metrics(result))
     log = rundir.EventLog(out / "events.jsonl")
     for ev in events if events is not None else result.events:

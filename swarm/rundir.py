@@ -4,9 +4,8 @@ Layout of ``runs/<time>-<scenario>/`` (documented in the README)::
 
     scenario.toml     the scenario as run, every value explicit
     manifest.json     seed, controller, drone ids, leader, edges, versions, command, host
-    trajectory.npz    t (T,), state (T, N, 12), reference (T, N, 3), rotor_speed (T, N, 4),
-                      wind (T, N, 3), disturbance_estimate (T, N, 4), inputs (T, N, 4),
-                      saturation (T, N), alive (T, N), drone_ids (N,)
+    trajectory.npz    t (T,), the logged arrays of :class:`swarm.logs.Logs` (T, N, ...),
+                      alive (T, N), drone_ids (N,)
     metrics.json      the run's metrics
     events.jsonl      one JSON object per line: t, wall, kind, drone_id, detail
     plots/*.png       report plots
@@ -28,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm import logs
 from swarm.scenario import Scenario, scenario_to_toml
 
-ARRAYS = ("t", "state", "reference", "rotor_speed", "wind", "disturbance_estimate",
-          "inputs", "saturation", "alive", "drone_ids")
+ARRAYS = ("t", *logs.NAMES, "alive", "drone_ids")  # trajectory.npz
 
 
 def default_run_dir(scenario_name: str, root: str | Path = "runs", tag: str = "") -> Path:
@@ -110,7 +109,7 @@ def write_trajectory(path: Path, **arrays: np.ndarray) -> None:
     if missing:
         raise ValueError(f"trajectory arrays missing: {missing}")
     tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, **{k: np.asarray(v) for k, v in arrays.items()})
+    np.savez_compressed(tmp, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]
     tmp.replace(path)
 
 

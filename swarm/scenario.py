@@ -409,7 +409,7 @@ def _convert(tp: Any, value: Any, path: str, source: str) -> Any:
         options = [a for a in typing.get_args(tp) if a is not type(None)]
         return _convert(options[0], value, path, source)
     if dataclasses.is_dataclass(tp):
-        return _build(tp, value, path, source)
+        return _build(typing.cast(type, tp), value, path, source)
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, list):
@@ -452,7 +452,7 @@ def _emit(data: dict, prefix: list[str], lines: list[str], cls: type) -> None:
     """Write ``data`` (asdict of ``cls``) as TOML: plain keys first, then tables."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
     hints = typing.get_type_hints(cls)
-    tables = []
+    tables: list[tuple[str, Any, Any]] = []
     for name, value in data.items():
         key = _toml_key(fields[name])
         tp = hints[name]

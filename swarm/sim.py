@@ -30,6 +30,7 @@ from swarm.control.cascade import (
 from swarm.dynamics import rk4_kernel
 from swarm.envelope import BREACHES, breach_kernel
 from swarm.envelope import DivergenceError as DivergenceError  # (where users look for it)
+from swarm.logs import Logs
 from swarm.scenario import Scenario
 from swarm.slots import slot_kernel, slots_kernel
 from swarm.trajectory import T_HEADING
@@ -152,62 +153,6 @@ def _disturbance_row(scenario: Scenario) -> np.ndarray:
     d = scenario.disturbance
     return np.array([float(d.enabled), d.start_s, float(d.time == "shifted"),
                      float(d.unit == "force"), d.scale, "xyz".index(d.axis)])
-
-
-@dataclass
-class Logs:
-    """Logged time series of a set of drones, ``T`` rows at ``log_hz``."""
-
-    t: np.ndarray  # (T,) [s]
-    state: np.ndarray  # (T, M, 12)
-    reference: np.ndarray  # (T, M, 3) [m]
-    rotor_speed: np.ndarray  # (T, M, 4) [rad/s]
-    wind: np.ndarray  # (T, M, 3) air velocity [m/s]
-    disturbance_estimate: np.ndarray  # (T, M, 4) LESO z3 per channel (z, theta, phi, psi)
-    inputs: np.ndarray  # (T, M, 4) applied [u1 N, u2, u3, u4 N m]
-    saturation: np.ndarray  # (T, M) allocation bit mask
-
-    @classmethod
-    def on_disk(cls, folder: Path, rows: int, m: int, dt_log: float) -> Logs:
-        """Logs backed by ``.npy`` files in ``folder``, written in place by the kernel.
-
-        The pages belong to the files, so what was logged survives even a SIGKILL of the
-        process that wrote it.
-        """
-        folder.mkdir(parents=True, exist_ok=True)
-        shapes = {"state": (12, np.float64, np.nan), "reference": (3, np.float64, np.nan),
-                  "rotor_speed": (4, np.float64, np.nan), "wind": (3, np.float64, np.nan),
-                  "disturbance_estimate": (4, np.float64, np.nan),
-                  "inputs": (4, np.float64, np.nan), "saturation": (None, np.int64, 0)}
-        arrays = {}
-        for name, (width, dtype, fill) in shapes.items():
-            # Filled under a temporary name, then renamed: a reader never sees the zeros
-            # of a new file as logged rows. The mapping survives the rename.
-            tmp = folder / f".{name}.npy.tmp"
-            shape = (rows, m) if width is None else (rows, m, width)
-            mm = np.lib.format.open_memmap(tmp, mode="w+", dtype=dtype, shape=shape)
-            mm[:] = fill
-            tmp.replace(folder / f"{name}.npy")
-            arrays[name] = mm
-        return cls(t=np.arange(rows) * dt_log, **arrays)
-
-    @classmethod
-    def load(cls, folder: Path, dt_log: float) -> Logs:
-        """Logs that :meth:`on_disk` wrote (possibly by a process that died)."""
-        arrays = {name: np.load(folder / f"{name}.npy") for name in (
-            "state", "reference", "rotor_speed", "wind", "disturbance_estimate", "inputs",
-            "saturation")}
-        return cls(t=np.arange(arrays["state"].shape[0]) * dt_log, **arrays)
-
-    @classmethod
-    def empty(cls, rows: int, m: int, dt_log: float) -> Logs:
-        nan = np.nan
-        return cls(t=np.arange(rows) * dt_log,
-                   state=np.full((rows, m, 12), nan), reference=np.full((rows, m, 3), nan),
-                   rotor_speed=np.full((rows, m, 4), nan), wind=np.full((rows, m, 3), nan),
-                   disturbance_estimate=np.full((rows, m, 4), nan),
-                   inputs=np.full((rows, m, 4), nan),
-                   saturation=np.zeros((rows, m), dtype=np.int64))
 
 
 class DroneSet:
@@ -422,7 +367,7 @@ class References:
         ``has`` one), else from what it last heard."""
         base = np.zeros(N_BASE)
         if self.law == "pv":
-            if has:
+            if has and mean is not None:
                 slot = self._slots(row, [i])[0]
                 self._held[i, 0:6] = slot[0:6] + mean[0:6]
             base[0:6] = self._held[i, 0:6]
@@ -557,10 +502,7 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
     out = []
     for b, s in enumerate(scenarios):
         sl = slice(starts[b], starts[b + 1])
-        lg = drones.logs
-        sub = Logs(lg.t, lg.state[:, sl], lg.reference[:, sl], lg.rotor_speed[:, sl],
-                   lg.wind[:, sl], lg.disturbance_estimate[:, sl], lg.inputs[:, sl],
-                   lg.saturation[:, sl])
+        sub = drones.logs.drones(sl)
         crashes = [{"drone_id": s.drone_ids[c["row"] - starts[b]], "t": c["t"],
                     "reason": c["reason"]} for c in drones.crashes()
                    if starts[b] <= c["row"] < starts[b + 1]]
