@@ -10,6 +10,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from swarm.consensus import COUPLINGS
+from swarm.control.cascade import CONTROLLERS
 from swarm.envelope import DivergenceError
 from swarm.scenario import FORMATION_LAWS, Scenario, ScenarioError, load_scenario
 from swarm.transport import add_endpoint_arguments
@@ -254,9 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a scenario in-process and write a run directory")
     r.add_argument("scenario")
-    r.add_argument("--controller", choices=("ladrc", "pd"), default=None,
+    r.add_argument("--controller", choices=CONTROLLERS, default=None,
                    help="inner loops (default: the scenario's)")
-    r.add_argument("--coupling", choices=("consensus", "decentralised"),
+    r.add_argument("--coupling", choices=COUPLINGS,
                    default="consensus", help="how followers get their references")
     r.add_argument("--out", default=None, help="run directory (default runs/<time>-<name>)")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
@@ -290,8 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--host", default="127.0.0.1", help="web view host (with --web)")
     la.add_argument("--port", type=int, default=0, help="web view port, 0 = free (with --web)")
     la.add_argument("--out", default=None, help="run directory (default runs/<time>-<name>)")
-    la.add_argument("--controller", choices=("ladrc", "pd"), default=None)
-    la.add_argument("--coupling", choices=("consensus", "decentralised"), default="consensus")
+    la.add_argument("--controller", choices=CONTROLLERS, default=None)
+    la.add_argument("--coupling", choices=COUPLINGS, default="consensus")
     la.add_argument("--local", default=None, metavar="IDS",
                     help="comma-separated drone ids to start here (others join with "
                          "'swarm agent' from elsewhere)")
@@ -335,8 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--run-id", required=True, help="the launch's run id (it prints it)")
     ag.add_argument("--out", default="runs/agent", help="where this drone writes its logs")
     ag.add_argument("--realtime", action="store_true")
-    ag.add_argument("--controller", choices=("ladrc", "pd"), default=None)
-    ag.add_argument("--coupling", choices=("consensus", "decentralised"), default="consensus")
+    ag.add_argument("--controller", choices=CONTROLLERS, default=None)
+    ag.add_argument("--coupling", choices=COUPLINGS, default="consensus")
     ag.add_argument("--stall-timeout", type=float, default=10.0, metavar="S")
     ag.add_argument("--probe", type=float, default=2.0, metavar="S",
                     help="listen S seconds for a drone already flying under this id first")

@@ -39,6 +39,10 @@ import numpy as np
 
 from swarm.scenario import Formation, Scenario, unreachable_followers
 
+COUPLINGS = ("consensus", "decentralised")
+"""How followers get their references: from consensus over the graph, or each its own
+slot on the plan (decentralised)."""
+
 
 class GraphError(ValueError):
     """A communication graph that cannot hold a leader-following formation."""

@@ -20,6 +20,7 @@ import numba
 import numpy as np
 
 from swarm import consensus, trajectory
+from swarm.consensus import COUPLINGS
 from swarm.control.cascade import (
     N_REF,
     S_ACC,
@@ -35,8 +36,6 @@ from swarm.scenario import Scenario
 from swarm.slots import slot_kernel, slots_kernel
 from swarm.trajectory import T_HEADING
 from swarm.wind import WindField, paper_signal_kernel, wind_kernel
-
-COUPLINGS = ("consensus", "decentralised")
 
 # Packed disturbance row: enabled, start [s], shifted (0/1), per-mass (0/1), scale, axis.
 N_DIST = 6
