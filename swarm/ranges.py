@@ -85,12 +85,13 @@ def _check(name: str, value: Any, lo: float, hi: float, unit: str) -> None:
 def check_ranges(obj: Any) -> None:
     """Raise ``ValueError("<field>: <value> is outside [lo, hi] unit")`` for the first
     field of dataclass instance ``obj`` whose value leaves its :func:`spec` range, or
-    ``ValueError("<field>: expected one of (...), got ...")`` for one not among its
+    ``ValueError("<field>: expected one of 'a', 'b', got 'c'")`` for one not among its
     choices."""
     for f in dataclasses.fields(obj):
         choices = f.metadata.get(CHOICES)
         if choices is not None and getattr(obj, f.name) not in choices:
-            raise ValueError(f"{f.name}: expected one of {choices}, got "
+            listed = ", ".join(repr(c) for c in choices)
+            raise ValueError(f"{f.name}: expected one of {listed}, got "
                              f"{getattr(obj, f.name)!r}")
         bounds = f.metadata.get(RANGE)
         if bounds is not None:
