@@ -23,7 +23,7 @@ import numpy as np
 from swarm.control.cascade import S_POS_OBS
 from swarm.report import formation_errors
 from swarm.scenario import Scenario, load_scenario
-from swarm.sim import DroneSet, References
+from swarm.sim import DroneSet, References, fly
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -41,23 +41,19 @@ def run(s: Scenario, gain: float) -> tuple[float, float]:
     s = replace(s, formation=replace(s.formation, law="pv"))
     drones, refs = DroneSet([s]), References(s)
     g, u = refs.graph, wind_direction(s)
-    step = 0
-    while step < s.steps:
-        n = min(refs.chunk, s.steps - step)
-        pos = drones.x[:, 0:3].copy()
-        traj, mode, base = refs.rows(step, n, drones.exchanged())
-        if gain:
-            c = drones.c
-            est = np.stack([c[:, S_POS_OBS + 2], c[:, S_POS_OBS + 5], c[:, 2]], axis=1)
-            for i in g.followers():
-                heard = list(np.flatnonzero(g.adjacency[i]))
-                if g.pinning[i]:
-                    heard.append(g.leader)
-                up = [j for j in heard if np.dot(pos[j] - pos[i], u) < 0]
-                if up:
-                    base[i, 6:9] = -gain * (est[up].mean(axis=0) - est[i])
-        drones.advance(traj[None], mode, base)
-        step += n
+
+    def share(step: int, mode: np.ndarray, base: np.ndarray) -> None:
+        pos, c = drones.x[:, 0:3], drones.c
+        est = np.stack([c[:, S_POS_OBS + 2], c[:, S_POS_OBS + 5], c[:, 2]], axis=1)
+        for i in g.followers():
+            heard = list(np.flatnonzero(g.adjacency[i]))
+            if g.pinning[i]:
+                heard.append(g.leader)
+            up = [j for j in heard if np.dot(pos[j] - pos[i], u) < 0]
+            if up:
+                base[i, 6:9] = -gain * (est[up].mean(axis=0) - est[i])
+
+    fly(drones, [refs], share if gain else None)
     lg, lead = drones.logs, s.leader_index
     fe = np.delete(formation_errors(s, lg.t, lg.state[:, :, 0:3]), lead, axis=1)
     keep = lg.t >= s.trajectory.start_s

@@ -12,7 +12,7 @@ pieces, one :class:`DroneSet` row per process, so the two agree to round-off.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -481,23 +481,9 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
     ctrls = [s.controller if kind is None else _with_kind(s.controller, kind)
              for s in scenarios]
     drones = DroneSet(scenarios, ctrls)
-    refs = [References(s, coupling) for s in scenarios]
+    fly(drones, [References(s, coupling) for s in scenarios])
     n_of = [len(s.drones) for s in scenarios]
     starts = np.cumsum([0, *n_of])
-    total = scenarios[0].steps
-    chunk = min(r.chunk for r in refs)
-    step = 0
-    while step < total and not drones.halted.all():
-        n = min(chunk, total - step)
-        kin = drones.exchanged()
-        plans = [refs[b].rows(step, n, kin[starts[b]:starts[b + 1]])
-                 for b in range(len(scenarios))]
-        drones.advance(np.stack([q[0] for q in plans]), np.concatenate([q[1] for q in plans]),
-                       np.concatenate([q[2] for q in plans]))
-        step += n
-        for c in drones.crashes():  # a crash ends its scenario's run (not the batch's)
-            b = drones.widx[c["row"]]
-            drones.halted[starts[b]:starts[b + 1]] = True
     out = []
     for b, s in enumerate(scenarios):
         sl = slice(starts[b], starts[b + 1])
@@ -508,6 +494,32 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
         out.append(RunResult(s, controller_name(ctrls[b].kind, coupling, n_of[b]), sub,
                              drones.sat_steps[sl].copy(), crashes=crashes))
     return out
+
+
+def fly(drones: DroneSet, refs: Sequence[References],
+        adjust: Callable[[int, np.ndarray, np.ndarray], None] | None = None) -> None:
+    """The in-process exchange loop, to the end of the run: every chunk, each scenario's
+    references from the states its drones exchange (``refs[b]`` for scenario ``b``, whose
+    drones are consecutive rows of ``drones``), then ``drones.advance`` over it. A crash
+    ends its scenario's run, not the batch's. ``adjust(step, mode, base)`` may change the
+    references before each advance (an experiment's hook)."""
+    starts = np.cumsum([0, *[len(r.scenario.drones) for r in refs]])
+    total = drones.scenarios[0].steps
+    chunk = min(r.chunk for r in refs)
+    step = drones.step
+    while step < total and not drones.halted.all():
+        n = min(chunk, total - step)
+        kin = drones.exchanged()
+        plans = [r.rows(step, n, kin[starts[b]:starts[b + 1]]) for b, r in enumerate(refs)]
+        traj = np.stack([q[0] for q in plans])
+        mode, base = np.concatenate([q[1] for q in plans]), np.concatenate([q[2] for q in plans])
+        if adjust is not None:
+            adjust(step, mode, base)
+        drones.advance(traj, mode, base)
+        step += n
+        for c in drones.crashes():
+            b = drones.widx[c["row"]]
+            drones.halted[starts[b]:starts[b + 1]] = True
 
 
 def simulate(scenario: Scenario, kind: str | None = None,
