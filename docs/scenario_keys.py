@@ -107,6 +107,8 @@ def _walk(cls: type, prefix: str, header: str, instance: Any, tables: list[Table
     hints = typing.get_type_hints(cls)
     nested = []
     for f in dataclasses.fields(cls):
+        if f.metadata.get("tables"):  # tables named by a registered kind (not a key)
+            continue
         key = f.metadata.get("toml", f.name)
         path = f"{prefix}{key}"
         inner, is_array = _inner_dataclass(hints[f.name])

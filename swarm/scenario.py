@@ -370,15 +370,23 @@ def _build(cls: type, data: Any, where: str, source: str) -> Any:
         raise ScenarioError(f"{source}: {where or 'top level'}: expected a table, "
                             f"got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
-    fields = {_toml_key(f): f for f in dataclasses.fields(cls)}
-    kwargs = {}
+    fields = {_toml_key(f): f for f in dataclasses.fields(cls) if not f.metadata.get("tables")}
+    # Tables a class takes besides its fields (the registered controllers' parameters).
+    extra = cls.extra_tables() if hasattr(cls, "extra_tables") else {}
+    kwargs: dict[str, Any] = {}
+    tables = {}
     for key, value in data.items():
         path = f"{where}.{key}" if where else key
+        if key not in fields and key in extra:
+            tables[key] = _build(extra[key], value, path, source)
+            continue
         if key not in fields:
-            known = ", ".join(sorted(fields))
+            known = ", ".join(sorted([*fields, *extra]))
             raise ScenarioError(f"{source}: {path}: unknown key (known: {known})")
         f = fields[key]
         kwargs[f.name] = _convert(hints[f.name], value, path, source)
+    if tables:
+        kwargs["custom"] = tuple(sorted(tables.items()))
     missing = [k for k, f in fields.items() if k not in data
                and f.default is dataclasses.MISSING
                and f.default_factory is dataclasses.MISSING]
@@ -456,7 +464,10 @@ def _emit(data: dict, prefix: list[str], lines: list[str], cls: type) -> None:
     for name, value in data.items():
         key = _toml_key(fields[name])
         tp = hints[name]
-        if isinstance(value, dict):
+        if fields[name].metadata.get("tables"):  # (name, table) pairs, each its own table
+            extra = cls.extra_tables()  # type: ignore[attr-defined]
+            tables += [(k, v, extra[k]) for k, v in value]
+        elif isinstance(value, dict):
             tables.append((key, value, tp))
         elif isinstance(value, list | tuple) and value and isinstance(value[0], dict):
             tables.append((key, value, typing.get_args(tp)[0]))

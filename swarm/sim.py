@@ -21,13 +21,16 @@ import numpy as np
 
 from swarm import consensus, trajectory
 from swarm.consensus import COUPLINGS
+from swarm.control import kinds
 from swarm.control.cascade import (
+    G_SLOT,
     N_REF,
     S_ACC,
     ControllerConfig,
     cascade_kernel,
     initial_controller_state,
 )
+from swarm.control.kinds import TARGET
 from swarm.dynamics import rk4_kernel
 from swarm.envelope import BREACHES, breach_kernel
 from swarm.envelope import DivergenceError as DivergenceError  # (where users look for it)
@@ -107,6 +110,7 @@ def advance_kernel(x, c, g, p, traj, mode, base, dist, widx, wind_on, wparams, w
     accel = np.zeros(3)
     ref = np.empty(N_REF)
     slot = np.empty(9)
+    tgt = np.empty(TARGET)
     w = np.empty(4)
     u = np.empty(4)
     d = np.empty(4)
@@ -128,7 +132,7 @@ def advance_kernel(x, c, g, p, traj, mode, base, dist, widx, wind_on, wparams, w
                     a /= pm[0]
                 accel[int(dist[m, 5])] = a
             _reference(traj[b], mode[m], base[m], j, dt, ref, slot)
-            flags = cascade_kernel(xm, ref, cm, gm, pm, dt, w, u, d)
+            flags = cascade_kernel(xm, ref, cm, gm, pm, dt, w, u, d, tgt)
             if flags != 0:
                 sat_steps[m] += 1
             if step % log_every == 0:
@@ -192,6 +196,7 @@ class DroneSet:
         self.g = np.stack([self.controllers[b].packed(scenarios[b].vehicle, self.dt)
                            for b, _ in self.rows])
         self.p = np.stack([scenarios[b].vehicle.packed for b, _ in self.rows])
+        self._claim_python_controllers()
         self.dist = np.stack([_disturbance_row(scenarios[b]) for b, _ in self.rows])
         used = sorted({b for b, _ in self.rows})
         fields = {b: WindField(scenarios[b].wind, scenarios[b].seed) for b in used}
@@ -217,6 +222,21 @@ class DroneSet:
         # Plain ndarray views of the (possibly memory-mapped) logs: what the kernel
         # writes, and cheaper to index than np.memmap.
         self.views = Logs(**{k: np.asarray(v) for k, v in vars(self.logs).items()})
+
+    def _claim_python_controllers(self) -> None:
+        """One instance of a registered (Python) controller per drone that flies one, in
+        a slot the kernel calls (freed with this set)."""
+        rows = [r for r, (b, _) in enumerate(self.rows)
+                if self.controllers[b].kind in kinds.registered()]
+        loops = []
+        for r in rows:
+            b = self.rows[r][0]
+            cfg, kind = self.controllers[b], kinds.registered()[self.controllers[b].kind]
+            assert kind.factory is not None
+            loops.append(kind.factory(cfg.params_of(cfg.kind), self.scenarios[b].vehicle,
+                                      self.dt))
+        for r, slot in zip(rows, kinds.claim_slots(self, loops), strict=True):
+            self.g[r, G_SLOT] = slot
 
     def advance(self, traj: np.ndarray, mode: np.ndarray, base: np.ndarray) -> None:
         """Step every owned drone ``traj.shape[1]`` ticks.

@@ -31,10 +31,25 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numba
 import numpy as np
 
+from swarm.control import kinds
+from swarm.control.kinds import (
+    K_LADRC,
+    K_PD,
+    K_PYTHON,
+    T_DDZ,
+    T_DZ,
+    T_PHI,
+    T_PSI,
+    T_THETA,
+    T_Z,
+    python_applied,
+    python_step,
+)
 from swarm.control.ladrc import (
     LadrcGains,
     correct_kernel,
@@ -61,7 +76,8 @@ from swarm.dynamics import (
 )
 from swarm.ranges import check_ranges, spec
 
-CONTROLLERS = ("ladrc", "pd")
+CONTROLLERS = kinds.BUILTIN  # the built-in kinds (a user's register too: kinds.names())
+LESO_KINDS = ("ladrc",)  # the kinds with observers, which can use the position observer
 OBSERVER_MIN_RAD_S = 0.01  # the slowest LESO bandwidth a scenario may set [rad/s]
 
 # Packed gain vector layout (per drone).
@@ -69,13 +85,16 @@ G_KIND, G_POS_KP, G_POS_KD, G_TILT = 0, 1, 2, 3
 G_CH = 4  # channel c in (z, theta, phi, psi) at G_CH + 5 c: [wc, b0, l1, l2, l3]
 G_GFF, G_TILTCOMP, G_PD_KP, G_PD_KD, G_PD_ERR = 24, 25, 26, 27, 28
 G_POS_OBS = 29  # position observer on (0/1), then its l1, l2, l3
-N_GAINS = 33
+G_SLOT = 33  # a registered kind: its drone's slot (swarm.control.kinds.claim_slots)
+G_X = 34  # the other kinds' own parameters, G_X .. N_GAINS - 1 (laid out by each kind)
+N_GAINS = 64
 
 # Controller state layout (per drone): 4 observers of 3, 4 previous errors, omega_sum.
 S_PREV_ERR, S_WSUM = 12, 16
 S_POS_OBS = 17  # x and y observers of 3 (only with the position observer)
 S_ACC = 23  # the commanded acceleration (3) [m/s^2] of the last sample (what neighbours read)
-N_CSTATE = 26
+S_X = 26  # the other kinds' own state, S_X .. N_CSTATE - 1 (laid out by each kind)
+N_CSTATE = 50
 
 # Reference layout (per drone, per tick): position, velocity, acceleration, yaw.
 N_REF = 10
@@ -134,19 +153,37 @@ class LadrcSet:
 class ControllerConfig:
     """Everything one drone's flight controller needs."""
 
-    kind: str = "ladrc"  # "ladrc" | "pd"
+    kind: str = spec("ladrc", doc="the flight controller: one of "
+                     f"{', '.join(kinds.BUILTIN)}, or a kind a user registered "
+                     "(swarm.control.kinds.register; its table: [controller.<kind>])")
     position: PositionGains = field(default_factory=PositionGains)
     ladrc: LadrcSet = field(default_factory=LadrcSet)
     pd: PdGains = field(default_factory=PdGains)
+    # The [controller.<kind>] tables of registered kinds: (kind, its params) pairs.
+    custom: tuple[tuple[str, Any], ...] = field(default=(), metadata={"tables": True})
 
     def __post_init__(self) -> None:
-        if self.kind not in CONTROLLERS:
-            raise ValueError(f"kind: expected one of {CONTROLLERS}, got {self.kind!r}")
+        kinds.code(self.kind)  # (a ValueError naming the kinds there are)
+
+    @staticmethod
+    def extra_tables() -> dict[str, type]:
+        """The tables a scenario's [controller] may hold besides its fields: each
+        registered kind's parameters."""
+        return {k.name: k.params for k in kinds.registered().values() if k.params is not None}
+
+    def params_of(self, kind: str) -> Any:
+        """The parameters of registered ``kind``: its table, else its defaults (None if
+        it has no parameters)."""
+        for name, params in self.custom:
+            if name == kind:
+                return params
+        cls = kinds.registered()[kind].params
+        return None if cls is None else cls()
 
     def packed(self, vehicle: Vehicle, dt: float) -> np.ndarray:
         """Gains as the ``(N_GAINS,)`` vector the kernel reads, nominal ``b0`` resolved."""
         g = np.zeros(N_GAINS)
-        g[G_KIND] = CONTROLLERS.index(self.kind)
+        g[G_KIND] = kinds.code(self.kind)
         g[G_POS_KP], g[G_POS_KD] = self.position.kp, self.position.kd
         g[G_TILT] = math.radians(self.position.tilt_max_deg)
         ix, iy, iz = vehicle.inertia_kg_m2
@@ -159,7 +196,7 @@ class ControllerConfig:
         g[G_PD_KP], g[G_PD_KD] = self.pd.kp, self.pd.kd
         g[G_PD_ERR] = float(self.pd.derivative == "error")
         wo = self.position.observer_omega_o
-        if wo > 0 and self.kind == "ladrc":
+        if wo > 0 and self.kind in LESO_KINDS:
             g[G_POS_OBS] = 1.0
             g[G_POS_OBS + 1 : G_POS_OBS + 4] = observer_gains(wo, dt)
         return g
@@ -202,7 +239,7 @@ def _ladrc_channel(c: np.ndarray, g: np.ndarray, ch: int, y: float, r: float, rd
 @numba.njit(cache=True, error_model="numpy")
 def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
                    p: np.ndarray, dt: float, w_out: np.ndarray, u_out: np.ndarray,
-                   d_out: np.ndarray) -> int:
+                   d_out: np.ndarray, tgt: np.ndarray) -> int:
     """One control sample for one drone.
 
     Args:
@@ -213,12 +250,14 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
         dt: sample time [s].
         w_out: rotor speeds to apply ``(4,)`` [rad/s] (written).
         u_out: inputs actually applied ``(4,)`` ``[u1, u2, u3, u4]`` (written).
-        d_out: LESO total-disturbance estimates ``(4,)``, NaN for PD (written).
+        d_out: LESO total-disturbance estimates ``(4,)``, NaN without a LESO (written).
+        tgt: scratch ``(TARGET,)``: the inner loops' target (written).
 
     Returns:
         The allocation's saturation bit mask.
     """
     grav = p[P_G]
+    kind = int(g[G_KIND])
     # Outer PD position loop -> desired acceleration, horizontal part limited.
     kp, kd, tilt = g[G_POS_KP], g[G_POS_KD], g[G_TILT]
     ax = kp * (ref[0] - x[0]) + kd * (ref[3] - x[3]) + ref[6]
@@ -245,41 +284,29 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
     al = sps * ax - cps * ay
     th_d = min(max(math.atan(af / grav), -tilt), tilt)
     ph_d = min(max(math.atan(al * math.cos(th_d) / grav), -tilt), tilt)
+    tgt[T_Z], tgt[T_DZ], tgt[T_DDZ] = ref[2], ref[5], ref[8]
+    tgt[T_THETA], tgt[T_PHI], tgt[T_PSI] = th_d, ph_d, ref[9]
 
     m = p[P_MASS]
-    ix, iy, iz, ir, l_arm = p[P_IX], p[P_IY], p[P_IZ], p[P_IR], p[P_ARM]
     cc = math.cos(x[6]) * math.cos(x[7])
-    meas = (x[2], x[6], x[7], x[8])  # z, theta, phi, psi
-    refs = (ref[2], th_d, ph_d, ref[9])
-    ladrc = g[G_KIND] == 0.0
+    ladrc = kind == K_LADRC
     b0z = g[G_CH + 1] * (cc if g[G_TILTCOMP] != 0.0 else 1.0)
     a_known_z = -grav if g[G_GFF] != 0.0 else 0.0
     if ladrc:
-        u1 = _ladrc_channel(c, g, 0, meas[0], refs[0], ref[5], ref[8], a_known_z, b0z, d_out)
+        u1 = _ladrc_channel(c, g, 0, x[2], tgt[T_Z], ref[5], ref[8], a_known_z, b0z, d_out)
         wz = g[G_CH]  # the law's own closed loop: the vertical acceleration it commands
-        c[S_ACC + 2] = wz * wz * (refs[0] - c[0]) + 2.0 * wz * (ref[5] - c[1]) + ref[8]
-        u2 = _ladrc_channel(c, g, 1, meas[1], refs[1], 0.0, 0.0, 0.0, g[G_CH + 6], d_out)
-        u3 = _ladrc_channel(c, g, 2, meas[2], refs[2], 0.0, 0.0, 0.0, g[G_CH + 11], d_out)
-        u4 = _ladrc_channel(c, g, 3, meas[3], refs[3], 0.0, 0.0, 0.0, g[G_CH + 16], d_out)
-    else:
-        pkp, pkd, on_err = g[G_PD_KP], g[G_PD_KD], g[G_PD_ERR] != 0.0
-        dth, dph, dps, ws = x[9], x[10], x[11], c[S_WSUM]
-        e0, e1, e2, e3 = (refs[0] - meas[0], refs[1] - meas[1], refs[2] - meas[2],
-                          refs[3] - meas[3])
-        a0 = pkp * e0 + _pd_rate(c, 0, e0, x[5], ref[5], pkd, on_err, dt) + ref[8]
-        c[S_ACC + 2] = a0
-        a1 = pkp * e1 + _pd_rate(c, 1, e1, dth, 0.0, pkd, on_err, dt)
-        a2 = pkp * e2 + _pd_rate(c, 2, e2, dph, 0.0, pkd, on_err, dt)
-        a3 = pkp * e3 + _pd_rate(c, 3, e3, dps, 0.0, pkd, on_err, dt)
+        c[S_ACC + 2] = wz * wz * (tgt[T_Z] - c[0]) + 2.0 * wz * (ref[5] - c[1]) + ref[8]
+        u2 = _ladrc_channel(c, g, 1, x[6], th_d, 0.0, 0.0, 0.0, g[G_CH + 6], d_out)
+        u3 = _ladrc_channel(c, g, 2, x[7], ph_d, 0.0, 0.0, 0.0, g[G_CH + 11], d_out)
+        u4 = _ladrc_channel(c, g, 3, x[8], ref[9], 0.0, 0.0, 0.0, g[G_CH + 16], d_out)
+    elif kind == K_PD:
+        u1, u2, u3, u4 = _pd_inner(x, ref, tgt, c, g, p, dt, d_out)
+    else:  # a registered controller, in plain Python
         for ch in range(4):
             d_out[ch] = math.nan
-        # Cancel the known model terms (gravity, drag, coupling, gyroscopic).
-        u1 = m * (a0 + grav + p[P_K6] / m * x[5]) / max(cc, 0.1)
-        u2 = ix * (a1 - ((iy - iz) / ix * dph * dps + ir / ix * dph * ws
-                         - l_arm * p[P_K1] / ix * dth))
-        u3 = iy * (a2 - ((iz - ix) / iy * dth * dps - ir / iy * dth * ws
-                         - l_arm * p[P_K2] / iy * dph))
-        u4 = iz * (a3 - ((ix - iy) / iz * dph * dth - l_arm * p[P_K3] / iz * dps))
+        _python_step(int(g[G_SLOT]), x, tgt, u_out)
+        u1, u2, u3, u4 = u_out[0], u_out[1], u_out[2], u_out[3]
+        c[S_ACC + 2] = ref[8]
 
     flags = allocate_kernel(u1, u2, u3, u4, p, w_out)
     ua1, ua2, ua3, ua4, wsum = mix_kernel(w_out, p)
@@ -294,4 +321,48 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
         predict_kernel(c, 3, ua2, g[G_CH + 5 + 1], 0.0, dt)
         predict_kernel(c, 6, ua3, g[G_CH + 10 + 1], 0.0, dt)
         predict_kernel(c, 9, ua4, g[G_CH + 15 + 1], 0.0, dt)
+    elif kind == K_PYTHON:
+        _python_applied(int(g[G_SLOT]), u_out)
     return flags
+
+
+# A registered controller is Python: the kernel calls it through objmode (in functions
+# of their own: inlined in the kernel's branches, objmode trips numba's code generation).
+@numba.njit(cache=True)
+def _python_step(slot: int, x: np.ndarray, tgt: np.ndarray, u: np.ndarray) -> None:
+    with numba.objmode():
+        python_step(slot, x, tgt, u)
+
+
+@numba.njit(cache=True)
+def _python_applied(slot: int, u: np.ndarray) -> None:
+    with numba.objmode():
+        python_applied(slot, u)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _pd_inner(x: np.ndarray, ref: np.ndarray, tgt: np.ndarray, c: np.ndarray, g: np.ndarray,
+              p: np.ndarray, dt: float, d_out: np.ndarray) -> tuple[float, float, float, float]:
+    """The compensated PD inner loops (:mod:`swarm.control.pd`): ``u1 .. u4``."""
+    grav, m = p[P_G], p[P_MASS]
+    ix, iy, iz, ir, l_arm = p[P_IX], p[P_IY], p[P_IZ], p[P_IR], p[P_ARM]
+    cc = math.cos(x[6]) * math.cos(x[7])
+    pkp, pkd, on_err = g[G_PD_KP], g[G_PD_KD], g[G_PD_ERR] != 0.0
+    dth, dph, dps, ws = x[9], x[10], x[11], c[S_WSUM]
+    e0, e1, e2, e3 = (tgt[T_Z] - x[2], tgt[T_THETA] - x[6], tgt[T_PHI] - x[7],
+                      tgt[T_PSI] - x[8])
+    a0 = pkp * e0 + _pd_rate(c, 0, e0, x[5], ref[5], pkd, on_err, dt) + ref[8]
+    c[S_ACC + 2] = a0
+    a1 = pkp * e1 + _pd_rate(c, 1, e1, dth, 0.0, pkd, on_err, dt)
+    a2 = pkp * e2 + _pd_rate(c, 2, e2, dph, 0.0, pkd, on_err, dt)
+    a3 = pkp * e3 + _pd_rate(c, 3, e3, dps, 0.0, pkd, on_err, dt)
+    for ch in range(4):
+        d_out[ch] = math.nan
+    # Cancel the known model terms (gravity, drag, coupling, gyroscopic).
+    u1 = m * (a0 + grav + p[P_K6] / m * x[5]) / max(cc, 0.1)
+    u2 = ix * (a1 - ((iy - iz) / ix * dph * dps + ir / ix * dph * ws
+                     - l_arm * p[P_K1] / ix * dth))
+    u3 = iy * (a2 - ((iz - ix) / iy * dth * dps - ir / iy * dth * ws
+                     - l_arm * p[P_K2] / iy * dph))
+    u4 = iz * (a3 - ((ix - iy) / iz * dph * dth - l_arm * p[P_K3] / iz * dps))
+    return u1, u2, u3, u4

@@ -1,0 +1,80 @@
+"""The controller interface: kinds selected by controller.kind, a user's plain-Python
+inner loops registered and flown by the same kernel as the built-in ones."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm.control import kinds
+from swarm.scenario import ScenarioError, parse_scenario, scenario_to_toml
+from swarm.sim import simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+USER = ROOT / "docs" / "user_controller.py"
+
+HOVER = """
+name = "hover_user"
+duration_s = 4.0
+log_hz = 100.0
+[controller]
+kind = "{kind}"
+[trajectory]
+kind = "hover"
+[[drone]]
+id = 0
+initial_position_m = [0.0, 0.0, 5.0]
+"""
+
+
+@pytest.fixture(scope="module")
+def user_kind() -> str:
+    kinds.load_module(str(USER))
+    return "plain_pd"
+
+
+def test_a_registered_kind_is_selectable_and_its_table_validated(user_kind: str) -> None:
+    assert user_kind in kinds.names()
+    s = parse_scenario(HOVER.format(kind=user_kind) + "[controller.plain_pd]\n"
+                       "omega_attitude = 10.0\n", "u.toml")
+    params = s.controller.params_of(user_kind)
+    assert params.omega_attitude == 10.0 and params.omega_altitude == 3.0
+    assert parse_scenario(scenario_to_toml(s)) == s  # the run directory's copy reads back
+    with pytest.raises(ScenarioError, match=r"u\.toml: controller\.plain_pd\.gain: unknown key"):
+        parse_scenario(HOVER.format(kind=user_kind) + "[controller.plain_pd]\ngain = 1\n",
+                       "u.toml")
+
+
+def test_an_unknown_kind_names_the_file_the_key_and_the_kinds() -> None:
+    with pytest.raises(ScenarioError, match=r"u\.toml: controller\.kind: expected one of "
+                                            r"'ladrc', 'pd'.*got 'nope'"):
+        parse_scenario(HOVER.format(kind="nope"), "u.toml")
+
+
+def test_a_registered_kind_holds_hover_through_the_engines_kernel(user_kind: str) -> None:
+    s = parse_scenario(HOVER.format(kind=user_kind))
+    r = simulate(s)
+    z = r.logs.state[:, 0, 2]
+    assert not r.crashes
+    assert np.nanmax(np.abs(z - 5.0)) < 0.01  # it starts at its reference and stays
+    assert np.nanmax(np.abs(r.logs.state[:, 0, 6:8])) < 1e-3  # level
+
+
+def test_a_registered_kind_rejects_a_wrong_output_shape() -> None:
+    class Broken:
+        def __init__(self, params, vehicle, dt) -> None: ...
+
+        def step(self, x, target):
+            return np.zeros(3)
+
+    kinds.register("broken_test_kind", Broken)
+    s = parse_scenario(HOVER.format(kind="broken_test_kind"))
+    with pytest.raises(ValueError, match="must return 4 inputs"):
+        simulate(s)
+
+
+def test_registering_a_built_in_name_is_refused() -> None:
+    with pytest.raises(ValueError, match="must be a new identifier"):
+        kinds.register("ladrc", object)
