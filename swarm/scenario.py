@@ -149,6 +149,32 @@ class Disturbance:
 
 
 @dataclass(frozen=True)
+class Plant:
+    """How the vehicle that flies differs from the one the controllers' model knows (the
+    [vehicle] table): parameter errors, and a payload picked up mid-flight. The
+    controllers are told nothing of either."""
+
+    mass_scale: float = spec(1.0, lo=0.1, hi=10.0,  # [-]
+                             doc="the true mass over the model's")
+    inertia_scale: float = spec(1.0, lo=0.1, hi=10.0,  # [-]
+                                doc="the true inertia (each axis) over the model's")
+    payload_kg: float = spec(0.0, lo=0.0, hi=50.0, unit="kg",  # [kg]
+                             doc="a mass added at the centre of mass at payload_at_s (0: none)")
+    payload_at_s: float = spec(10.0, lo=0.0, hi=TIME_S, unit="s",  # [s]
+                               doc="when the payload is picked up")
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
+
+    def vehicles(self, model: Vehicle) -> tuple[Vehicle, Vehicle]:
+        """The true vehicle before and after the payload."""
+        before = dataclasses.replace(
+            model, mass_kg=model.mass_kg * self.mass_scale,
+            inertia_kg_m2=tuple(i * self.inertia_scale for i in model.inertia_kg_m2))
+        return before, dataclasses.replace(before, mass_kg=before.mass_kg + self.payload_kg)
+
+
+@dataclass(frozen=True)
 class Formation:
     """Leader-following formation: the graph, and what to do when drones are lost.
 
@@ -203,6 +229,7 @@ class Scenario:
     wind: WindConfig = field(default_factory=WindConfig)
     formation: Formation = field(default_factory=Formation)
     envelope: Envelope = field(default_factory=Envelope)  # when a drone has crashed
+    plant: Plant = field(default_factory=Plant)  # the true vehicle, if not the model
 
     def __post_init__(self) -> None:
         for name in ("duration_s", "dt_s", "log_hz", "comm_hz"):

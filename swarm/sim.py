@@ -88,12 +88,15 @@ def _reference(traj, mode, base, j, dt, r, slot):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def advance_kernel(x, c, g, p, traj, mode, base, dist, widx, wind_on, wparams, wmodes,
-                   wgusts, env, halted, crash_step, crash_why, step0, dt, log_every, log_x,
-                   log_ref, log_w, log_wind, log_d, log_u, log_sat, sat_steps):
+def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_on,
+                   wparams, wmodes, wgusts, env, halted, crash_step, crash_why, step0, dt,
+                   log_every, log_x, log_ref, log_w, log_wind, log_d, log_u, log_sat,
+                   sat_steps):
     """Advance ``M`` drones by ``traj.shape[1]`` ticks from global step ``step0``.
 
-    Shapes: ``x (M, 12)``, ``c (M, N_CSTATE)``, ``g (M, N_GAINS)``, ``p (M, N_PARAMS)``,
+    Shapes: ``x (M, 12)``, ``c (M, N_CSTATE)``, ``g (M, N_GAINS)``, ``p (M, N_PARAMS)``
+    the vehicle the controller's model knows, ``plant (M, 2, N_PARAMS)`` the one that
+    flies before and after its payload is added at ``payload_t (M,)`` [s],
     ``traj (B, n, N_TRAJ)`` each scenario's trajectory rows, ``mode (M,)`` and
     ``base (M, N_BASE)`` how each drone's reference derives from them, ``dist (M, N_DIST)``,
     ``widx (M,)`` which scenario (wind field, trajectory) a drone belongs to,
@@ -129,7 +132,7 @@ def advance_kernel(x, c, g, p, traj, mode, base, dist, widx, wind_on, wparams, w
                 tau = t - dist[m, 1] if dist[m, 2] != 0.0 else t
                 a = dist[m, 4] * paper_signal_kernel(tau)
                 if dist[m, 3] != 0.0:
-                    a /= pm[0]
+                    a /= plant[m, 1 if t >= payload_t[m] else 0, 0]
                 accel[int(dist[m, 5])] = a
             _reference(traj[b], mode[m], base[m], j, dt, ref, slot)
             flags = cascade_kernel(xm, ref, cm, gm, pm, dt, w, u, d, tgt)
@@ -145,7 +148,7 @@ def advance_kernel(x, c, g, p, traj, mode, base, dist, widx, wind_on, wparams, w
                     log_d[r, m] = d
                     log_u[r, m] = u
                     log_sat[r, m] = flags
-            rk4_kernel(xm, w, pm, wind, accel, dt, work)
+            rk4_kernel(xm, w, plant[m, 1 if t >= payload_t[m] else 0], wind, accel, dt, work)
             why = breach_kernel(xm, env[b])
             if why != 0:
                 crash_step[m], crash_why[m] = step + 1, why
@@ -196,6 +199,11 @@ class DroneSet:
         self.g = np.stack([self.controllers[b].packed(scenarios[b].vehicle, self.dt)
                            for b, _ in self.rows])
         self.p = np.stack([scenarios[b].vehicle.packed for b, _ in self.rows])
+        self.plant = np.stack([[v.packed for v in scenarios[b].plant.vehicles(
+            scenarios[b].vehicle)] for b, _ in self.rows])
+        self.payload_t = np.array([scenarios[b].plant.payload_at_s
+                                   if scenarios[b].plant.payload_kg > 0 else np.inf
+                                   for b, _ in self.rows])
         self._claim_python_controllers()
         self.dist = np.stack([_disturbance_row(scenarios[b]) for b, _ in self.rows])
         used = sorted({b for b, _ in self.rows})
@@ -247,7 +255,8 @@ class DroneSet:
             base: ``(M, N_BASE)`` what the mode reads (see the modes).
         """
         lg = self.views
-        advance_kernel(self.x, self.c, self.g, self.p, np.ascontiguousarray(traj),
+        advance_kernel(self.x, self.c, self.g, self.p, self.plant, self.payload_t,
+                       np.ascontiguousarray(traj),
                        np.ascontiguousarray(mode, dtype=np.int64), np.ascontiguousarray(base),
                        self.dist, self.widx, self.wind_on, self.wparams, self.wmodes,
                        self.wgusts, self.env, self.halted, self.crash_step, self.crash_why,

@@ -78,3 +78,27 @@ def test_a_registered_kind_rejects_a_wrong_output_shape() -> None:
 def test_registering_a_built_in_name_is_refused() -> None:
     with pytest.raises(ValueError, match="must be a new identifier"):
         kinds.register("ladrc", object)
+
+
+PLANT = HOVER.replace("duration_s = 4.0", "duration_s = 12.0") + """
+[controller.pd]
+kp = 15.0
+kd = 15.0
+derivative = "measurement"
+[plant]
+{plant}
+"""
+
+
+@pytest.mark.parametrize("plant", ["payload_kg = 0.1\npayload_at_s = 2.0", "mass_scale = 1.5"])
+def test_a_heavier_plant_than_the_model_sags_pd_by_the_closed_form_and_not_ladrc(
+        plant: str) -> None:
+    """PD (no integral action) cancels the gravity of the mass it knows: with a true mass
+    1.5 times that, it holds ``kp e = g (1.5 - 1)`` below its reference; LADRC's observer
+    takes up the difference."""
+    s = parse_scenario(PLANT.format(kind="pd", plant=plant))
+    z = simulate(s).logs.state[:, 0, 2]
+    sag = s.vehicle.gravity_mps2 * 0.5 / s.controller.pd.kp
+    assert abs((5.0 - z[-1]) - sag) < 1e-3, (5.0 - z[-1], sag)
+    z = simulate(parse_scenario(PLANT.format(kind="ladrc", plant=plant))).logs.state[:, 0, 2]
+    assert abs(5.0 - z[-1]) < 1e-3
