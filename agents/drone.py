@@ -13,12 +13,19 @@ tick-``k`` states its reference reads and steps its plant ``comm_every`` physics
 - **real-time**: it paces ticks to the wall clock and uses the newest state it has of
   each talker, ignoring those older than the scenario's staleness bound.
 
+The protocol's pieces (the inbox, whom a state goes to, the pacing constants) are plain
+code in ``swarm.lockstep``; the drone runs them on any ``swarm.transport.Bus``: a Zenoh
+session of its own (a process per drone) or an in-process bus shared with other drones
+on threads (:func:`main`'s ``bus``), where tests fly the same protocol with no socket.
+
 Its logs are ``.npy`` files that the kernel writes in place, so a SIGKILL loses nothing
-already logged. Run it through ``swarm agent`` or ``swarm launch``.
+already logged. Run it through ``swarm agent``, ``swarm launch`` or
+``python -m agents.drone`` (the same flags as ``swarm agent``).
 """
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import dataclasses
 import os
@@ -32,50 +39,26 @@ from pathlib import Path
 import numpy as np
 
 from swarm import consensus, rundir
+from swarm.agent_flags import add_agent_arguments
 from swarm.control.cascade import S_ACC
 from swarm.launch import DroneExit
-from swarm.messages import Command, ControlMessage, Flags, StateMessage, own_state
+from swarm.lockstep import KEEP_SENT, RESEND_S, StateInbox, recipients, wait_turn
+from swarm.messages import (
+    Command,
+    ControlMessage,
+    Flags,
+    StateMessage,
+    own_state,
+    validate_run_id,
+)
 from swarm.rundir import EventLog
 from swarm.scenario import Scenario, load_scenario
 from swarm.sim import DroneSet, References, warm_up
-from swarm.transport import (
-    MONITOR_HZ,
-    Endpoints,
-    Gathered,
-    IdInUseError,
-    StateInbox,
-    ZenohBus,
-    logs_key,
-)
+from swarm.transport import MONITOR_HZ, Bus, Endpoints, IdInUseError, endpoints_from_args, logs_key
 
 EXIT_OK, EXIT_ID_IN_USE, EXIT_STALLED, EXIT_NO_START, EXIT_BAD_INPUT, EXIT_CRASHED = (
     DroneExit.OK, DroneExit.ID_IN_USE, DroneExit.STALLED, DroneExit.NO_START,
     DroneExit.BAD_INPUT, DroneExit.CRASHED)
-RESEND_S = 0.05  # re-send the recent states when a drone waits this long [s]
-SLACK_TICKS = 8  # how many ticks a drone may run ahead of its listeners
-PACE_TICKS = 4  # a talker that does not read a drone hears from it every this many ticks
-KEEP_SENT = SLACK_TICKS + PACE_TICKS + 2  # the states re-sent: any a listener may lack
-
-
-def recipients(tick: int, flags: int, talk: set[int], listen: set[int],
-               paced: bool = True) -> set[int]:
-    """Whom a lock-step state goes to: the listeners; every ``PACE_TICKS`` (and when
-    re-sent) the talkers too, which only learn from it how far the sender is; with
-    ``paced`` False (real time) both, every tick. (A last state goes to every drone:
-    the caller sees to that.)"""
-    if not paced or tick % PACE_TICKS == 0 or flags & Flags.RESEND:
-        return talk | listen
-    return listen
-
-
-def wait_turn(inbox: StateInbox, tick: int, talk: set[int], listen: set[int],
-              deadline_s: float, last: bool = False) -> Gathered:
-    """Wait for the talkers' tick-``tick`` states, with no listener more than
-    ``SLACK_TICKS`` behind; ``last``: only until every listener has sent its last state
-    (a drone that left before would look lost to them)."""
-    talk = set() if last else talk
-    return inbox.wait_for(tick, talk, deadline_s, paced=listen - talk,
-                          slack=0 if last else SLACK_TICKS)
 
 
 @dataclass(frozen=True)
@@ -105,7 +88,7 @@ class DroneOptions:
 class Drone:
     """The drone's run: state, inbox, references and the tick loop."""
 
-    def __init__(self, opts: DroneOptions, scenario: Scenario, bus: ZenohBus) -> None:
+    def __init__(self, opts: DroneOptions, scenario: Scenario, bus: Bus) -> None:
         self.opts, self.s, self.bus = opts, scenario, bus
         self.ids = scenario.drone_ids
         self.index = self.ids.index(opts.drone_id)
@@ -119,7 +102,7 @@ class Drone:
         self._graph: object = None  # the graph those were computed for
         self.lost: set[int] = set()
         self.talkers()
-        # Read on this thread, straight from Zenoh (no callback thread between); in a mesh
+        # Read on this thread, straight from the bus (no callback thread between); in a mesh
         # only the states addressed to this drone (its neighbours' and everyone's last).
         feed = (bus.tick_feed(keep=self.wants) if opts.star
                 else bus.state_feed(for_id=opts.drone_id))
@@ -467,8 +450,15 @@ def batch_scheduling() -> None:
             os.sched_setscheduler(tid, policy, os.sched_param(0))
 
 
-def main(opts: DroneOptions) -> int:
-    """Run one drone; returns the process exit code."""
+def main(opts: DroneOptions, bus: Bus | None = None) -> int:
+    """Run one drone; returns the process exit code.
+
+    Args:
+        opts: what the drone flies and where.
+        bus: fly on this bus (an ``InProcessBus``: several drones in one process, for
+            tests); it stays open. None: a ``ZenohBus`` on ``opts.endpoints``, for this
+            process alone.
+    """
     try:
         scenario = load_scenario(opts.scenario)
     except ValueError as exc:
@@ -478,34 +468,44 @@ def main(opts: DroneOptions) -> int:
         print(f"drone {opts.drone_id}: {opts.scenario}: no [[drone]] with id {opts.drone_id} "
               f"(ids: {list(scenario.drone_ids)})", file=sys.stderr)
         return EXIT_BAD_INPUT
-    if not opts.realtime:
+    if bus is not None:
+        warm_up(scenario)
+        return fly(opts, scenario, bus)
+    if not opts.realtime:  # (the whole process: only when the drone has it alone)
         batch_scheduling()
     warm_up(scenario)  # load the machine code before saying "alive"
-    with ZenohBus(opts.run_id, opts.endpoints) as bus:
-        drone = Drone(opts, scenario, bus)
-        bus.subscribe_states(drone.on_own_id, sender=opts.drone_id)
-        bus.subscribe_control(drone.on_control)
-        bus.watch_alive(drone.on_alive)
-        end = time.monotonic() + opts.probe_s
-        while time.monotonic() < end and not drone.stats["id_conflicts"]:
-            time.sleep(0.02)
-        try:
-            if drone.stats["id_conflicts"]:
-                raise IdInUseError(f"drone {opts.drone_id} is already alive in run "
-                                   f"{opts.run_id!r} (its states are on the bus)")
-            bus.declare_alive(opts.drone_id)
-        except IdInUseError as exc:
-            print(f"drone {opts.drone_id}: {exc}", file=sys.stderr)
-            return EXIT_ID_IN_USE
-        code = drone.run()
-        if opts.serve_logs_s > 0:
-            serve_logs(bus, drone.folder, logs_key(opts.run_id, opts.drone_id),
-                       opts.serve_logs_s)
-        return code
+    from swarm.transport import ZenohBus  # (zenoh loads only for a drone on the network)
+
+    with ZenohBus(opts.run_id, opts.endpoints) as zenoh_bus:
+        return fly(opts, scenario, zenoh_bus)
 
 
-def serve_logs(bus: ZenohBus, folder: Path, key: str, timeout_s: float) -> bool:
-    """Serve the files of ``folder`` on ``key`` (:meth:`ZenohBus.serve_files`) until the
+def fly(opts: DroneOptions, scenario: Scenario, bus: Bus) -> int:
+    """The drone's life on ``bus``: listen, claim its id, wait for "start", fly, and
+    serve its logs if asked; returns the exit code."""
+    drone = Drone(opts, scenario, bus)
+    bus.subscribe_states(drone.on_own_id, sender=opts.drone_id)
+    bus.subscribe_control(drone.on_control)
+    bus.watch_alive(drone.on_alive)
+    end = time.monotonic() + opts.probe_s
+    while time.monotonic() < end and not drone.stats["id_conflicts"]:
+        time.sleep(0.02)
+    try:
+        if drone.stats["id_conflicts"]:
+            raise IdInUseError(f"drone {opts.drone_id} is already alive in run "
+                               f"{opts.run_id!r} (its states are on the bus)")
+        bus.declare_alive(opts.drone_id)
+    except IdInUseError as exc:
+        print(f"drone {opts.drone_id}: {exc}", file=sys.stderr)
+        return EXIT_ID_IN_USE
+    code = drone.run()
+    if opts.serve_logs_s > 0:
+        serve_logs(bus, drone.folder, logs_key(opts.run_id, opts.drone_id), opts.serve_logs_s)
+    return code
+
+
+def serve_logs(bus: Bus, folder: Path, key: str, timeout_s: float) -> bool:
+    """Serve the files of ``folder`` on ``key`` (:meth:`Bus.serve_files`) until the
     launcher says it has them, or ``timeout_s`` [s]; whether it did."""
     files = {p.name: p.read_bytes() for p in sorted(folder.iterdir())
              if p.is_file() and not p.name.startswith(".")}
@@ -519,7 +519,37 @@ def serve_logs(bus: ZenohBus, folder: Path, key: str, timeout_s: float) -> bool:
     return ok
 
 
-if __name__ == "__main__":
-    from swarm.cli import main as cli_main
+def options_from_args(ns: argparse.Namespace) -> DroneOptions:
+    """The :class:`DroneOptions` of the flags of :func:`swarm.agent_flags.add_agent_arguments`
+    (``swarm agent`` and ``python -m agents.drone``).
 
-    sys.exit(cli_main(["agent", *sys.argv[1:]]))
+    Raises:
+        ValueError: a bad run id (the message names ``--run-id``).
+    """
+    try:
+        validate_run_id(ns.run_id)
+    except ValueError as exc:
+        raise ValueError(f"--run-id: {exc} (the launch prints its run id)") from None
+    return DroneOptions(
+        scenario=Path(ns.scenario), drone_id=ns.id, run_id=ns.run_id, out=Path(ns.out),
+        endpoints=endpoints_from_args(ns), realtime=ns.realtime, coupling=ns.coupling,
+        kind=ns.controller, stall_timeout_s=ns.stall_timeout, star=ns.star,
+        probe_s=ns.probe, serve_logs_s=ns.serve_logs)
+
+
+def cli(argv: list[str] | None = None) -> int:
+    """``python -m agents.drone ...``: the flags of ``swarm agent`` (what ``swarm
+    launch`` starts per drone), without loading the whole command line."""
+    parser = argparse.ArgumentParser(prog="python -m agents.drone",
+                                     description="Run one drone against a launch.")
+    add_agent_arguments(parser)
+    ns = parser.parse_args(argv)
+    try:
+        opts = options_from_args(ns)
+    except ValueError as exc:
+        parser.error(str(exc))  # (exits 2, as swarm agent does)
+    return main(opts)
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

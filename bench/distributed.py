@@ -27,13 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.drone import KEEP_SENT, RESEND_S, batch_scheduling, recipients, wait_turn
+from agents.drone import batch_scheduling
 from swarm import consensus
 from swarm.launch import Coordinator, LaunchOptions, launch
+from swarm.lockstep import KEEP_SENT, RESEND_S, StateInbox, recipients, wait_turn
 from swarm.messages import StateMessage
 from swarm.scenario import DroneSpec, Formation, load_scenario, scenario_to_toml
 from swarm.sim import simulate
-from swarm.transport import Endpoints, StateInbox, ZenohBus, free_tcp_endpoint
+from swarm.transport import Endpoints, ZenohBus, free_tcp_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 

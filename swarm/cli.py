@@ -10,6 +10,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from swarm.agent_flags import add_agent_arguments
 from swarm.consensus import COUPLINGS
 from swarm.control.cascade import CONTROLLERS
 from swarm.envelope import DivergenceError
@@ -158,20 +159,14 @@ def _print_launch_summary(path: Path) -> str:
 
 def agent_main(args: argparse.Namespace) -> int:
     """``swarm agent``: one drone process (what ``swarm launch`` starts per drone)."""
-    from agents.drone import DroneOptions
     from agents.drone import main as drone_main
-    from swarm.messages import validate_run_id
-    from swarm.transport import endpoints_from_args
+    from agents.drone import options_from_args
 
     try:
-        validate_run_id(args.run_id)
-    except ValueError as exc:
-        raise CliError(f"--run-id: {exc} (the launch prints its run id)") from None
-    return drone_main(DroneOptions(
-        scenario=Path(args.scenario), drone_id=args.id, run_id=args.run_id,
-        out=Path(args.out), endpoints=endpoints_from_args(args), realtime=args.realtime,
-        coupling=args.coupling, kind=args.controller, stall_timeout_s=args.stall_timeout,
-        star=args.star, probe_s=args.probe, serve_logs_s=args.serve_logs))
+        opts = options_from_args(args)
+    except ValueError as exc:  # a bad --run-id
+        raise CliError(str(exc)) from None
+    return drone_main(opts)
 
 
 def margins_main(scenario_path: str, motor_tau_s: float, as_json: bool) -> dict:
@@ -332,22 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
     ck.add_argument("--json", action="store_true", help="print one JSON object")
 
     ag = sub.add_parser("agent", help="run one drone against a launch (here or elsewhere)")
-    ag.add_argument("--scenario", required=True)
-    ag.add_argument("--id", type=int, required=True, help="drone id in the scenario")
-    ag.add_argument("--run-id", required=True, help="the launch's run id (it prints it)")
-    ag.add_argument("--out", default="runs/agent", help="where this drone writes its logs")
-    ag.add_argument("--realtime", action="store_true")
-    ag.add_argument("--controller", choices=CONTROLLERS, default=None)
-    ag.add_argument("--coupling", choices=COUPLINGS, default="consensus")
-    ag.add_argument("--stall-timeout", type=float, default=10.0, metavar="S")
-    ag.add_argument("--probe", type=float, default=2.0, metavar="S",
-                    help="listen S seconds for a drone already flying under this id first")
-    ag.add_argument("--star", action="store_true",
-                    help="take neighbours' states from the launcher's combined messages")
-    ag.add_argument("--serve-logs", type=float, default=60.0, metavar="S",
-                    help="after the run, serve this drone's logs to the launcher for up to "
-                         "S seconds (0: not at all; the launcher's own drones: 0)")
-    add_endpoint_arguments(ag)
+    add_agent_arguments(ag)
     return p
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from swarm.lockstep import StateInbox
 from swarm.messages import ControlMessage, Flags, StateMessage, decode_state, encode_state
 from swarm.transport import (
     Bus,
@@ -25,7 +26,6 @@ from swarm.transport import (
     IdInUseError,
     InProcessBus,
     InProcessHub,
-    StateInbox,
     ZenohBus,
     add_endpoint_arguments,
     alive_key,
