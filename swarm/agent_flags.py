@@ -1,5 +1,6 @@
-"""The flags of one drone process, shared by ``swarm agent`` and
-``python -m agents.drone`` (what ``swarm launch`` starts per drone).
+"""The interface of one drone process: its flags, shared by ``swarm agent`` and
+``python -m agents.drone`` (what ``swarm launch`` starts per drone), and its exit codes,
+which the launcher reads.
 
 They live here, apart from ``swarm.cli``, so that the drone's entry point can parse them
 without importing the command line (which imports the drone: a cycle), and the command
@@ -10,12 +11,24 @@ Nothing here imports Zenoh.
 from __future__ import annotations
 
 import argparse
+import enum
 
 from swarm.consensus import COUPLINGS
 from swarm.control.cascade import CONTROLLERS
 from swarm.transport.config import add_endpoint_arguments
 
-__all__ = ["add_agent_arguments"]
+__all__ = ["DroneExit", "add_agent_arguments"]
+
+
+class DroneExit(enum.IntEnum):
+    """A drone process's exit codes (``agents/drone.py``), and what the launcher says."""
+
+    OK = 0
+    BAD_INPUT = 2  # the scenario or the id is unusable
+    ID_IN_USE = 3  # another process flies this id
+    STALLED = 4  # its neighbours went silent
+    NO_START = 5  # no "start" came
+    CRASHED = 6  # its plant left the flight envelope (swarm.envelope)
 
 
 def add_agent_arguments(parser: argparse.ArgumentParser) -> None:

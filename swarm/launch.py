@@ -15,7 +15,6 @@ cleanly with the data kept.
 from __future__ import annotations
 
 import contextlib
-import enum
 import hashlib
 import json
 import os
@@ -33,12 +32,13 @@ from pathlib import Path
 import numpy as np
 
 from swarm import consensus, rundir
+from swarm.agent_flags import DroneExit
 from swarm.logs import Logs
 from swarm.messages import Command, ControlMessage, Flags, StateHead, StateMessage
 from swarm.report import write_run
 from swarm.scenario import Scenario, load_scenario
 from swarm.sim import RunResult, controller_name, warm_up
-from swarm.transport import Endpoints, ZenohBus, free_tcp_endpoint, logs_key
+from swarm.transport import Bus, Endpoints, ZenohBus, free_tcp_endpoint, logs_key
 
 
 class LaunchError(RuntimeError):
@@ -83,7 +83,7 @@ class Coordinator:
     It relays the payloads as they came, checked but not decoded. Runs on the
     transport's threads: feed it with ``bus.subscribe_state_payloads(coordinator.put)``."""
 
-    def __init__(self, bus: ZenohBus, expected: set[int]) -> None:
+    def __init__(self, bus: Bus, expected: set[int]) -> None:
         self.bus, self.expected = bus, set(expected)
         self.pending: dict[int, dict[int, bytes]] = {}
         self.done: dict[int, list[bytes]] = {}  # the last few ticks, for resends
@@ -274,17 +274,6 @@ def launch(opts: LaunchOptions) -> Path:
     return out
 
 
-class DroneExit(enum.IntEnum):
-    """A drone process's exit codes (``agents/drone.py``), and what the launcher says."""
-
-    OK = 0
-    BAD_INPUT = 2  # the scenario or the id is unusable
-    ID_IN_USE = 3  # another process flies this id
-    STALLED = 4  # its neighbours went silent
-    NO_START = 5  # no "start" came
-    CRASHED = 6  # its plant left the flight envelope (swarm.envelope)
-
-
 def _await_last_states(rec: Recorder, ids: list[int], lost_at: dict[int, float],
                        timeout_s: float) -> None:
     """Until every drone of ``ids`` (on other machines: no process here to wait for) has
@@ -295,7 +284,7 @@ def _await_last_states(rec: Recorder, ids: list[int], lost_at: dict[int, float],
         time.sleep(0.02)  # (polling the recorder, which the transport's threads fill)
 
 
-def fetch_logs(bus: ZenohBus, run_id: str, drone_id: int, folder: Path,
+def fetch_logs(bus: Bus, run_id: str, drone_id: int, folder: Path,
                timeout_s: float = 20.0) -> str:
     """Fetch the logs a drone on another machine serves after its run
     (``agents.drone.serve_logs``) into ``folder``, each file checked against its
@@ -354,7 +343,7 @@ def _sim_time(s: Scenario, tick: int | None) -> float | None:
     return None if tick is None else tick * s.comm_every * s.dt_s
 
 
-def _watch(opts: LaunchOptions, s: Scenario, bus: ZenohBus, run_id: str, rec: Recorder,
+def _watch(opts: LaunchOptions, s: Scenario, bus: Bus, run_id: str, rec: Recorder,
            procs: dict[int, subprocess.Popen], lost_at: dict[int, float],
            events: rundir.EventLog) -> str:
     """Until every local drone has exited: report exits and stalls."""

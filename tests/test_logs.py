@@ -24,7 +24,7 @@ def test_logs_on_disk_read_back_and_reassembled(tmp_path) -> None:
     part = Logs.on_disk(tmp_path / "d", 4, 1, 0.1)
     assert sorted(p.name for p in (tmp_path / "d").iterdir()) == sorted(logs.FILES)
     rng = np.random.default_rng(1)
-    for name, a in part.arrays().items():
+    for a in part.arrays().values():
         a[:] = rng.integers(0, 7, a.shape) if a.dtype == np.int64 else rng.normal(size=a.shape)
     back = Logs.load(tmp_path / "d", 0.1)
     whole = Logs.empty(4, 3, 0.1)
