@@ -1,26 +1,30 @@
 """Benchmark: CPU share of the web view's server while it streams a live swarm.
 
-A child process runs what ``swarm launch scenarios/triangle_wind.toml --web`` runs: a
-:class:`web.sources.LiveSource` configured from that scenario (its ids, edges and wind
-field, so the wind arrows and grid are drawn) on a bus fed by a synthetic 3-drone
-formation at 30 Hz, and :func:`web.app.serve`. This
-process connects one browser-less websocket client to it (receiving and discarding every
-message, as a browser tab would receive them), or headless Chromium with ``--browser``.
-The child reports ``time.process_time()`` over a wall-clock window, minus the CPU time
-its publisher thread spends making the drones' messages (the bus callbacks that run on
-that thread, as they would on a transport thread, count as server), and the share of
-each thread.
+The real path, as ``swarm launch scenarios/triangle_wind.toml --web`` runs it: a child
+process runs :func:`swarm.launch.launch` in real time with the ``--web`` callback
+(:func:`web.app.live_on_bus`), so three ``agents.drone`` processes fly the scenario and
+publish their states over Zenoh on loopback, and the launcher's own bus delivers them
+(3 x ``comm_hz``, 50 Hz by default) to the live view, which decodes them and streams the
+scene to its clients. This process connects one browser-less websocket client to it
+(receiving and discarding every message, as a browser tab would receive them), or
+headless Chromium with ``--browser``. The child reports ``time.process_time()`` over a
+wall-clock window once the drones are flying, and the share of each thread (Python
+threads by name, Zenoh's native threads by their kernel name).
 
-Each repeat also measures bare viser, three scene-node updates per batch at the same
-pose rate to the same client and no view (``--no-floor`` skips it): the cost of
-streaming at that rate at all, which the view cannot go below, under the same load.
+Each repeat also measures, in fresh processes under the same load:
+
+* the launcher alone: the same launch without the view (``--no-launcher`` skips it): the
+  launcher's own work, which the ``--web`` process does anyway;
+* bare viser (``--no-floor`` skips it): three scene-node updates per batch at the same
+  pose rate to the same client and no view: the cost of streaming at that rate at all,
+  which the view cannot go below.
 
 Run from the repository root::
 
-    python bench/web.py [--seconds 20] [--repeat 3] [--pose-hz 30] [--no-floor] [--browser]
-                        [--no-client]
+    python bench/web.py [--seconds 20] [--repeat 3] [--rate 50] [--pose-hz 30]
+                        [--no-floor] [--no-launcher] [--browser] [--no-client]
 
-Target: < 10 % of one core. A benchmark prints figures; it does not fail.
+Target: < 10 % of one core for the view. A benchmark prints figures; it does not fail.
 """
 
 from __future__ import annotations
@@ -28,12 +32,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
-from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -44,143 +50,157 @@ if not __package__:  # run as a script: bench/web.py would shadow the web packag
     sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
     sys.path.insert(0, str(_here.parent))
 
-from swarm.messages import StateMessage
-
 ROOT = Path(__file__).resolve().parent.parent
-RADIUS = 4.0  # circle radius [m]
-LAP_S = 20.0  # one lap [s]
-OFFSETS = np.array([[0.0, 0.0], [-1.5, 1.2], [-1.5, -1.2]])  # heading frame [m]
+SCENARIO = ROOT / "scenarios" / "triangle_wind.toml"
+START_DEADLINE_S = 180.0  # for the drones to come alive and fly, on a loaded box [s]
 CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox",
                  "--disable-quic", "--no-first-run", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync"]
+MODES = ("view", "launcher", "floor")  # what a child process runs
 
 
-class _Bus:
-    """The two methods the view needs, delivering synchronously."""
-
-    run_id = "bench"
-
-    def __init__(self) -> None:
-        self.callbacks: list[Callable[[Any], None]] = []
-
-    def subscribe_states(self, callback: Callable[[Any], None]) -> None:
-        self.callbacks.append(callback)
-
-    def watch_alive(self, callback: Callable[[int, bool], None]) -> None:
-        for i in range(len(OFFSETS)):
-            callback(i, True)
-
-    def publish(self, msg: Any) -> None:
-        for cb in self.callbacks:
-            cb(msg)
-
-
-def _publish_forever(bus: _Bus, rate: float, stop: threading.Event, cpu: list[float]) -> None:
-    w = 2 * np.pi / LAP_S
-    t0 = time.monotonic()
-    k = 0
-    while not stop.is_set():
-        c0 = time.thread_time()  # the drones' side: making the messages
-        t = k / rate
-        lead = np.array([RADIUS * np.cos(w * t), RADIUS * np.sin(w * t), 2.0])
-        psi = w * t + np.pi / 2
-        rot = np.array([[np.cos(psi), -np.sin(psi)], [np.sin(psi), np.cos(psi)]])
-        msgs = []
-        for i, off in enumerate(OFFSETS):
-            ref = lead + np.append(rot @ off, 0.0)
-            state = np.zeros(12)
-            state[0:3] = ref + 0.05 * np.sin(3 * t + i)
-            state[8] = psi
-            msgs.append(StateMessage("bench", i, k, t, state, np.zeros(4), ref,
-                                     np.full(4, 420.0) + np.sin(5 * t + i), 1 if i == 0 else 0))
-        cpu[0] += time.thread_time() - c0
-        for msg in msgs:  # the server's side: the bus callbacks (LiveSource) on this thread
-            bus.publish(msg)
-        k += 1
-        stop.wait(max(0.0, t0 + k / rate - time.monotonic()))
-
-
-def _thread_cpu() -> dict[int, float]:
-    """CPU seconds of each thread of this process, by native id (Linux; else empty)."""
+def _thread_cpu() -> dict[int, tuple[str, float]]:
+    """``{native id: (kernel name, CPU seconds)}`` of this process's threads (Linux; else
+    empty)."""
     out = {}
     tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
     try:
         for tid in os.listdir("/proc/self/task"):
             with open(f"/proc/self/task/{tid}/stat") as fh:
-                fields = fh.read().rsplit(")", 1)[1].split()
-            out[int(tid)] = (int(fields[11]) + int(fields[12])) / tick  # utime + stime
+                head, rest = fh.read().rsplit(")", 1)
+            fields = rest.split()
+            name = head.split("(", 1)[1]
+            out[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / tick)  # utime + stime
     except OSError:
         return {}
     return out
 
 
-def _floor_streamer(server: Any, pose_hz: float, stop: threading.Event) -> None:
-    """Bare viser: three node updates per batch at pose_hz (what one pose update sends)."""
-    nodes = [server.scene.add_batched_meshes_simple(
-        f"/floor{i}", np.random.rand(12, 3).astype(np.float32),
-        np.array([[0, 1, 2]], dtype=np.uint32), np.tile([1.0, 0, 0, 0], (6, 1)),
-        np.zeros((6, 3))) for i in range(3)]
-    k, t0 = 0, time.monotonic()
-    while not stop.is_set():
-        with server.atomic():
-            for node in nodes:
-                node.batched_positions = np.random.rand(6, 3).astype(np.float32)
-        k += 1
-        stop.wait(max(0.0, t0 + k / pose_hz - time.monotonic()))
-
-
-def child(warmup_s: float, seconds: float, rate: float, pose_hz: float, floor: bool) -> None:
-    """The server process: print its port, then its CPU figures as one JSON line."""
-    import viser
-
-    from swarm.scenario import load_scenario
-    from web.app import ViewConfig, live_source, serve
-
-    stop = threading.Event()
-    pub_cpu = [0.0]
-    bus = _Bus()
-    # As `swarm launch scenarios/triangle_wind.toml --web` configures it: that
-    # scenario's ids, edges and wind field (the arrows at each drone and the grid).
-    source = live_source(bus, load_scenario(ROOT / "scenarios" / "triangle_wind.toml"))
-    if floor:
-        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-        threading.Thread(target=_floor_streamer, args=(server, pose_hz, stop),
-                         daemon=True).start()
-        view = None
-    else:
-        threading.Thread(target=_publish_forever, args=(bus, rate, stop, pub_cpu),
-                         name="bus (synthetic drones)", daemon=True).start()
-        view = serve(source, config=ViewConfig(pose_hz=pose_hz))
-        server = view.server
-    print(f"PORT {server.get_port()}", flush=True)
-    time.sleep(warmup_s)
-    t0 = _thread_cpu()
-    c0, p0, w0, s0 = time.process_time(), pub_cpu[0], time.monotonic(), source.stats().received
-    time.sleep(seconds)
-    c1, p1, w1, s1 = time.process_time(), pub_cpu[0], time.monotonic(), source.stats().received
-    t1 = _thread_cpu()
-    wall = w1 - w0
-    loop_ident = getattr(server.get_event_loop(), "_thread_id", None)
+def _per_thread_share(t0: dict[int, tuple[str, float]], t1: dict[int, tuple[str, float]],
+                      wall: float, loop_ident: int | None) -> dict[str, float]:
     names = {t.native_id: ("viser event loop" if t.ident == loop_ident else t.name)
              for t in threading.enumerate()}
-    per_thread: dict[str, float] = {}
-    for tid, cpu in t1.items():
-        label = names.get(tid, "other")
-        per_thread[label] = per_thread.get(label, 0.0) + (cpu - t0.get(tid, 0.0)) / wall
+    share: dict[str, float] = {}
+    for tid, (kernel_name, cpu) in t1.items():
+        label = names.get(tid) or f"{kernel_name} (native)"
+        share[label] = share.get(label, 0.0) + (cpu - t0.get(tid, ("", 0.0))[1]) / wall
+    return share
+
+
+def _measure(warmup_s: float, seconds: float, extra: dict[str, Any] | None = None,
+             received: Any = None, loop_ident: int | None = None) -> None:
+    """Wait ``warmup_s``, then print this process's CPU figures over ``seconds`` as one
+    JSON line."""
+    time.sleep(warmup_s)
+    t0 = _thread_cpu()
+    c0, w0 = time.process_time(), time.monotonic()
+    s0 = received() if received else 0
+    time.sleep(seconds)
+    c1, w1 = time.process_time(), time.monotonic()
+    s1 = received() if received else 0
+    t1 = _thread_cpu()
+    wall = w1 - w0
     print(json.dumps({
         "wall_s": wall,
-        "process_cpu_share": (c1 - c0) / wall,
-        "publisher_cpu_share": (p1 - p0) / wall,
-        "server_cpu_share": ((c1 - c0) - (p1 - p0)) / wall,
+        "server_cpu_share": (c1 - c0) / wall,
         "messages_per_s": (s1 - s0) / wall,
-        "step_errors": 0 if view is None else view.step_errors,
-        "per_thread_cpu_share": per_thread,
+        "per_thread_cpu_share": _per_thread_share(t0, t1, wall, loop_ident),
+        **(extra or {}),
     }), flush=True)
-    stop.set()
-    if view is not None:
+
+
+def _flight_scenario(folder: Path, rate: float | None, seconds: float) -> Path:
+    """triangle_wind, long enough for the measurement (the run is stopped after it) and
+    at ``rate`` [Hz] of exchange if given; written to ``folder``."""
+    from swarm.scenario import load_scenario, scenario_to_toml
+
+    s = load_scenario(SCENARIO)
+    duration = float(max(s.duration_s, round(START_DEADLINE_S + 2 * seconds + 120.0)))
+    s = replace(s, duration_s=duration, comm_hz=float(rate) if rate else s.comm_hz)
+    path = folder / SCENARIO.name
+    path.write_text(scenario_to_toml(s))
+    return path
+
+
+def child_launch(with_view: bool, warmup_s: float, seconds: float, rate: float | None,
+                 pose_hz: float) -> None:
+    """``swarm launch triangle_wind --web`` (or without the view), in real time; print
+    the view's port, then the CPU figures once the drones have flown ``warmup_s``; then
+    stop the run as Ctrl-C would."""
+    from swarm.launch import LaunchOptions, launch
+    from web.app import live_on_bus
+    from web.scene import ViewConfig
+
+    web = (live_on_bus("127.0.0.1", 0, config=ViewConfig(pose_hz=pose_hz),
+                       announce=lambda _line: None) if with_view else None)
+    views: list[Any] = []
+
+    def on_bus(bus: Any, scenario: Any, run_id: str) -> None:
+        ids = set(scenario.drone_ids)
+        alive: set[int] = set()
+        bus.watch_alive(lambda i, up: alive.add(i) if up else alive.discard(i))
+        view = web(bus, scenario, run_id) if web is not None else None
+        if view is not None:
+            views.append(view)
+        print(f"PORT {view.port if view is not None else 0}", flush=True)
+
+        def measure() -> None:
+            end = time.monotonic() + START_DEADLINE_S
+            src = view.layers[0].source if view is not None else None
+            while time.monotonic() < end:  # the drones up and (with a view) heard
+                if ids <= alive and (src is None or src.stats().received > 0):
+                    break
+                time.sleep(0.1)
+            else:
+                print(json.dumps({"error": f"drones not flying after {START_DEADLINE_S} s"}),
+                      flush=True)
+                os.kill(os.getpid(), signal.SIGINT)
+                return
+            _measure(warmup_s, seconds,
+                     {"step_errors": view.step_errors if view is not None else 0},
+                     (lambda: src.stats().received) if src is not None else None,
+                     getattr(view.server.get_event_loop(), "_thread_id", None)
+                     if view is not None else None)
+            os.kill(os.getpid(), signal.SIGINT)  # as Ctrl-C: the launcher stops the drones
+
+        threading.Thread(target=measure, name="bench measurement", daemon=True).start()
+
+    with tempfile.TemporaryDirectory(prefix="bench-web-") as tmp:
+        opts = LaunchOptions(scenario=_flight_scenario(Path(tmp), rate, seconds),
+                             out=Path(tmp) / "run", realtime=True, plots=False,
+                             on_bus=on_bus)
+        launch(opts)  # (its own lines go to stdout too: the parent reads only its own)
+    for view in views:
         view.close()
-    else:
-        server.stop()
+
+
+def child_floor(warmup_s: float, seconds: float, pose_hz: float) -> None:
+    """Bare viser: three node updates per batch at ``pose_hz`` (what one pose update
+    sends), no view, no bus."""
+    import viser
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    stop = threading.Event()
+
+    def stream() -> None:
+        nodes = [server.scene.add_batched_meshes_simple(
+            f"/floor{i}", np.random.rand(12, 3).astype(np.float32),
+            np.array([[0, 1, 2]], dtype=np.uint32), np.tile([1.0, 0, 0, 0], (6, 1)),
+            np.zeros((6, 3))) for i in range(3)]
+        k, t0 = 0, time.monotonic()
+        while not stop.is_set():
+            with server.atomic():
+                for node in nodes:
+                    node.batched_positions = np.random.rand(6, 3).astype(np.float32)
+            k += 1
+            stop.wait(max(0.0, t0 + k / pose_hz - time.monotonic()))
+
+    threading.Thread(target=stream, name="bare viser", daemon=True).start()
+    print(f"PORT {server.get_port()}", flush=True)
+    _measure(warmup_s, seconds, {"step_errors": 0}, None,
+             getattr(server.get_event_loop(), "_thread_id", None))
+    stop.set()
+    server.stop()
 
 
 def _ws_client(port: int, stop: threading.Event, received: list[int]) -> None:
@@ -200,37 +220,38 @@ def _ws_client(port: int, stop: threading.Event, received: list[int]) -> None:
             received[0] += len(msg)
 
 
-def run_once(seconds: float = 20.0, rate: float = 30.0, pose_hz: float = 30.0,
-             browser: bool = False, floor: bool = False, warmup_s: float = 8.0,
+def run_once(mode: str, seconds: float = 20.0, rate: float | None = None,
+             pose_hz: float = 30.0, browser: bool = False, warmup_s: float = 8.0,
              client: bool = True) -> dict[str, Any]:
-    """One measurement in a fresh server process; returns the child's figures (plus
-    ``client_bytes_per_s`` for the websocket client)."""
-    proc = subprocess.Popen([sys.executable, __file__, "--child", str(warmup_s), str(seconds),
-                             str(rate), str(pose_hz), str(int(floor))],
-                            stdout=subprocess.PIPE, text=True)
+    """One measurement in a fresh server process (``mode`` one of :data:`MODES`); returns
+    the child's figures (plus ``client_bytes_per_s`` for the websocket client)."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", mode, str(warmup_s),
+           str(seconds), str(rate or 0), str(pose_hz)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
+    watchdog = threading.Timer(START_DEADLINE_S + warmup_s + seconds + 120.0, proc.kill)
+    watchdog.start()
     port = None
     for line in proc.stdout:
         if line.startswith("PORT "):
             port = int(line.split()[1])
             break
     if port is None:
-        raise RuntimeError("the server process did not start")
+        watchdog.cancel()
+        raise RuntimeError(f"the {mode} process did not start (exit {proc.wait()})")
     stop, received = threading.Event(), [0]
-    pw = page = ws = None
-    if not client:
-        pass
-    elif browser:
-        from playwright.sync_api import sync_playwright
+    pw = ws = None
+    if client and port:
+        if browser:
+            from playwright.sync_api import sync_playwright
 
-        pw = sync_playwright().start()
-        b = pw.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
-                               args=CHROMIUM_ARGS)
-        page = b.new_page()
-        page.goto(f"http://127.0.0.1:{port}/")
-    else:
-        ws = threading.Thread(target=_ws_client, args=(port, stop, received), daemon=True)
-        ws.start()
+            pw = sync_playwright().start()
+            b = pw.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
+                                   args=CHROMIUM_ARGS)
+            b.new_page().goto(f"http://127.0.0.1:{port}/")
+        else:
+            ws = threading.Thread(target=_ws_client, args=(port, stop, received), daemon=True)
+            ws.start()
     t0 = time.monotonic()
     result: dict[str, Any] = {}
     for line in proc.stdout:
@@ -244,7 +265,14 @@ def run_once(seconds: float = 20.0, rate: float = 30.0, pose_hz: float = 30.0,
         result["client_bytes_per_s"] = received[0] / wall
     if pw is not None:
         pw.stop()
-    proc.wait(timeout=30)
+    try:
+        proc.wait(timeout=90)
+    finally:
+        watchdog.cancel()
+        if proc.poll() is None:
+            proc.kill()
+    if "error" in result or "server_cpu_share" not in result:
+        raise RuntimeError(f"the {mode} process gave no figures: {result}")
     return result
 
 
@@ -254,49 +282,59 @@ def _report(label: str, r: dict[str, Any]) -> None:
                         if share >= 0.002)
     extra = (f", out {r['client_bytes_per_s'] / 1024:.0f} KiB/s"
              if "client_bytes_per_s" in r else "")
+    rx = f", states in {r['messages_per_s']:.0f}/s" if r.get("messages_per_s") else ""
     print(f"  {label}: {100 * r['server_cpu_share']:5.1f} % of one core over "
-          f"{r['wall_s']:.0f} s (publisher {100 * r['publisher_cpu_share']:.1f} % excluded; "
-          f"{threads}){extra}; update errors {r['step_errors']}")
+          f"{r['wall_s']:.0f} s ({threads}){rx}{extra}; update errors {r['step_errors']}")
 
 
-def main(seconds: float = 20.0, rate: float = 30.0, pose_hz: float = 30.0,
-         browser: bool = False, floor: bool = True, repeat: int = 1, client: bool = True
-         ) -> list[dict[str, Any]]:
+def main(seconds: float = 20.0, rate: float | None = None, pose_hz: float = 30.0,
+         browser: bool = False, floor: bool = True, repeat: int = 1, client: bool = True,
+         launcher: bool = True) -> list[dict[str, Any]]:
     """Run the benchmark ``repeat`` times and print the figures.
 
-    Each repeat measures the view and then (unless ``floor`` is False) bare viser at the
-    same rate, each in a fresh process, so the two are compared under the same load:
-    this box's figures move by a third from minute to minute.
+    Each repeat measures the ``--web`` launch, then (unless switched off) the launcher
+    alone and bare viser at the same pose rate, each in a fresh process, so they are
+    compared under the same load: this box's figures move by a third from minute to
+    minute.
 
     Args:
         seconds: the measured window [s].
-        rate: the drones' publishing rate [Hz].
+        rate: the drones' exchange rate ``comm_hz`` [Hz] (None: the scenario's, 50).
         pose_hz: the view's pose update rate [Hz] (``ViewConfig.pose_hz``).
         browser: connect headless Chromium instead of a bare websocket client.
         floor: measure bare viser beside the view.
         repeat: measurements of each (medians are printed too).
         client: connect a client at all (False: the cost with nobody watching).
+        launcher: measure the launch without the view beside it.
 
     Returns:
         The view's figures, one dict per repeat.
     """
     who = ("no client" if not client else "headless chromium" if browser
            else "1 websocket client")
-    print(f"web view server (triangle_wind: 3 drones, wind arrows and grid), poses at "
-          f"{pose_hz:g} Hz, drones publishing at {rate:g} Hz, {who}; bare viser = three "
-          "node updates per batch at the same rate:")
-    views, floors = [], []
+    print(f"swarm launch triangle_wind --web (3 drone processes over Zenoh on loopback, "
+          f"real time, states at {rate or 50:g} Hz each), poses at {pose_hz:g} Hz, {who}; "
+          "launcher alone = the same launch without the view; bare viser = three node "
+          "updates per batch at the same rate:")
+    views, bases, floors = [], [], []
     for _ in range(repeat):
-        views.append(run_once(seconds, rate, pose_hz, browser, False, client=client))
-        _report("view      ", views[-1])
+        views.append(run_once("view", seconds, rate, pose_hz, browser, client=client))
+        _report("view (launch --web)", views[-1])
+        if launcher:
+            bases.append(run_once("launcher", seconds, rate, pose_hz, browser, client=client))
+            _report("launcher alone     ", bases[-1])
         if floor:
-            floors.append(run_once(seconds, rate, pose_hz, browser, True, client=client))
-            _report("bare viser", floors[-1])
+            floors.append(run_once("floor", seconds, rate, pose_hz, browser, client=client))
+            _report("bare viser         ", floors[-1])
     med = statistics.median(r["server_cpu_share"] for r in views)
-    line = f"  median: view {100 * med:.1f} % (target < 10 %)"
+    line = f"  median: launch --web {100 * med:.1f} %"
+    if bases:
+        bmed = statistics.median(r["server_cpu_share"] for r in bases)
+        line += (f", launcher alone {100 * bmed:.1f} %, the view {100 * (med - bmed):.1f} % "
+                 "(target < 10 %)")
     if floors:
         fmed = statistics.median(r["server_cpu_share"] for r in floors)
-        line += f", bare viser {100 * fmed:.1f} %, view - bare viser {100 * (med - fmed):.1f} %"
+        line += f", bare viser {100 * fmed:.1f} %"
     print(line)
     try:
         load = os.getloadavg()[0]
@@ -308,16 +346,23 @@ def main(seconds: float = 20.0, rate: float = 30.0, pose_hz: float = 30.0,
 
 if __name__ == "__main__":
     if len(sys.argv) == 7 and sys.argv[1] == "--child":
-        child(*(float(a) for a in sys.argv[2:6]), floor=bool(int(sys.argv[6])))
+        mode, warm, secs, hz, pose = sys.argv[2], *(float(a) for a in sys.argv[3:7])
+        if mode == "floor":
+            child_floor(warm, secs, pose)
+        else:
+            child_launch(mode == "view", warm, secs, hz or None, pose)
     else:
         parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
         parser.add_argument("--seconds", type=float, default=20.0, help="window [s]")
-        parser.add_argument("--rate", type=float, default=30.0, help="publish rate [Hz]")
+        parser.add_argument("--rate", type=float, default=None,
+                            help="the drones' state rate comm_hz [Hz] (default: 50)")
         parser.add_argument("--pose-hz", type=float, default=30.0, help="view pose rate [Hz]")
         parser.add_argument("--repeat", type=int, default=1, help="measurements")
         parser.add_argument("--no-floor", action="store_true", help="skip bare viser")
+        parser.add_argument("--no-launcher", action="store_true",
+                            help="skip the launch without the view")
         parser.add_argument("--browser", action="store_true", help="use headless chromium")
         parser.add_argument("--no-client", action="store_true", help="nobody connects")
         ns = parser.parse_args()
         main(ns.seconds, ns.rate, ns.pose_hz, ns.browser, not ns.no_floor, ns.repeat,
-             client=not ns.no_client)
+             client=not ns.no_client, launcher=not ns.no_launcher)

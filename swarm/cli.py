@@ -98,7 +98,8 @@ def launch_main(args: argparse.Namespace) -> Path:
     if args.web:
         from web.app import live_on_bus
 
-        on_bus = live_on_bus(args.host, args.port)
+        on_bus = live_on_bus(args.host, args.port, kind=args.controller,
+                             coupling=args.coupling)
     # Watching a lock-step run that ends in seconds helps nobody: --web paces to real time.
     realtime = args.realtime or (args.web and not args.lockstep)
     opts = LaunchOptions(scenario=Path(args.scenario), out=Path(args.out) if args.out else None,
@@ -235,7 +236,8 @@ def web_main(args: argparse.Namespace) -> None:
 
     scenario = load_scenario(args.scenario) if args.scenario else None
     with ZenohBus(args.run_id, endpoints_from_args(args)) as bus:
-        live_main(bus, args.host, args.port, scenario=scenario)
+        live_main(bus, args.host, args.port, scenario=scenario, kind=args.controller,
+                  coupling=args.coupling)
 
 
 def _default_scenario(name: str) -> str:
@@ -320,6 +322,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the launch's scenario (formation edges, wind arrows)")
     wb.add_argument("--host", default="127.0.0.1", help="bind address (default: this machine)")
     wb.add_argument("--port", type=int, default=8080, help="TCP port, 0 = any free one")
+    wb.add_argument("--controller", default=None,
+                    help="the launch's --controller, to name it (default: the scenario's)")
+    wb.add_argument("--coupling", choices=COUPLINGS, default="consensus",
+                    help="the launch's --coupling, to name it")
     add_endpoint_arguments(wb)
 
     ck = sub.add_parser("check", help="validate a scenario without flying it; print it in full")

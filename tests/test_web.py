@@ -26,36 +26,22 @@ import pytest
 import viser
 import web_helpers as wh
 
-from web.app import (
-    DEAD_COLOR,
-    EDGE_DEAD_COLOR,
+from swarm.messages import Flags
+from swarm.metrics import error_norm
+from web.clock import PlaybackClock
+from web.geometry import (
     LABEL_HEIGHT,
     LABEL_LIFT,
-    PlaybackClock,
-    SwarmView,
-    assign_array,
-    drone_color,
+    default_edges,
     label_layout,
+    quat_wxyz_from_euler,
     wind_grid,
 )
-from web.sources import (
-    FLAG_CRASHED,
-    FLAG_LEADER,
-    FLAG_RESEND,
-    FORMATION,
-    TRACKING,
-    CompareSource,
-    LiveSource,
-    ReplaySource,
-    RunFormatError,
-    default_edges,
-    formation_errors_at,
-    is_compare_dir,
-    load_source,
-    quat_wxyz_from_euler,
-    swarm_rms,
-    tracking_errors,
-)
+from web.live import LiveSource, formation_errors_at
+from web.model import FORMATION, TRACKING, swarm_rms
+from web.replay import CompareSource, ReplaySource, RunFormatError, is_compare_dir, load_source
+from web.scene import DEAD_COLOR, EDGE_DEAD_COLOR, assign_array, drone_color
+from web.view import SwarmView
 
 REPO = Path(__file__).resolve().parents[1]
 SCREENSHOT = REPO / "docs" / "live-view.png"
@@ -145,7 +131,7 @@ def test_quaternion_is_zyx_euler() -> None:
 def test_tracking_error_and_rms_closed_form() -> None:
     pos = np.array([[3.0, 0, 0], [0, 4.0, 0], [1.0, 1.0, 1.0]])
     ref = np.array([[0.0, 0, 0], [0, 0, 0], [1.0, 1.0, 1.0]])
-    e = tracking_errors(pos, ref)
+    e = error_norm(pos, ref)
     np.testing.assert_allclose(e, [3.0, 4.0, 0.0])
     assert swarm_rms(e) == pytest.approx(math.sqrt(25 / 3))
     # a dead drone is left out; if none is alive, all count
@@ -223,13 +209,6 @@ def test_assign_array_keeps_the_state_and_falls_back_on_a_new_shape(server: Any)
     wider = np.full((3, 2, 3), 2.0, dtype=np.float32)
     assign_array(h, "points", wider)  # another shape: through viser's own setter
     assert h.points.shape == (3, 2, 3) and np.all(h.points == 2.0)
-
-
-def test_flag_bits_match_the_wire_format() -> None:
-    messages = pytest.importorskip("swarm.messages")
-    assert FLAG_LEADER == messages.Flags.LEADER
-    assert FLAG_CRASHED == messages.Flags.CRASHED
-    assert FLAG_RESEND == messages.Flags.RESEND
 
 
 # ---------------------------------------------------------------------------------------
@@ -315,7 +294,7 @@ def test_replay_manifest_edges_and_leader_change(tmp_path: Path) -> None:
     d = wh.write_run_dir(tmp_path / "r", edges=[[1, 0], [1, 2], [2, 1]])  # directed pairs
     with (d / "events.jsonl").open("a") as fh:
         fh.write(json.dumps({"t": 5.0, "kind": "leader_change", "drone_id": 1}) + "\n")
-        fh.write("not json\n")
+        fh.write(json.dumps(["not", "an", "event"]) + "\n")  # skipped
         fh.write(json.dumps({"t": None, "wall": 1.7e9 + 7.5, "kind": "hold"}) + "\n")
     src = ReplaySource(d)
     assert src.edges == [(0, 1), (1, 2)]
@@ -337,10 +316,35 @@ def test_replay_rejects_malformed_runs(tmp_path: Path, key: str, bad: Any, match
         arrays[key] = bad
     (tmp_path / "r").mkdir()
     np.savez(tmp_path / "r" / "trajectory.npz", **arrays)
+    (tmp_path / "r" / "manifest.json").write_text("{}")
     with pytest.raises(RunFormatError, match=match):
         ReplaySource(tmp_path / "r")
     with pytest.raises(RunFormatError, match=r"no trajectory\.npz"):
         ReplaySource(tmp_path)
+
+
+def test_replay_names_the_file_that_is_malformed(run_dir: Path) -> None:
+    """The run is read by swarm.rundir.read_run; what it cannot read is a RunFormatError
+    that names the file (and the line) and says what is wrong."""
+    from web import sources
+
+    assert sources.RunFormatError is RunFormatError  # what swarm replay catches
+    ReplaySource(run_dir)  # as written: fine
+    events = run_dir / "events.jsonl"
+    good = events.read_text()
+    events.write_text(good + "not json\n")
+    with pytest.raises(RunFormatError, match=r"events\.jsonl: line 4: not JSON"):
+        ReplaySource(run_dir)
+    events.write_text(good)
+    (run_dir / "manifest.json").write_text("{")
+    with pytest.raises(RunFormatError, match=r"manifest\.json: not JSON"):
+        ReplaySource(run_dir)
+    (run_dir / "manifest.json").write_text("[1, 2]")
+    with pytest.raises(RunFormatError, match=r"manifest\.json: expected a JSON object"):
+        ReplaySource(run_dir)
+    (run_dir / "manifest.json").unlink()
+    with pytest.raises(RunFormatError, match=r"no manifest\.json"):
+        load_source(run_dir)
 
 
 def test_playback_clock() -> None:
@@ -382,10 +386,11 @@ def test_view_ghosts_edges_and_dead_drone(run_dir: Path, server: Any) -> None:
     np.testing.assert_allclose(layer.drones.batched_positions[4:], f.reference[1:], atol=1e-5)
     np.testing.assert_array_equal(layer.drones.batched_scales, [1, 1, 1, 0, 1, 1])  # no leader's
     np.testing.assert_allclose(layer.drones.batched_opacities, [1, 1, 1, 0.3, 0.3, 0.3])
-    # formation edges (0, 1), (0, 2), (1, 2), then each drone's line to its reference
+    # the scenario's graph, (0, 1) and (0, 2), then each drone's line to its reference
+    assert layer.edge_pairs == [(0, 1), (0, 2)]
     np.testing.assert_allclose(layer.lines.points[1], [f.positions[0], f.positions[2]],
                                atol=1e-5)
-    np.testing.assert_allclose(layer.lines.points[3 + 2], [f.positions[2], f.reference[2]],
+    np.testing.assert_allclose(layer.lines.points[2 + 2], [f.positions[2], f.reference[2]],
                                atol=1e-5)
     assert tuple(layer.drones.batched_colors[2]) == layer.color_of(2)
     assert layer.labels[0].text == "d0 leader"
@@ -596,6 +601,158 @@ def test_compare_of_swarm_compare_shows_all_four(swarm_compare: Path, server: An
 
 
 # ---------------------------------------------------------------------------------------
+# facts the view takes from swarm: controller names, the formation graph, the slots
+
+OFFSET_LEADER_SCENARIO = """\
+# Four drones in a chain 0 <- 1 <- 2 <- 3, drone 3 also pinned to the leader; the leader
+# has an offset of its own, and the offsets turn with the path.
+name = "offset_leader"
+duration_s = 4.0
+seed = 1
+
+[trajectory]
+kind = "circle"
+position_m = [0.0, 0.0, 3.0]
+radius_m = 5.0
+period_s = 20.0
+start_s = 0.0
+ramp_s = 0.0
+
+[formation]
+leader = 0
+edges = [[1, 0], [2, 1], [3, 2]]
+pinned = [3]
+frame = "path"
+{drones}"""
+
+
+def _offset_leader_scenario() -> Any:
+    from swarm.scenario import parse_scenario
+
+    offsets = [(1.0, 0.5, 0.0), (-0.5, 1.5, 0.0), (-2.0, 0.5, 0.0), (-3.5, 1.5, 0.5)]
+    drones = "".join(f"\n[[drone]]\nid = {i}\ninitial_position_m = [{5 + o[0]}, {o[1]}, 3.0]\n"
+                     f"offset_m = [{o[0]}, {o[1]}, {o[2]}]\n" for i, o in enumerate(offsets))
+    return parse_scenario(OFFSET_LEADER_SCENARIO.format(drones=drones), "offset_leader")
+
+
+CHAIN_AND_PIN = [(0, 1), (0, 3), (1, 2), (2, 3)]  # (0, 3): drone 3 is pinned to the leader
+
+
+def test_controller_labels_follow_the_names_swarm_gives() -> None:
+    from swarm.compare import CONTROLLERS
+    from swarm.sim import controller_name
+    from web.names import long_label, short_label, split_controller
+
+    for name, (kind, coupling) in CONTROLLERS.items():
+        assert controller_name(kind, coupling, 3) == name
+        assert split_controller(name) == (kind, coupling)
+    assert short_label("decentralised_ladrc") == "dec LADRC"
+    assert long_label("decentralised_pd") == "decentralised PD"
+    assert short_label("consensus_smc") == "cons SMC"  # a kind compare does not run
+    assert long_label(controller_name("ladrc", "decentralised", 1)) == "ladrc"  # one drone
+
+
+def test_a_decentralised_run_is_labelled_decentralised(tmp_path: Path, server: Any) -> None:
+    """A run of ``simulate(..., coupling="decentralised")`` written by swarm.report is
+    shown as decentralised: the panel, and the compare legends, from its manifest."""
+    from swarm.report import write_run
+    from swarm.scenario import parse_scenario
+    from swarm.sim import simulate
+
+    scenario = parse_scenario(wh.SMALL_PATH_SCENARIO.format(duration=1.0))
+    out = write_run(simulate(scenario, coupling="decentralised"), tmp_path / "dec",
+                    plots=False)
+    src = ReplaySource(out)
+    assert src.controller == "decentralised_ladrc"
+    view = SwarmView(server, src, playing=False)
+    assert view.txt_ctrl.value == "decentralised_ladrc"
+    assert src.edges == [(0, 1), (0, 2)]  # the manifest's graph (swarm.report.graph_edges)
+
+
+def test_a_decentralised_launch_is_labelled_decentralised() -> None:
+    """``swarm launch --coupling decentralised --web``: the live view names the
+    controller as the run's manifest will (swarm.sim.controller_name), not consensus."""
+    from swarm.scenario import load_scenario
+    from web.app import live_on_bus, scenario_settings
+
+    scenario = load_scenario(REPO / "scenarios" / "triangle_wind.toml")
+    assert scenario_settings(scenario)["controller"] == "consensus_ladrc"
+    assert scenario_settings(scenario, kind="pd", coupling="decentralised")[
+        "controller"] == "decentralised_pd"
+    callback = live_on_bus("127.0.0.1", 0, coupling="decentralised", announce=lambda _: None)
+    view = callback(wh.FakeBus("tw"), scenario, "tw-dec")
+    try:
+        assert view.layers[0].source.controller == "decentralised_ladrc"
+        assert view.txt_ctrl.value == "decentralised_ladrc"
+    finally:
+        view.close()
+
+
+def test_edges_include_the_pinning_to_the_leader(tmp_path: Path) -> None:
+    """The drawn graph is swarm.report.graph_edges (adjacency and pinning), for a live
+    source given the scenario and for a replay whose manifest names no edges; not the
+    scenario's edge list alone, nor a complete graph."""
+    from swarm.report import graph_edges
+    from swarm.scenario import scenario_to_toml
+    from web.app import live_source, scenario_settings
+
+    scenario = _offset_leader_scenario()
+    assert sorted(map(tuple, graph_edges(scenario))) == [(1, 0), (2, 1), (3, 0), (3, 2)]
+    assert scenario_settings(scenario)["edges"] == CHAIN_AND_PIN
+    assert live_source(wh.FakeBus(), scenario).edges == CHAIN_AND_PIN
+    assert LiveSource(wh.FakeBus(), scenario=scenario).edges == CHAIN_AND_PIN
+    d = wh.write_run_dir(tmp_path / "r", n=3, scenario=False)
+    # the same run, four drones and the chain's scenario, and no edges in the manifest
+    with np.load(d / "trajectory.npz") as npz:
+        arrays = dict(npz)
+    for key in ("state", "reference", "rotor_speed", "wind", "disturbance_estimate",
+                "alive"):
+        arrays[key] = np.concatenate([arrays[key], arrays[key][:, -1:]], axis=1)
+    arrays["drone_ids"] = np.arange(4)
+    np.savez(d / "trajectory.npz", **arrays)
+    (d / "scenario.toml").write_text(scenario_to_toml(scenario))
+    assert ReplaySource(d).edges == CHAIN_AND_PIN
+    (d / "scenario.toml").unlink()
+    assert len(ReplaySource(d).edges) == 6  # no graph known: the guess, a complete graph
+
+
+def test_slots_account_for_the_leader_offset() -> None:
+    """Each drone's slot is the plan plus its offset from the leader's (turned with the
+    path): the planned path puts the leader on the plan itself, and drones placed on
+    their slots about the leader have no formation error."""
+    from swarm.trajectory import evaluate
+    from web.app import planned_path
+
+    scenario = _offset_leader_scenario()
+    off = np.array([d.offset_m for d in scenario.drones])
+    assert np.linalg.norm(off[0]) > 1.0  # the leader's own offset is not zero
+    pts = planned_path(scenario).reshape(400, 4, 3)
+    t = np.linspace(0.0, scenario.duration_s, 400)
+    plan = evaluate(scenario.trajectory, t)[:, 0:3]
+    np.testing.assert_allclose(pts[:, 0], plan, atol=1e-9)  # the leader flies the plan
+    # at t = 0 the circle heads along +y (90 deg): (dx, dy) turns to (-dy, dx)
+    rel0 = off - off[0]
+    np.testing.assert_allclose(pts[0] - plan[0],
+                               np.column_stack([-rel0[:, 1], rel0[:, 0], rel0[:, 2]]),
+                               atol=1e-6)
+    for i in range(4):  # and the slots keep their distances all the way round
+        np.testing.assert_allclose(np.linalg.norm(pts[:, i] - pts[:, 0], axis=1),
+                                   np.linalg.norm(rel0[i]), atol=1e-9)
+    # a live swarm exactly on those slots, about a leader off its plan, has no error
+    bus = wh.FakeBus()
+    src = LiveSource(bus, scenario=scenario)
+    k = 123
+    lead = plan[k] + np.array([0.3, -0.2, 0.1])
+    for i in range(4):
+        state = np.zeros(12)
+        state[0:3] = lead + (pts[k, i] - pts[k, 0])
+        bus.publish_state(wh.FakeStateMessage("unit", i, 1, float(t[k]), state, np.zeros(4),
+                                              pts[k, i], np.full(4, 400.0),
+                                              Flags.LEADER if i == 0 else 0))
+    np.testing.assert_allclose(src.frame().formation, 0.0, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------
 # live, without a browser
 
 
@@ -610,9 +767,9 @@ def test_live_counts_late_duplicate_dropped_and_malformed() -> None:
     src = LiveSource(bus)
     assert src.frame() is None and len(src.drone_ids) == 0
     for tick in (0, 20, 40, 100, 60, 100):  # stride 20: 60 and 80 missing, 60 late, dup 100
-        bus.publish_state(_msg(0, tick, tick / 1000, flags=FLAG_LEADER))
-    bus.publish_state(_msg(1, 0, 0.0, flags=FLAG_RESEND, i=1))
-    bus.publish_state(_msg(1, 0, 0.0, flags=FLAG_RESEND, i=1))
+        bus.publish_state(_msg(0, tick, tick / 1000, flags=Flags.LEADER))
+    bus.publish_state(_msg(1, 0, 0.0, flags=Flags.RESEND, i=1))
+    bus.publish_state(_msg(1, 0, 0.0, flags=Flags.RESEND, i=1))
     bus.publish_state(wh.FakeStateMessage("unit", 2, 0, 0.0, np.zeros(11), np.zeros(4),
                                           np.zeros(3), np.zeros(4)))
     st = src.stats()
@@ -629,10 +786,10 @@ def test_live_liveliness_and_crash_grey_out() -> None:
     src = LiveSource(bus, drone_ids=[0, 1, 2])
     bus.set_alive(2, False)  # lost before its first message
     for i in range(3):
-        bus.publish_state(_msg(i, 1, 0.02, i=i, flags=FLAG_LEADER if i == 0 else 0))
+        bus.publish_state(_msg(i, 1, 0.02, i=i, flags=Flags.LEADER if i == 0 else 0))
     bus.publish_state(_msg(7, 1, 0.02))  # not one of ours
     np.testing.assert_array_equal(src.frame().alive, [True, True, False])
-    bus.publish_state(_msg(1, 2, 0.04, flags=FLAG_CRASHED, i=1))
+    bus.publish_state(_msg(1, 2, 0.04, flags=Flags.CRASHED, i=1))
     np.testing.assert_array_equal(src.frame().alive, [True, False, False])
     kinds = [(e.kind, e.drone_id) for e in src.events()]
     assert kinds == [("drone_lost", 2), ("drone_lost", 1)]
@@ -679,7 +836,7 @@ def test_live_history_is_resampled_and_windowed() -> None:
     h = src.history(None, window=3.0, max_points=61)
     assert h.t.shape == (61,) and h.t[-1] == pytest.approx(7.98) and h.t[0] == pytest.approx(4.98)
     truth = wh.formation_at(h.t)
-    expect = tracking_errors(truth["state"][:, :, :3], truth["reference"])
+    expect = error_norm(truth["state"][:, :, :3], truth["reference"])
     np.testing.assert_allclose(h.tracking, expect, atol=0.01)
     np.testing.assert_allclose(h.tracking_rms, swarm_rms(h.tracking))
     assert len(src.path(0)) <= 400
