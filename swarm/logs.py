@@ -91,3 +91,4 @@ def _shape(f: Field, rows: int, m: int) -> tuple[int, ...]:
 LOGGED = tuple(f for f in fields(Logs) if f.metadata)
 NAMES = tuple(f.name for f in LOGGED)  # the logged arrays, in the kernel's order
 FILES = tuple(f"{name}.npy" for name in NAMES)  # a drone process's log files
+WIDTHS = {f.name: f.metadata["width"] for f in LOGGED}  # per drone (None: one number)

@@ -22,6 +22,7 @@ import numpy as np
 
 from swarm import report as swarm_report
 from swarm.compare import CONTROLLERS
+from swarm.logs import WIDTHS
 from swarm.metrics import error_norm
 from swarm.rundir import RunData, read_run
 from swarm.scenario import Scenario, load_scenario
@@ -154,14 +155,15 @@ class ReplaySource:
         run = read_run_dir(self.run_dir)
         self.t = _array(run, "t", (None,)).astype(np.float64)
         big_t = self.t.shape[0]
-        self.state = _array(run, "state", (big_t, None, 12)).astype(np.float64)
+        self.state = _array(run, "state", (big_t, None, WIDTHS["state"])).astype(np.float64)
         n = self.state.shape[1]
         self._ids = _array(run, "drone_ids", (n,)).astype(np.int64)
-        self.reference = _array(run, "reference", (big_t, n, 3)).astype(np.float64)
+        self.reference = _array(run, "reference", (big_t, n, WIDTHS["reference"])
+                                ).astype(np.float64)
         self._has_wind = "wind" in run.arrays
-        self.rotor_speed = _array(run, "rotor_speed", (big_t, n, 4),
-                                  np.zeros((big_t, n, 4))).astype(np.float64)
-        self.wind = _array(run, "wind", (big_t, n, 3), np.zeros((big_t, n, 3))).astype(float)
+        rotors, winds = (big_t, n, WIDTHS["rotor_speed"]), (big_t, n, WIDTHS["wind"])
+        self.rotor_speed = _array(run, "rotor_speed", rotors, np.zeros(rotors)).astype(float)
+        self.wind = _array(run, "wind", winds, np.zeros(winds)).astype(float)
         self.alive = _array(run, "alive", (big_t, n), np.ones((big_t, n), bool)).astype(bool)
         where = run.path / "trajectory.npz"
         if big_t == 0:
