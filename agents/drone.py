@@ -50,9 +50,10 @@ from swarm.messages import (
     own_state,
     validate_run_id,
 )
+from swarm.references import References
 from swarm.rundir import EventLog
 from swarm.scenario import Scenario, load_scenario
-from swarm.sim import DroneSet, References, warm_up
+from swarm.sim import DroneSet, warm_up
 from swarm.transport import MONITOR_HZ, Bus, Endpoints, IdInUseError, endpoints_from_args, logs_key
 
 EXIT_OK, EXIT_ID_IN_USE, EXIT_STALLED, EXIT_NO_START, EXIT_BAD_INPUT, EXIT_CRASHED = (

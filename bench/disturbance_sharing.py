@@ -21,9 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from swarm.control.cascade import S_POS_OBS
+from swarm.references import References
 from swarm.report import formation_errors
 from swarm.scenario import Scenario, load_scenario
-from swarm.sim import DroneSet, References, fly
+from swarm.sim import DroneSet, fly
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -18,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.references import N_BASE, REF_TRAJECTORY
 from swarm.scenario import DroneSpec, Formation, load_scenario
-from swarm.sim import N_BASE, REF_TRAJECTORY, DroneSet
+from swarm.sim import DroneSet
 from swarm.trajectory import N_TRAJ
 
 ROOT = Path(__file__).resolve().parent.parent

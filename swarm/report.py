@@ -9,8 +9,9 @@ import numpy as np
 
 from swarm import metrics, rundir
 from swarm.consensus import build_graph, hops, talker_means
+from swarm.references import References
 from swarm.scenario import Scenario
-from swarm.sim import References, RunResult
+from swarm.sim import RunResult
 from swarm.slots import world_offsets
 
 

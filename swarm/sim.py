@@ -5,7 +5,7 @@ One tick (``dt``, 1 kHz by default), per drone: the wind at the drone's position
 paper's test signal, the flight controller (:func:`swarm.control.cascade.cascade_kernel`)
 and one RK4 step of the plant with rotor speeds and wind held over the step. Every
 ``comm_every`` ticks the formation references are recomputed from the states the
-drones exchanged (:class:`References`): their positions, velocities and commanded
+drones exchanged (:class:`swarm.references.References`): their positions, velocities and commanded
 accelerations (the :func:`exchanged` rows). The distributed engine runs exactly these
 pieces, one :class:`DroneSet` row per process, so the two agree to round-off.
 """
@@ -19,8 +19,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from swarm import consensus, trajectory
-from swarm.consensus import COUPLINGS
+from swarm import trajectory
 from swarm.control import kinds
 from swarm.control.cascade import (
     G_SLOT,
@@ -35,56 +34,12 @@ from swarm.dynamics import rk4_kernel
 from swarm.envelope import BREACHES, breach_kernel
 from swarm.envelope import DivergenceError as DivergenceError  # (where users look for it)
 from swarm.logs import Logs
+from swarm.references import N_BASE, References, reference_kernel
 from swarm.scenario import Scenario
-from swarm.slots import slot_kernel, slots_kernel
-from swarm.trajectory import T_HEADING
 from swarm.wind import WindField, paper_signal_kernel, wind_kernel
 
 # Packed disturbance row: enabled, start [s], shifted (0/1), per-mass (0/1), scale, axis.
 N_DIST = 6
-
-
-# How a drone's reference derives from the trajectory rows over a chunk (``mode``), and
-# what ``base (N_BASE,)`` holds for it:
-REF_TRAJECTORY = 0  # its slot on the plan: base[0:3] its offset from the leader's
-REF_CONSENSUS = 1  # pva: its slot + the talkers' mean deviation D, D', D'' (base[3:12])
-REF_HOLD = 2  # a fixed position base[0:3]
-REF_CONSENSUS_PV = 3  # pv: position base[0:3] moving with velocity base[3:6], and an
-# acceleration feed-forward base[6:9] (zero: bench/disturbance_sharing.py sets one)
-N_BASE = 12
-
-
-@numba.njit(cache=True, error_model="numpy")
-def _reference(traj, mode, base, j, dt, r, slot):
-    """Reference row ``r (N_REF,)`` at tick ``j`` of the chunk (see the modes above);
-    ``slot (9,)`` is scratch."""
-    for k in range(N_REF):
-        r[k] = traj[j, k]
-    tau = j * dt
-    if mode == REF_TRAJECTORY or mode == REF_CONSENSUS:
-        h = T_HEADING
-        if traj[j, h] == 0.0 and traj[j, h + 1] == 0.0 and traj[j, h + 2] == 0.0:
-            for k in range(3):  # offsets that do not turn: the same numbers, no trigonometry
-                r[k] += base[k]
-        else:
-            slot_kernel(traj[j], base, slot)
-            for k in range(9):
-                r[k] = slot[k]
-        if mode == REF_CONSENSUS:  # the deviation, at constant acceleration
-            for k in range(3):
-                r[k] += base[3 + k] + base[6 + k] * tau + 0.5 * base[9 + k] * tau * tau
-                r[3 + k] += base[6 + k] + base[9 + k] * tau
-                r[6 + k] += base[9 + k]
-    elif mode == REF_CONSENSUS_PV:
-        for k in range(3):
-            r[k] = base[k] + base[3 + k] * tau
-            r[3 + k] = base[3 + k]
-            r[6 + k] = base[6 + k]
-    else:  # hold a position
-        for k in range(3):
-            r[k] = base[k]
-            r[3 + k] = 0.0
-            r[6 + k] = 0.0
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -134,7 +89,7 @@ def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, w
                 if dist[m, 3] != 0.0:
                     a /= plant[m, 1 if t >= payload_t[m] else 0, 0]
                 accel[int(dist[m, 5])] = a
-            _reference(traj[b], mode[m], base[m], j, dt, ref, slot)
+            reference_kernel(traj[b], mode[m], base[m], j, dt, ref, slot)
             flags = cascade_kernel(xm, ref, cm, gm, pm, dt, w, u, d, tgt)
             if flags != 0:
                 sat_steps[m] += 1
@@ -289,186 +244,6 @@ def warm_up(scenario: Scenario) -> None:
 def _has_wind(s: Scenario) -> bool:
     w = s.wind
     return bool(w.mean_speed_mps > 0 or (w.turbulence != "none" and w.w20_mps > 0) or w.gusts)
-
-
-@dataclass
-class References:
-    """Reference rows for one scenario's drones: the leader on its slot of the plan, the
-    followers from consensus (``formation.law``), or, decentralised, each on its slot.
-
-    Mutable on purpose: drones can be lost during a distributed run.
-    """
-
-    scenario: Scenario
-    coupling: str = "consensus"
-    graph: consensus.Graph = field(init=False)
-    hold: np.ndarray | None = None  # (N, 3) everyone holds these positions (policy "hold")
-    lost: set[int] = field(default_factory=set)  # indices of drones lost
-    # Per follower, what it last heard: pva the talkers' mean deviation from their slots
-    # (D, D', D''), NaN until it first hears someone; pv its reference (position,
-    # velocity), its start until then.
-    _held: np.ndarray = field(init=False)  # (N, 9)
-
-    def __post_init__(self) -> None:
-        if self.coupling not in COUPLINGS:
-            raise ValueError(f"coupling: expected one of {COUPLINGS}, got {self.coupling!r}")
-        self.graph = consensus.build_graph(self.scenario)
-        self.law = self.scenario.formation.law
-        n = len(self.scenario.drones)
-        self._start = np.array([d.initial_position_m for d in self.scenario.drones],
-                               dtype=float)
-        self._held = np.full((n, 9), np.nan)
-        if self.law == "pv":  # until a follower first hears someone, it holds its start
-            self._held[:, 0:3], self._held[:, 3:6] = self._start, 0.0
-        # Offsets from the first leader's: a successor keeps the formation where it was.
-        self._rel = self.graph.offsets - self.graph.offsets[self.scenario.leader_index]
-        self._step = 0  # the tick of the last update
-
-    @property
-    def chunk(self) -> int:
-        """Ticks between reference updates."""
-        followers = len(self.scenario.drones) > 1 and self.coupling == "consensus"
-        return self.scenario.comm_every if followers else min(self.scenario.steps, 1000)
-
-    def rows(self, step0: int, n: int, exchanged: np.ndarray, heard: np.ndarray | None = None,
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """How each drone's reference evolves over ticks ``step0 .. step0 + n - 1``.
-
-        Args:
-            exchanged: ``(N, 9)`` the drones' states exchanged at ``step0``
-                (:meth:`DroneSet.exchanged`; rows of drones not heard may be NaN, they
-                are not read).
-            heard: ``(N,)`` bool, whose states are fresh enough to use (default all).
-
-        Returns:
-            ``(traj (n, N_TRAJ), mode (N,), base (N, N_BASE))`` as :meth:`DroneSet.advance`
-            takes.
-        """
-        traj = self._trajectory(step0, n)
-        self._step = step0
-        nd = len(self.scenario.drones)
-        base = np.zeros((nd, N_BASE))
-        if self.hold is not None:
-            base[:, 0:3] = self.hold
-            return traj, np.full(nd, REF_HOLD), base
-        base[:, 0:3] = self._rel
-        mode = np.full(nd, REF_TRAJECTORY)
-        if self.coupling == "decentralised":
-            return traj, mode, base
-        followers = self.graph.followers()
-        deviation = exchanged - self._slots(traj[0], range(nd))
-        means, has = consensus.talker_means(self.graph, deviation[None], heard)
-        for i in followers:
-            mode[i], base[i] = self._follow(i, traj[0], means[0, i], bool(has[i]))
-        return traj, mode, base
-
-    def row(self, index: int, step0: int, n: int, exchanged: np.ndarray,
-            heard: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`rows` for drone ``index`` alone, as a drone process needs it:
-        ``(traj (n, N_TRAJ), mode (1,), base (1, N_BASE))``, row ``index`` of
-        :meth:`rows` to round-off (it sums only over whom the drone hears; a test checks
-        1e-13). Only drone ``index``'s held reference is updated."""
-        traj = self._trajectory(step0, n)
-        self._step = step0
-        base = np.zeros((1, N_BASE))
-        if self.hold is not None:
-            base[0, 0:3] = self.hold[index]
-            return traj, np.array([REF_HOLD]), base
-        if self.coupling == "decentralised" or index == self.graph.leader:
-            base[0, 0:3] = self._rel[index]
-            return traj, np.array([REF_TRAJECTORY]), base
-        js, wi = consensus.talker_weights(self.graph, index,
-                                          None if heard is None else tuple(heard.tolist()))
-        mean = wi @ (exchanged[js] - self._slots(traj[0], js)) if js.size else None
-        mode, base[0] = self._follow(index, traj[0], mean, js.size > 0)
-        return traj, np.array([mode]), base
-
-    def _slots(self, row: np.ndarray, which: Sequence[int] | np.ndarray) -> np.ndarray:
-        """Slot kinematics ``(K, 9)`` of drones ``which`` at trajectory row ``row``."""
-        out = np.empty((len(which), 9))
-        slots_kernel(row, self._rel[np.asarray(which, dtype=np.int64)], out)
-        return out
-
-    def _follow(self, i: int, row: np.ndarray, mean: np.ndarray | None, has: bool,
-                ) -> tuple[int, np.ndarray]:
-        """Follower ``i``'s mode and base from its talkers' mean deviation ``(9,)`` (if it
-        ``has`` one), else from what it last heard."""
-        base = np.zeros(N_BASE)
-        if self.law == "pv":
-            if has and mean is not None:
-                slot = self._slots(row, [i])[0]
-                self._held[i, 0:6] = slot[0:6] + mean[0:6]
-            base[0:6] = self._held[i, 0:6]
-            return REF_CONSENSUS_PV, base
-        if has:
-            self._held[i] = mean
-        elif np.isfinite(self._held[i, 0]):
-            self._held[i, 3:9] = 0.0  # keep the last deviation, without extrapolating it
-        else:  # never heard anyone: stay where it started
-            base[0:3] = self._start[i]
-            return REF_HOLD, base
-        base[0:3], base[3:12] = self._rel[i], self._held[i]
-        return REF_CONSENSUS, base
-
-    _BLOCK = 4096  # trajectory rows evaluated at a time
-
-    def _trajectory(self, step0: int, n: int) -> np.ndarray:
-        """Trajectory rows for ticks ``step0 .. step0 + n - 1``, evaluated a block at a
-        time (a pure function of time, so caching changes no number); in the world frame
-        without the heading (offsets do not turn)."""
-        first, last = step0 // self._BLOCK, (step0 + n - 1) // self._BLOCK
-        if first != last or getattr(self, "_block", None) != first:
-            if first != last:
-                return self._evaluate((step0 + np.arange(n)) * self.scenario.dt_s)
-            t = (first * self._BLOCK + np.arange(self._BLOCK)) * self.scenario.dt_s
-            self._block, self._rows = first, self._evaluate(t)
-        k = step0 - first * self._BLOCK
-        return self._rows[k:k + n]
-
-    def _last_references(self) -> np.ndarray:
-        """Where each drone's reference stood at the last update ``(N, 3)`` [m]: the
-        positions a formation told to hold keeps."""
-        n = len(self.scenario.drones)
-        row = self._trajectory(self._step, 1)[0]
-        out = self._slots(row, range(n))[:, 0:3]
-        if self.coupling == "consensus":
-            for i in self.graph.followers():
-                if self.law == "pv":
-                    out[i] = self._held[i, 0:3]
-                elif np.isfinite(self._held[i, 0]):
-                    out[i] += self._held[i, 0:3]
-                else:
-                    out[i] = self._start[i]
-        return out
-
-    def _evaluate(self, t: np.ndarray) -> np.ndarray:
-        rows = trajectory.evaluate(self.scenario.trajectory, t)
-        if self.scenario.formation.frame == "world":
-            rows[:, T_HEADING:T_HEADING + 3] = 0.0
-        return rows
-
-    def lose(self, index: int) -> int | None:
-        """Drop drone ``index`` from the graph; returns the new leader's index if the
-        leader was lost and the policy names a successor, else None."""
-        self.lost.add(index)
-        if index != self.graph.leader:
-            self.graph = self.graph.without(index)
-            return None
-        succ = self._successor(index)
-        if self.scenario.formation.leader_loss == "hold" or succ is None:
-            self.hold = self._last_references()
-            self.hold[index] = np.nan
-            return None
-        self.graph = self.graph.without(index, successor=succ)
-        return succ
-
-    def _successor(self, lost: int) -> int | None:
-        """The scenario's successor if it is still there, else the lowest index left."""
-        named = self.scenario.formation.successor
-        left = [i for i in range(self.graph.n) if i not in self.lost and i != lost]
-        if named != -1 and self.scenario.drone_ids.index(named) in left:
-            return self.scenario.drone_ids.index(named)
-        return min(left) if left else None
 
 
 @dataclass

@@ -32,8 +32,9 @@ from swarm.launch import Coordinator, fetch_logs
 from swarm.lockstep import StateInbox
 from swarm.logs import Logs
 from swarm.messages import Command, ControlMessage, Flags, StateMessage, encode_state
+from swarm.references import References
 from swarm.scenario import Scenario, load_scenario, scenario_to_toml
-from swarm.sim import DroneSet, References, simulate
+from swarm.sim import DroneSet, simulate
 from swarm.transport import (
     Bus,
     IdInUseError,

@@ -63,8 +63,8 @@ def test_saturation_is_counted(paper):
     ("hold", "pv", "path")])
 def test_one_drones_reference_row_equals_its_row_of_all(policy, law, frame):
     """What a drone process computes for itself is what the in-process engine does."""
+    from swarm.references import References
     from swarm.scenario import Formation
-    from swarm.sim import References
 
     s = load_scenario(ROOT / "scenarios" / "v7_lemniscate.toml")
     s = replace(s, formation=replace(s.formation, leader_loss=policy, law=law, frame=frame))
