@@ -25,7 +25,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -132,7 +132,8 @@ class LaunchOptions:
     alive_timeout_s: float = 60.0
     fetch_timeout_s: float = 20.0  # how long to wait for a remote drone's logs [s]
     plots: bool = True
-    on_bus: object = None  # callback(bus, scenario, run_id) once the bus is up (web view)
+    # callback(bus, scenario, run_id) once the bus is up (the web view)
+    on_bus: Callable[[Bus, Scenario, str], object] | None = None
 
 
 STAR_ABOVE_NEIGHBOURS = 3.0
@@ -421,8 +422,8 @@ def _assemble(s: Scenario, out: Path, controller: str,
                        for x in ev.read_text().splitlines() if x.strip()]
     if events:  # the drones' own events join the launcher's, in wall-clock order
         log = rundir.EventLog(out / "events.jsonl")
-        for ev in sorted(events, key=lambda e: e.get("wall", 0.0)):
-            log.add(**ev)
+        for event in sorted(events, key=lambda e: e.get("wall", 0.0)):
+            log.add(**event)
         log.close()
     return RunResult(s, controller, whole, sat)
 

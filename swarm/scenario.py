@@ -170,7 +170,9 @@ class Plant:
         """The true vehicle before and after the payload."""
         before = dataclasses.replace(
             model, mass_kg=model.mass_kg * self.mass_scale,
-            inertia_kg_m2=tuple(i * self.inertia_scale for i in model.inertia_kg_m2))
+            inertia_kg_m2=(model.inertia_kg_m2[0] * self.inertia_scale,
+                           model.inertia_kg_m2[1] * self.inertia_scale,
+                           model.inertia_kg_m2[2] * self.inertia_scale))
         return before, dataclasses.replace(before, mass_kg=before.mass_kg + self.payload_kg)
 
 

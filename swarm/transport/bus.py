@@ -20,7 +20,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, fields
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, Self, runtime_checkable
 
 from swarm.messages import (
     ControlMessage,
@@ -408,7 +408,7 @@ class _BusCore:
                     return missing
                 self._alive_changed.wait(left)
 
-    def __enter__(self) -> _BusCore:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

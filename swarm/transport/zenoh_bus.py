@@ -182,6 +182,7 @@ class _ChannelFeed:
         ``timeout_s`` for the first sample (0: no wait), then takes all queued."""
         sub, got, woken = self.subscriber, [], False
         try:
+            sample: zenoh.Sample | None
             if timeout_s > 0:
                 self.deadline = time.monotonic() + timeout_s
                 try:
@@ -223,7 +224,7 @@ class ZenohBus(_BusCore):
         self.endpoints = endpoints
         self._lock = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
-        self._subscribers: list[zenoh.Subscriber] = []
+        self._subscribers: list[zenoh.Subscriber | zenoh.Queryable] = []
         self._tokens: dict[int, zenoh.LivelinessToken] = {}
         self._feeds: list[_ChannelFeed] = []
         self._wake_tokens: set[bytes] = set()

@@ -8,11 +8,13 @@ scenario loader can put the file and the key path in front of it
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import NoReturn
 
 import numpy as np
 
 
-def fail(name: str, message: str) -> None:
+def fail(name: str, message: str) -> NoReturn:
     """Raise ``ValueError("<name>: <message>")``."""
     raise ValueError(f"{name}: {message}")
 
@@ -21,7 +23,7 @@ def check_finite(name: str, value: object) -> float:
     """A real, finite number (not a bool) as a float."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
         fail(name, f"expected a number, got {value!r}")
-    number = float(value)  # type: ignore[arg-type]
+    number = float(value)
     if not math.isfinite(number):
         fail(name, f"expected a finite number, got {value!r}")
     return number
@@ -36,7 +38,7 @@ def check_choice(name: str, value: object, choices: tuple[str, ...]) -> None:
 
 def check_vector3(name: str, value: object) -> tuple[float, float, float]:
     """Three finite numbers as a tuple of floats."""
-    if isinstance(value, str) or not hasattr(value, "__len__") or len(value) != 3:  # type: ignore[arg-type]
+    if not isinstance(value, Sequence | np.ndarray) or isinstance(value, str) or len(value) != 3:
         fail(name, f"expected 3 numbers, got {value!r}")
-    x, y, z = (check_finite(name, v) for v in value)  # type: ignore[union-attr]
+    x, y, z = (check_finite(name, v) for v in value)
     return (x, y, z)
