@@ -40,7 +40,7 @@ import numpy as np
 
 from swarm import consensus, rundir
 from swarm.agent_flags import DroneExit, add_agent_arguments
-from swarm.control.cascade import S_ACC
+from swarm.control.layout import S_ACC
 from swarm.lockstep import KEEP_SENT, RESEND_S, StateInbox, recipients, wait_turn
 from swarm.messages import (
     Command,

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.control.cascade import S_POS_OBS
+from swarm.control.layout import S_POS_OBS
 from swarm.references import References
 from swarm.report import formation_errors
 from swarm.scenario import Scenario, load_scenario

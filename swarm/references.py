@@ -19,7 +19,7 @@ import numpy as np
 
 from swarm import consensus, trajectory
 from swarm.consensus import COUPLINGS
-from swarm.control.cascade import N_REF
+from swarm.control.layout import N_REF
 from swarm.scenario import Scenario
 from swarm.slots import slot_kernel, slots_kernel
 from swarm.trajectory import T_HEADING

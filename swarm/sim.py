@@ -22,14 +22,11 @@ import numpy as np
 from swarm import trajectory
 from swarm.control import kinds
 from swarm.control.cascade import (
-    G_SLOT,
-    N_REF,
-    S_ACC,
     ControllerConfig,
     cascade_kernel,
     initial_controller_state,
 )
-from swarm.control.kinds import TARGET
+from swarm.control.layout import G_SLOT, N_REF, S_ACC, TARGET
 from swarm.dynamics import rk4_kernel
 from swarm.envelope import BREACHES, breach_kernel
 from swarm.envelope import DivergenceError as DivergenceError  # (where users look for it)
@@ -150,9 +147,11 @@ class DroneSet:
             x0[r, 0:3] = spec.initial_position_m
             x0[r, 8] = spec.initial_yaw_rad
         self.x = x0
-        self.c = initial_controller_state(x0)
         self.g = np.stack([self.controllers[b].packed(scenarios[b].vehicle, self.dt)
                            for b, _ in self.rows])
+        self.c = initial_controller_state(x0)
+        for r, (b, _) in enumerate(self.rows):
+            self.c[r] = self.controllers[b].initial_state(x0[r:r + 1], self.g[r:r + 1])[0]
         self.p = np.stack([scenarios[b].vehicle.packed for b, _ in self.rows])
         self.plant = np.stack([[v.packed for v in scenarios[b].plant.vehicles(
             scenarios[b].vehicle)] for b, _ in self.rows])

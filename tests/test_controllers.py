@@ -102,3 +102,20 @@ def test_a_heavier_plant_than_the_model_sags_pd_by_the_closed_form_and_not_ladrc
     assert abs((5.0 - z[-1]) - sag) < 1e-3, (5.0 - z[-1], sag)
     z = simulate(parse_scenario(PLANT.format(kind="ladrc", plant=plant))).logs.state[:, 0, 2]
     assert abs(5.0 - z[-1]) < 1e-3
+
+
+@pytest.mark.parametrize("kind", kinds.BUILTIN)
+def test_every_built_in_kind_holds_hover_and_flies_the_papers_step(kind: str) -> None:
+    """Hover: at rest at its reference, a drone stays within 1 cm and level. The step
+    (scenarios/paper_step.toml, from (2, 1, 0) to (0, 0, 5)): within 5 cm of the target
+    by t = 5 s, before the test signal starts."""
+    hover = simulate(parse_scenario(HOVER.format(kind=kind)))
+    assert np.nanmax(np.abs(hover.logs.state[:, 0, 2] - 5.0)) < 0.01, kind
+    assert np.nanmax(np.abs(hover.logs.state[:, 0, 6:8])) < 1e-3, kind
+    from swarm.scenario import load_scenario
+
+    step = simulate(load_scenario(ROOT / "scenarios" / "paper_step.toml"), kind=kind)
+    lg = step.logs
+    at5 = np.searchsorted(lg.t, 5.0) - 1
+    assert not step.crashes, kind
+    assert np.linalg.norm(lg.state[at5, 0, 0:3] - [0.0, 0.0, 5.0]) < 0.05, kind

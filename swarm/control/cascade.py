@@ -37,16 +37,19 @@ import numba
 import numpy as np
 
 from swarm.control import kinds
+from swarm.control.adaptive import (
+    AdaptiveGains,
+    adaptive_inner,
+    adaptive_update,
+    init_adaptive,
+    pack_adaptive,
+)
 from swarm.control.kinds import (
+    K_ADAPTIVE,
     K_LADRC,
     K_PD,
     K_PYTHON,
-    T_DDZ,
-    T_DZ,
-    T_PHI,
-    T_PSI,
-    T_THETA,
-    T_Z,
+    K_SCHEDULED,
     python_applied,
     python_step,
 )
@@ -57,7 +60,40 @@ from swarm.control.ladrc import (
     observer_gains,
     predict_kernel,
 )
+from swarm.control.layout import (
+    G_CH,
+    G_GFF,
+    G_KIND,
+    G_PD_ERR,
+    G_PD_KD,
+    G_PD_KP,
+    G_POS_KD,
+    G_POS_KP,
+    G_POS_OBS,
+    G_SLOT,
+    G_TILT,
+    G_TILTCOMP,
+    N_CSTATE,
+    N_GAINS,
+    S_ACC,
+    S_POS_OBS,
+    S_PREV_ERR,
+    S_WSUM,
+    T_DDZ,
+    T_DZ,
+    T_PHI,
+    T_PSI,
+    T_THETA,
+    T_Z,
+)
 from swarm.control.pd import PdGains
+from swarm.control.scheduled import (
+    ScheduleGains,
+    init_scheduled,
+    pack_scheduled,
+    scheduled_inner,
+    scheduled_update,
+)
 from swarm.dynamics import (
     P_ARM,
     P_G,
@@ -77,27 +113,10 @@ from swarm.dynamics import (
 from swarm.ranges import check_ranges, spec
 
 CONTROLLERS = kinds.BUILTIN  # the built-in kinds (a user's register too: kinds.names())
-LESO_KINDS = ("ladrc",)  # the kinds with observers, which can use the position observer
+# the kinds with observers, which can use the position observer
+LESO_KINDS = ("ladrc", "adaptive_ladrc", "scheduled_ladrc")
 OBSERVER_MIN_RAD_S = 0.01  # the slowest LESO bandwidth a scenario may set [rad/s]
 
-# Packed gain vector layout (per drone).
-G_KIND, G_POS_KP, G_POS_KD, G_TILT = 0, 1, 2, 3
-G_CH = 4  # channel c in (z, theta, phi, psi) at G_CH + 5 c: [wc, b0, l1, l2, l3]
-G_GFF, G_TILTCOMP, G_PD_KP, G_PD_KD, G_PD_ERR = 24, 25, 26, 27, 28
-G_POS_OBS = 29  # position observer on (0/1), then its l1, l2, l3
-G_SLOT = 33  # a registered kind: its drone's slot (swarm.control.kinds.claim_slots)
-G_X = 34  # the other kinds' own parameters, G_X .. N_GAINS - 1 (laid out by each kind)
-N_GAINS = 64
-
-# Controller state layout (per drone): 4 observers of 3, 4 previous errors, omega_sum.
-S_PREV_ERR, S_WSUM = 12, 16
-S_POS_OBS = 17  # x and y observers of 3 (only with the position observer)
-S_ACC = 23  # the commanded acceleration (3) [m/s^2] of the last sample (what neighbours read)
-S_X = 26  # the other kinds' own state, S_X .. N_CSTATE - 1 (laid out by each kind)
-N_CSTATE = 50
-
-# Reference layout (per drone, per tick): position, velocity, acceleration, yaw.
-N_REF = 10
 
 
 @dataclass(frozen=True)
@@ -159,6 +178,8 @@ class ControllerConfig:
     position: PositionGains = field(default_factory=PositionGains)
     ladrc: LadrcSet = field(default_factory=LadrcSet)
     pd: PdGains = field(default_factory=PdGains)
+    adaptive_ladrc: AdaptiveGains = field(default_factory=AdaptiveGains)  # + [controller.ladrc]
+    scheduled_ladrc: ScheduleGains = field(default_factory=ScheduleGains)  # + [controller.ladrc]
     # The [controller.<kind>] tables of registered kinds: (kind, its params) pairs.
     custom: tuple[tuple[str, Any], ...] = field(default=(), metadata={"tables": True})
 
@@ -199,7 +220,24 @@ class ControllerConfig:
         if wo > 0 and self.kind in LESO_KINDS:
             g[G_POS_OBS] = 1.0
             g[G_POS_OBS + 1 : G_POS_OBS + 4] = observer_gains(wo, dt)
+        if self.kind in _OWN_TABLES:  # (after the LADRC channels: a variant reads them)
+            _OWN_TABLES[self.kind][0](getattr(self, self.kind), vehicle, dt, g)
         return g
+
+    def initial_state(self, x0: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """Controller states ``(M, N_CSTATE)`` of drones at rest at ``x0 (M, 12)`` flying
+        this config with packed gains ``g (M, N_GAINS)``."""
+        c = initial_controller_state(x0)
+        if self.kind in _OWN_TABLES:
+            _OWN_TABLES[self.kind][1](x0, g, c)
+        return c
+
+
+# A built-in kind with a table of its own: how it packs its gains and starts its state.
+_OWN_TABLES = {
+    "adaptive_ladrc": (pack_adaptive, init_adaptive),
+    "scheduled_ladrc": (pack_scheduled, init_scheduled),
+}
 
 
 def initial_controller_state(x0: np.ndarray) -> np.ndarray:
@@ -301,6 +339,10 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
         u4 = _ladrc_channel(c, g, 3, x[8], ref[9], 0.0, 0.0, 0.0, g[G_CH + 16], d_out)
     elif kind == K_PD:
         u1, u2, u3, u4 = _pd_inner(x, ref, tgt, c, g, p, dt, d_out)
+    elif kind == K_ADAPTIVE:
+        u1, u2, u3, u4 = adaptive_inner(x, ref, tgt, c, g, p, dt, d_out)
+    elif kind == K_SCHEDULED:
+        u1, u2, u3, u4 = scheduled_inner(x, ref, tgt, c, g, p, dt, d_out)
     else:  # a registered controller, in plain Python
         for ch in range(4):
             d_out[ch] = math.nan
@@ -321,6 +363,10 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
         predict_kernel(c, 3, ua2, g[G_CH + 5 + 1], 0.0, dt)
         predict_kernel(c, 6, ua3, g[G_CH + 10 + 1], 0.0, dt)
         predict_kernel(c, 9, ua4, g[G_CH + 15 + 1], 0.0, dt)
+    elif kind == K_ADAPTIVE:
+        adaptive_update(x, c, g, p, u_out, dt)
+    elif kind == K_SCHEDULED:
+        scheduled_update(x, c, g, p, u_out, dt)
     elif kind == K_PYTHON:
         _python_applied(int(g[G_SLOT]), u_out)
     return flags

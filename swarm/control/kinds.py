@@ -14,13 +14,13 @@ A user's controller is a class with one method::
         def __init__(self, params, vehicle, dt): ...   # params: its [controller.<kind>]
         def step(self, x, target) -> u: ...             # x (12,), target (TARGET,), u (4,)
 
-``target`` holds ``[z_r, z_r', z_r'', theta_d, phi_d, psi_d]`` (:data:`TARGET`). It is
-registered with :func:`register` and then selected like a built-in kind. Every engine
-runs the same kernel, which calls a registered controller through ``numba.objmode``: it
-works in ``swarm run``, ``swarm launch`` and a batch alike, at the cost of a Python call
-per drone and tick (``bench/controllers.py`` measures it). An optional method
-``applied(u)`` is told the inputs the allocation actually applied (after saturation),
-as an observer needs.
+``target`` holds ``[z_r, z_r', z_r'', theta_d, phi_d, psi_d]``
+(:mod:`swarm.control.layout`). It is registered with :func:`register` and then selected
+like a built-in kind. Every engine runs the same kernel, which calls a registered
+controller through ``numba.objmode``: it works in ``swarm run``, ``swarm launch`` and a
+batch alike, at the cost of a Python call per drone and tick (``bench/controllers.py``
+measures it). An optional method ``applied(u)`` is told the inputs the allocation
+actually applied (after saturation), as an observer needs.
 """
 
 from __future__ import annotations
@@ -37,14 +37,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
-BUILTIN = ("ladrc", "pd")
+BUILTIN = ("ladrc", "pd", "adaptive_ladrc", "scheduled_ladrc")
 """The compiled kinds, in the order of their codes in the kernel."""
-K_LADRC, K_PD = range(len(BUILTIN))
+K_LADRC, K_PD, K_ADAPTIVE, K_SCHEDULED = range(len(BUILTIN))
 K_PYTHON = 100  # a registered (plain Python) kind
 
-# The inner loops' target (what the outer loop asks of them).
-T_Z, T_DZ, T_DDZ, T_THETA, T_PHI, T_PSI = range(6)
-TARGET = 6
 
 
 class InnerLoops(Protocol):

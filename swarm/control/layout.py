@@ -1,0 +1,31 @@
+"""The layout of the packed arrays the flight controllers' kernels share, named once:
+the gains vector ``g (N_GAINS,)``, the controller state ``c (N_CSTATE,)``, the reference
+row ``(N_REF,)`` and the inner loops' target ``(TARGET,)``.
+
+Every kind reads the common head (kind, outer loop, the LADRC and PD channel gains,
+the position observer); a kind with parameters or state of its own lays them out in the
+free regions from ``G_X`` and ``S_X`` (in its own module, by names relative to these).
+"""
+
+# Packed gain vector layout (per drone).
+G_KIND, G_POS_KP, G_POS_KD, G_TILT = 0, 1, 2, 3
+G_CH = 4  # channel c in (z, theta, phi, psi) at G_CH + 5 c: [wc, b0, l1, l2, l3]
+G_GFF, G_TILTCOMP, G_PD_KP, G_PD_KD, G_PD_ERR = 24, 25, 26, 27, 28
+G_POS_OBS = 29  # position observer on (0/1), then its l1, l2, l3
+G_SLOT = 33  # a registered kind: its drone's slot (swarm.control.kinds.claim_slots)
+G_X = 34  # the other kinds' own parameters, G_X .. N_GAINS - 1 (laid out by each kind)
+N_GAINS = 64
+
+# Controller state layout (per drone): 4 observers of 3, 4 previous errors, omega_sum.
+S_PREV_ERR, S_WSUM = 12, 16
+S_POS_OBS = 17  # x and y observers of 3 (only with the position observer)
+S_ACC = 23  # the commanded acceleration (3) [m/s^2] of the last sample (what neighbours read)
+S_X = 26  # the other kinds' own state, S_X .. N_CSTATE - 1 (laid out by each kind)
+N_CSTATE = 50
+
+# Reference layout (per drone, per tick): position, velocity, acceleration, yaw.
+N_REF = 10
+
+# The inner loops' target (what the outer loop asks of them).
+T_Z, T_DZ, T_DDZ, T_THETA, T_PHI, T_PSI = range(6)
+TARGET = 6
