@@ -252,6 +252,7 @@ class Scenario:
         if abs(steps - round(steps)) > 1e-6:
             raise ValueError(f"duration_s: must be a whole number of dt_s steps, "
                              f"got {self.duration_s}")
+        self.controller.check_rate(self.dt_s)
         self._check_size()
         ids = [d.id for d in self.drones]
         for i, d in enumerate(self.drones):

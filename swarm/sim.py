@@ -27,6 +27,7 @@ from swarm.control.cascade import (
     initial_controller_state,
 )
 from swarm.control.layout import G_SLOT, N_REF, S_ACC, TARGET
+from swarm.control.mpc import Mpc
 from swarm.dynamics import rk4_kernel
 from swarm.envelope import BREACHES, breach_kernel
 from swarm.envelope import DivergenceError as DivergenceError  # (where users look for it)
@@ -189,14 +190,18 @@ class DroneSet:
         """One instance of a registered (Python) controller per drone that flies one, in
         a slot the kernel calls (freed with this set)."""
         rows = [r for r, (b, _) in enumerate(self.rows)
-                if self.controllers[b].kind in kinds.registered()]
+                if self.controllers[b].kind in (*kinds.registered(), "mpc")]
         loops = []
         for r in rows:
             b = self.rows[r][0]
-            cfg, kind = self.controllers[b], kinds.registered()[self.controllers[b].kind]
+            cfg, vehicle = self.controllers[b], self.scenarios[b].vehicle
+            if cfg.kind == "mpc":  # its QP, solved in Python
+                loops.append(Mpc(cfg.mpc, cfg.position.tilt_max_deg, vehicle))
+                continue
+            kind = kinds.registered()[cfg.kind]
             assert kind.factory is not None
-            loops.append(kind.factory(cfg.params_of(cfg.kind), self.scenarios[b].vehicle,
-                                      self.dt))
+            loops.append(kind.factory(cfg.params_of(cfg.kind), vehicle, self.dt))
+        self.python_loops = loops  # (their stats, after a run)
         for r, slot in zip(rows, kinds.claim_slots(self, loops), strict=True):
             self.g[r, G_SLOT] = slot
 

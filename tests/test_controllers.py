@@ -119,3 +119,67 @@ def test_every_built_in_kind_holds_hover_and_flies_the_papers_step(kind: str) ->
     at5 = np.searchsorted(lg.t, 5.0) - 1
     assert not step.crashes, kind
     assert np.linalg.norm(lg.state[at5, 0, 0:3] - [0.0, 0.0, 5.0]) < 0.05, kind
+
+
+# ----------------------------------------------------------------------------- mpc
+
+
+def _mpc(**kw):
+    from swarm.control.mpc import Mpc, MpcGains
+    from swarm.dynamics import Vehicle
+
+    return Mpc(MpcGains(**kw), 30.0, Vehicle())
+
+
+def test_mpc_commands_never_leave_the_acceleration_limit() -> None:
+    from swarm.control.mpc import OCTAGON, acceleration_limit
+    from swarm.dynamics import Vehicle
+
+    mpc = _mpc()
+    a_max = acceleration_limit(30.0, Vehicle()) * np.cos(np.pi / OCTAGON)
+    rng = np.random.default_rng(3)
+    for _ in range(200):  # far references and fast states push it against the limit
+        x = np.zeros(12)
+        x[0:2], x[3:5] = rng.normal(0, 5, 2), rng.normal(0, 3, 2)
+        ref = np.zeros(10)
+        ref[0:2], ref[3:5] = rng.normal(0, 20, 2), rng.normal(0, 2, 2)
+        ref[6:8] = rng.normal(0, 4, 2)
+        ax, ay = mpc.solve(x, ref)
+        plan = mpc.plan  # the whole horizon
+        for k in range(mpc.n):
+            a = np.array([plan[k], plan[mpc.n + k]])
+            for m in range(OCTAGON):
+                side = np.array([np.cos(2 * np.pi * m / OCTAGON), np.sin(2 * np.pi * m / OCTAGON)])
+                assert side @ a <= a_max + 1e-4
+        assert np.hypot(ax, ay) <= a_max / np.cos(np.pi / OCTAGON) + 1e-4
+    assert mpc.failures == 0
+    assert mpc.stats()["solve_us"]["count"] == 200
+
+
+def test_mpc_without_active_limits_is_the_least_squares_solution() -> None:
+    """Away from the limits the QP is least squares: its first command matches the normal
+    equations of the condensed cost to the solver's tolerance."""
+    from swarm.control.mpc import prediction_matrices
+
+    mpc = _mpc()
+    g, n, h = mpc.gains, mpc.n, mpc.h
+    x = np.zeros(12)
+    x[0], x[3] = 0.3, -0.1
+    ref = np.zeros(10)
+    ref[0], ref[3], ref[6] = 0.5, 0.2, 0.05
+    ax, _ = mpc.solve(x, ref)
+    sp, sv = prediction_matrices(n, h)
+    tau = h * np.arange(1, n + 1)
+    d = np.eye(n) - np.eye(n, k=-1)
+    lhs = g.q_position * sp.T @ sp + g.q_velocity * sv.T @ sv + g.r_accel * np.eye(n) \
+        + g.r_delta * d.T @ d
+    r = ref[0] + ref[3] * tau + 0.5 * ref[6] * tau ** 2
+    rhs = (g.q_position * sp.T @ (r - x[0] - tau * x[3])
+           + g.q_velocity * sv.T @ (ref[3] + ref[6] * tau - x[3]) + g.r_accel * ref[6])
+    expected = np.linalg.solve(lhs, rhs)
+    assert abs(ax - expected[0]) < 1e-3 * max(1.0, abs(expected[0]))
+
+
+def test_mpc_rate_must_divide_the_physics_rate() -> None:
+    with pytest.raises(ScenarioError, match=r"controller\.mpc\.rate_hz: 300 Hz must divide"):
+        parse_scenario(HOVER.format(kind="mpc") + "[controller.mpc]\nrate_hz = 300.0\n")

@@ -44,13 +44,23 @@ from swarm.control.adaptive import (
     init_adaptive,
     pack_adaptive,
 )
+from swarm.control.backstepping import (
+    BacksteppingGains,
+    backstepping_inner,
+    init_backstepping,
+    pack_backstepping,
+)
 from swarm.control.kinds import (
     K_ADAPTIVE,
+    K_BACKSTEPPING,
     K_LADRC,
+    K_MPC,
     K_PD,
     K_PYTHON,
     K_SCHEDULED,
+    K_SMC,
     python_applied,
+    python_outer,
     python_step,
 )
 from swarm.control.ladrc import (
@@ -73,12 +83,14 @@ from swarm.control.layout import (
     G_SLOT,
     G_TILT,
     G_TILTCOMP,
+    G_X,
     N_CSTATE,
     N_GAINS,
     S_ACC,
     S_POS_OBS,
     S_PREV_ERR,
     S_WSUM,
+    S_X,
     T_DDZ,
     T_DZ,
     T_PHI,
@@ -86,6 +98,7 @@ from swarm.control.layout import (
     T_THETA,
     T_Z,
 )
+from swarm.control.mpc import MpcGains
 from swarm.control.pd import PdGains
 from swarm.control.scheduled import (
     ScheduleGains,
@@ -94,6 +107,7 @@ from swarm.control.scheduled import (
     scheduled_inner,
     scheduled_update,
 )
+from swarm.control.smc import SmcGains, init_smc, pack_smc, smc_inner
 from swarm.dynamics import (
     P_ARM,
     P_G,
@@ -114,7 +128,11 @@ from swarm.ranges import check_ranges, spec
 
 CONTROLLERS = kinds.BUILTIN  # the built-in kinds (a user's register too: kinds.names())
 # the kinds with observers, which can use the position observer
-LESO_KINDS = ("ladrc", "adaptive_ladrc", "scheduled_ladrc")
+LESO_KINDS = ("ladrc", "adaptive_ladrc", "scheduled_ladrc", "mpc")
+# The mpc kind's own slots: samples between solves; its state: samples left until the
+# next solve, and the command it holds (2) [m/s^2].
+G_MPC_EVERY = G_X
+S_MPC_WAIT, S_MPC_ACC = S_X, S_X + 1
 OBSERVER_MIN_RAD_S = 0.01  # the slowest LESO bandwidth a scenario may set [rad/s]
 
 
@@ -180,6 +198,9 @@ class ControllerConfig:
     pd: PdGains = field(default_factory=PdGains)
     adaptive_ladrc: AdaptiveGains = field(default_factory=AdaptiveGains)  # + [controller.ladrc]
     scheduled_ladrc: ScheduleGains = field(default_factory=ScheduleGains)  # + [controller.ladrc]
+    smc: SmcGains = field(default_factory=SmcGains)
+    backstepping: BacksteppingGains = field(default_factory=BacksteppingGains)
+    mpc: MpcGains = field(default_factory=MpcGains)  # + [controller.ladrc] inner loops
     # The [controller.<kind>] tables of registered kinds: (kind, its params) pairs.
     custom: tuple[tuple[str, Any], ...] = field(default=(), metadata={"tables": True})
 
@@ -224,6 +245,15 @@ class ControllerConfig:
             _OWN_TABLES[self.kind][0](getattr(self, self.kind), vehicle, dt, g)
         return g
 
+    def check_rate(self, dt: float) -> None:
+        """Raise ``ValueError("controller.<key>: ...")`` if this kind cannot run at
+        sample time ``dt`` [s]."""
+        if self.kind == "mpc":
+            every = round(1.0 / (self.mpc.rate_hz * dt))
+            if every < 1 or abs(every * self.mpc.rate_hz * dt - 1.0) > 1e-9:
+                raise ValueError(f"controller.mpc.rate_hz: {self.mpc.rate_hz:g} Hz must "
+                                 f"divide the physics rate ({1.0 / dt:g} Hz)")
+
     def initial_state(self, x0: np.ndarray, g: np.ndarray) -> np.ndarray:
         """Controller states ``(M, N_CSTATE)`` of drones at rest at ``x0 (M, 12)`` flying
         this config with packed gains ``g (M, N_GAINS)``."""
@@ -233,10 +263,22 @@ class ControllerConfig:
         return c
 
 
+def _pack_mpc(gains: MpcGains, vehicle: Vehicle, dt: float, g: np.ndarray) -> None:
+    g[..., G_MPC_EVERY] = round(1.0 / (gains.rate_hz * dt))  # (checked: check_rate)
+
+
+def _init_mpc(x0: np.ndarray, g: np.ndarray, c: np.ndarray) -> None:
+    c[..., S_MPC_WAIT] = 0.0  # solve at the first sample
+    c[..., S_MPC_ACC:S_MPC_ACC + 2] = 0.0
+
+
 # A built-in kind with a table of its own: how it packs its gains and starts its state.
 _OWN_TABLES = {
     "adaptive_ladrc": (pack_adaptive, init_adaptive),
     "scheduled_ladrc": (pack_scheduled, init_scheduled),
+    "smc": (pack_smc, init_smc),
+    "backstepping": (pack_backstepping, init_backstepping),
+    "mpc": (_pack_mpc, _init_mpc),
 }
 
 
@@ -298,8 +340,15 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
     kind = int(g[G_KIND])
     # Outer PD position loop -> desired acceleration, horizontal part limited.
     kp, kd, tilt = g[G_POS_KP], g[G_POS_KD], g[G_TILT]
-    ax = kp * (ref[0] - x[0]) + kd * (ref[3] - x[3]) + ref[6]
-    ay = kp * (ref[1] - x[1]) + kd * (ref[4] - x[4]) + ref[7]
+    if kind == K_MPC:  # the QP's command, solved every G_MPC_EVERY samples and held
+        if c[S_MPC_WAIT] <= 0.0:
+            _python_outer(int(g[G_SLOT]), x, ref, c[S_MPC_ACC:S_MPC_ACC + 2])
+            c[S_MPC_WAIT] = g[G_MPC_EVERY]
+        c[S_MPC_WAIT] -= 1.0
+        ax, ay = c[S_MPC_ACC], c[S_MPC_ACC + 1]
+    else:
+        ax = kp * (ref[0] - x[0]) + kd * (ref[3] - x[3]) + ref[6]
+        ay = kp * (ref[1] - x[1]) + kd * (ref[4] - x[4]) + ref[7]
     pos_obs = g[G_POS_OBS] != 0.0
     dx = dy = 0.0
     if pos_obs:  # cancel the estimated horizontal total disturbance
@@ -327,7 +376,7 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
 
     m = p[P_MASS]
     cc = math.cos(x[6]) * math.cos(x[7])
-    ladrc = kind == K_LADRC
+    ladrc = kind == K_LADRC or kind == K_MPC
     b0z = g[G_CH + 1] * (cc if g[G_TILTCOMP] != 0.0 else 1.0)
     a_known_z = -grav if g[G_GFF] != 0.0 else 0.0
     if ladrc:
@@ -343,6 +392,10 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
         u1, u2, u3, u4 = adaptive_inner(x, ref, tgt, c, g, p, dt, d_out)
     elif kind == K_SCHEDULED:
         u1, u2, u3, u4 = scheduled_inner(x, ref, tgt, c, g, p, dt, d_out)
+    elif kind == K_SMC:
+        u1, u2, u3, u4 = smc_inner(x, ref, tgt, c, g, p, dt, d_out)
+    elif kind == K_BACKSTEPPING:
+        u1, u2, u3, u4 = backstepping_inner(x, ref, tgt, c, g, p, dt, d_out)
     else:  # a registered controller, in plain Python
         for ch in range(4):
             d_out[ch] = math.nan
@@ -378,6 +431,12 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
 def _python_step(slot: int, x: np.ndarray, tgt: np.ndarray, u: np.ndarray) -> None:
     with numba.objmode():
         python_step(slot, x, tgt, u)
+
+
+@numba.njit(cache=True)
+def _python_outer(slot: int, x: np.ndarray, ref: np.ndarray, out: np.ndarray) -> None:
+    with numba.objmode():
+        python_outer(slot, x, ref, out)
 
 
 @numba.njit(cache=True)

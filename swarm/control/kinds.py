@@ -37,9 +37,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-BUILTIN = ("ladrc", "pd", "adaptive_ladrc", "scheduled_ladrc")
-"""The compiled kinds, in the order of their codes in the kernel."""
-K_LADRC, K_PD, K_ADAPTIVE, K_SCHEDULED = range(len(BUILTIN))
+BUILTIN = ("ladrc", "pd", "adaptive_ladrc", "scheduled_ladrc", "smc", "backstepping", "mpc")
+"""The built-in kinds, in the order of their codes in the kernel (all compiled; ``mpc``'s
+QP is solved in Python, by OSQP, at its own rate)."""
+K_LADRC, K_PD, K_ADAPTIVE, K_SCHEDULED, K_SMC, K_BACKSTEPPING, K_MPC = range(len(BUILTIN))
 K_PYTHON = 100  # a registered (plain Python) kind
 
 
@@ -155,6 +156,12 @@ def python_step(slot: int, x: np.ndarray, target: np.ndarray, u: np.ndarray) -> 
     if out.shape != (4,):
         raise ValueError(f"a controller's step must return 4 inputs, got shape {out.shape}")
     u[:] = out
+
+
+def python_outer(slot: int, x: np.ndarray, ref: np.ndarray, out: np.ndarray) -> None:
+    """Called by the kernel (objmode): the horizontal acceleration command of a Python
+    outer loop (the ``mpc`` kind's solver) into ``out (2,)``."""
+    out[0], out[1] = _SLOTS[slot].solve(x, ref)
 
 
 def python_applied(slot: int, u: np.ndarray) -> None:
