@@ -191,7 +191,7 @@ class DroneSet:
         a slot the kernel calls (freed with this set)."""
         rows = [r for r, (b, _) in enumerate(self.rows)
                 if self.controllers[b].kind in (*kinds.registered(), "mpc")]
-        loops = []
+        loops: list[object] = []
         for r in rows:
             b = self.rows[r][0]
             cfg, vehicle = self.controllers[b], self.scenarios[b].vehicle

@@ -30,6 +30,7 @@ Then attitude-first allocation to rotor speeds (:func:`swarm.dynamics.allocate_k
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -273,7 +274,7 @@ def _init_mpc(x0: np.ndarray, g: np.ndarray, c: np.ndarray) -> None:
 
 
 # A built-in kind with a table of its own: how it packs its gains and starts its state.
-_OWN_TABLES = {
+_OWN_TABLES: dict[str, tuple[Callable[..., None], Callable[..., None]]] = {
     "adaptive_ladrc": (pack_adaptive, init_adaptive),
     "scheduled_ladrc": (pack_scheduled, init_scheduled),
     "smc": (pack_smc, init_smc),
