@@ -43,7 +43,11 @@ def add_agent_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run-id", required=True, help="the launch's run id (it prints it)")
     parser.add_argument("--out", default="runs/agent", help="where this drone writes its logs")
     parser.add_argument("--realtime", action="store_true")
-    parser.add_argument("--controller", choices=CONTROLLERS, default=None)
+    parser.add_argument("--controller", default=None,
+                        help=f"controller kind: {', '.join(CONTROLLERS)} or a registered one")
+    parser.add_argument("--controller-module", action="append", default=[], metavar="FILE",
+                        help="a .py file (or module name) that registers controller kinds; "
+                             "imported before the scenario is read")
     parser.add_argument("--coupling", choices=COUPLINGS, default="consensus")
     parser.add_argument("--stall-timeout", type=float, default=10.0, metavar="S")
     parser.add_argument("--probe", type=float, default=2.0, metavar="S",

@@ -65,26 +65,57 @@ def paper_main(scenario_path: str, as_json: bool) -> dict:
 
 
 def compare_main(scenario_path: str, out: str | None, plots: bool, as_json: bool,
-                 law: str | None = None) -> dict:
-    """``swarm compare``: consensus-LADRC against decentralised PD on the same wind."""
+                 law: str | None = None, controllers: str | None = None) -> dict:
+    """``swarm compare``: consensus-LADRC against decentralised PD on the same wind (the
+    2 x 2 design), or with ``controllers`` the kinds named there (the paper's Table 5)."""
     from swarm import rundir
-    from swarm.compare import CONTROLLERS, compare, table
 
     scenario = load(scenario_path, law)
     path = Path(out) if out else rundir.default_run_dir(scenario.name, tag="compare")
-    report = compare(scenario, path, plots=plots)
-    if as_json:
-        print(rundir.dumps(report))
+    if controllers is not None:
+        from swarm.compare_kinds import compare_kinds
+        from swarm.compare_kinds import table as kinds_table
+
+        names = [k.strip() for k in controllers.split(",") if k.strip()]
+        for k in names:
+            _check_kind(k, "--controllers")
+        report = compare_kinds(scenario, names, path, plots=plots)
+        text, crashed = kinds_table(report), [k for k in names if report[k]["crashes"]]
     else:
-        print(table(report))
-    crashed = [n for n in CONTROLLERS if report[n]["crashes"]]
+        from swarm.compare import CONTROLLERS, compare, table
+
+        report = compare(scenario, path, plots=plots)
+        text, crashed = table(report), [n for n in CONTROLLERS if report[n]["crashes"]]
+    print(rundir.dumps(report) if as_json else text)
     if crashed:
         c = report[crashed[0]]["crashes"][0]
         raise DivergenceError(f"{scenario.name}: {', '.join(crashed)}: drone {c['drone_id']} "
                               f"left the flight envelope at t = {c['t']:.3f} s "
                               f"({c['reason']}); the runs so far are in {path}")
+    if not as_json:
         print(f"\nrun directory: {path}")
     return report
+
+
+def _check_kind(kind: str, flag: str) -> None:
+    """A CliError naming ``flag`` unless ``kind`` is a controller kind."""
+    from swarm.control import kinds
+
+    try:
+        kinds.code(kind)
+    except ValueError as exc:
+        raise CliError(f"{flag}: {exc}") from None
+
+
+def _load_controller_modules(modules: list[str]) -> None:
+    """Import the modules that register controllers (``--controller-module``)."""
+    from swarm.control import kinds
+
+    for m in modules:
+        try:
+            kinds.load_module(m)
+        except (OSError, ImportError, SyntaxError, ValueError) as exc:
+            raise CliError(f"--controller-module {m}: {type(exc).__name__}: {exc}") from None
 
 
 def launch_main(args: argparse.Namespace) -> Path:
@@ -107,8 +138,8 @@ def launch_main(args: argparse.Namespace) -> Path:
                          coupling=args.coupling, kind=args.controller, local_ids=local,
                          fetch_timeout_s=args.fetch_timeout,
                          stall_timeout_s=args.stall_timeout, plots=not args.no_plots,
-                         topology=args.topology,
-                         on_bus=on_bus)
+                         topology=args.topology, on_bus=on_bus,
+                         controller_modules=tuple(args.controller_module))
     try:
         path = launch(opts)
     except LaunchError as exc:
@@ -253,8 +284,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a scenario in-process and write a run directory")
     r.add_argument("scenario")
-    r.add_argument("--controller", choices=CONTROLLERS, default=None,
-                   help="inner loops (default: the scenario's)")
+    r.add_argument("--controller", default=None,
+                   help=f"controller kind: {', '.join(CONTROLLERS)} or a registered one "
+                        "(default: the scenario's)")
+    _module_flag(r)
     r.add_argument("--coupling", choices=COUPLINGS,
                    default="consensus", help="how followers get their references")
     r.add_argument("--out", default=None, help="run directory (default runs/<time>-<name>)")
@@ -272,6 +305,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--json", action="store_true", help="print one JSON object")
     c.add_argument("--law", choices=FORMATION_LAWS, default=None,
                    help="consensus law (default: the scenario's formation.law)")
+    c.add_argument("--controllers", default=None, metavar="K1,K2,...",
+                   help="compare these controller kinds instead (the paper's Table 5), "
+                        "e.g. ladrc,pd,smc,backstepping,mpc")
+    _module_flag(c)
     mg = sub.add_parser("margins", help="roll-loop margins and sensitivity peak at hover")
     mg.add_argument("scenario", nargs="?", default=_default_scenario("paper_step.toml"))
     mg.add_argument("--motor-tau", type=float, default=0.02, metavar="S",
@@ -289,7 +326,9 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--host", default="127.0.0.1", help="web view host (with --web)")
     la.add_argument("--port", type=int, default=0, help="web view port, 0 = free (with --web)")
     la.add_argument("--out", default=None, help="run directory (default runs/<time>-<name>)")
-    la.add_argument("--controller", choices=CONTROLLERS, default=None)
+    la.add_argument("--controller", default=None,
+                    help="controller kind (default: the scenario's)")
+    _module_flag(la)
     la.add_argument("--coupling", choices=COUPLINGS, default="consensus")
     la.add_argument("--local", default=None, metavar="IDS",
                     help="comma-separated drone ids to start here (others join with "
@@ -331,22 +370,33 @@ def build_parser() -> argparse.ArgumentParser:
     ck = sub.add_parser("check", help="validate a scenario without flying it; print it in full")
     ck.add_argument("scenario")
     ck.add_argument("--json", action="store_true", help="print one JSON object")
+    _module_flag(ck)
 
     ag = sub.add_parser("agent", help="run one drone against a launch (here or elsewhere)")
     add_agent_arguments(ag)
     return p
 
 
+def _module_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--controller-module", action="append", default=[], metavar="FILE",
+                        help="a .py file (or module name) that registers controller kinds "
+                             "(swarm.control.kinds.register); repeatable")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        _load_controller_modules(getattr(args, "controller_module", []))
+        if getattr(args, "controller", None) is not None and args.command != "web":
+            _check_kind(args.controller, "--controller")
         if args.command == "run":
             run_main(args.scenario, args.controller, args.coupling, args.out,
                      not args.no_plots, args.law)
         elif args.command == "paper":
             paper_main(args.scenario, args.json)
         elif args.command == "compare":
-            compare_main(args.scenario, args.out, not args.no_plots, args.json, args.law)
+            compare_main(args.scenario, args.out, not args.no_plots, args.json, args.law,
+                         args.controllers)
         elif args.command == "check":
             check_main(args.scenario, args.json)
         elif args.command == "margins":

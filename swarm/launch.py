@@ -134,6 +134,7 @@ class LaunchOptions:
     plots: bool = True
     # callback(bus, scenario, run_id) once the bus is up (the web view)
     on_bus: Callable[[Bus, Scenario, str], object] | None = None
+    controller_modules: tuple[str, ...] = ()  # each drone process imports these first
 
 
 STAR_ABOVE_NEIGHBOURS = 3.0
@@ -168,6 +169,8 @@ def drone_command(opts: LaunchOptions, drone_id: int, run_id: str, hub: str,
     if star:
         cmd.append("--star")
     cmd += ["--coupling", opts.coupling]
+    for m in opts.controller_modules:  # (a file by its absolute path: the drone's cwd may differ)
+        cmd += ["--controller-module", str(Path(m).resolve()) if m.endswith(".py") else m]
     return cmd
 
 

@@ -201,7 +201,7 @@ class DroneSet:
             kind = kinds.registered()[cfg.kind]
             assert kind.factory is not None
             loops.append(kind.factory(cfg.params_of(cfg.kind), vehicle, self.dt))
-        self.python_loops = loops  # (their stats, after a run)
+        self.python_loops = dict(zip(rows, loops, strict=True))  # by row (stats, after a run)
         for r, slot in zip(rows, kinds.claim_slots(self, loops), strict=True):
             self.g[r, G_SLOT] = slot
 
@@ -262,6 +262,9 @@ class RunResult:
     # Drones that left the flight envelope: {"drone_id", "t" [s], "reason"}; the run
     # stopped there (its logs end with NaN rows).
     crashes: list[dict] = field(default_factory=list)
+    # What Python parts of the controllers report (the mpc kind's QP solve times), per
+    # drone that has one.
+    controller_stats: list[dict] = field(default_factory=list)
 
     def crash_line(self) -> str | None:
         """One line naming the first crash, or None."""
@@ -299,8 +302,11 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
         crashes = [{"drone_id": s.drone_ids[c["row"] - starts[b]], "t": c["t"],
                     "reason": c["reason"]} for c in drones.crashes()
                    if starts[b] <= c["row"] < starts[b + 1]]
+        stats = [lp.stats() for r, lp in drones.python_loops.items()
+                 if starts[b] <= r < starts[b + 1] and hasattr(lp, "stats")]
         out.append(RunResult(s, controller_name(ctrls[b].kind, coupling, n_of[b]), sub,
-                             drones.sat_steps[sl].copy(), crashes=crashes))
+                             drones.sat_steps[sl].copy(), crashes=crashes,
+                             controller_stats=stats))
     return out
 
 

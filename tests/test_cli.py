@@ -91,3 +91,35 @@ def test_replay_of_something_that_is_not_a_run_is_a_clear_error(tmp_path):
     p = swarm("replay", str(tmp_path), "--port", "0", check=False)
     assert p.returncode == 2
     assert "no trajectory.npz" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_an_unknown_controller_or_module_is_a_clear_error(tmp_path):
+    r = swarm("run", "scenarios/paper_step.toml", "--controller", "lqr", check=False)
+    assert r.returncode == 2 and "--controller: kind: expected one of 'ladrc'" in r.stderr
+    r = swarm("run", "scenarios/paper_step.toml", "--controller-module",
+              str(tmp_path / "none.py"), check=False)
+    assert r.returncode == 2 and "none.py: no such controller module" in r.stderr
+    bad = tmp_path / "bad.py"
+    bad.write_text("raise ImportError('no gains here')\n")
+    r = swarm("compare", "scenarios/paper_step.toml", "--controllers", "ladrc",
+              "--controller-module", str(bad), check=False)
+    assert r.returncode == 2 and "bad.py: ImportError: no gains here" in r.stderr
+
+
+def test_compare_controllers_is_the_papers_table_5_as_strict_json(tmp_path):
+    text = (ROOT / "scenarios" / "paper_step.toml").read_text().replace(
+        "duration_s = 20.0", "duration_s = 8.0")
+    path = tmp_path / "step.toml"
+    path.write_text(text)
+    r = swarm("compare", str(path), "--controllers", "ladrc,pd", "--json", "--out",
+              str(tmp_path / "cmp"), "--no-plots")
+    report = json.loads(r.stdout)  # (json.loads accepts NaN: check there is none)
+    assert "NaN" not in r.stdout and "Infinity" not in r.stdout
+    assert report["kinds"] == ["ladrc", "pd"] and report["paper"]["pd"]["complexity"] == "Low"
+    for k in ("ladrc", "pd"):
+        row = report[k]
+        assert 0 < row["settling_s"] < 8 and row["robust_crashes"] == 0
+        assert 0 <= row["chattering"] <= 1 and row["update_us"] > 0
+        assert row["rejection_rms_m"] <= row["robust_worst_rejection_rms_m"] + 1e-12
+        assert (tmp_path / "cmp" / k / "trajectory.npz").exists()
+    assert json.loads((tmp_path / "cmp" / "compare.json").read_text()) == report

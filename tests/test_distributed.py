@@ -369,3 +369,22 @@ def test_an_agent_with_a_bad_run_id_says_so(tmp_path):
                         "--id", "2", "--run-id", "", "--connect", "tcp/127.0.0.1:1"],
                        cwd=ROOT, text=True, capture_output=True, timeout=60)
     assert p.returncode == 2 and "--run-id" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_a_users_controller_flies_in_swarm_run_and_swarm_launch_alike(tmp_path):
+    """The README's user controller (docs/user_controller.py), registered by
+    --controller-module: the same trajectory from `swarm run` and a lock-step launch."""
+    path = scenario_file(tmp_path, 3.0)
+    module = str(ROOT / "docs" / "user_controller.py")
+    flags = ["--controller-module", module, "--controller", "plain_pd"]
+    ran = subprocess.run([sys.executable, "-m", "swarm.cli", "run", str(path), "--out",
+                          str(tmp_path / "single"), "--no-plots", *flags], cwd=ROOT,
+                         capture_output=True, text=True, timeout=300)
+    assert ran.returncode == 0, ran.stdout + ran.stderr
+    assert "consensus_plain_pd" in ran.stdout
+    launch = Launch(path, tmp_path / "run", *flags)
+    assert "completed" in launch.finish()
+    run, single = read_run(tmp_path / "run"), read_run(tmp_path / "single")
+    assert run.manifest["controller"] == single.manifest["controller"] == "consensus_plain_pd"
+    assert np.isfinite(run.arrays["state"]).all()
+    assert np.max(np.abs(run.arrays["state"][..., 0:3] - single.arrays["state"][..., 0:3])) <= 1e-9

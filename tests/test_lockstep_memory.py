@@ -28,6 +28,7 @@ import pytest
 
 from agents.drone import EXIT_ID_IN_USE, EXIT_OK, DroneOptions, main
 from swarm import consensus
+from swarm.control import kinds
 from swarm.launch import Coordinator, fetch_logs
 from swarm.lockstep import StateInbox
 from swarm.logs import Logs
@@ -374,3 +375,18 @@ def test_a_lost_leader_hands_over_on_one_tick_and_the_run_equals_the_engine(tmp_
         changes = [e for e in fleet.events(i) if e["kind"] == "leader_change"]
         assert [(e["drone_id"], e["replaces"], e["t"]) for e in changes] == [
             (1, 0, pytest.approx(t_loss))]
+
+
+@pytest.mark.parametrize("kind", [*kinds.BUILTIN, "plain_pd"])
+def test_every_controller_kind_flies_the_same_in_lockstep_as_in_the_engine(tmp_path, kind):
+    """Each kind (the built-in ones, and a user's plain-Python one from
+    docs/user_controller.py) gives the engine's trajectory in a lock-step run."""
+    kinds.load_module(str(ROOT / "docs" / "user_controller.py"))
+    path, s = scenario_file(tmp_path, 2.0)
+    path.write_text(scenario_to_toml(replace(s, controller=replace(s.controller, kind=kind))))
+    s = load_scenario(path)
+    fleet = Fleet(path, s, tmp_path / "run")
+    assert fleet.fly() == dict.fromkeys(s.drone_ids, EXIT_OK)
+    got, ref = fleet.states(), simulate(s).logs.state
+    assert got.shape == ref.shape and np.isfinite(got).all()
+    assert np.max(np.abs(got[..., 0:3] - ref[..., 0:3])) <= 1e-9
