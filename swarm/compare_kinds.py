@@ -5,10 +5,10 @@ controller kind on one scenario, seed and wind, beside the paper's column.
 For each kind (formations: every drone flies it, on consensus references):
 
 - **tracking**: one drone, the step's settling time (2 %) and overshoot, the worst axis
-  of x, y, z (:func:`swarm.report.step_metrics`); a formation, the RMS and max formation
-  and tracking errors after ``trajectory.start_s``;
+  of x, y, z, before the first disturbance (the test signal or the payload); a
+  formation, the RMS and max formation and tracking errors after ``trajectory.start_s``;
 - **rejection**: the RMS and max tracking error while the disturbance acts (one drone:
-  from the test signal's start; a formation: the whole window, in its wind);
+  from the first disturbance on; a formation: the whole window, in its wind);
 - **payload** (when the scenario picks one up): the RMS and max tracking error over the
   5 s after it and the time until the error is back within 2 cm of its level before;
 - **robustness**: the worst of the rejection RMS over the plants :data:`PLANT_ERRORS`
@@ -31,7 +31,7 @@ import numpy as np
 from swarm import metrics, rundir
 from swarm.compare import settle_after
 from swarm.control import timing
-from swarm.report import formation_metrics, step_metrics, write_run
+from swarm.report import formation_metrics, write_run
 from swarm.scenario import Scenario
 from swarm.sim import RunResult, simulate, simulate_batch
 
@@ -74,14 +74,43 @@ def chattering(t: np.ndarray, inputs: np.ndarray, keep: np.ndarray) -> float | N
     return float(spec[f > CHATTER_HZ].sum() / total) if total > 0 else None
 
 
+def first_event_s(s: Scenario) -> float | None:
+    """When the first disturbance of the run starts (the test signal, the payload) [s]."""
+    events = [s.disturbance.start_s] if s.disturbance.enabled else []
+    events += [s.plant.payload_at_s] if s.plant.payload_kg > 0 else []
+    first = min(events, default=None)
+    return first if first is not None and first < s.duration_s else None
+
+
 def _windows(s: Scenario, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(the tracking window, the rejection window) as masks of ``t``."""
-    single = len(s.drones) == 1
-    start = 0.0 if single else s.trajectory.start_s
-    track = t >= start
-    if single and s.disturbance.enabled:
-        return track, t >= s.disturbance.start_s
+    """(the tracking window, the rejection window) as masks of ``t``: one drone, the step
+    before the first disturbance and what follows it; a formation, both after
+    ``trajectory.start_s`` (it meets its wind all along)."""
+    event = first_event_s(s)
+    if len(s.drones) == 1 and event is not None:
+        return t < event, t >= event
+    track = t >= s.trajectory.start_s
     return track, track
+
+
+def _step(t: np.ndarray, state: np.ndarray, reference: np.ndarray, keep: np.ndarray
+          ) -> tuple[float | None, float]:
+    """(settling time [s], overshoot [%]) of the worst axis of x, y, z whose reference at
+    the end of the samples ``keep`` is more than 1 cm from the start (as
+    :func:`swarm.report.step_metrics` takes them); the settling time is None if an axis
+    has not settled by the window's end."""
+    settle: list[float] = []
+    over = 0.0
+    tw, yw = t[keep], state[keep]
+    for k in range(3):
+        y0, y1 = float(yw[0, k]), float(reference[keep][-1, k])
+        if abs(y1 - y0) < 0.01:
+            continue
+        settle.append(metrics.settling_time(tw, yw[:, k], y1, y0))
+        over = max(over, metrics.overshoot_pct(yw[:, k], y1, y0))
+    if any(v != v for v in settle):
+        return None, over
+    return max(settle, default=0.0), over
 
 
 def _rejection(res: RunResult, keep: np.ndarray) -> tuple[float | None, float | None]:
@@ -97,20 +126,21 @@ def _payload(s: Scenario, res: RunResult) -> dict | None:
     t = res.logs.t
     e = np.nanmax(metrics.error_norm(res.logs.state[:, :, 0:3], res.logs.reference), axis=1)
     after = (t >= p.payload_at_s) & (t < p.payload_at_s + PAYLOAD_WINDOW_S)
+    back = settle_after(t, e, p.payload_at_s, tol_m=RECOVERED_M)
     return {"rms_m": float(np.sqrt(np.mean(e[after] ** 2))), "max_m": float(e[after].max()),
-            "recovery_s": settle_after(t, e, p.payload_at_s, tol_m=RECOVERED_M)}
+            "recovery_s": back if np.isfinite(back) else None}  # (None: not back by the end)
 
 
-def measure(s: Scenario, kind: str) -> tuple[dict, RunResult]:
-    """Table 5's figures for one kind on scenario ``s`` (see the module docstring)."""
+def measure(s: Scenario, kind: str, timed: bool = True) -> tuple[dict, RunResult]:
+    """Table 5's figures for one kind on scenario ``s`` (see the module docstring); with
+    ``timed`` False, without the timings (a figure that must be reproducible)."""
     res = simulate(s, kind=kind)
     t = res.logs.t
     track, reject = _windows(s, t)
     out: dict = {"crashes": res.crashes}
     if len(s.drones) == 1:
-        step = step_metrics(s, t, res.logs.state[:, 0], res.logs.reference[:, 0])
-        out["settling_s"] = max(step[f"settling_s.{a}"] for a in "xyz")
-        out["overshoot_pct"] = max(step[f"overshoot_pct.{a}"] for a in "xyz")
+        out["settling_s"], out["overshoot_pct"] = _step(t, res.logs.state[:, 0],
+                                                        res.logs.reference[:, 0], track)
     else:
         sw = formation_metrics(res)["swarm"]
         for key in ("rms_formation_error_m", "max_formation_error_m", "rms_tracking_error_m",
@@ -128,13 +158,14 @@ def measure(s: Scenario, kind: str) -> tuple[dict, RunResult]:
             worst = rms if worst is None else max(worst, rms)
     out["robust_worst_rejection_rms_m"], out["robust_crashes"] = worst, crashed
     out["chattering"] = chattering(t, res.logs.inputs, track)
-    out["update_us"] = timing.update_us(s, kind)
-    out["mpc_solve_us"] = res.controller_stats[0]["solve_us"] if res.controller_stats else None
+    out["update_us"] = timing.update_us(s, kind) if timed else None
+    out["mpc_solve_us"] = (res.controller_stats[0]["solve_us"]
+                           if timed and res.controller_stats else None)
     return out, res
 
 
 def compare_kinds(scenario: Scenario, kinds: list[str], out: Path | None,
-                  plots: bool = False) -> dict:
+                  plots: bool = False, timed: bool = True) -> dict:
     """Every kind of ``kinds`` on ``scenario``; run directories under ``out/<kind>``."""
     report: dict = {
         "scenario": scenario.name, "seed": scenario.seed, "kinds": list(kinds),
@@ -143,7 +174,7 @@ def compare_kinds(scenario: Scenario, kinds: list[str], out: Path | None,
         "paper": {k: PAPER[k] for k in kinds if k in PAPER},
     }
     for kind in kinds:
-        report[kind], res = measure(scenario, kind)
+        report[kind], res = measure(scenario, kind, timed)
         if out is not None:
             write_run(res, out / kind, plots=plots, compare=str(out))
     if out is not None:

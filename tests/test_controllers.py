@@ -183,3 +183,17 @@ def test_mpc_without_active_limits_is_the_least_squares_solution() -> None:
 def test_mpc_rate_must_divide_the_physics_rate() -> None:
     with pytest.raises(ScenarioError, match=r"controller\.mpc\.rate_hz: 300 Hz must divide"):
         parse_scenario(HOVER.format(kind="mpc") + "[controller.mpc]\nrate_hz = 300.0\n")
+
+
+def test_chattering_is_the_power_share_above_the_stated_frequency() -> None:
+    """Two sines of amplitudes 1 and 2 on the torques, one under and one over
+    CHATTER_HZ, each on a whole number of periods: the share above is 4 / (1 + 4)."""
+    from swarm.compare_kinds import CHATTER_HZ, chattering
+
+    t = np.arange(2000) / 200.0  # 10 s at 200 Hz
+    slow, fast = np.sin(2 * np.pi * 2.0 * t), 2 * np.sin(2 * np.pi * (CHATTER_HZ + 5) * t)
+    inputs = np.zeros((t.size, 1, 4))
+    inputs[:, 0, 1] = inputs[:, 0, 2] = 3.0 + slow + fast  # (a mean is not power)
+    assert abs(chattering(t, inputs, np.ones(t.size, bool)) - 0.8) < 1e-9
+    coarse = t[::10]  # 20 Hz: too slow to see 10 Hz
+    assert chattering(coarse, inputs[::10], np.ones(coarse.size, bool)) is None

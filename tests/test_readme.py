@@ -67,3 +67,69 @@ def test_along_the_chain_pva_errors_grow_slowly_and_pv_ones_fast(generated):
         by_hop = reps["chain12_corners"][law]["consensus_ladrc"]["max_formation_error_by_hop_m"]
         ratio = by_hop["11"] / by_hop["1"]
         assert low < ratio < high, (law, ratio)
+
+
+# ------------------------------------------------------------ the controllers' section
+
+
+@pytest.fixture(scope="module")
+def table5():
+    gen = readme_blocks.load("table5")
+    reps = gen.reports()
+    return gen, reps, gen.tables(reps)
+
+
+def _cells(table: str) -> dict[str, list[str]]:
+    out = {}
+    for line in table.splitlines()[2:]:
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        out[cells[0]] = [x.strip() for c in cells[1:] for x in c.split("/")]
+    return out
+
+
+def test_the_readme_controller_tables_are_the_generated_ones(table5):
+    gen, _, blocks = table5
+    text = (ROOT / "README.md").read_text()
+    assert readme_blocks.block(text, gen.USER_BLOCK) == blocks[gen.USER_BLOCK]
+    for name, table in blocks.items():
+        if name == gen.USER_BLOCK:
+            continue
+        shown = readme_blocks.block(text, name)
+        assert shown, f"README.md lacks the generated block {name}"
+        ours, theirs = _cells(table), _cells(shown)
+        assert ours.keys() == theirs.keys(), name
+        for key, cells in ours.items():
+            for got, seen in zip(cells, theirs[key], strict=True):
+                if "." not in seen or not seen.replace(".", "").isdigit():
+                    assert got == seen, (name, key, got, seen)
+                    continue
+                digits = len(seen.split(".")[1])
+                assert abs(float(got) - float(seen)) <= 1.1 * 10 ** -digits, (name, key)
+
+
+def test_what_the_readme_says_of_the_controllers_holds(table5):
+    _, reps, _ = table5
+    step, tri, load = reps["paper_step"], reps["triangle_wind"], reps["payload_hover"]
+    observers = ("ladrc", "adaptive_ladrc", "scheduled_ladrc", "mpc")
+    for k in step["kinds"]:
+        assert step[k]["overshoot_pct"] < 0.5, k
+        worst, nominal = step[k]["robust_worst_rejection_rms_m"], step[k]["rejection_rms_m"]
+        if k in observers:
+            assert worst <= 1.05 * nominal, k
+        else:
+            assert worst >= 1.1 * nominal, k
+    for k in ("ladrc", "adaptive_ladrc", "scheduled_ladrc", "smc", "backstepping"):
+        assert 2.5 <= step[k]["settling_s"] <= 3.5, k
+    assert step["pd"]["settling_s"] is None
+    assert step["mpc"]["settling_s"] > step["ladrc"]["settling_s"]
+    for k in ("smc", "backstepping"):
+        assert tri[k]["rejection_rms_m"] > 3 * tri["ladrc"]["rejection_rms_m"], k
+        assert tri[k]["chattering"] > tri["ladrc"]["chattering"], k
+    assert tri["pd"]["chattering"] > tri["ladrc"]["chattering"]
+    assert step["smc"]["chattering"] < step["ladrc"]["chattering"]
+    fixed, adaptive = load["ladrc"]["payload"], load["adaptive_ladrc"]["payload"]
+    assert adaptive["recovery_s"] >= fixed["recovery_s"]  # adaptation does not recover faster
+    for k in load["kinds"][3:]:  # the faster rates: a lower peak, a slower return
+        assert load[k]["payload"]["max_m"] < adaptive["max_m"], k
+        assert load[k]["payload"]["recovery_s"] >= adaptive["recovery_s"], k
+    assert load["pd"]["payload"]["recovery_s"] is None
