@@ -240,7 +240,7 @@ class SourceStats:
 
 
 class WindField(Protocol):
-    """The shared wind field (``swarm/wind.py``): air velocity at positions."""
+    """The shared wind field (``swarm.wind``): air velocity at positions."""
 
     def velocity(self, t: float, positions: np.ndarray) -> np.ndarray:
         """(M, 3) air velocity [m/s] at (M, 3) positions [m] at time t [s]."""
