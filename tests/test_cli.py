@@ -118,8 +118,10 @@ def test_compare_controllers_is_the_papers_table_5_as_strict_json(tmp_path):
     assert report["kinds"] == ["ladrc", "pd"] and report["paper"]["pd"]["complexity"] == "Low"
     for k in ("ladrc", "pd"):
         row = report[k]
-        assert 0 < row["settling_s"] < 8 and row["robust_crashes"] == 0
+        assert row["robust_crashes"] == 0
+        assert row["settling_s"] is None or 0 < row["settling_s"] < 5  # (before d(t))
         assert 0 <= row["chattering"] <= 1 and row["update_us"] > 0
         assert row["rejection_rms_m"] <= row["robust_worst_rejection_rms_m"] + 1e-12
         assert (tmp_path / "cmp" / k / "trajectory.npz").exists()
+    assert 0 < report["ladrc"]["settling_s"] < 5
     assert json.loads((tmp_path / "cmp" / "compare.json").read_text()) == report
