@@ -197,3 +197,33 @@ def test_chattering_is_the_power_share_above_the_stated_frequency() -> None:
     assert abs(chattering(t, inputs, np.ones(t.size, bool)) - 0.8) < 1e-9
     coarse = t[::10]  # 20 Hz: too slow to see 10 Hz
     assert chattering(coarse, inputs[::10], np.ones(coarse.size, bool)) is None
+
+
+@pytest.mark.parametrize("command", ["attitude", "rotors"])
+def test_a_policys_command_bypasses_the_cascade(command: str) -> None:
+    """CMD_ATTITUDE: thrust m g and level attitude targets hold a hovering drone where it
+    is (its LADRC attitude loops keep it level); CMD_ROTORS: the hover rotor speed does,
+    with no controller at all, and a speed beyond the limit is clipped and flagged."""
+    from swarm.control.layout import CMD_ATTITUDE, CMD_ROTORS, G_COMMAND, S_CMD
+    from swarm.references import N_BASE, REF_HOLD
+    from swarm.sim import DroneSet
+    from swarm.trajectory import N_TRAJ
+
+    s = parse_scenario(HOVER.format(kind="ladrc"))
+    v = s.vehicle
+    ds = DroneSet([s])
+    if command == "attitude":
+        ds.g[0, G_COMMAND] = CMD_ATTITUDE
+        ds.c[0, S_CMD:S_CMD + 4] = [v.mass_kg * v.gravity_mps2, 0.0, 0.0, 0.0]
+    else:
+        ds.g[0, G_COMMAND] = CMD_ROTORS
+        ds.c[0, S_CMD:S_CMD + 4] = v.hover_rotor_speed_rad_s
+    base = np.zeros((1, N_BASE))
+    base[0, 2] = 7.0  # a reference far away, which the command overrides
+    ds.advance(np.zeros((1, 2000, N_TRAJ)), np.array([REF_HOLD]), base)
+    assert np.abs(ds.x[0, 0:3] - [0.0, 0.0, 5.0]).max() < 1e-6
+    assert ds.sat_steps[0] == 0
+    if command == "rotors":
+        ds.c[0, S_CMD] = 2 * v.rotor_speed_max_rad_s
+        ds.advance(np.zeros((1, 10, N_TRAJ)), np.array([REF_HOLD]), base)
+        assert ds.sat_steps[0] == 10

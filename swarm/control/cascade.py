@@ -72,7 +72,10 @@ from swarm.control.ladrc import (
     predict_kernel,
 )
 from swarm.control.layout import (
+    CMD_ATTITUDE,
+    CMD_ROTORS,
     G_CH,
+    G_COMMAND,
     G_GFF,
     G_KIND,
     G_PD_ERR,
@@ -88,6 +91,7 @@ from swarm.control.layout import (
     N_CSTATE,
     N_GAINS,
     S_ACC,
+    S_CMD,
     S_POS_OBS,
     S_PREV_ERR,
     S_WSUM,
@@ -121,6 +125,7 @@ from swarm.dynamics import (
     P_K3,
     P_K6,
     P_MASS,
+    P_WMAX,
     Vehicle,
     allocate_kernel,
     mix_kernel,
@@ -339,6 +344,9 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
     """
     grav = p[P_G]
     kind = int(g[G_KIND])
+    command = int(g[G_COMMAND])
+    if command == CMD_ROTORS:  # a policy's rotor speeds, within the rotors' limits
+        return _rotors_commanded(c, p, w_out, u_out, d_out)
     # Outer PD position loop -> desired acceleration, horizontal part limited.
     kp, kd, tilt = g[G_POS_KP], g[G_POS_KD], g[G_TILT]
     if kind == K_MPC:  # the QP's command, solved every G_MPC_EVERY samples and held
@@ -372,8 +380,13 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
     al = sps * ax - cps * ay
     th_d = min(max(math.atan(af / grav), -tilt), tilt)
     ph_d = min(max(math.atan(al * math.cos(th_d) / grav), -tilt), tilt)
+    ps_d = ref[9]
+    if command == CMD_ATTITUDE:  # a policy's attitude targets, within the tilt limit
+        th_d = min(max(c[S_CMD + 1], -tilt), tilt)
+        ph_d = min(max(c[S_CMD + 2], -tilt), tilt)
+        ps_d = c[S_CMD + 3]
     tgt[T_Z], tgt[T_DZ], tgt[T_DDZ] = ref[2], ref[5], ref[8]
-    tgt[T_THETA], tgt[T_PHI], tgt[T_PSI] = th_d, ph_d, ref[9]
+    tgt[T_THETA], tgt[T_PHI], tgt[T_PSI] = th_d, ph_d, ps_d
 
     m = p[P_MASS]
     cc = math.cos(x[6]) * math.cos(x[7])
@@ -386,7 +399,7 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
         c[S_ACC + 2] = wz * wz * (tgt[T_Z] - c[0]) + 2.0 * wz * (ref[5] - c[1]) + ref[8]
         u2 = _ladrc_channel(c, g, 1, x[6], th_d, 0.0, 0.0, 0.0, g[G_CH + 6], d_out)
         u3 = _ladrc_channel(c, g, 2, x[7], ph_d, 0.0, 0.0, 0.0, g[G_CH + 11], d_out)
-        u4 = _ladrc_channel(c, g, 3, x[8], ref[9], 0.0, 0.0, 0.0, g[G_CH + 16], d_out)
+        u4 = _ladrc_channel(c, g, 3, x[8], ps_d, 0.0, 0.0, 0.0, g[G_CH + 16], d_out)
     elif kind == K_PD:
         u1, u2, u3, u4 = _pd_inner(x, ref, tgt, c, g, p, dt, d_out)
     elif kind == K_ADAPTIVE:
@@ -404,6 +417,8 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
         u1, u2, u3, u4 = u_out[0], u_out[1], u_out[2], u_out[3]
         c[S_ACC + 2] = ref[8]
 
+    if command == CMD_ATTITUDE:  # the policy's thrust (the altitude loop's is unused)
+        u1 = c[S_CMD]
     flags = allocate_kernel(u1, u2, u3, u4, p, w_out)
     ua1, ua2, ua3, ua4, wsum = mix_kernel(w_out, p)
     u_out[0], u_out[1], u_out[2], u_out[3] = ua1, ua2, ua3, ua4
@@ -424,6 +439,25 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
     elif kind == K_PYTHON:
         _python_applied(int(g[G_SLOT]), u_out)
     return flags
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _rotors_commanded(c: np.ndarray, p: np.ndarray, w_out: np.ndarray, u_out: np.ndarray,
+                      d_out: np.ndarray) -> int:
+    """Rotor speeds from ``c[S_CMD:S_CMD + 4]``, clipped to ``[0, w_max]``; the inputs
+    they give. Returns the saturation bit 1 if any speed was clipped."""
+    clipped = 0
+    for i in range(4):
+        w = c[S_CMD + i]
+        w_out[i] = min(max(w, 0.0), p[P_WMAX])
+        if w_out[i] != w:
+            clipped = 1
+        d_out[i] = math.nan
+    ua1, ua2, ua3, ua4, wsum = mix_kernel(w_out, p)
+    u_out[0], u_out[1], u_out[2], u_out[3] = ua1, ua2, ua3, ua4
+    c[S_WSUM] = wsum
+    c[S_ACC] = c[S_ACC + 1] = c[S_ACC + 2] = 0.0  # (no controller: nothing commanded)
+    return clipped
 
 
 # A registered controller is Python: the kernel calls it through objmode (in functions

@@ -13,15 +13,22 @@ G_CH = 4  # channel c in (z, theta, phi, psi) at G_CH + 5 c: [wc, b0, l1, l2, l3
 G_GFF, G_TILTCOMP, G_PD_KP, G_PD_KD, G_PD_ERR = 24, 25, 26, 27, 28
 G_POS_OBS = 29  # position observer on (0/1), then its l1, l2, l3
 G_SLOT = 33  # a registered kind: its drone's slot (swarm.control.kinds.claim_slots)
-G_X = 34  # the other kinds' own parameters, G_X .. N_GAINS - 1 (laid out by each kind)
-N_GAINS = 64
+G_COMMAND = 34  # what commands the drone: one of the CMD_* below
+G_X = 35  # the other kinds' own parameters, G_X .. N_GAINS - 1 (laid out by each kind)
+N_GAINS = 65
 
 # Controller state layout (per drone): 4 observers of 3, 4 previous errors, omega_sum.
 S_PREV_ERR, S_WSUM = 12, 16
 S_POS_OBS = 17  # x and y observers of 3 (only with the position observer)
 S_ACC = 23  # the commanded acceleration (3) [m/s^2] of the last sample (what neighbours read)
-S_X = 26  # the other kinds' own state, S_X .. N_CSTATE - 1 (laid out by each kind)
-N_CSTATE = 50
+S_X = 26  # the other kinds' own state, S_X .. S_CMD - 1 (laid out by each kind)
+S_CMD = 50  # an external command (4), as G_COMMAND says
+N_CSTATE = 54
+
+# What commands a drone (g[G_COMMAND]), for a policy that flies it (swarm.env):
+CMD_REFERENCE = 0  # its reference row, through the whole cascade (every engine's default)
+CMD_ATTITUDE = 1  # c[S_CMD:S_CMD + 4]: thrust u1 [N] and pitch, roll, yaw targets [rad]
+CMD_ROTORS = 2  # c[S_CMD:S_CMD + 4]: the rotor speeds [rad/s] (no controller at all)
 
 # Reference layout (per drone, per tick): position, velocity, acceleration, yaw.
 N_REF = 10
