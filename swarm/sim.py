@@ -74,6 +74,7 @@ def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, w
         if halted[m] or crash_step[m] >= 0:
             continue
         xm, cm, gm, pm, b = x[m], c[m], g[m], p[m], widx[m]
+        before, after, t_payload = plant[m, 0], plant[m, 1], payload_t[m]
         for j in range(n):
             step = step0 + j
             t = step * dt
@@ -85,7 +86,7 @@ def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, w
                 tau = t - dist[m, 1] if dist[m, 2] != 0.0 else t
                 a = dist[m, 4] * paper_signal_kernel(tau)
                 if dist[m, 3] != 0.0:
-                    a /= plant[m, 1 if t >= payload_t[m] else 0, 0]
+                    a /= (after if t >= t_payload else before)[0]
                 accel[int(dist[m, 5])] = a
             reference_kernel(traj[b], mode[m], base[m], j, dt, ref, slot)
             flags = cascade_kernel(xm, ref, cm, gm, pm, dt, w, u, d, tgt)
@@ -101,7 +102,7 @@ def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, w
                     log_d[r, m] = d
                     log_u[r, m] = u
                     log_sat[r, m] = flags
-            rk4_kernel(xm, w, plant[m, 1 if t >= payload_t[m] else 0], wind, accel, dt, work)
+            rk4_kernel(xm, w, after if t >= t_payload else before, wind, accel, dt, work)
             why = breach_kernel(xm, env[b])
             if why != 0:
                 crash_step[m], crash_why[m] = step + 1, why
