@@ -92,13 +92,13 @@ class Graph:
 def talkers(graph: Graph, index: int) -> set[int]:
     """Whose states drone ``index``'s reference reads: its in-neighbours, and the leader
     if pinned; none for the leader, which follows the trajectory."""
-    w, _ = _weights(graph, None)
+    w, _ = weights(graph, None)
     return {int(j) for j in np.flatnonzero(w[index])}
 
 
 def listeners(graph: Graph, index: int) -> set[int]:
     """Whose references read drone ``index``'s state (those it is a talker of)."""
-    w, _ = _weights(graph, None)
+    w, _ = weights(graph, None)
     return {int(j) for j in np.flatnonzero(w[:, index])}
 
 
@@ -153,7 +153,7 @@ def unreachable(graph: Graph) -> list[int]:
 
 
 @functools.lru_cache(maxsize=64)
-def _weights(graph: Graph, heard: tuple[bool, ...] | None) -> tuple[np.ndarray, np.ndarray]:
+def weights(graph: Graph, heard: tuple[bool, ...] | None) -> tuple[np.ndarray, np.ndarray]:
     """Row-normalised weights ``(N, N)`` of whom each follower averages, and which rows
     have anyone to average (cached: a graph changes only when a drone is lost)."""
     w = graph.adjacency.copy()
@@ -176,7 +176,7 @@ def talker_weights(graph: Graph, index: int, heard: tuple[bool, ...] | None = No
     ``(indices (K,), weights (K,))``, empty if nobody: its row of :func:`talker_means`
     (what a drone process needs, reading only its talkers' states; cached, since it
     changes only with the graph or whom a real-time drone hears)."""
-    w, _ = _weights(graph, heard)
+    w, _ = weights(graph, heard)
     js = np.flatnonzero(w[index])
     return js, w[index, js]
 
@@ -195,7 +195,7 @@ def talker_means(graph: Graph, values: np.ndarray, heard: np.ndarray | None = No
         ``(means (B, N, K), has (N,) bool)``; rows of the leader and of followers that
         hear nobody are NaN with ``has`` False (the caller holds what it had).
     """
-    w, has = _weights(graph, None if heard is None else tuple(heard.tolist()))
+    w, has = weights(graph, None if heard is None else tuple(heard.tolist()))
     # Rows nobody listens to may be NaN (not heard): zero them so 0 * NaN cannot leak.
     listened = np.asarray(w.any(axis=0))
     out = np.einsum("ij,bjk->bik", w, np.where(listened[:, None], values, 0.0))
@@ -206,7 +206,7 @@ def talker_means(graph: Graph, values: np.ndarray, heard: np.ndarray | None = No
 def hops(graph: Graph) -> np.ndarray:
     """Each drone's graph distance from the leader ``(N,)``: how many exchanges the
     leader's state takes to reach it along talker edges (0 for the leader, -1 if never)."""
-    w, _ = _weights(graph, None)
+    w, _ = weights(graph, None)
     out = np.full(graph.n, -1)
     out[graph.leader] = 0
     frontier, level = [graph.leader], 0

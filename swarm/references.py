@@ -121,7 +121,7 @@ class References:
             ``(traj (n, N_TRAJ), mode (N,), base (N, N_BASE))`` as :meth:`DroneSet.advance`
             takes.
         """
-        traj = self._trajectory(step0, n)
+        traj = self.trajectory_rows(step0, n)
         self._step = step0
         nd = len(self.scenario.drones)
         base = np.zeros((nd, N_BASE))
@@ -145,7 +145,7 @@ class References:
         ``(traj (n, N_TRAJ), mode (1,), base (1, N_BASE))``, row ``index`` of
         :meth:`rows` to round-off (it sums only over whom the drone hears; a test checks
         1e-13). Only drone ``index``'s held reference is updated."""
-        traj = self._trajectory(step0, n)
+        traj = self.trajectory_rows(step0, n)
         self._step = step0
         base = np.zeros((1, N_BASE))
         if self.hold is not None:
@@ -189,7 +189,7 @@ class References:
 
     _BLOCK = 4096  # trajectory rows evaluated at a time
 
-    def _trajectory(self, step0: int, n: int) -> np.ndarray:
+    def trajectory_rows(self, step0: int, n: int) -> np.ndarray:
         """Trajectory rows for ticks ``step0 .. step0 + n - 1``, evaluated a block at a
         time (a pure function of time, so caching changes no number); in the world frame
         without the heading (offsets do not turn)."""
@@ -206,7 +206,7 @@ class References:
         """Where each drone's reference stood at the last update ``(N, 3)`` [m]: the
         positions a formation told to hold keeps."""
         n = len(self.scenario.drones)
-        row = self._trajectory(self._step, 1)[0]
+        row = self.trajectory_rows(self._step, 1)[0]
         out = self._slots(row, range(n))[:, 0:3]
         if self.coupling == "consensus":
             for i in self.graph.followers():
