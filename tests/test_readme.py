@@ -133,3 +133,35 @@ def test_what_the_readme_says_of_the_controllers_holds(table5):
         assert load[k]["payload"]["max_m"] < adaptive["max_m"], k
         assert load[k]["payload"]["recovery_s"] >= adaptive["recovery_s"], k
     assert load["pd"]["payload"]["recovery_s"] is None
+
+
+# -------------------------------------------------------------- the environment's section
+
+
+def test_the_readmes_rollout_runs_as_it_stands():
+    text = (ROOT / "README.md").read_text()
+    block = readme_blocks.block(text, "env-rollout")
+    assert block and block.startswith("```python\n") and block.endswith("\n```")
+    code = block[len("```python\n"):-len("\n```")]
+    assert len(code.splitlines()) == 5
+    scope: dict = {}
+    exec(compile(code, "README.md", "exec"), scope)  # (our own README's lines)
+    assert scope["env"].agents == []  # it ran to the end of its episode
+
+
+def test_the_readme_env_table_is_the_generated_one():
+    gen = readme_blocks.load("env_table")
+    ours = gen.table(gen.rows())
+    shown = readme_blocks.block((ROOT / "README.md").read_text(), gen.BLOCK)
+    assert shown, "README.md lacks the generated env table"
+    for got, seen in zip(ours.splitlines(), shown.splitlines(), strict=True):
+        a = [c.strip() for c in got.strip("|").split("|")]
+        b = [c.strip() for c in seen.strip("|").split("|")]
+        assert a[0] == b[0]
+        for x, y in zip(a[1:], b[1:], strict=True):
+            if "±" not in y:
+                assert x == y
+                continue
+            for u, v in zip(x.split("±"), y.split("±"), strict=True):
+                digits = len(v.strip().split(".")[1])
+                assert abs(float(u) - float(v)) <= 1.1 * 10 ** -digits, (a[0], x, y)

@@ -21,7 +21,6 @@ agents of the summed rewards.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +30,7 @@ import numpy as np
 
 from swarm.env.core import R_COLLISION
 from swarm.env.vector import FormationVectorEnv
+from swarm.rundir import dumps
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     row = evaluate(a.scenario, a.policy, a.episodes, a.seed, a.max_cycles)
     if a.json:
-        print(json.dumps(row, indent=2))
+        print(dumps(row))
         return 0
     print(f"{row['scenario']}  policy {row['policy']}  {row['episodes']} episodes "
           f"(seeds {row['seeds'][0]}..{row['seeds'][1]}), {row['decisions']} decisions")
