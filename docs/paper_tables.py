@@ -3,12 +3,13 @@
     python docs/paper_tables.py           # print both blocks
     python docs/paper_tables.py --write   # replace them in README.md
 
-``swarm paper --json`` and ``swarm margins --json`` on the paper's scenario are read
-back (strict JSON: a figure that does not exist is null) and laid out by the commands'
-own text tables, ``swarm.paper.table`` and ``swarm.margins.table``, each between its
-markers in README.md (``<!-- paper-table: begin -->`` ... ``<!-- paper-table: end -->``,
-likewise ``margins-table``). ``tests/test_published.py`` checks that README.md holds
-these blocks, to the printed digits, and that the figures its prose quotes are these.
+``swarm paper --json`` and ``swarm margins --json`` (its ``paper_roll`` block) on the
+paper's scenario are read back (strict JSON: a figure that does not exist is null) and
+laid out by the commands' own text tables, ``swarm.paper.table`` and
+``swarm.margins.table``, each between its markers in README.md
+(``<!-- paper-table: begin -->`` ... ``<!-- paper-table: end -->``, likewise
+``margins-table``). ``tests/test_published.py`` checks that README.md holds these
+blocks, to the printed digits, and that the figures its prose quotes are these.
 """
 
 from __future__ import annotations
@@ -41,12 +42,14 @@ def command_json(*argv: str) -> dict:
 
 
 def results() -> dict[str, dict]:
-    """``swarm paper --json``, ``swarm margins --json`` (the default motor lag) and
-    ``swarm margins --motor-tau 0.005 --json``, all on the paper's scenario."""
+    """``swarm paper --json`` and the roll block (``paper_roll``) of ``swarm margins
+    --no-plots --json`` (the default motor lag) and of ``swarm margins --motor-tau 0.005
+    --no-plots --json``, all on the paper's scenario."""
     return {"paper": command_json("paper", str(SCENARIO)),
-            "margins": command_json("margins", str(SCENARIO)),
-            "margins_fast_motor": command_json("margins", str(SCENARIO),
-                                               "--motor-tau", f"{FAST_MOTOR_TAU_S:g}")}
+            "margins": command_json("margins", str(SCENARIO), "--no-plots")["paper_roll"],
+            "margins_fast_motor": command_json(
+                "margins", str(SCENARIO), "--no-plots",
+                "--motor-tau", f"{FAST_MOTOR_TAU_S:g}")["paper_roll"]}
 
 
 def blocks(res: dict[str, dict]) -> dict[str, str]:

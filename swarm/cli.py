@@ -201,21 +201,84 @@ def agent_main(args: argparse.Namespace) -> int:
     return drone_main(opts)
 
 
-def margins_main(scenario_path: str, motor_tau_s: float, as_json: bool) -> dict:
-    """``swarm margins``: gain/phase margins and sensitivity peak of the roll loop."""
+def margins_main(scenario_path: str, motor_tau_s: float | None, as_json: bool,
+                 delay_ms: float | None = None, motor_tau_ms: float = 20.0,
+                 out: str | None = None, plots: bool = True) -> dict:
+    """``swarm margins``: gain, phase and disk margins and the sensitivity peaks of every
+    inner loop at hover, continuous and at the sample rate (:mod:`swarm.margins_inner`),
+    then the paper's roll block (:func:`swarm.margins.roll_margins`, in ``paper_roll``).
+    ``motor_tau_s`` (``--motor-tau S``, the older flag) overrides ``motor_tau_ms``."""
     from swarm import rundir
     from swarm.margins import roll_margins, table
+    from swarm.margins_inner import inner_loops, inner_margins, inner_table
 
     s = load_scenario(scenario_path)
-    res = roll_margins(s.vehicle, s.controller.ladrc.phi, s.controller.pd.kp,
-                       s.controller.pd.kd, s.dt_s, motor_tau_s)
+    tau = motor_tau_ms * 1e-3 if motor_tau_s is None else motor_tau_s
+    delay = None if delay_ms is None else delay_ms * 1e-3
+    if tau <= 0:
+        raise CliError(f"--motor-tau-ms: must be > 0, got {tau * 1e3:g}")
+    if delay is not None and delay < 0:
+        raise CliError(f"--delay-ms: must be >= 0, got {delay_ms:g}")
+    res = inner_margins(s.controller, s.vehicle, s.dt_s, delay, tau)
+    res["scenario"] = s.name
+    # (the roll block, as the README has it: one sample of delay, this motor lag)
+    res["paper_roll"] = roll_margins(s.vehicle, s.controller.ladrc.phi, s.controller.pd.kp,
+                                     s.controller.pd.kd, s.dt_s, tau)
+    path = None
+    if plots:
+        from swarm.margins_plots import write_plots
+
+        path = Path(out) if out else rundir.default_run_dir("margins")
+        write_plots(inner_loops(s.controller, s.vehicle, s.dt_s, res["delay_s"], tau), path)
+        res["run_dir"] = str(path)
+        (path / "margins.json").write_text(rundir.dumps(res))
     # Strict JSON: an infinite margin (no crossover) and a figure that has none are null.
-    print(rundir.dumps(res) if as_json else table(res))
+    if as_json:
+        print(rundir.dumps(res))
+    else:
+        print(f"{inner_table(res)}\n\nThe paper's roll-loop claims\n{table(res['paper_roll'])}")
+        if path is not None:
+            print(f"\nrun directory: {path}")
     return res
 
 
 class CliError(Exception):
     """A user error the command reports in one line (exit code 2)."""
+
+
+def tune_main(scenario_path: str, channel: str, wo: str, wc: str, trials: int, seed: int,
+              workers: int | None, executor: str, scheduler: str | None, out: str | None,
+              as_json: bool, robustness: bool, duration_s: float, batch: int,
+              pm_min_deg: float) -> dict:
+    """``swarm tune``: Monte Carlo over one channel's ``omega_o x omega_c`` grid; writes
+    heat maps, ``tune.json`` and the trial into a run directory, prints the table."""
+    from typing import cast
+
+    from swarm import rundir
+    from swarm.tune import ExecutorError, default_workers, parse_grid, trial_scenario, tune
+    from swarm.tune.executors import Executor
+    from swarm.tune.report import table, write
+    from swarm.tune.trials import Channel
+
+    try:
+        grid_o, grid_c = parse_grid(wo, "--wo"), parse_grid(wc, "--wc")
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    s = load_scenario(scenario_path)
+    n = default_workers() if workers is None else workers
+    try:
+        res = tune(s, cast("Channel", channel), grid_o, grid_c, trials=trials, seed=seed,
+                   workers=n, executor=cast("Executor", executor), scheduler=scheduler,
+                   duration_s=duration_s, batch=batch, robustness=robustness,
+                   pm_min_deg=pm_min_deg)
+    except (ExecutorError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    path = Path(out) if out else rundir.default_run_dir(s.name, tag=f"tune-{channel}")
+    write(res, trial_scenario(s, cast("Channel", channel), duration_s), path)
+    print(rundir.dumps(res) if as_json else table(res))
+    if not as_json:
+        print(f"\nrun directory: {path}")
+    return res
 
 
 def check_main(scenario_path: str, as_json: bool) -> Scenario:
@@ -309,10 +372,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="compare these controller kinds instead (the paper's Table 5), "
                         "e.g. ladrc,pd,smc,backstepping,mpc")
     _module_flag(c)
-    mg = sub.add_parser("margins", help="roll-loop margins and sensitivity peak at hover")
+    mg = sub.add_parser("margins", help="inner-loop margins and sensitivity peaks at hover")
     mg.add_argument("scenario", nargs="?", default=_default_scenario("paper_step.toml"))
-    mg.add_argument("--motor-tau", type=float, default=0.02, metavar="S",
-                    help="first-order motor lag for the third case [s]")
+    mg.add_argument("--delay-ms", type=float, default=None, metavar="MS",
+                    help="input delay of the delay cases [ms] (default: one sample)")
+    mg.add_argument("--motor-tau-ms", type=float, default=20.0, metavar="MS",
+                    help="first-order motor lag of the last case [ms] (default 20)")
+    mg.add_argument("--motor-tau", type=float, default=None, metavar="S",
+                    help="the same in seconds (the older flag; overrides --motor-tau-ms)")
+    mg.add_argument("--out", default=None, help="run directory (default runs/<time>-margins)")
+    mg.add_argument("--no-plots", action="store_true", help="no plots and no run directory")
     mg.add_argument("--json", action="store_true")
 
     la = sub.add_parser("launch", help="one OS process per drone over Zenoh (loopback)")
@@ -372,6 +441,32 @@ def build_parser() -> argparse.ArgumentParser:
     ck.add_argument("--json", action="store_true", help="print one JSON object")
     _module_flag(ck)
 
+    tu = sub.add_parser("tune", help="Monte Carlo tuning of one LADRC channel's "
+                        "omega_o / omega_c (the paper's Table 4)")
+    tu.add_argument("scenario")
+    tu.add_argument("--channel", choices=("roll", "pitch", "yaw", "z"), default="roll")
+    tu.add_argument("--wo", default="60:120:13", metavar="LO:HI:N",
+                    help="observer bandwidths [rad/s] (default 60:120:13)")
+    tu.add_argument("--wc", default="15:45:13", metavar="LO:HI:N",
+                    help="controller bandwidths [rad/s] (default 15:45:13)")
+    tu.add_argument("--trials", type=int, default=16, help="random trials a grid point")
+    tu.add_argument("--seed", type=int, default=0, help="seeds the draws (all points share them)")
+    tu.add_argument("--workers", type=int, default=None,
+                    help="local worker processes (default: every core)")
+    tu.add_argument("--executor", choices=("local", "dask"), default="local")
+    tu.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="with --executor dask: the cluster's scheduler, e.g. tcp://host:8786")
+    tu.add_argument("--out", default=None,
+                    help="run directory (default runs/<time>-<name>-tune-<channel>)")
+    tu.add_argument("--json", action="store_true", help="print tune.json's object")
+    tu.add_argument("--robustness", action="store_true",
+                    help="worst and 95th-percentile settling time and margin of the best gains")
+    tu.add_argument("--duration", type=float, default=5.0, metavar="S",
+                    help="simulated time a trial [s]")
+    tu.add_argument("--batch", type=int, default=250, help="trials a batch (one worker's job)")
+    tu.add_argument("--pm-min", type=float, default=30.0, metavar="DEG",
+                    help="eligible points have at least this nominal phase margin [deg]")
+
     ag = sub.add_parser("agent", help="run one drone against a launch (here or elsewhere)")
     add_agent_arguments(ag)
     return p
@@ -400,9 +495,14 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "check":
             check_main(args.scenario, args.json)
         elif args.command == "margins":
-            margins_main(args.scenario, args.motor_tau, args.json)
+            margins_main(args.scenario, args.motor_tau, args.json, args.delay_ms,
+                         args.motor_tau_ms, args.out, not args.no_plots)
         elif args.command == "launch":
             launch_main(args)
+        elif args.command == "tune":
+            tune_main(args.scenario, args.channel, args.wo, args.wc, args.trials, args.seed,
+                      args.workers, args.executor, args.scheduler, args.out, args.json,
+                      args.robustness, args.duration, args.batch, args.pm_min)
         elif args.command == "agent":
             return agent_main(args)
         elif args.command == "gather":

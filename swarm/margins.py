@@ -1,4 +1,7 @@
-"""Frequency-domain figures of the roll loop linearised at hover (the paper's claims).
+"""The roll loop linearised at hover against the paper's claims (the README's block).
+
+Every inner loop and kind, continuous and at the sample rate, with disk margins and
+plots: :mod:`swarm.margins_inner` (``swarm margins`` prints both).
 
 Plant (roll, at hover): ``phi'' = u3 / I_y - l K2 / I_y phi'``. Loop broken at the plant
 input, negative feedback ``u = -C(s) y``:
@@ -7,6 +10,9 @@ input, negative feedback ``u = -C(s) y``:
   from ``y`` to ``u``: with ``z' = (A - L C - B K) z + L y`` and ``u = -K z / b0``,
   ``C(s) = K (sI - A + L C + B K)^-1 L / b0`` (``K = [wc^2, 2 wc, 1]``, ``b0 = 1/I_y``).
 - **Compensated PD**: ``C(s) = I_y (kp + kd s)`` on the plant with its drag cancelled.
+  (Here the drag cancellation is taken into the plant; :mod:`swarm.margins_inner`
+  breaks the loop at the actuator, where the cancelling ``l K2 phi'`` is part of
+  the controller: the same closed loop, a slightly different ``L``.)
 
 Each is evaluated bare, with one sample of delay (``exp(-s T)``, 3rd-order Pade) and with
 a first-order motor lag ``1 / (tau s + 1)`` as well. The figures are checked against

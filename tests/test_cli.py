@@ -52,9 +52,9 @@ def strict_json(text: str) -> object:
 
 
 def test_margins_json_is_strict_and_says_null_for_no_crossover():
-    res = strict_json(swarm("margins", "--json").stdout)
+    res = strict_json(swarm("margins", "--json", "--no-plots").stdout)
     assert res  # (the PD loop's bare gain margin is infinite: null, not Infinity)
-    assert "null" in swarm("margins", "--json").stdout
+    assert "null" in swarm("margins", "--json", "--no-plots").stdout
 
 
 def test_paper_json_has_both_controllers_the_paper_and_every_reading():
