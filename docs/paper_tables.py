@@ -23,10 +23,11 @@ from pathlib import Path
 import readme_blocks
 
 from swarm import cli, margins, paper
+from swarm.margins_inner import inner_table
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "paper_step.toml"
-BLOCKS = ("paper-table", "margins-table")
+BLOCKS = ("paper-table", "margins-table", "margins-inner")
 # The README's prose quotes the margins with a faster motor too (--motor-tau 0.005).
 FAST_MOTOR_TAU_S = 0.005
 
@@ -45,8 +46,9 @@ def results() -> dict[str, dict]:
     """``swarm paper --json`` and the roll block (``paper_roll``) of ``swarm margins
     --no-plots --json`` (the default motor lag) and of ``swarm margins --motor-tau 0.005
     --no-plots --json``, all on the paper's scenario."""
+    inner = command_json("margins", str(SCENARIO), "--no-plots")
     return {"paper": command_json("paper", str(SCENARIO)),
-            "margins": command_json("margins", str(SCENARIO), "--no-plots")["paper_roll"],
+            "margins": inner["paper_roll"], "inner": inner,
             "margins_fast_motor": command_json(
                 "margins", str(SCENARIO), "--no-plots",
                 "--motor-tau", f"{FAST_MOTOR_TAU_S:g}")["paper_roll"]}
@@ -56,7 +58,8 @@ def blocks(res: dict[str, dict]) -> dict[str, str]:
     """The README blocks' contents (text tables in fences) from :func:`results`."""
     # The "why rows differ" notes are the README's own bullets, with their figures checked.
     return {"paper-table": f"```\n{paper.table(res['paper'], with_notes=False)}\n```",
-            "margins-table": f"```\n{margins.table(res['margins'])}\n```"}
+            "margins-table": f"```\n{margins.table(res['margins'])}\n```",
+            "margins-inner": f"```\n{inner_table(res['inner'])}\n```"}
 
 
 def main() -> None:
