@@ -1,11 +1,17 @@
 """Benchmark: drone-steps per second of the in-process engine (physics + full cascade).
 
-    python bench/engine.py
+    python bench/engine.py            # NUMBA_NUM_THREADS=2 python bench/engine.py, ...
 
-Prints a table for N = 1, 3, 100, 10 000 drones at 1 kHz (no wind, so the figure is the
-model and the controllers), then the wall time of a whole ``swarm run`` process.
-Compile time is excluded (the numba cache is warmed first). A benchmark, not a test: it
-prints figures and never fails on a slow machine.
+Prints a table for N = 1, 3, 100, 10 000 hovering drones at 1 kHz (no wind, so the
+figure is the model and the controllers): the serial kernel (what a drone set with a
+Python controller runs), and the parallel one on one thread and on all of numba's
+(``NUMBA_NUM_THREADS``), whatever the drone count (``DroneSet`` takes all threads from
+``swarm.sim.PARALLEL_MIN_DRONES`` drones, one thread below). Then
+``simulate(triangle_wind)`` (three drones, turbulence and gusts, an exchange every 20
+ticks) beside the plain three-drone figure, with the share of its time spent outside the
+compiled loop and the wind's share of the loop, and the wall time of a whole ``swarm
+run`` process. Compile time is excluded (the numba cache is warmed first). A benchmark,
+not a test: it prints figures and never fails on a slow machine.
 """
 
 from __future__ import annotations
@@ -16,38 +22,92 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numba
 import numpy as np
 
-from swarm.references import N_BASE, REF_TRAJECTORY
-from swarm.scenario import DroneSpec, Formation, load_scenario
-from swarm.sim import DroneSet
+from swarm.references import N_BASE, REF_TRAJECTORY, References
+from swarm.scenario import DroneSpec, Formation, Scenario, load_scenario
+from swarm.sim import DroneSet, fly, simulate, warm_up
 from swarm.trajectory import N_TRAJ
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def drone_steps_per_second(n: int, steps: int) -> float:
+def drone_steps_per_second(n: int, steps: int, threads: int) -> float:
+    """Hovering drones at (0, 0, 5), one advance over ``steps - 1`` ticks on ``threads``
+    threads of the parallel kernel (0: the serial kernel, the Python kinds')."""
     base = load_scenario(ROOT / "scenarios" / "paper_step.toml")
     drones = tuple(DroneSpec(id=i, initial_position_m=(2.0, 1.0, 0.0)) for i in range(n))
     s = replace(base, drones=drones, duration_s=steps * base.dt_s, log_hz=10.0,
                 formation=Formation(leader=0, pinned=tuple(range(1, n))))
     ds = DroneSet([s])
+    ds.parallel_threads = threads
     traj = np.zeros((1, steps, N_TRAJ))
     traj[:, :, 2] = 5.0  # hover at (0, 0, 5)
     mode = np.full(n, REF_TRAJECTORY)
-    base = np.zeros((n, N_BASE))
-    ds.advance(traj[:, :1], mode, base)  # warm (loads the cached machine code)
+    base_rows = np.zeros((n, N_BASE))
+    ds.advance(traj[:, :1], mode, base_rows)  # warm (loads the cached machine code)
     t0 = time.perf_counter()
-    ds.advance(traj[:, 1:], mode, base)
+    ds.advance(traj[:, 1:], mode, base_rows)
     wall = time.perf_counter() - t0
     return n * (steps - 1) / wall
 
 
+def formation_rate(s: Scenario, repeats: int = 3) -> tuple[float, float, float]:
+    """``simulate(s)``'s best drone-steps/s over ``repeats`` runs; the share of that
+    run's time outside the compiled loop (the exchange in Python); the share of the
+    compiled loop's time the wind takes (the same run without wind, timed the same way).
+    """
+    warm_up(s)
+    simulate(replace(s, duration_s=0.1))
+
+    def timed(sc: Scenario) -> tuple[float, float]:
+        drones = DroneSet([sc])
+        inner = drones.advance
+        spent = [0.0]
+
+        def advance(*args: np.ndarray) -> None:
+            t = time.perf_counter()
+            inner(*args)
+            spent[0] += time.perf_counter() - t
+
+        drones.advance = advance  # type: ignore[method-assign]
+        t0 = time.perf_counter()
+        fly(drones, [References(sc)])
+        return time.perf_counter() - t0, spent[0]
+
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        simulate(s)
+        walls.append(time.perf_counter() - t0)
+    total, kernel = min(timed(s) for _ in range(repeats))
+    calm = replace(s, wind=replace(s.wind, mean_speed_mps=0.0, turbulence="none",
+                                   gusts=()))
+    _, kernel_calm = min(timed(calm) for _ in range(repeats))
+    rate = len(s.drones) * s.steps / min(walls)
+    return rate, 1.0 - kernel / total, 1.0 - kernel_calm / kernel
+
+
 def main() -> None:
-    print(f"{'drones':>7} {'drone-steps/s':>15} {'x real time (1 kHz)':>20}")
+    threads = numba.get_num_threads()
+    print(f"drone-steps/s of hovering drones; serial: the kernel of the Python kinds; "
+          f"parallel kernel on 1 and on {threads} threads (NUMBA_NUM_THREADS)")
+    print(f"{'drones':>7} {'serial':>11} {'1 thread':>11} {f'{threads} threads':>11} "
+          f"{'ratio':>6} {'x real time (1 kHz, 1 thread)':>30}")
+    plain3 = 0.0
     for n, steps in ((1, 40001), (3, 20001), (100, 2001), (10_000, 101)):
-        rate = drone_steps_per_second(n, steps)
-        print(f"{n:>7} {rate:>15,.0f} {rate / n / 1000:>20,.1f}")
+        serial = drone_steps_per_second(n, steps, 0)
+        one = drone_steps_per_second(n, steps, 1)
+        many = drone_steps_per_second(n, steps, threads)
+        plain3 = one if n == 3 else plain3
+        print(f"{n:>7} {serial:>11,.0f} {one:>11,.0f} {many:>11,.0f} {many / one:>6.2f} "
+              f"{one / n / 1000:>30,.1f}")
+    tri = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
+    rate, python_share, wind_share = formation_rate(tri)
+    print(f"simulate(triangle_wind): {rate:,.0f} drone-steps/s, against {plain3:,.0f} for "
+          f"3 hovering drones without wind (one advance); {python_share:.0%} of its time "
+          f"outside the compiled loop, and the wind {wind_share:.0%} of the loop's")
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "swarm.cli", "run", "scenarios/paper_step.toml",
                     "--no-plots", "--out", "/tmp/bench-engine-run"], cwd=ROOT, check=True,

@@ -132,11 +132,11 @@ class References:
         mode = np.full(nd, REF_TRAJECTORY)
         if self.coupling == "decentralised":
             return traj, mode, base
-        followers = self.graph.followers()
-        deviation = exchanged - self._slots(traj[0], range(nd))
-        means, has = consensus.talker_means(self.graph, deviation[None], heard)
-        for i in followers:
-            mode[i], base[i] = self._follow(i, traj[0], means[0, i], bool(has[i]))
+        slots = np.empty((nd, 9))
+        slots_kernel(traj[0], self._rel, slots)
+        means, has = consensus.talker_means(self.graph, (exchanged - slots)[None], heard)
+        for i in self.graph.followers():
+            self._follow(i, slots[i], means[0, i], bool(has[i]), mode[i:i + 1], base[i])
         return traj, mode, base
 
     def row(self, index: int, step0: int, n: int, exchanged: np.ndarray,
@@ -157,8 +157,10 @@ class References:
         js, wi = consensus.talker_weights(self.graph, index,
                                           None if heard is None else tuple(heard.tolist()))
         mean = wi @ (exchanged[js] - self._slots(traj[0], js)) if js.size else None
-        mode, base[0] = self._follow(index, traj[0], mean, js.size > 0)
-        return traj, np.array([mode]), base
+        mode = np.empty(1, dtype=np.int64)
+        slot = self._slots(traj[0], [index])[0] if self.law == "pv" else None
+        self._follow(index, slot, mean, js.size > 0, mode, base[0])
+        return traj, mode, base
 
     def _slots(self, row: np.ndarray, which: Sequence[int] | np.ndarray) -> np.ndarray:
         """Slot kinematics ``(K, 9)`` of drones ``which`` at trajectory row ``row``."""
@@ -166,26 +168,29 @@ class References:
         slots_kernel(row, self._rel[np.asarray(which, dtype=np.int64)], out)
         return out
 
-    def _follow(self, i: int, row: np.ndarray, mean: np.ndarray | None, has: bool,
-                ) -> tuple[int, np.ndarray]:
-        """Follower ``i``'s mode and base from its talkers' mean deviation ``(9,)`` (if it
-        ``has`` one), else from what it last heard."""
-        base = np.zeros(N_BASE)
+    def _follow(self, i: int, slot: np.ndarray | None, mean: np.ndarray | None, has: bool,
+                mode: np.ndarray, base: np.ndarray) -> None:
+        """Follower ``i``'s mode ``mode (1,)`` and base ``base (N_BASE,)`` (written) from
+        its talkers' mean deviation ``(9,)`` (if it ``has`` one), else from what it last
+        heard; ``slot (9,)`` its slot's kinematics now (read by the pv law only)."""
+        base[:] = 0.0
         if self.law == "pv":
             if has and mean is not None:
-                slot = self._slots(row, [i])[0]
+                assert slot is not None
                 self._held[i, 0:6] = slot[0:6] + mean[0:6]
             base[0:6] = self._held[i, 0:6]
-            return REF_CONSENSUS_PV, base
+            mode[0] = REF_CONSENSUS_PV
+            return
         if has:
             self._held[i] = mean
         elif np.isfinite(self._held[i, 0]):
             self._held[i, 3:9] = 0.0  # keep the last deviation, without extrapolating it
         else:  # never heard anyone: stay where it started
             base[0:3] = self._start[i]
-            return REF_HOLD, base
+            mode[0] = REF_HOLD
+            return
         base[0:3], base[3:12] = self._rel[i], self._held[i]
-        return REF_CONSENSUS, base
+        mode[0] = REF_CONSENSUS
 
     _BLOCK = 4096  # trajectory rows evaluated at a time
 

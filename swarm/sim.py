@@ -39,13 +39,48 @@ from swarm.wind import WindField, paper_signal_kernel, wind_kernel
 # Packed disturbance row: enabled, start [s], shifted (0/1), per-mass (0/1), scale, axis.
 N_DIST = 6
 
+# From how many drones DroneSet.advance runs the parallel kernel on all threads: below
+# it, waking the threads costs more than they gain (bench/engine.py measures both sides).
+PARALLEL_MIN_DRONES = 64
+
+
+# Scratch rows one drone's tick needs (its own set per drone in flight, so that drones can
+# be stepped in parallel): RK4 stages (5, 12), wind [m/s], disturbance accel [m/s^2], the
+# reference row, the slot kinematics, the inner loops' target, rotor speeds [rad/s],
+# inputs, disturbance estimates.
+_SCRATCH = (60, 3, 3, N_REF, 9, TARGET, 4, 4, 4)
+
+
+@numba.njit(cache=True)
+def _scratch_size():
+    k = 0
+    for size in _SCRATCH:
+        k += size
+    return k
+
+
+@numba.njit(cache=True)
+def _scratch_views(s):
+    """One drone's scratch rows (:data:`_SCRATCH`), views into ``s (_scratch_size(),)``."""
+    work = s[0:60].reshape((5, 12))
+    o = 60
+    wind, accel = s[o:o + 3], s[o + 3:o + 6]
+    o += 6
+    ref = s[o:o + N_REF]
+    o += N_REF
+    slot = s[o:o + 9]
+    tgt = s[o + 9:o + 9 + TARGET]
+    o += 9 + TARGET
+    return work, wind, accel, ref, slot, tgt, s[o:o + 4], s[o + 4:o + 8], s[o + 8:o + 12]
+
 
 @numba.njit(cache=True, error_model="numpy")
 def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_on,
                    wparams, wmodes, wgusts, env, halted, crash_step, crash_why, step0, dt,
                    log_every, log_x, log_ref, log_w, log_wind, log_d, log_u, log_sat,
                    sat_steps):
-    """Advance ``M`` drones by ``traj.shape[1]`` ticks from global step ``step0``.
+    """Advance ``M`` drones by ``traj.shape[1]`` ticks from global step ``step0``, one
+    drone after the other.
 
     Shapes: ``x (M, 12)``, ``c (M, N_CSTATE)``, ``g (M, N_GAINS)``, ``p (M, N_PARAMS)``
     the vehicle the controller's model knows, ``plant (M, 2, N_PARAMS)`` the one that
@@ -60,53 +95,85 @@ def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, w
     did) and ``crash_why`` (:data:`swarm.envelope.BREACHES`) and is stepped no more; nor
     is one ``halted``.
     """
-    n = traj.shape[1]
-    work = np.empty((5, 12))
-    wind = np.zeros(3)
-    accel = np.zeros(3)
-    ref = np.empty(N_REF)
-    slot = np.empty(9)
-    tgt = np.empty(TARGET)
-    w = np.empty(4)
-    u = np.empty(4)
-    d = np.empty(4)
+    scratch = np.empty(_scratch_size())
     for m in range(x.shape[0]):
         if halted[m] or crash_step[m] >= 0:
             continue
-        xm, cm, gm, pm, b = x[m], c[m], g[m], p[m], widx[m]
-        before, after, t_payload = plant[m, 0], plant[m, 1], payload_t[m]
-        for j in range(n):
-            step = step0 + j
-            t = step * dt
-            if wind_on[b]:
-                wind[0], wind[1], wind[2] = wind_kernel(t, xm[0], xm[1], xm[2], wparams[b],
-                                                        wmodes[b], wgusts[b])
-            accel[0] = accel[1] = accel[2] = 0.0
-            if dist[m, 0] != 0.0 and t >= dist[m, 1]:
-                tau = t - dist[m, 1] if dist[m, 2] != 0.0 else t
-                a = dist[m, 4] * paper_signal_kernel(tau)
-                if dist[m, 3] != 0.0:
-                    a /= (after if t >= t_payload else before)[0]
-                accel[int(dist[m, 5])] = a
-            reference_kernel(traj[b], mode[m], base[m], j, dt, ref, slot)
-            flags = cascade_kernel(xm, ref, cm, gm, pm, dt, w, u, d, tgt)
-            if flags != 0:
-                sat_steps[m] += 1
-            if step % log_every == 0:
-                r = step // log_every
-                if r < log_x.shape[0]:
-                    log_x[r, m] = xm
-                    log_ref[r, m] = ref[0:3]
-                    log_w[r, m] = w
-                    log_wind[r, m] = wind
-                    log_d[r, m] = d
-                    log_u[r, m] = u
-                    log_sat[r, m] = flags
-            rk4_kernel(xm, w, after if t >= t_payload else before, wind, accel, dt, work)
-            why = breach_kernel(xm, env[b])
-            if why != 0:
-                crash_step[m], crash_why[m] = step + 1, why
-                break
+        work, wind, accel, ref, slot, tgt, w, u, d = _scratch_views(scratch)
+        _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
+                      wind_on, wparams, wmodes, wgusts, env, crash_step, crash_why, step0,
+                      dt, log_every, log_x, log_ref, log_w, log_wind, log_d, log_u,
+                      log_sat, sat_steps, work, wind, accel, ref, slot, tgt, w, u, d)
+
+
+@numba.njit(cache=True, error_model="numpy", parallel=True)
+def advance_parallel_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
+                            wind_on, wparams, wmodes, wgusts, env, halted, crash_step,
+                            crash_why, step0, dt, log_every, log_x, log_ref, log_w,
+                            log_wind, log_d, log_u, log_sat, sat_steps):
+    """:func:`advance_kernel` on numba's threads (``NUMBA_NUM_THREADS``, or fewer after
+    :func:`numba.set_num_threads`): the drones are independent over a chunk and each has
+    scratch rows of its own, so the numbers are the serial kernel's to the bit. Not for a
+    drone set with Python controllers: objmode cannot run in a parallel region.
+
+    On one thread too it beats :func:`advance_kernel` (numba compiles a parallel loop's
+    body knowing that its arrays do not overlap); ``bench/engine.py`` shows both.
+    """
+    scratch = np.empty((x.shape[0], _scratch_size()))
+    for m in numba.prange(x.shape[0]):
+        if halted[m] or crash_step[m] >= 0:
+            continue
+        work, wind, accel, ref, slot, tgt, w, u, d = _scratch_views(scratch[m])
+        _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
+                      wind_on, wparams, wmodes, wgusts, env, crash_step, crash_why, step0,
+                      dt, log_every, log_x, log_ref, log_w, log_wind, log_d, log_u,
+                      log_sat, sat_steps, work, wind, accel, ref, slot, tgt, w, u, d)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_on,
+                  wparams, wmodes, wgusts, env, crash_step, crash_why, step0, dt,
+                  log_every, log_x, log_ref, log_w, log_wind, log_d, log_u, log_sat,
+                  sat_steps, work, wind, accel, ref, slot, tgt, w, u, d):
+    """Drone ``m``'s ticks of :func:`advance_kernel`, with the scratch rows ``work ..
+    d`` (:data:`_SCRATCH`)."""
+    n = traj.shape[1]
+    xm, cm, gm, pm, b = x[m], c[m], g[m], p[m], widx[m]
+    if not wind_on[b]:  # (not what the drone before it in a batch met)
+        wind[0] = wind[1] = wind[2] = 0.0
+    before, after, t_payload = plant[m, 0], plant[m, 1], payload_t[m]
+    for j in range(n):
+        step = step0 + j
+        t = step * dt
+        if wind_on[b]:
+            wind[0], wind[1], wind[2] = wind_kernel(t, xm[0], xm[1], xm[2], wparams[b],
+                                                    wmodes[b], wgusts[b])
+        accel[0] = accel[1] = accel[2] = 0.0
+        if dist[m, 0] != 0.0 and t >= dist[m, 1]:
+            tau = t - dist[m, 1] if dist[m, 2] != 0.0 else t
+            a = dist[m, 4] * paper_signal_kernel(tau)
+            if dist[m, 3] != 0.0:
+                a /= (after if t >= t_payload else before)[0]
+            accel[int(dist[m, 5])] = a
+        reference_kernel(traj[b], mode[m], base[m], j, dt, ref, slot)
+        flags = cascade_kernel(xm, ref, cm, gm, pm, dt, w, u, d, tgt)
+        if flags != 0:
+            sat_steps[m] += 1
+        if step % log_every == 0:
+            r = step // log_every
+            if r < log_x.shape[0]:
+                log_x[r, m] = xm
+                log_ref[r, m] = ref[0:3]
+                log_w[r, m] = w
+                log_wind[r, m] = wind
+                log_d[r, m] = d
+                log_u[r, m] = u
+                log_sat[r, m] = flags
+        rk4_kernel(xm, w, after if t >= t_payload else before, wind, accel, dt, work)
+        why = breach_kernel(xm, env[b])
+        if why != 0:
+            crash_step[m], crash_why[m] = step + 1, why
+            break
 
 
 def _disturbance_row(scenario: Scenario) -> np.ndarray:
@@ -161,6 +228,8 @@ class DroneSet:
                                    if scenarios[b].plant.payload_kg > 0 else np.inf
                                    for b, _ in self.rows])
         self._claim_python_controllers()
+        # Threads for the parallel kernel; None: by the drone count (see threads()).
+        self.parallel_threads: int | None = None
         self.dist = np.stack([_disturbance_row(scenarios[b]) for b, _ in self.rows])
         used = sorted({b for b, _ in self.rows})
         fields = {b: WindField(scenarios[b].wind, scenarios[b].seed) for b in used}
@@ -215,15 +284,36 @@ class DroneSet:
             base: ``(M, N_BASE)`` what the mode reads (see the modes).
         """
         lg = self.views
-        advance_kernel(self.x, self.c, self.g, self.p, self.plant, self.payload_t,
-                       np.ascontiguousarray(traj),
-                       np.ascontiguousarray(mode, dtype=np.int64), np.ascontiguousarray(base),
-                       self.dist, self.widx, self.wind_on, self.wparams, self.wmodes,
-                       self.wgusts, self.env, self.halted, self.crash_step, self.crash_why,
-                       self.step, self.dt, self.scenarios[0].log_every,
-                       lg.state, lg.reference, lg.rotor_speed, lg.wind,
-                       lg.disturbance_estimate, lg.inputs, lg.saturation, self.sat_steps)
+        args = (self.x, self.c, self.g, self.p, self.plant, self.payload_t,
+                np.ascontiguousarray(traj), np.ascontiguousarray(mode, dtype=np.int64),
+                np.ascontiguousarray(base), self.dist, self.widx, self.wind_on,
+                self.wparams, self.wmodes, self.wgusts, self.env, self.halted,
+                self.crash_step, self.crash_why, self.step, self.dt,
+                self.scenarios[0].log_every, lg.state, lg.reference, lg.rotor_speed,
+                lg.wind, lg.disturbance_estimate, lg.inputs, lg.saturation, self.sat_steps)
+        threads, outer = self.threads(), numba.get_num_threads()
+        if threads == 0:
+            advance_kernel(*args)
+        elif threads >= outer:
+            advance_parallel_kernel(*args)
+        else:
+            numba.set_num_threads(threads)
+            try:
+                advance_parallel_kernel(*args)
+            finally:
+                numba.set_num_threads(outer)
         self.step += traj.shape[1]
+
+    def threads(self) -> int:
+        """How many threads :meth:`advance` steps the drones on: :attr:`parallel_threads`
+        if set, else all of numba's (``NUMBA_NUM_THREADS``) from
+        :data:`PARALLEL_MIN_DRONES` drones, one below; 0 (the serial kernel) for a set
+        with a Python controller."""
+        if self.python_loops:
+            return 0
+        if self.parallel_threads is not None:
+            return self.parallel_threads
+        return numba.get_num_threads() if len(self.rows) >= PARALLEL_MIN_DRONES else 1
 
     def crashes(self) -> list[dict]:
         """The owned drones that left the flight envelope: ``{"row", "t", "reason"}`` each
@@ -325,13 +415,21 @@ def fly(drones: DroneSet, refs: Sequence[References],
     while step < total and not drones.halted.all():
         n = min(chunk, total - step)
         kin = drones.exchanged()
-        plans = [r.rows(step, n, kin[starts[b]:starts[b + 1]]) for b, r in enumerate(refs)]
-        traj = np.stack([q[0] for q in plans])
-        mode, base = np.concatenate([q[1] for q in plans]), np.concatenate([q[2] for q in plans])
+        if len(refs) == 1:  # (the same rows as below, without the copies)
+            traj, mode, base = refs[0].rows(step, n, kin)
+            traj = traj[None]
+        else:
+            plans = [r.rows(step, n, kin[starts[b]:starts[b + 1]])
+                     for b, r in enumerate(refs)]
+            traj = np.stack([q[0] for q in plans])
+            mode = np.concatenate([q[1] for q in plans])
+            base = np.concatenate([q[2] for q in plans])
         if adjust is not None:
             adjust(step, mode, base)
         drones.advance(traj, mode, base)
         step += n
+        if drones.crash_step.max() < 0:
+            continue
         for c in drones.crashes():
             b = drones.widx[c["row"]]
             drones.halted[starts[b]:starts[b + 1]] = True
