@@ -142,12 +142,13 @@ def _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
     if not wind_on[b]:  # (not what the drone before it in a batch met)
         wind[0] = wind[1] = wind[2] = 0.0
     before, after, t_payload = plant[m, 0], plant[m, 1], payload_t[m]
+    terms = np.empty(wmodes.shape[2] // 3)  # the wind's mode sum (once a chunk, not a tick)
     for j in range(n):
         step = step0 + j
         t = step * dt
         if wind_on[b]:
             wind[0], wind[1], wind[2] = wind_kernel(t, xm[0], xm[1], xm[2], wparams[b],
-                                                    wmodes[b], wgusts[b])
+                                                    wmodes[b], wgusts[b], terms)
         accel[0] = accel[1] = accel[2] = 0.0
         if dist[m, 0] != 0.0 and t >= dist[m, 1]:
             tau = t - dist[m, 1] if dist[m, 2] != 0.0 else t

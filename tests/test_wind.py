@@ -474,7 +474,8 @@ def test_velocity_is_the_kernel_and_the_sum_of_sources(
     v = field.velocity(t, p)
     params, modes, gusts = field.packed
     for row, point in zip(v, p, strict=True):
-        k = wind_kernel(t, point[0], point[1], point[2], params, modes, gusts)
+        k = wind_kernel(t, point[0], point[1], point[2], params, modes, gusts,
+                        np.empty(modes.shape[1] // 3))
         np.testing.assert_allclose(row, k, rtol=0, atol=1e-12)
         np.testing.assert_array_equal(field.velocity(t, point), row)  # batch == one by one
     total = field.mean(p) + field.turbulence(t, p) + field.gusts(t, p)

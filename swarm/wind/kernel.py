@@ -133,14 +133,14 @@ def _mean_kernel(pz: float, params: np.ndarray) -> tuple[float, float, float]:
 
 @numba.njit(cache=True, fastmath=False)
 def _turbulence_kernel(
-    t: float, px: float, py: float, pz: float, params: np.ndarray, modes: np.ndarray
+    t: float, px: float, py: float, pz: float, params: np.ndarray, modes: np.ndarray,
+    terms: np.ndarray
 ) -> tuple[float, float, float]:
     n = modes.shape[1] // 3
     if n == 0:
         return 0.0, 0.0, 0.0
     xs = px - params[P_ADV_X] * t
     ys = py - params[P_ADV_Y] * t
-    terms = np.empty(n)
     u = _mode_sum(xs, ys, pz, modes, 0, n, terms)  # along the wind
     v = _mode_sum(xs, ys, pz, modes, n, 2 * n, terms)  # across
     w = _mode_sum(xs, ys, pz, modes, 2 * n, 3 * n, terms)  # vertical
@@ -195,8 +195,10 @@ def wind_kernel(
     params: np.ndarray,
     modes: np.ndarray,
     gusts: np.ndarray,
+    terms: np.ndarray,
 ) -> tuple[float, float, float]:
-    """Air velocity at one point: mean + turbulence + gusts. No allocation.
+    """Air velocity at one point: mean + turbulence + gusts. No allocation: ``terms`` is
+    the caller's scratch of at least ``modes.shape[1] // 3`` floats.
 
     Args:
         t: Time [s].
@@ -211,7 +213,7 @@ def wind_kernel(
         (vx, vy, vz), the air velocity in the inertial frame [m/s].
     """
     mx, my, mz = _mean_kernel(pz, params)
-    tx, ty, tz = _turbulence_kernel(t, px, py, pz, params, modes)
+    tx, ty, tz = _turbulence_kernel(t, px, py, pz, params, modes, terms)
     gx, gy, gz = _gust_kernel(t, px, py, pz, gusts)
     return mx + tx + gx, my + ty + gy, mz + tz + gz
 
@@ -230,12 +232,13 @@ def velocity_batch(
 
     ``which == SOURCE_ALL`` is :func:`wind_kernel` itself, point by point [m/s].
     """
+    terms = np.empty(modes.shape[1] // 3)
     for i in range(positions.shape[0]):
         px = positions[i, 0]
         py = positions[i, 1]
         pz = positions[i, 2]
         if which == SOURCE_ALL:
-            vx, vy, vz = wind_kernel(t, px, py, pz, params, modes, gusts)
+            vx, vy, vz = wind_kernel(t, px, py, pz, params, modes, gusts, terms)
         else:
             vx = 0.0
             vy = 0.0
@@ -246,7 +249,7 @@ def velocity_batch(
                 vy += ay
                 vz += az
             if which & SOURCE_TURBULENCE:
-                ax, ay, az = _turbulence_kernel(t, px, py, pz, params, modes)
+                ax, ay, az = _turbulence_kernel(t, px, py, pz, params, modes, terms)
                 vx += ax
                 vy += ay
                 vz += az
