@@ -48,7 +48,7 @@ class Progress:
         if not quiet and sys.stderr.isatty():
             import tqdm
 
-            tqdm.tqdm.monitor_interval = 0  # no monitor thread (worker processes fork)
+            tqdm.tqdm.monitor_interval = 0  # no monitor thread (one thread fewer to wake)
             self._bar = tqdm.tqdm(total=total, desc=what, unit="batch", file=sys.stderr)
 
     def update(self) -> None:
@@ -90,10 +90,11 @@ def run_jobs(jobs: Sequence[Job], workers: int = 1, executor: Executor = "local"
             out.append(run_job(j))
             tick()
         return out
-    # fork: the workers start at once with this process's modules (and numba's loaded
-    # kernels); elsewhere spawn, which re-imports them.
+    # Not fork: once the engine's parallel kernel has run, this process holds an OpenMP
+    # thread pool, which a forked child cannot use (GNU OpenMP terminates it). A
+    # forkserver (else spawn) starts the workers clean; they load the cached kernels.
     methods = multiprocessing.get_all_start_methods()
-    ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    ctx = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
     results: list[np.ndarray | None] = [None] * len(jobs)
     with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx,
                              initializer=_one_thread) as pool:
@@ -103,8 +104,8 @@ def run_jobs(jobs: Sequence[Job], workers: int = 1, executor: Executor = "local"
 
 
 def _one_thread() -> None:
-    """A worker process is one core: the engine's serial kernel (its parallel one would
-    oversubscribe the cores, and numba's thread pool does not survive a fork)."""
+    """A worker process is one core: one numba thread (more would oversubscribe the
+    cores)."""
     import numba
 
     numba.set_num_threads(1)

@@ -140,7 +140,7 @@ def evaluate(trial: Scenario, channel: Channel, points: np.ndarray, errors: Erro
     if executor == "local":  # (every worker gets work; a trial's result is the same in any batch)
         batch = max(1, min(batch, -(-len(gains) // max(workers, 1))))
     jobs = _jobs(trial, channel, gains, draws, batch)
-    if executor == "local":  # compiled here once: forked workers inherit the kernels
+    if executor == "local":  # compiled here once: the workers load it from the cache
         warm_up(trial, channel, points[0], errors.array[0])
     bar = Progress(len(jobs), what, quiet)
     try:
