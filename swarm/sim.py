@@ -243,7 +243,7 @@ class DroneSet:
         except ValueError:
             raise ValueError("a batch must share the wind field's structure "
                              "(n_modes, number of gusts)") from None
-        self.wind_on = np.array([_has_wind(s) for s in scenarios])
+        self.wind_on = np.array([s.wind.blows for s in scenarios])
         self.env = np.stack([s.envelope.packed for s in scenarios])
         self.halted = np.zeros(m, dtype=np.bool_)  # not stepped any more
         self.crash_step = np.full(m, -1, dtype=np.int64)  # the step a drone crashed
@@ -335,11 +335,6 @@ def warm_up(scenario: Scenario) -> None:
     one = DroneSet([scenario], rows=[(0, 0)])
     traj = trajectory.evaluate(scenario.trajectory, np.zeros(1))[None]
     one.advance(traj, np.zeros(1, dtype=np.int64), np.zeros((1, N_BASE)))
-
-
-def _has_wind(s: Scenario) -> bool:
-    w = s.wind
-    return bool(w.mean_speed_mps > 0 or (w.turbulence != "none" and w.w20_mps > 0) or w.gusts)
 
 
 @dataclass

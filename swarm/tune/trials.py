@@ -49,7 +49,7 @@ import numpy as np
 from swarm.control.ladrc import LadrcGains
 from swarm.metrics import overshoot_pct, settling_time
 from swarm.scenario import Disturbance, DroneSpec, Scenario, Trajectory
-from swarm.sim import _has_wind, simulate_batch
+from swarm.sim import simulate_batch
 from swarm.wind import WindConfig
 
 Channel = Literal["roll", "pitch", "yaw", "z"]
@@ -145,7 +145,7 @@ def trial_scenario(base: Scenario, channel: Channel, duration_s: float = 5.0) ->
         drones=(DroneSpec(id=0, initial_position_m=(x0[0], x0[1], x0[2])),),
         trajectory=Trajectory(kind="hover", position_m=(ref[0], ref[1], ref[2]), yaw_rad=yaw),
         disturbance=Disturbance(enabled=False),
-        wind=base.wind if _has_wind(base) else TRIAL_WIND)
+        wind=base.wind if base.wind.blows else TRIAL_WIND)
 
 
 def step_of(channel: Channel) -> tuple[float, float, float | None]:

@@ -105,3 +105,9 @@ class WindConfig:
             gusts.append(gust)
         object.__setattr__(self, "gusts", tuple(gusts))
         check_ranges(self)
+
+    @property
+    def blows(self) -> bool:
+        """Whether there is any wind at all (a mean, turbulence or a gust)."""
+        return bool(self.mean_speed_mps > 0 or (self.turbulence != "none" and self.w20_mps > 0)
+                    or self.gusts)
