@@ -531,11 +531,7 @@ def options_from_args(ns: argparse.Namespace) -> DroneOptions:
         validate_run_id(ns.run_id)
     except ValueError as exc:
         raise ValueError(f"--run-id: {exc} (the launch prints its run id)") from None
-    for m in ns.controller_module:  # the kinds it registers, before the scenario is read
-        try:
-            kinds.load_module(m)
-        except (OSError, ImportError, SyntaxError, ValueError) as exc:
-            raise ValueError(f"--controller-module {m}: {type(exc).__name__}: {exc}") from None
+    kinds.load_modules(ns.controller_module)  # (the kinds it registers: before the scenario)
     return DroneOptions(
         scenario=Path(ns.scenario), drone_id=ns.id, run_id=ns.run_id, out=Path(ns.out),
         endpoints=endpoints_from_args(ns), realtime=ns.realtime, coupling=ns.coupling,

@@ -111,11 +111,10 @@ def _load_controller_modules(modules: list[str]) -> None:
     """Import the modules that register controllers (``--controller-module``)."""
     from swarm.control import kinds
 
-    for m in modules:
-        try:
-            kinds.load_module(m)
-        except (OSError, ImportError, SyntaxError, ValueError) as exc:
-            raise CliError(f"--controller-module {m}: {type(exc).__name__}: {exc}") from None
+    try:
+        kinds.load_modules(modules)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
 
 
 def launch_main(args: argparse.Namespace) -> Path:

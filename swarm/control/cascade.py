@@ -255,10 +255,10 @@ class ControllerConfig:
         """Raise ``ValueError("controller.<key>: ...")`` if this kind cannot run at
         sample time ``dt`` [s]."""
         if self.kind == "mpc":
-            every = round(1.0 / (self.mpc.rate_hz * dt))
-            if every < 1 or abs(every * self.mpc.rate_hz * dt - 1.0) > 1e-9:
-                raise ValueError(f"controller.mpc.rate_hz: {self.mpc.rate_hz:g} Hz must "
-                                 f"divide the physics rate ({1.0 / dt:g} Hz)")
+            try:
+                self.mpc.samples_per_solve(dt)
+            except ValueError as exc:
+                raise ValueError(f"controller.mpc.{exc}") from None
 
     def initial_state(self, x0: np.ndarray, g: np.ndarray) -> np.ndarray:
         """Controller states ``(M, N_CSTATE)`` of drones at rest at ``x0 (M, 12)`` flying
@@ -270,7 +270,7 @@ class ControllerConfig:
 
 
 def _pack_mpc(gains: MpcGains, vehicle: Vehicle, dt: float, g: np.ndarray) -> None:
-    g[..., G_MPC_EVERY] = round(1.0 / (gains.rate_hz * dt))  # (checked: check_rate)
+    g[..., G_MPC_EVERY] = gains.samples_per_solve(dt)
 
 
 def _init_mpc(x0: np.ndarray, g: np.ndarray, c: np.ndarray) -> None:

@@ -123,6 +123,16 @@ def load_module(spec: str) -> None:
         importlib.import_module(spec)
 
 
+def load_modules(specs: list[str], flag: str = "--controller-module") -> None:
+    """:func:`load_module` of each; a ValueError naming ``flag``, the module and what
+    went wrong if one cannot be imported."""
+    for spec in specs:
+        try:
+            load_module(spec)
+        except (OSError, ImportError, SyntaxError, ValueError) as exc:
+            raise ValueError(f"{flag} {spec}: {type(exc).__name__}: {exc}") from None
+
+
 # ----------------------------------------------------------- the kernel's Python bridge
 #
 # A drone set that holds registered controllers puts one instance per drone in _SLOTS

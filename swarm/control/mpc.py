@@ -61,6 +61,15 @@ class MpcGains:
         if self.q_position <= 0 and self.q_velocity <= 0:
             raise ValueError("q_position: q_position and q_velocity cannot both be 0")
 
+    def samples_per_solve(self, dt: float) -> int:
+        """Control samples of ``dt`` [s] between solves; a ValueError naming ``rate_hz``
+        unless the rate divides the physics rate."""
+        every = round(1.0 / (self.rate_hz * dt))
+        if every < 1 or abs(every * self.rate_hz * dt - 1.0) > 1e-9:
+            raise ValueError(f"rate_hz: {self.rate_hz:g} Hz must divide the physics rate "
+                             f"({1.0 / dt:g} Hz)")
+        return every
+
 
 def acceleration_limit(tilt_max_deg: float, vehicle: Vehicle) -> float:
     """The horizontal acceleration the tilt limit and the rotors allow [m/s^2]."""
