@@ -68,6 +68,34 @@ def reference_kernel(traj, mode, base, j, dt, r, slot):
 
 
 
+@numba.njit(cache=True)
+def pva_follow(held: np.ndarray, means: np.ndarray, has: np.ndarray, rel: np.ndarray,
+               start: np.ndarray, which: np.ndarray, mode: np.ndarray,
+               base: np.ndarray) -> None:
+    """The ``pva`` law for the followers ``which (K,)`` of ``B`` copies of ``N`` drones:
+    each one's mode and base from its talkers' mean deviation ``means (B, N, 9)`` where
+    it ``has (N,)`` one, else from what it last heard, ``held (B, N, 9)`` (updated in
+    place; NaN: it never heard anyone, so it holds its ``start (N, 3)``). ``rel (N, 3)``:
+    the offsets from the leader's. Writes rows ``which`` of ``mode (B, N)`` and ``base
+    (B, N, N_BASE)``."""
+    for bi in range(held.shape[0]):
+        for i in which:
+            h = held[bi, i]
+            if has[i]:
+                h[:] = means[bi, i]
+            elif not np.isnan(h[0]):
+                h[3:9] = 0.0  # keep the last deviation, without extrapolating it
+            row = base[bi, i]
+            row[:] = 0.0
+            if np.isnan(h[0]):  # never heard anyone: stay where it started
+                row[0:3] = start[i]
+                mode[bi, i] = REF_HOLD
+            else:
+                row[0:3] = rel[i]
+                row[3:12] = h
+                mode[bi, i] = REF_CONSENSUS
+
+
 @dataclass
 class References:
     """Reference rows for one scenario's drones: the leader on its slot of the plan, the
@@ -135,8 +163,14 @@ class References:
         slots = np.empty((nd, 9))
         slots_kernel(traj[0], self._rel, slots)
         means, has = consensus.talker_means(self.graph, (exchanged - slots)[None], heard)
-        for i in self.graph.followers():
-            self._follow(i, slots[i], means[0, i], bool(has[i]), mode[i:i + 1], base[i])
+        followers = self.graph.followers()
+        if self.law == "pv":
+            for i in followers:
+                self._follow_pv(i, slots[i], means[0, i], bool(has[i]), mode[i:i + 1],
+                                base[i])
+        elif len(followers):
+            pva_follow(self._held[None], means, has, self._rel, self._start,
+                       np.asarray(followers, dtype=np.int64), mode[None], base[None])
         return traj, mode, base
 
     def row(self, index: int, step0: int, n: int, exchanged: np.ndarray,
@@ -158,8 +192,18 @@ class References:
                                           None if heard is None else tuple(heard.tolist()))
         mean = wi @ (exchanged[js] - self._slots(traj[0], js)) if js.size else None
         mode = np.empty(1, dtype=np.int64)
-        slot = self._slots(traj[0], [index])[0] if self.law == "pv" else None
-        self._follow(index, slot, mean, js.size > 0, mode, base[0])
+        if self.law == "pv":
+            slot = self._slots(traj[0], [index])[0]
+            self._follow_pv(index, slot, mean, js.size > 0, mode, base[0])
+            return traj, mode, base
+        nd = len(self.scenario.drones)
+        means, has = np.full((1, nd, 9), np.nan), np.zeros(nd, dtype=np.bool_)
+        if mean is not None:
+            means[0, index], has[index] = mean, True
+        modes, bases = np.empty((1, nd), dtype=np.int64), np.empty((1, nd, N_BASE))
+        pva_follow(self._held[None], means, has, self._rel, self._start,
+                   np.array([index], dtype=np.int64), modes, bases)
+        mode[0], base[0] = modes[0, index], bases[0, index]
         return traj, mode, base
 
     def _slots(self, row: np.ndarray, which: Sequence[int] | np.ndarray) -> np.ndarray:
@@ -168,29 +212,16 @@ class References:
         slots_kernel(row, self._rel[np.asarray(which, dtype=np.int64)], out)
         return out
 
-    def _follow(self, i: int, slot: np.ndarray | None, mean: np.ndarray | None, has: bool,
-                mode: np.ndarray, base: np.ndarray) -> None:
-        """Follower ``i``'s mode ``mode (1,)`` and base ``base (N_BASE,)`` (written) from
-        its talkers' mean deviation ``(9,)`` (if it ``has`` one), else from what it last
-        heard; ``slot (9,)`` its slot's kinematics now (read by the pv law only)."""
+    def _follow_pv(self, i: int, slot: np.ndarray, mean: np.ndarray | None, has: bool,
+                   mode: np.ndarray, base: np.ndarray) -> None:
+        """The ``pv`` law for follower ``i``: its mode ``mode (1,)`` and base ``base
+        (N_BASE,)`` (written) from its talkers' mean deviation ``(9,)`` (if it ``has``
+        one) and its slot's kinematics ``slot (9,)`` now, else what it last heard."""
         base[:] = 0.0
-        if self.law == "pv":
-            if has and mean is not None:
-                assert slot is not None
-                self._held[i, 0:6] = slot[0:6] + mean[0:6]
-            base[0:6] = self._held[i, 0:6]
-            mode[0] = REF_CONSENSUS_PV
-            return
-        if has:
-            self._held[i] = mean
-        elif np.isfinite(self._held[i, 0]):
-            self._held[i, 3:9] = 0.0  # keep the last deviation, without extrapolating it
-        else:  # never heard anyone: stay where it started
-            base[0:3] = self._start[i]
-            mode[0] = REF_HOLD
-            return
-        base[0:3], base[3:12] = self._rel[i], self._held[i]
-        mode[0] = REF_CONSENSUS
+        if has and mean is not None:
+            self._held[i, 0:6] = slot[0:6] + mean[0:6]
+        base[0:6] = self._held[i, 0:6]
+        mode[0] = REF_CONSENSUS_PV
 
     _BLOCK = 4096  # trajectory rows evaluated at a time
 

@@ -34,9 +34,9 @@ from swarm.references import (
     N_BASE,
     REF_CONSENSUS,
     REF_CONSENSUS_PV,
-    REF_HOLD,
     REF_TRAJECTORY,
     References,
+    pva_follow,
 )
 from swarm.scenario import Scenario
 from swarm.sim import DroneSet
@@ -356,18 +356,11 @@ class FormationCore:
             dev = kin[idx] - slots
             means, has = consensus.talker_means(graph, dev)
             held = self._held[idx]
-            held[:, has] = means[:, has]
-            stale = ~has & np.isfinite(held[:, :, 0])
-            held[:, :, 3:9] = np.where(stale[..., None], 0.0, held[:, :, 3:9])
+            m = np.empty((len(bs), self.N), dtype=np.int64)
+            base = np.empty((len(bs), self.N, N_BASE))
+            pva_follow(held, means, has, self._rel, self._start,
+                       np.arange(self.N, dtype=np.int64), m, base)
             self._held[idx] = held
-            m = np.full((len(bs), self.N), REF_CONSENSUS)
-            base = np.zeros((len(bs), self.N, N_BASE))
-            base[:, :, 0:3] = self._rel
-            base[:, :, 3:12] = held
-            never = ~has & ~np.isfinite(held[:, :, 0])
-            m[never] = REF_HOLD
-            base[never] = 0.0
-            base[:, :, 0:3] = np.where(never[..., None], self._start, base[:, :, 0:3])
             lead = graph.leader
             m[:, lead] = REF_TRAJECTORY
             base[:, lead] = 0.0
