@@ -189,8 +189,9 @@ def render() -> str:
         "",
         "Rules across keys:",
         "",
-        "- `log_hz` and `comm_hz` divide the step rate `1/dt_s` (so neither is faster), "
-        "and `duration_s` is a whole number of steps.",
+        "- `log_hz`, `comm_hz` and, where the wind blows, `wind.sample_hz` divide the "
+        "step rate `1/dt_s` (so none is faster), and `duration_s` is a whole number of "
+        "steps.",
         "- `duration_s` is at least one log period and one communication period.",
         f"- Steps times drones is at most {fmt(scn.MAX_DRONE_STEPS)}, and logged samples "
         f"times drones at most {fmt(scn.MAX_LOGGED_SAMPLES)}.",

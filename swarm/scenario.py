@@ -240,7 +240,10 @@ class Scenario:
         check_ranges(self)
         if not self.drones:
             raise ValueError("drone: a scenario needs at least one [[drone]]")
-        for name, hz in (("log_hz", self.log_hz), ("comm_hz", self.comm_hz)):
+        rates = [("log_hz", self.log_hz), ("comm_hz", self.comm_hz)]
+        if self.wind.blows:  # (a calm scenario samples nothing)
+            rates.append(("wind.sample_hz", self.wind.sample_hz))
+        for name, hz in rates:
             if hz * self.dt_s > 1.0 + 1e-9:
                 raise ValueError(f"{name}: {fmt(hz)} Hz is faster than the step rate "
                                  f"{fmt(1 / self.dt_s)} Hz (1/dt_s)")
@@ -306,6 +309,11 @@ class Scenario:
     def comm_every(self) -> int:
         """Physics steps per communication period."""
         return round(1.0 / (self.comm_hz * self.dt_s))
+
+    @property
+    def wind_every(self) -> int:
+        """Physics steps per sample of the air velocity at a drone."""
+        return round(1.0 / (self.wind.sample_hz * self.dt_s))
 
     @property
     def log_every(self) -> int:

@@ -1,11 +1,12 @@
 """The in-process engine: every drone of a scenario (or of a batch of scenarios) stepped
 together in one JIT loop.
 
-One tick (``dt``, 1 kHz by default), per drone: the wind at the drone's position, the
-paper's test signal, the flight controller (:func:`swarm.control.cascade.cascade_kernel`)
-and one RK4 step of the plant with rotor speeds and wind held over the step. Every
-``comm_every`` ticks the formation references are recomputed from the states the
-drones exchanged (:class:`swarm.references.References`): their positions, velocities and commanded
+One tick (``dt``, 1 kHz by default), per drone: the wind at the drone's position (sampled
+at ``wind.sample_hz`` and held between samples), the paper's test signal, the flight
+controller (:func:`swarm.control.cascade.cascade_kernel`) and one RK4 step of the plant
+with rotor speeds and wind held over the step. Every ``comm_every`` ticks the formation
+references are recomputed from the states the drones exchanged
+(:class:`swarm.references.References`): their positions, velocities and commanded
 accelerations (the :func:`exchanged` rows). The distributed engine runs exactly these
 pieces, one :class:`DroneSet` row per process, so the two agree to round-off.
 """
@@ -45,10 +46,10 @@ PARALLEL_MIN_DRONES = 64
 
 
 # Scratch rows one drone's tick needs (its own set per drone in flight, so that drones can
-# be stepped in parallel): RK4 stages (5, 12), wind [m/s], disturbance accel [m/s^2], the
-# reference row, the slot kinematics, the inner loops' target, rotor speeds [rad/s],
-# inputs, disturbance estimates.
-_SCRATCH = (60, 3, 3, N_REF, 9, TARGET, 4, 4, 4)
+# be stepped in parallel): RK4 stages (5, 12), disturbance accel [m/s^2], the reference
+# row, the slot kinematics, the inner loops' target, rotor speeds [rad/s], inputs,
+# disturbance estimates. (The held air velocity outlives a call: DroneSet.air.)
+_SCRATCH = (60, 3, N_REF, 9, TARGET, 4, 4, 4)
 
 
 @numba.njit(cache=True)
@@ -64,19 +65,19 @@ def _scratch_views(s):
     """One drone's scratch rows (:data:`_SCRATCH`), views into ``s (_scratch_size(),)``."""
     work = s[0:60].reshape((5, 12))
     o = 60
-    wind, accel = s[o:o + 3], s[o + 3:o + 6]
-    o += 6
+    accel = s[o:o + 3]
+    o += 3
     ref = s[o:o + N_REF]
     o += N_REF
     slot = s[o:o + 9]
     tgt = s[o + 9:o + 9 + TARGET]
     o += 9 + TARGET
-    return work, wind, accel, ref, slot, tgt, s[o:o + 4], s[o + 4:o + 8], s[o + 8:o + 12]
+    return work, accel, ref, slot, tgt, s[o:o + 4], s[o + 4:o + 8], s[o + 8:o + 12]
 
 
 @numba.njit(cache=True, error_model="numpy")
-def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_on,
-                   wparams, wmodes, wgusts, env, halted, crash_step, crash_why, step0, dt,
+def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_every,
+                   air, wparams, wmodes, wgusts, env, halted, crash_step, crash_why, step0, dt,
                    log_every, log_x, log_ref, log_w, log_wind, log_d, log_u, log_sat,
                    sat_steps):
     """Advance ``M`` drones by ``traj.shape[1]`` ticks from global step ``step0``, one
@@ -88,7 +89,9 @@ def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, w
     ``traj (B, n, N_TRAJ)`` each scenario's trajectory rows, ``mode (M,)`` and
     ``base (M, N_BASE)`` how each drone's reference derives from them, ``dist (M, N_DIST)``,
     ``widx (M,)`` which scenario (wind field, trajectory) a drone belongs to,
-    ``wind_on (B,)``, ``wparams/wmodes/wgusts`` stacked per scenario, ``env (B,
+    ``wind_every (B,)`` each scenario's ticks per wind sample (0: no wind), ``air (M, 3)``
+    each drone's air velocity as last sampled (held until the next sample),
+    ``wparams/wmodes/wgusts`` stacked per scenario, ``env (B,
     N_ENVELOPE)`` each scenario's flight envelope. Logs row ``step // log_every`` when
     ``step % log_every == 0``: the state at the start of the tick and what was applied
     over it. A drone whose state leaves the envelope gets ``crash_step`` (the step it
@@ -99,16 +102,16 @@ def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, w
     for m in range(x.shape[0]):
         if halted[m] or crash_step[m] >= 0:
             continue
-        work, wind, accel, ref, slot, tgt, w, u, d = _scratch_views(scratch)
+        work, accel, ref, slot, tgt, w, u, d = _scratch_views(scratch)
         _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
-                      wind_on, wparams, wmodes, wgusts, env, crash_step, crash_why, step0,
+                      wind_every, air, wparams, wmodes, wgusts, env, crash_step, crash_why, step0,
                       dt, log_every, log_x, log_ref, log_w, log_wind, log_d, log_u,
-                      log_sat, sat_steps, work, wind, accel, ref, slot, tgt, w, u, d)
+                      log_sat, sat_steps, work, accel, ref, slot, tgt, w, u, d)
 
 
 @numba.njit(cache=True, error_model="numpy", parallel=True)
 def advance_parallel_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
-                            wind_on, wparams, wmodes, wgusts, env, halted, crash_step,
+                            wind_every, air, wparams, wmodes, wgusts, env, halted, crash_step,
                             crash_why, step0, dt, log_every, log_x, log_ref, log_w,
                             log_wind, log_d, log_u, log_sat, sat_steps):
     """:func:`advance_kernel` on numba's threads (``NUMBA_NUM_THREADS``, or fewer after
@@ -123,32 +126,36 @@ def advance_parallel_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist
     for m in numba.prange(x.shape[0]):
         if halted[m] or crash_step[m] >= 0:
             continue
-        work, wind, accel, ref, slot, tgt, w, u, d = _scratch_views(scratch[m])
+        work, accel, ref, slot, tgt, w, u, d = _scratch_views(scratch[m])
         _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
-                      wind_on, wparams, wmodes, wgusts, env, crash_step, crash_why, step0,
+                      wind_every, air, wparams, wmodes, wgusts, env, crash_step, crash_why, step0,
                       dt, log_every, log_x, log_ref, log_w, log_wind, log_d, log_u,
-                      log_sat, sat_steps, work, wind, accel, ref, slot, tgt, w, u, d)
+                      log_sat, sat_steps, work, accel, ref, slot, tgt, w, u, d)
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_on,
-                  wparams, wmodes, wgusts, env, crash_step, crash_why, step0, dt,
-                  log_every, log_x, log_ref, log_w, log_wind, log_d, log_u, log_sat,
-                  sat_steps, work, wind, accel, ref, slot, tgt, w, u, d):
+def _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
+                  wind_every, air, wparams, wmodes, wgusts, env, crash_step, crash_why,
+                  step0, dt, log_every, log_x, log_ref, log_w, log_wind, log_d, log_u,
+                  log_sat, sat_steps, work, accel, ref, slot, tgt, w, u, d):
     """Drone ``m``'s ticks of :func:`advance_kernel`, with the scratch rows ``work ..
     d`` (:data:`_SCRATCH`)."""
     n = traj.shape[1]
-    xm, cm, gm, pm, b = x[m], c[m], g[m], p[m], widx[m]
-    if not wind_on[b]:  # (not what the drone before it in a batch met)
-        wind[0] = wind[1] = wind[2] = 0.0
+    xm, cm, gm, pm, b, wind = x[m], c[m], g[m], p[m], widx[m], air[m]
+    every = wind_every[b]
     before, after, t_payload = plant[m, 0], plant[m, 1], payload_t[m]
     terms = np.empty(wmodes.shape[2] // 3)  # the wind's mode sum (once a chunk, not a tick)
     for j in range(n):
         step = step0 + j
         t = step * dt
-        if wind_on[b]:
-            wind[0], wind[1], wind[2] = wind_kernel(t, xm[0], xm[1], xm[2], wparams[b],
-                                                    wmodes[b], wgusts[b], terms)
+        if every > 0 and step % every == 0:
+            # Held over the next `every` ticks, so sampled at their middle (where the
+            # drone will be then, at its present velocity): the hold then lags by nothing,
+            # and its error is second order in the hold. every = 1: this tick's start.
+            h = 0.5 * (every - 1) * dt
+            wind[0], wind[1], wind[2] = wind_kernel(
+                t + h, xm[0] + h * xm[3], xm[1] + h * xm[4], xm[2] + h * xm[5],
+                wparams[b], wmodes[b], wgusts[b], terms)
         accel[0] = accel[1] = accel[2] = 0.0
         if dist[m, 0] != 0.0 and t >= dist[m, 1]:
             tau = t - dist[m, 1] if dist[m, 2] != 0.0 else t
@@ -243,7 +250,11 @@ class DroneSet:
         except ValueError:
             raise ValueError("a batch must share the wind field's structure "
                              "(n_modes, number of gusts)") from None
-        self.wind_on = np.array([s.wind.blows for s in scenarios])
+        # Ticks per wind sample, 0 where no wind blows; the air velocity each drone last
+        # sampled, held between samples (zero without wind).
+        self.wind_every = np.array([s.wind_every if s.wind.blows else 0 for s in scenarios],
+                                   dtype=np.int64)
+        self.air = np.zeros((m, 3))
         self.env = np.stack([s.envelope.packed for s in scenarios])
         self.halted = np.zeros(m, dtype=np.bool_)  # not stepped any more
         self.crash_step = np.full(m, -1, dtype=np.int64)  # the step a drone crashed
@@ -287,8 +298,8 @@ class DroneSet:
         lg = self.views
         args = (self.x, self.c, self.g, self.p, self.plant, self.payload_t,
                 np.ascontiguousarray(traj), np.ascontiguousarray(mode, dtype=np.int64),
-                np.ascontiguousarray(base), self.dist, self.widx, self.wind_on,
-                self.wparams, self.wmodes, self.wgusts, self.env, self.halted,
+                np.ascontiguousarray(base), self.dist, self.widx, self.wind_every,
+                self.air, self.wparams, self.wmodes, self.wgusts, self.env, self.halted,
                 self.crash_step, self.crash_why, self.step, self.dt,
                 self.scenarios[0].log_every, lg.state, lg.reference, lg.rotor_speed,
                 lg.wind, lg.disturbance_estimate, lg.inputs, lg.saturation, self.sat_steps)

@@ -261,7 +261,7 @@ class FormationCore:
         else:
             d.x[:], d.c[:] = self._x0, self._c0
             d.halted[:], d.crash_step[:], d.crash_why[:], d.sat_steps[:] = False, -1, 0, 0
-            d.step = 0
+            d.step, d.air[:] = 0, 0.0
             for b, q in enumerate(self.seeds):
                 params, modes, gusts = WindField(self.scenario.wind, q).packed
                 d.wparams[b], d.wmodes[b], d.wgusts[b] = params, modes, gusts
@@ -493,7 +493,7 @@ class FormationCore:
         t = d.step * d.dt
         pos = np.nan_to_num(self.x[:, :, 0:3])
         for b in range(self.B):
-            if d.wind_on[b]:
+            if d.wind_every[b] > 0:
                 flat = np.ascontiguousarray(pos[b])
                 velocity_batch(float(t), flat, d.wparams[b], d.wmodes[b], d.wgusts[b],
                                SOURCE_ALL, out[b])

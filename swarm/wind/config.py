@@ -53,6 +53,12 @@ class WindConfig:
     advection_speed_mps: float | None = spec(  # [m/s]
         None, lo=0.0, hi=100.0, unit="m/s",
         doc="turbulence advection; unset: the mean wind at turbulence_altitude_m")
+    # The drone feels nothing of the field above a few Hz (its mass integrates the drag
+    # twice), and the mode sum is most of a windy tick: held 10 ticks at 1 kHz, it moves
+    # no figure of ours by a millimetre (tests/test_wind_sampling.py measures it).
+    sample_hz: float = spec(100.0, lo=1e-3, hi=1e6, unit="Hz",  # [Hz]
+                            doc="how often the air velocity at each drone is sampled, "
+                                "held between samples; divides the step rate 1/dt_s")
     gusts: tuple[GustConfig, ...] = spec(  # a list or dicts are converted
         (), doc="discrete 1-cosine gusts")
 
@@ -81,6 +87,8 @@ class WindConfig:
             fail("n_modes", f"expected an integer, got {self.n_modes!r}")
         if self.n_modes < 1:
             fail("n_modes", f"must be >= 1, got {self.n_modes!r}")
+        if check_finite("sample_hz", self.sample_hz) <= 0:
+            fail("sample_hz", f"must be > 0 [Hz], got {self.sample_hz!r}")
         if (
             self.advection_speed_mps is not None
             and check_finite("advection_speed_mps", self.advection_speed_mps) < 0
