@@ -6,7 +6,8 @@ Prints a table for N = 1, 3, 100, 10 000 hovering drones at 1 kHz (no wind, so t
 figure is the model and the controllers): the serial kernel (what a drone set with a
 Python controller runs), and the parallel one on one thread and on all of numba's
 (``NUMBA_NUM_THREADS``), whatever the drone count (``DroneSet`` takes all threads from
-``swarm.sim.PARALLEL_MIN_DRONES`` drones, one thread below). Then
+``swarm.sim.PARALLEL_MIN_DRONES`` drones, the serial kernel below: see
+``DroneSet.threads``). Then
 ``simulate(triangle_wind)`` (three drones, turbulence and gusts, an exchange every 20
 ticks) beside the plain three-drone figure, with the share of its time spent outside the
 compiled loop and the wind's share of the loop, and the wall time of a whole ``swarm

@@ -35,6 +35,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from swarm.scenario import Formation, Scenario, unreachable_followers
@@ -64,6 +65,13 @@ class Graph:
 
     def followers(self) -> list[int]:
         return [i for i in range(self.n) if i != self.leader]
+
+    @functools.cached_property
+    def follower_index(self) -> np.ndarray:
+        """:meth:`followers` as a read-only int64 array (what kernels take)."""
+        out = np.array(self.followers(), dtype=np.int64)
+        out.flags.writeable = False
+        return out
 
     def without(self, index: int, successor: int | None = None) -> Graph:
         """The graph once drone ``index`` is lost.
@@ -193,14 +201,51 @@ def talker_means(graph: Graph, values: np.ndarray, heard: np.ndarray | None = No
 
     Returns:
         ``(means (B, N, K), has (N,) bool)``; rows of the leader and of followers that
-        hear nobody are NaN with ``has`` False (the caller holds what it had).
+        hear nobody are NaN with ``has`` False (the caller holds what it had). Only a
+        follower's talkers' rows are read: others may be NaN (not heard, lost).
     """
-    w, has = weights(graph, None if heard is None else tuple(heard.tolist()))
-    # Rows nobody listens to may be NaN (not heard): zero them so 0 * NaN cannot leak.
-    listened = np.asarray(w.any(axis=0))
-    out = np.einsum("ij,bjk->bik", w, np.where(listened[:, None], values, 0.0))
-    out[:, ~has] = np.nan
-    return out, has
+    key = None if heard is None else tuple(heard.tolist())
+    start, talker, weight = _talker_lists(graph, key)
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    out = np.empty(values.shape)
+    _means_kernel(start, talker, weight, values, out)
+    return out, weights(graph, key)[1]
+
+
+@functools.lru_cache(maxsize=64)
+def _talker_lists(graph: Graph, heard: tuple[bool, ...] | None,
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`weights` as lists: follower ``i``'s talkers are ``talker[start[i]:
+    start[i + 1]]`` (in index order) with ``weight`` likewise, so that a mean costs its
+    edges, not ``N`` per follower."""
+    w, _ = weights(graph, heard)
+    rows, cols = np.nonzero(w)
+    start = np.searchsorted(rows, np.arange(graph.n + 1)).astype(np.int64)
+    return start, cols.astype(np.int64), np.ascontiguousarray(w[rows, cols])
+
+
+@numba.njit(cache=True)
+def weighted_sum(weight: np.ndarray, index: np.ndarray, rows: np.ndarray,
+                 out: np.ndarray) -> None:
+    """``out (K,) = sum_t weight[t] rows[index[t]]``, in order: the one sum of talkers'
+    values that both engines run (:func:`talker_means` in-process, a drone process's
+    :meth:`swarm.references.References.row`), so that they agree to the bit."""
+    for k in range(out.shape[0]):
+        acc = 0.0
+        for t in range(weight.shape[0]):
+            acc += weight[t] * rows[index[t], k]
+        out[k] = acc
+
+
+@numba.njit(cache=True)
+def _means_kernel(start, talker, weight, values, out):
+    for b in range(values.shape[0]):
+        for i in range(values.shape[1]):
+            lo, hi = start[i], start[i + 1]
+            if lo == hi:
+                out[b, i, :] = np.nan
+            else:
+                weighted_sum(weight[lo:hi], talker[lo:hi], values[b], out[b, i])
 
 
 def hops(graph: Graph) -> np.ndarray:

@@ -163,22 +163,23 @@ class References:
         slots = np.empty((nd, 9))
         slots_kernel(traj[0], self._rel, slots)
         means, has = consensus.talker_means(self.graph, (exchanged - slots)[None], heard)
-        followers = self.graph.followers()
+        followers = self.graph.follower_index
         if self.law == "pv":
             for i in followers:
                 self._follow_pv(i, slots[i], means[0, i], bool(has[i]), mode[i:i + 1],
                                 base[i])
         elif len(followers):
-            pva_follow(self._held[None], means, has, self._rel, self._start,
-                       np.asarray(followers, dtype=np.int64), mode[None], base[None])
+            pva_follow(self._held[None], means, has, self._rel, self._start, followers,
+                       mode[None], base[None])
         return traj, mode, base
 
     def row(self, index: int, step0: int, n: int, exchanged: np.ndarray,
             heard: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`rows` for drone ``index`` alone, as a drone process needs it:
         ``(traj (n, N_TRAJ), mode (1,), base (1, N_BASE))``, row ``index`` of
-        :meth:`rows` to round-off (it sums only over whom the drone hears; a test checks
-        1e-13). Only drone ``index``'s held reference is updated."""
+        :meth:`rows` to the bit (it reads only whom the drone hears, in the same sum:
+        :func:`consensus.weighted_sum`). Only drone ``index``'s held reference is
+        updated."""
         traj = self.trajectory_rows(step0, n)
         self._step = step0
         base = np.zeros((1, N_BASE))
@@ -190,7 +191,11 @@ class References:
             return traj, np.array([REF_TRAJECTORY]), base
         js, wi = consensus.talker_weights(self.graph, index,
                                           None if heard is None else tuple(heard.tolist()))
-        mean = wi @ (exchanged[js] - self._slots(traj[0], js)) if js.size else None
+        mean = None
+        if js.size:
+            mean = np.empty(9)
+            consensus.weighted_sum(wi, np.arange(js.size), exchanged[js]
+                                   - self._slots(traj[0], js), mean)
         mode = np.empty(1, dtype=np.int64)
         if self.law == "pv":
             slot = self._slots(traj[0], [index])[0]

@@ -96,17 +96,20 @@ def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, w
     ``step % log_every == 0``: the state at the start of the tick and what was applied
     over it. A drone whose state leaves the envelope gets ``crash_step`` (the step it
     did) and ``crash_why`` (:data:`swarm.envelope.BREACHES`) and is stepped no more; nor
-    is one ``halted``.
+    is one ``halted``. Returns how many drones crashed in this call.
     """
     scratch = np.empty(_scratch_size())
+    crashed = 0
     for m in range(x.shape[0]):
         if halted[m] or crash_step[m] >= 0:
             continue
         work, accel, ref, slot, tgt, w, u, d = _scratch_views(scratch)
-        _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
-                      wind_every, air, wparams, wmodes, wgusts, env, crash_step, crash_why, step0,
-                      dt, log_every, log_x, log_ref, log_w, log_wind, log_d, log_u,
-                      log_sat, sat_steps, work, accel, ref, slot, tgt, w, u, d)
+        crashed += _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist,
+                                 widx, wind_every, air, wparams, wmodes, wgusts, env,
+                                 crash_step, crash_why, step0, dt, log_every, log_x, log_ref,
+                                 log_w, log_wind, log_d, log_u, log_sat, sat_steps, work,
+                                 accel, ref, slot, tgt, w, u, d)
+    return crashed
 
 
 @numba.njit(cache=True, error_model="numpy", parallel=True)
@@ -123,14 +126,17 @@ def advance_parallel_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist
     body knowing that its arrays do not overlap); ``bench/engine.py`` shows both.
     """
     scratch = np.empty((x.shape[0], _scratch_size()))
+    crashed = 0
     for m in numba.prange(x.shape[0]):
         if halted[m] or crash_step[m] >= 0:
             continue
         work, accel, ref, slot, tgt, w, u, d = _scratch_views(scratch[m])
-        _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
-                      wind_every, air, wparams, wmodes, wgusts, env, crash_step, crash_why, step0,
-                      dt, log_every, log_x, log_ref, log_w, log_wind, log_d, log_u,
-                      log_sat, sat_steps, work, accel, ref, slot, tgt, w, u, d)
+        crashed += _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist,
+                                 widx, wind_every, air, wparams, wmodes, wgusts, env,
+                                 crash_step, crash_why, step0, dt, log_every, log_x, log_ref,
+                                 log_w, log_wind, log_d, log_u, log_sat, sat_steps, work,
+                                 accel, ref, slot, tgt, w, u, d)
+    return crashed
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -139,7 +145,7 @@ def _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
                   step0, dt, log_every, log_x, log_ref, log_w, log_wind, log_d, log_u,
                   log_sat, sat_steps, work, accel, ref, slot, tgt, w, u, d):
     """Drone ``m``'s ticks of :func:`advance_kernel`, with the scratch rows ``work ..
-    d`` (:data:`_SCRATCH`)."""
+    d`` (:data:`_SCRATCH`); 1 if it crashed, else 0."""
     n = traj.shape[1]
     xm, cm, gm, pm, b, wind = x[m], c[m], g[m], p[m], widx[m], air[m]
     every = wind_every[b]
@@ -181,7 +187,8 @@ def _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
         why = breach_kernel(xm, env[b])
         if why != 0:
             crash_step[m], crash_why[m] = step + 1, why
-            break
+            return 1
+    return 0
 
 
 def _disturbance_row(scenario: Scenario) -> np.ndarray:
@@ -287,8 +294,9 @@ class DroneSet:
         for r, slot in zip(rows, kinds.claim_slots(self, loops), strict=True):
             self.g[r, G_SLOT] = slot
 
-    def advance(self, traj: np.ndarray, mode: np.ndarray, base: np.ndarray) -> None:
-        """Step every owned drone ``traj.shape[1]`` ticks.
+    def advance(self, traj: np.ndarray, mode: np.ndarray, base: np.ndarray) -> int:
+        """Step every owned drone ``traj.shape[1]`` ticks; returns how many crashed on the
+        way (see :meth:`crashes`).
 
         Args:
             traj: ``(B, n, N_TRAJ)`` each scenario's trajectory rows for these ticks.
@@ -303,29 +311,39 @@ class DroneSet:
                 self.crash_step, self.crash_why, self.step, self.dt,
                 self.scenarios[0].log_every, lg.state, lg.reference, lg.rotor_speed,
                 lg.wind, lg.disturbance_estimate, lg.inputs, lg.saturation, self.sat_steps)
-        threads, outer = self.threads(), numba.get_num_threads()
+        outer = numba.get_num_threads()
+        threads = self.threads(outer)
         if threads == 0:
-            advance_kernel(*args)
+            crashed = advance_kernel(*args)
         elif threads >= outer:
-            advance_parallel_kernel(*args)
+            crashed = advance_parallel_kernel(*args)
         else:
             numba.set_num_threads(threads)
             try:
-                advance_parallel_kernel(*args)
+                crashed = advance_parallel_kernel(*args)
             finally:
                 numba.set_num_threads(outer)
         self.step += traj.shape[1]
+        return int(crashed)
 
-    def threads(self) -> int:
+    def threads(self, outer: int | None = None) -> int:
         """How many threads :meth:`advance` steps the drones on: :attr:`parallel_threads`
         if set, else all of numba's (``NUMBA_NUM_THREADS``) from
-        :data:`PARALLEL_MIN_DRONES` drones, one below; 0 (the serial kernel) for a set
-        with a Python controller."""
+        :data:`PARALLEL_MIN_DRONES` drones; 0 (the serial kernel) for a set with a
+        Python controller. ``outer``: numba's thread count, if the caller has it.
+
+        Below that many drones, one thread: the parallel kernel if numba has only one,
+        else the serial kernel. (On one thread the parallel kernel's loop is a few %
+        faster, but narrowing numba to one thread and back costs some 10 us a call: a
+        three-drone exchange of 20 ticks then runs 10-15 % slower.)"""
         if self.python_loops:
             return 0
         if self.parallel_threads is not None:
             return self.parallel_threads
-        return numba.get_num_threads() if len(self.rows) >= PARALLEL_MIN_DRONES else 1
+        outer = numba.get_num_threads() if outer is None else outer
+        if len(self.rows) >= PARALLEL_MIN_DRONES:
+            return outer
+        return 1 if outer == 1 else 0
 
     def crashes(self) -> list[dict]:
         """The owned drones that left the flight envelope: ``{"row", "t", "reason"}`` each
@@ -419,7 +437,9 @@ def fly(drones: DroneSet, refs: Sequence[References],
     total = drones.scenarios[0].steps
     chunk = min(r.chunk for r in refs)
     step = drones.step
-    while step < total and not drones.halted.all():
+    if drones.halted.all():
+        return
+    while step < total:
         n = min(chunk, total - step)
         kin = drones.exchanged()
         if len(refs) == 1:  # (the same rows as below, without the copies)
@@ -433,13 +453,14 @@ def fly(drones: DroneSet, refs: Sequence[References],
             base = np.concatenate([q[2] for q in plans])
         if adjust is not None:
             adjust(step, mode, base)
-        drones.advance(traj, mode, base)
         step += n
-        if drones.crash_step.max() < 0:
-            continue
+        if not drones.advance(traj, mode, base):
+            continue  # (no crash, so no one newly halted: skip the checks)
         for c in drones.crashes():
             b = drones.widx[c["row"]]
             drones.halted[starts[b]:starts[b + 1]] = True
+        if drones.halted.all():
+            break
 
 
 def simulate(scenario: Scenario, kind: str | None = None,

@@ -66,11 +66,14 @@ def test_the_drone_count_picks_the_threads_within_numbas() -> None:
                                                              pinned=tuple(range(1, n))))
         return DroneSet([s], [replace(s.controller, kind=kind)])
 
-    assert hovering(PARALLEL_MIN_DRONES - 1).threads() == 1
-    assert hovering(PARALLEL_MIN_DRONES).threads() == numba.get_num_threads()
     outer = numba.get_num_threads()
+    # A few drones on one thread: the serial kernel, unless numba has only one thread
+    # (then the parallel kernel runs without narrowing numba's thread count).
+    assert hovering(PARALLEL_MIN_DRONES - 1).threads() == (1 if outer == 1 else 0)
+    assert hovering(PARALLEL_MIN_DRONES).threads() == outer
     numba.set_num_threads(1)  # as NUMBA_NUM_THREADS=1 would
     try:
+        assert hovering(PARALLEL_MIN_DRONES - 1).threads() == 1
         assert hovering(PARALLEL_MIN_DRONES).threads() == 1
     finally:
         numba.set_num_threads(outer)

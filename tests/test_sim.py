@@ -87,4 +87,4 @@ def test_one_drones_reference_row_equals_its_row_of_all(policy, law, frame):
             t_i, m_i, b_i = r.row(i, 20 * k, 20, kin, heard)
             np.testing.assert_array_equal(t_i, traj)
             assert m_i.tolist() == [mode[i]]
-            np.testing.assert_allclose(b_i[0], base[i], rtol=1e-13, atol=1e-13)
+            np.testing.assert_array_equal(b_i[0], base[i])  # the same sum, to the bit
