@@ -29,6 +29,7 @@ from swarm.sim import simulate
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
 SHORT = dataclasses.replace(TRIANGLE, duration_s=2.0)  # 100 decisions
+SHORT_AGENTS = [f"drone_{d.id}" for d in SHORT.drones]
 
 
 @contextmanager
@@ -244,6 +245,28 @@ def test_a_batch_is_its_copies() -> None:
     assert trunc.all() and not term.any()
     again, *_ = v.step(np.zeros((3, 3, 3), np.float32))  # next-step autoreset
     assert again[0, 0, 16] == 0.0  # progress restarts
+
+
+def test_a_copy_that_loses_drones_leaves_the_others_as_they_were() -> None:
+    """The copies share one graph until a drone is lost; losing one (a collision in copy
+    1, its followers steered into each other) changes that copy's graph alone."""
+    from swarm.env.vector import FormationVectorEnv
+
+    v = FormationVectorEnv(3, scenario=SHORT, max_cycles=90)
+    v.reset(seed=8)
+    singles = [formation_v0.parallel_env(scenario=SHORT, max_cycles=90) for _ in range(3)]
+    for b, e in enumerate(singles):
+        e.reset(seed=8 + b)
+    a = np.zeros((3, 3, 3), np.float32)
+    a[1, 1, 1], a[1, 2, 1] = -1.0, 1.0  # copy 1: drone_1 (y +0.75) and drone_2 cross
+    ended = np.zeros((3, 3), bool)
+    for _ in range(89):  # (they meet about decision 72)
+        obs, _, term, _, _ = v.step(a)
+        ended |= term
+        for b in (0, 2):
+            o, *_ = singles[b].step({g: a[b, i] for i, g in enumerate(SHORT_AGENTS)})
+            assert np.array_equal(obs[b], np.stack(list(o.values())))
+    assert ended[1, 1:].all() and not ended[0].any() and not ended[2].any()
 
 
 def test_evaluate_prints_the_table(capsys: pytest.CaptureFixture[str]) -> None:

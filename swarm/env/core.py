@@ -266,6 +266,8 @@ class FormationCore:
                 params, modes, gusts = WindField(self.scenario.wind, q).packed
                 d.wparams[b], d.wmodes[b], d.wgusts[b] = params, modes, gusts
         self.refs = [References(self.scenario, self.config.coupling) for _ in range(self.B)]
+        for r in self.refs[1:]:  # one graph object while nothing is lost: one group below
+            r.graph = self.refs[0].graph
         self._held = np.full((self.B, self.N, 9), np.nan)
         self._plain = self.scenario.formation.law == "pva"
         self._plan: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
