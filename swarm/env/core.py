@@ -1,7 +1,8 @@
 """The batched core of the formation environments: ``B`` copies of one scenario (each its
 own wind draw) stepped as one :class:`swarm.sim.DroneSet`, with every per-agent quantity
-an array over ``(B, N)`` so that a decision costs a few dozen numpy calls whatever the
-number of agents. :mod:`swarm.env.formation_v0` (PettingZoo, ``B = 1``) and
+an array over ``(B, N)``, and the per-decision arithmetic (errors, distances,
+termination, reward, observations) compiled in :mod:`swarm.env.kernels`, so that a
+decision costs a handful of calls whatever the number of agents and copies. :mod:`swarm.env.formation_v0` (PettingZoo, ``B = 1``) and
 :mod:`swarm.env.vector` (``B`` copies) are thin views of it; the layouts of the
 observation, the action, the state and the reward are documented in
 :mod:`swarm.env.formation_v0`.
@@ -28,6 +29,16 @@ from gymnasium import spaces
 from swarm import consensus
 from swarm.control.layout import CMD_ATTITUDE, CMD_REFERENCE, CMD_ROTORS, G_COMMAND, S_CMD
 from swarm.control.layout import S_POS_OBS as _S_POS_OBS
+from swarm.env.kernels import (
+    R_ALIVE,
+    R_CRASH,
+    REASONS,
+    correct_kernel,
+    measure_kernel,
+    observe_kernel,
+    reward_kernel,
+    terminate_kernel,
+)
 from swarm.envelope import BREACHES
 from swarm.logs import Logs
 from swarm.references import (
@@ -169,6 +180,14 @@ class FormationCore:
         self._act_hi = self.action_space.high.astype(np.float64)
         self._build_drones([s.seed] * copies)
         self.seeds = [s.seed] * copies
+        # What each decision measures, written in place (see _measure, kernels).
+        self.err = np.zeros((copies, self.N, 3))  # formation errors [m]
+        self.dist = np.zeros((copies, self.N, self.N))  # distances [m], inf: a drone lost
+        self._lead = np.full(copies, s.leader_index, dtype=np.int64)
+        self._why = np.zeros((copies, self.N), dtype=np.int64)  # see kernels.REASONS
+        self._reward_weights = np.array([cf.formation_weight, cf.separation_weight,
+                                         cf.effort_weight, cf.termination_penalty,
+                                         cf.local_ratio, self.min_sep_m])
         self.cycles = 0
 
     # ----------------------------------------------------------------- construction
@@ -301,7 +320,7 @@ class FormationCore:
             if o:
                 _rebase(mode, base, o * d.dt)
             if self.config.action_mode == "reference":
-                _correct(mode, base, a.reshape(-1, 3) * self.config.max_correction_m)
+                correct_kernel(mode, base, a.reshape(-1, 3), self.config.max_correction_m)
             d.advance(traj[:, o:o + n], mode, base)
             done += n
         self.cycles += 1
@@ -339,8 +358,9 @@ class FormationCore:
         bases = np.empty((B, N, N_BASE))
         if simple:
             self._pva_rows(traj[0], kin, simple, modes, bases)
-        for b in sorted(set(range(B)) - set(simple)):
-            _, modes[b], bases[b] = self.refs[b].rows(step, self.chunk, kin[b])
+        if len(simple) < B:
+            for b in sorted(set(range(B)) - set(simple)):
+                _, modes[b], bases[b] = self.refs[b].rows(step, self.chunk, kin[b])
         return traj_b, modes.reshape(-1), bases.reshape(B * N, N_BASE)
 
     def _pva_rows(self, row: np.ndarray, kin: np.ndarray, which: list[int],
@@ -352,63 +372,51 @@ class FormationCore:
         groups: dict[int, list[int]] = {}
         for b in which:
             groups.setdefault(id(self.refs[b].graph), []).append(b)
+        everyone = np.arange(self.N, dtype=np.int64)
         for bs in groups.values():
             graph = self.refs[bs[0]].graph
-            idx = np.array(bs)
-            dev = kin[idx] - slots
-            means, has = consensus.talker_means(graph, dev)
+            # All copies in one group (nothing lost anywhere): slices, written in place.
+            idx: slice | np.ndarray = slice(None) if len(bs) == self.B else np.array(bs)
+            means, has = consensus.talker_means(graph, kin[idx] - slots)
             held = self._held[idx]
-            m = np.empty((len(bs), self.N), dtype=np.int64)
-            base = np.empty((len(bs), self.N, N_BASE))
-            pva_follow(held, means, has, self._rel, self._start,
-                       np.arange(self.N, dtype=np.int64), m, base)
-            self._held[idx] = held
+            m = modes[idx] if len(bs) == self.B else np.empty((len(bs), self.N), np.int64)
+            base = bases[idx] if len(bs) == self.B else np.empty((len(bs), self.N, N_BASE))
+            pva_follow(held, means, has, self._rel, self._start, everyone, m, base)
             lead = graph.leader
             m[:, lead] = REF_TRAJECTORY
             base[:, lead] = 0.0
             base[:, lead, 0:3] = self._rel[lead]
-            modes[idx], bases[idx] = m, base
+            if len(bs) < self.B:  # (fancy indexing copied them)
+                self._held[idx] = held
+                modes[idx], bases[idx] = m, base
 
     # ------------------------------------------------------------------ measurements
     def _measure(self) -> None:
         """Positions, formation errors and distances after the last decision."""
         B, N = self.B, self.N
         self.x = self.drones.x.reshape(B, N, 12)
-        pos = self.x[:, :, 0:3]
-        dev = pos - self._slots_at(self.drones.step)[:, 0:3]  # (B, N, 3) from the plan
         if self.alive.all():
-            lead = np.full(B, self.scenario.leader_index)
+            lead = self._lead
         else:  # a copy that lost drones may have a new leader, or none (all hold)
             lead = np.array([r.graph.leader if r.hold is None else -1 for r in self.refs])
-        bi, ld = np.arange(B), np.maximum(lead, 0)
-        err = dev - dev[bi, ld][:, None, :]
-        err[bi, ld] = dev[bi, ld]
+        slots = np.ascontiguousarray(self._slots_at(self.drones.step)[:, 0:3])
+        measure_kernel(self.x, slots, lead, self.alive, self.err, self.dist)
         for b in np.flatnonzero(lead < 0):  # the formation holds where it stood
             hold = self.refs[b].hold
             assert hold is not None
-            err[b] = pos[b] - np.nan_to_num(hold)
-        self.err = err
-        diff = pos[:, :, None, :] - pos[:, None, :, :]
-        dist = np.sqrt(np.einsum("bijk,bijk->bij", diff, diff))
-        pair = self.alive[:, :, None] & self.alive[:, None, :] & ~np.eye(N, dtype=bool)
-        self.dist = np.where(pair, dist, np.inf)  # (B, N, N) [m], inf unless both alive
+            self.err[b] = self.x[b, :, 0:3] - np.nan_to_num(hold)
 
     # ------------------------------------------------------------------- termination
     def _terminate(self) -> np.ndarray:
         """Which live agents terminate now ``(B, N)``; halts their drones and drops them
         from their copy's graph."""
-        d, x = self.drones, self.x
-        crash = (d.crash_step >= 0).reshape(self.B, self.N)
-        collide = (self.dist < self.collision_m).any(axis=2)
-        tilt = np.cos(x[:, :, 6]) * np.cos(x[:, :, 7]) < self._cos_tilt
-        pos = x[:, :, 0:3]
-        out = ((pos < self.lo) | (pos > self.hi)).any(axis=2)
-        new = self.alive & (crash | collide | tilt | out | ~np.isfinite(pos).all(axis=2))
-        if not new.any():
-            return new
-        why = np.where(crash, R_CRASH, np.where(collide, R_COLLISION,
-                                                np.where(tilt, R_TILT, R_VOLUME)))
-        self.reason = np.where(new, why, self.reason)
+        d = self.drones
+        crashed = (d.crash_step >= 0).reshape(self.B, self.N)
+        if not terminate_kernel(self.x, self.dist, crashed, self.alive, self.collision_m,
+                                self._cos_tilt, self.lo, self.hi, self._why):
+            return np.zeros((self.B, self.N), dtype=bool)
+        new = self._why != R_ALIVE
+        self.reason = np.where(new, self._why, self.reason)
         self.alive &= ~new
         d.halted[:] = ~self.alive.reshape(-1)
         for b, i in zip(*np.nonzero(new), strict=True):
@@ -428,46 +436,26 @@ class FormationCore:
 
     # ------------------------------------------------------------------------ reward
     def _reward(self, before: np.ndarray, new: np.ndarray) -> dict[str, np.ndarray]:
-        cf = self.config
-        form = np.linalg.norm(self.err, axis=2)
-        sep = np.clip(1.0 - self.dist / self.min_sep_m, 0.0, None).sum(axis=2)
-        effort = ((self._action - self._neutral) ** 2).mean(axis=2)
-        own = -(cf.formation_weight * np.where(np.isfinite(form), form, 0.0)
-                + cf.separation_weight * sep + cf.effort_weight * effort
-                + cf.termination_penalty * new)
-        own = np.where(before, own, 0.0)
-        count = np.maximum(before.sum(axis=1, keepdims=True), 1)
-        shared = np.broadcast_to(own.sum(axis=1, keepdims=True) / count, own.shape)
-        reward = cf.local_ratio * own + (1.0 - cf.local_ratio) * shared
-        return {"reward": reward, "formation_error_m": form, "separation_penalty": sep,
-                "effort": effort, "reward_own": own, "reward_shared": shared}
+        parts = {name: np.empty((self.B, self.N)) for name in (
+            "formation_error_m", "separation_penalty", "effort", "reward_own",
+            "reward_shared", "reward")}
+        reward_kernel(self.err, self.dist, self._action, self._neutral, before, new,
+                      self._reward_weights, *parts.values())
+        return parts
 
     # ------------------------------------------------------------------ observations
     def _observe(self) -> np.ndarray:
         """Observations ``(B, N, D)`` float32, inside the space (see formation_v0)."""
-        cf, x, B, N, k = self.config, self.x, self.B, self.N, self.k
-        parts = [x[:, :, 0:8], np.sin(x[:, :, 8:9]), np.cos(x[:, :, 8:9]), x[:, :, 9:12],
-                 self.err, np.full((B, N, 1), self.cycles / self.max_cycles)]
-        if k:
-            near = self.dist if cf.comm_radius_m is None else np.where(
-                self.dist <= cf.comm_radius_m, self.dist, np.inf)
-            if cf.comm_radius_m is None:
-                near = np.where(self._graph_nb, near, np.inf)
-            idx = np.argsort(near, axis=2, kind="stable")[:, :, :k]  # nearest first
-            valid = np.isfinite(np.take_along_axis(near, idx, axis=2))
-            bi = np.arange(B)[:, None, None]
-            rel_p = x[bi, idx, 0:3] - x[:, :, None, 0:3]
-            rel_v = x[bi, idx, 3:6] - x[:, :, None, 3:6]
-            nb = np.concatenate([rel_p, rel_v, np.ones((B, N, k, 1))], axis=3)
-            nb = np.where(valid[..., None], nb, 0.0)
-            parts.append(nb.reshape(B, N, k * NEIGHBOUR_WIDTH))
-        if cf.observe_disturbance:
-            parts.append(self._disturbance())
-        if cf.observe_wind:
-            parts.append(self._wind())
-        obs = np.concatenate(parts, axis=2).astype(np.float32)
-        obs[np.isnan(obs)] = 0.0
-        return np.clip(obs, self.obs_lo, self.obs_hi, out=obs)
+        cf = self.config
+        extra = [p for p, on in ((self._disturbance, cf.observe_disturbance),
+                                 (self._wind, cf.observe_wind)) if on]
+        more = (np.concatenate([f() for f in extra], axis=2) if extra
+                else np.empty((self.B, self.N, 0)))
+        obs = np.empty((self.B, self.N, self.obs_lo.size), dtype=np.float32)
+        radius = np.inf if cf.comm_radius_m is None else cf.comm_radius_m
+        observe_kernel(self.x, self.err, self.cycles / self.max_cycles, self.dist,
+                       self._graph_nb, radius, self.k, more, self.obs_lo, self.obs_hi, obs)
+        return obs
 
     def _disturbance(self) -> np.ndarray:
         """The LESOs' total-disturbance estimates ``(B, N, 7)``: ``z3`` of the z, theta,
@@ -512,11 +500,6 @@ class FormationCore:
         return np.clip(out, self.state_lo, self.state_hi)
 
 
-R_ALIVE, R_CRASH, R_COLLISION, R_TILT, R_VOLUME = range(5)
-REASONS = ("", "crash", "collision", "tilt", "volume")
-"""Why an agent terminated, by code; a crash names the envelope's breach too."""
-
-
 def _rebase(mode: np.ndarray, base: np.ndarray, tau: float) -> None:
     """Re-base a plan's extrapolations at ``tau`` [s] after its exchange (a decision that
     starts between exchanges): the same reference from there, up to round-off."""
@@ -527,13 +510,3 @@ def _rebase(mode: np.ndarray, base: np.ndarray, tau: float) -> None:
     base[cons] = b
     pv = mode == REF_CONSENSUS_PV
     base[pv, 0:3] += base[pv, 3:6] * tau
-
-
-def _correct(mode: np.ndarray, base: np.ndarray, corr: np.ndarray) -> None:
-    """Add a world-frame position correction ``(M, 3)`` [m] to every drone's reference:
-    the leader's slot becomes a consensus row with zero deviation (the same reference,
-    bit for bit: ``x + 0.0 == x``) so that the correction can ride on it."""
-    mode[mode == REF_TRAJECTORY] = REF_CONSENSUS
-    cons = mode == REF_CONSENSUS
-    base[cons, 3:6] += corr[cons]
-    base[~cons, 0:3] += corr[~cons]

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm.env.core import R_COLLISION
+from swarm.env.kernels import R_COLLISION
 from swarm.env.vector import FormationVectorEnv
 from swarm.rundir import dumps
 
