@@ -90,13 +90,16 @@ def formation_table(r: dict) -> str:
 
 
 def payload_table(r: dict) -> str:
-    lines = ["| controller | RMS / max tracking, 5 s after the payload [m] | back within "
-             "2 cm after [s] | worst RMS, plants 20 % off [m] |",
-             "| --- | ---: | ---: | ---: |"]
+    bands = "".join(f" back within {float(b) * 1000:g} mm after [s] |"
+                    for b in r[r["kinds"][0]]["payload"]["recovery_s"])
+    lines = ["| controller | RMS / max tracking, 5 s after the payload [m] |" + bands
+             + " worst RMS, plants 20 % off [m] |",
+             "| --- | ---: |" + " ---: |" * (bands.count("|") + 1)]
     for k in r["kinds"]:
         x, p = r[k], r[k]["payload"]
-        lines.append(f"| {k} | {_c(p['rms_m'])} / {_c(p['max_m'])} | "
-                     f"{_c(p['recovery_s'], 2)} | {_c(x['robust_worst_rejection_rms_m'])} |")
+        back = "".join(f" {_c(v, 2)} |" for v in p["recovery_s"].values())
+        lines.append(f"| {k} | {_c(p['rms_m'])} / {_c(p['max_m'])} |{back} "
+                     f"{_c(x['robust_worst_rejection_rms_m'])} |")
     return "\n".join(lines)
 
 

@@ -10,7 +10,9 @@ For each kind (formations: every drone flies it, on consensus references):
 - **rejection**: the RMS and max tracking error while the disturbance acts (one drone:
   from the first disturbance on; a formation: the whole window, in its wind);
 - **payload** (when the scenario picks one up): the RMS and max tracking error over the
-  5 s after it and the time until the error is back within 2 cm of its level before;
+  5 s after it and the time until the error is back within each of
+  :data:`RECOVERY_BANDS_M` of its level before (a coarse and a fine one: a loop can be
+  first back to the first and last to the second, as fixed-``b0`` LADRC is);
 - **robustness**: the worst of the rejection RMS over the plants :data:`PLANT_ERRORS`
   (mass and inertia 20 % off the model the controllers know; for the LADRC kinds that is
   a ``b0`` 17-25 % off), and how many of them crashed;
@@ -38,7 +40,7 @@ from swarm.sim import RunResult, simulate, simulate_batch
 CHATTER_HZ = 10.0  # chattering: the inputs' power above this frequency [Hz]
 PLANT_ERRORS = tuple((m, i) for m in (0.8, 1.2) for i in (0.8, 1.2))  # (mass, inertia) scales
 PAYLOAD_WINDOW_S = 5.0
-RECOVERED_M = 0.02
+RECOVERY_BANDS_M = (0.02, 0.005)  # back within 2 cm, within 5 mm [m]
 
 # The paper's Table 5 (its qualitative columns as printed).
 PAPER = {
@@ -126,9 +128,10 @@ def _payload(s: Scenario, res: RunResult) -> dict | None:
     t = res.logs.t
     e = np.nanmax(metrics.error_norm(res.logs.state[:, :, 0:3], res.logs.reference), axis=1)
     after = (t >= p.payload_at_s) & (t < p.payload_at_s + PAYLOAD_WINDOW_S)
-    back = settle_after(t, e, p.payload_at_s, tol_m=RECOVERED_M)
+    back = {str(tol): settle_after(t, e, p.payload_at_s, tol_m=tol) for tol in RECOVERY_BANDS_M}
     return {"rms_m": float(np.sqrt(np.mean(e[after] ** 2))), "max_m": float(e[after].max()),
-            "recovery_s": back if np.isfinite(back) else None}  # (None: not back by the end)
+            # by band [m]; None: not back by the end
+            "recovery_s": {k: v if np.isfinite(v) else None for k, v in back.items()}}
 
 
 def measure(s: Scenario, kind: str, timed: bool = True) -> tuple[dict, RunResult]:
@@ -216,9 +219,10 @@ def table(report: dict) -> str:
                          f"{q['p99']:.0f} us (p99) over {q['count']} solves")
         if r["payload"]:
             q = r["payload"]
+            back = ", ".join(f"within {float(b) * 1000:g} mm after {_f(v, '.2f')} s"
+                             for b, v in q["recovery_s"].items())
             lines.append(f"  {k}: after the payload, RMS {_f(q['rms_m'])} m, max "
-                         f"{_f(q['max_m'])} m, back within {RECOVERED_M * 100:g} cm after "
-                         f"{_f(q['recovery_s'], '.2f')} s")
+                         f"{_f(q['max_m'])} m; back {back}")
         for c in r["crashes"]:
             lines.append(f"  {k}: drone {c['drone_id']} left the flight envelope at "
                          f"t = {c['t']:.3f} s ({c['reason']})")

@@ -7,6 +7,8 @@ from pathlib import Path
 import pytest
 from docs_scripts import readme_blocks
 
+from swarm.compare_kinds import RECOVERY_BANDS_M
+
 ROOT = Path(__file__).resolve().parent.parent
 # The table prints metres to 3 decimals and gains to 2: a figure may differ by one unit
 # in its last digit (another CPU or BLAS rounding the same run differently), no more.
@@ -128,11 +130,15 @@ def test_what_the_readme_says_of_the_controllers_holds(table5):
     assert tri["pd"]["chattering"] > tri["ladrc"]["chattering"]
     assert step["smc"]["chattering"] < step["ladrc"]["chattering"]
     fixed, adaptive = load["ladrc"]["payload"], load["adaptive_ladrc"]["payload"]
-    assert adaptive["recovery_s"] >= fixed["recovery_s"]  # adaptation does not recover faster
-    for k in load["kinds"][3:]:  # the faster rates: a lower peak, a slower return
+    coarse, fine = (str(b) for b in RECOVERY_BANDS_M)
+    # Adaptation: back within 5 mm sooner, within 2 cm later (the text's reading).
+    assert adaptive["recovery_s"][fine] < fixed["recovery_s"][fine] - 0.5
+    assert adaptive["recovery_s"][coarse] > fixed["recovery_s"][coarse]
+    for k in load["kinds"][3:]:  # the faster rates: a lower peak, slower returns
         assert load[k]["payload"]["max_m"] < adaptive["max_m"], k
-        assert load[k]["payload"]["recovery_s"] >= adaptive["recovery_s"], k
-    assert load["pd"]["payload"]["recovery_s"] is None
+        for b in (coarse, fine):
+            assert load[k]["payload"]["recovery_s"][b] >= adaptive["recovery_s"][b], k
+    assert set(load["pd"]["payload"]["recovery_s"].values()) == {None}
 
 
 # -------------------------------------------------------------- the environment's section

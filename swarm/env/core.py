@@ -2,8 +2,9 @@
 own wind draw) stepped as one :class:`swarm.sim.DroneSet`, with every per-agent quantity
 an array over ``(B, N)``, and the per-decision arithmetic (errors, distances,
 termination, reward, observations) compiled in :mod:`swarm.env.kernels`, so that a
-decision costs a handful of calls whatever the number of agents and copies. :mod:`swarm.env.formation_v0` (PettingZoo, ``B = 1``) and
-:mod:`swarm.env.vector` (``B`` copies) are thin views of it; the layouts of the
+decision costs a handful of calls whatever the number of agents and copies.
+:mod:`swarm.env.formation_v0` (PettingZoo, ``B = 1``) and :mod:`swarm.env.vector` (``B``
+copies) are thin views of it; the layouts of the
 observation, the action, the state and the reward are documented in
 :mod:`swarm.env.formation_v0`.
 
