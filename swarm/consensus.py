@@ -177,17 +177,15 @@ def weights(graph: Graph, heard: tuple[bool, ...] | None) -> tuple[np.ndarray, n
     return w, has
 
 
-@functools.lru_cache(maxsize=256)
 def talker_weights(graph: Graph, index: int, heard: tuple[bool, ...] | None = None,
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Whom follower ``index`` averages among those ``heard``, and with what weights:
     ``(indices (K,), weights (K,))``, empty if nobody: its row of :func:`talker_means`
-    (what a drone process needs, reading only its talkers' states; cached, since it
-    changes only with the graph or whom a real-time drone hears)."""
-    w, _ = weights(graph, heard)
-    js = np.flatnonzero(w[index])
-    return js, w[index, js]
-
+    (what a drone process needs, reading only its talkers' states; read-only views of
+    the cached edge lists)."""
+    start, talker, weight = _talker_lists(graph, heard)
+    lo, hi = start[index], start[index + 1]
+    return talker[lo:hi], weight[lo:hi]
 
 
 def talker_means(graph: Graph, values: np.ndarray, heard: np.ndarray | None = None,
@@ -220,8 +218,11 @@ def _talker_lists(graph: Graph, heard: tuple[bool, ...] | None,
     edges, not ``N`` per follower."""
     w, _ = weights(graph, heard)
     rows, cols = np.nonzero(w)
-    start = np.searchsorted(rows, np.arange(graph.n + 1)).astype(np.int64)
-    return start, cols.astype(np.int64), np.ascontiguousarray(w[rows, cols])
+    lists = (np.searchsorted(rows, np.arange(graph.n + 1)).astype(np.int64),
+             cols.astype(np.int64), np.ascontiguousarray(w[rows, cols]))
+    for a in lists:
+        a.flags.writeable = False  # (cached: shared by every caller)
+    return lists
 
 
 @numba.njit(cache=True)
