@@ -63,8 +63,6 @@ _COMMAND = {"reference": CMD_REFERENCE, "attitude": CMD_ATTITUDE, "rotor": CMD_R
 # Observation bounds of the parts that have no physical limit of their own (clipped).
 DISTURBANCE_BOUND = 100.0  # |LESO estimate| [m/s^2] (z, x, y) or [rad/s^2] (attitude)
 WIND_BOUND_MPS = 60.0  # |air velocity| per axis [m/s]: beyond a violent storm
-OWN_WIDTH = 17  # own part of an observation (see formation_v0)
-NEIGHBOUR_WIDTH = 7  # per neighbour: relative position, relative velocity, mask
 DISTURBANCE_WIDTH = 7  # z, theta, phi, psi channels, x, y observers, valid flag
 STATE_WIDTH = 17  # per drone in the state (see formation_v0)
 

@@ -15,6 +15,7 @@ import numpy as np
 from swarm.references import REF_CONSENSUS, REF_TRAJECTORY
 
 OWN_WIDTH = 17  # the agent's own part of an observation (formation_v0's layout)
+NEIGHBOUR_WIDTH = 7  # per neighbour: relative position, relative velocity, mask
 
 R_ALIVE, R_CRASH, R_COLLISION, R_TILT, R_VOLUME = range(5)
 REASONS = ("", "crash", "collision", "tilt", "volume")
@@ -151,7 +152,7 @@ def observe_kernel(x: np.ndarray, err: np.ndarray, progress: float, dist: np.nda
     """
     B, N = dist.shape[0], dist.shape[1]
     E = extra.shape[2]
-    row = np.empty(OWN_WIDTH + 7 * k + E)
+    row = np.empty(OWN_WIDTH + NEIGHBOUR_WIDTH * k + E)
     near = np.empty(N)
     for b in range(B):
         for i in range(N):
@@ -169,15 +170,15 @@ def observe_kernel(x: np.ndarray, err: np.ndarray, progress: float, dist: np.nda
                     near[j] = d if seen else np.inf
                 order = np.argsort(near, kind="mergesort")
                 for q in range(k):
-                    o = OWN_WIDTH + 7 * q
+                    o = OWN_WIDTH + NEIGHBOUR_WIDTH * q
                     j = order[q]
                     if math.isfinite(near[j]):
                         for c in range(6):
                             row[o + c] = x[b, j, c] - xi[c]
                         row[o + 6] = 1.0
                     else:
-                        row[o:o + 7] = 0.0
-            row[OWN_WIDTH + 7 * k:] = extra[b, i]
+                        row[o:o + NEIGHBOUR_WIDTH] = 0.0
+            row[OWN_WIDTH + NEIGHBOUR_WIDTH * k:] = extra[b, i]
             for c in range(row.shape[0]):
                 v = np.float32(row[c])
                 if math.isnan(v):
