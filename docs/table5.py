@@ -90,16 +90,17 @@ def formation_table(r: dict) -> str:
 
 
 def payload_table(r: dict) -> str:
-    bands = "".join(f" back within {float(b) * 1000:g} mm after [s] |"
-                    for b in r[r["kinds"][0]]["payload"]["recovery_s"])
-    lines = ["| controller | RMS / max tracking, 5 s after the payload [m] |" + bands
-             + " worst RMS, plants 20 % off [m] |",
-             "| --- | ---: |" + " ---: |" * (bands.count("|") + 1)]
+    bands = list(r[r["kinds"][0]]["payload"]["recovery_s"])  # [m], as keys
+    head = ["controller", "RMS / max tracking, 5 s after the payload [m]",
+            *(f"back within {float(b) * 1000:g} mm after [s]" for b in bands),
+            "worst RMS, plants 20 % off [m]"]
+    lines = ["| " + " | ".join(head) + " |", "| --- |" + " ---: |" * (len(head) - 1)]
     for k in r["kinds"]:
         x, p = r[k], r[k]["payload"]
-        back = "".join(f" {_c(v, 2)} |" for v in p["recovery_s"].values())
-        lines.append(f"| {k} | {_c(p['rms_m'])} / {_c(p['max_m'])} |{back} "
-                     f"{_c(x['robust_worst_rejection_rms_m'])} |")
+        cells = [k, f"{_c(p['rms_m'])} / {_c(p['max_m'])}",
+                 *(_c(p["recovery_s"][b], 2) for b in bands),
+                 _c(x["robust_worst_rejection_rms_m"])]
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
