@@ -5,14 +5,14 @@
 Prints a table for N = 1, 3, 100, 10 000 hovering drones at 1 kHz (no wind, so the
 figure is the model and the controllers): the serial kernel (what a drone set with a
 Python controller runs), and the parallel one on one thread and on all of numba's
-(``NUMBA_NUM_THREADS``), whatever the drone count (``DroneSet`` takes all threads from
-``swarm.sim.PARALLEL_MIN_DRONES`` drones, the serial kernel below: see
-``DroneSet.threads``). Then
+(``NUMBA_NUM_THREADS``), whatever the drone count (``DroneSet.threads`` takes all
+threads from ``swarm.sim.PARALLEL_MIN_DRONES`` drones, one below). Then
 ``simulate(triangle_wind)`` (three drones, turbulence and gusts, an exchange every 20
-ticks) beside the plain three-drone figure, with the share of its time spent outside the
-compiled loop and the wind's share of the loop, and the wall time of a whole ``swarm
-run`` process. Compile time is excluded (the numba cache is warmed first). A benchmark,
-not a test: it prints figures and never fails on a slow machine.
+ticks, on one thread) beside the plain three-drone figure on one thread, with the share
+of its time spent outside the compiled exchange loop and the wind's share of that loop,
+and the wall time of a whole ``swarm run`` process. Compile time is excluded (the numba
+cache is warmed first). A benchmark, not a test: it prints figures and never fails on a
+slow machine.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
+import swarm.sim as sim
 from swarm.references import N_BASE, REF_TRAJECTORY, References
 from swarm.scenario import DroneSpec, Formation, Scenario, load_scenario
 from swarm.sim import DroneSet, fly, simulate, warm_up
@@ -55,27 +56,31 @@ def drone_steps_per_second(n: int, steps: int, threads: int) -> float:
 
 
 def formation_rate(s: Scenario, repeats: int = 3) -> tuple[float, float, float]:
-    """``simulate(s)``'s best drone-steps/s over ``repeats`` runs; the share of that
-    run's time outside the compiled loop (the exchange in Python); the share of the
-    compiled loop's time the wind takes (the same run without wind, timed the same way).
-    """
+    """``simulate(s)``'s best drone-steps/s over ``repeats`` runs; the share of
+    :func:`swarm.sim.fly`'s time outside the compiled exchange loop
+    (:func:`swarm.sim.fly_kernel`: the trajectory rows, the calls); the share of that
+    loop's time the wind takes (the same run without wind, timed the same way)."""
     warm_up(s)
     simulate(replace(s, duration_s=0.1))
 
     def timed(sc: Scenario) -> tuple[float, float]:
-        drones = DroneSet([sc])
-        inner = drones.advance
+        inner = sim.fly_kernel
         spent = [0.0]
 
-        def advance(*args: np.ndarray) -> None:
+        def kernel(*args: object) -> tuple[int, int]:
             t = time.perf_counter()
-            inner(*args)
+            out = inner(*args)
             spent[0] += time.perf_counter() - t
+            return out
 
-        drones.advance = advance  # type: ignore[method-assign]
-        t0 = time.perf_counter()
-        fly(drones, [References(sc)])
-        return time.perf_counter() - t0, spent[0]
+        drones = DroneSet([sc])
+        sim.fly_kernel = kernel
+        try:
+            t0 = time.perf_counter()
+            fly(drones, [References(sc)])
+            return time.perf_counter() - t0, spent[0]
+        finally:
+            sim.fly_kernel = inner
 
     walls = []
     for _ in range(repeats):

@@ -183,7 +183,7 @@ def talker_weights(graph: Graph, index: int, heard: tuple[bool, ...] | None = No
     ``(indices (K,), weights (K,))``, empty if nobody: its row of :func:`talker_means`
     (what a drone process needs, reading only its talkers' states; read-only views of
     the cached edge lists)."""
-    start, talker, weight = _talker_lists(graph, heard)
+    start, talker, weight = talker_lists(graph, heard)
     lo, hi = start[index], start[index + 1]
     return talker[lo:hi], weight[lo:hi]
 
@@ -203,16 +203,16 @@ def talker_means(graph: Graph, values: np.ndarray, heard: np.ndarray | None = No
         follower's talkers' rows are read: others may be NaN (not heard, lost).
     """
     key = None if heard is None else tuple(heard.tolist())
-    start, talker, weight = _talker_lists(graph, key)
+    start, talker, weight = talker_lists(graph, key)
     values = np.ascontiguousarray(values, dtype=np.float64)
     out = np.empty(values.shape)
-    _means_kernel(start, talker, weight, values, out)
+    means_kernel(start, talker, weight, values, out)
     return out, weights(graph, key)[1]
 
 
 @functools.lru_cache(maxsize=64)
-def _talker_lists(graph: Graph, heard: tuple[bool, ...] | None,
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def talker_lists(graph: Graph, heard: tuple[bool, ...] | None = None,
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`weights` as lists: follower ``i``'s talkers are ``talker[start[i]:
     start[i + 1]]`` (in index order) with ``weight`` likewise, so that a mean costs its
     edges, not ``N`` per follower."""
@@ -239,7 +239,9 @@ def weighted_sum(weight: np.ndarray, index: np.ndarray, rows: np.ndarray,
 
 
 @numba.njit(cache=True)
-def _means_kernel(start, talker, weight, values, out):
+def means_kernel(start, talker, weight, values, out):
+    """:func:`talker_means` on :func:`talker_lists`: ``out (B, N, K)`` from ``values
+    (B, N, K)``."""
     for b in range(values.shape[0]):
         for i in range(values.shape[1]):
             lo, hi = start[i], start[i + 1]

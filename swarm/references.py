@@ -96,6 +96,37 @@ def pva_follow(held: np.ndarray, means: np.ndarray, has: np.ndarray, rel: np.nda
                 mode[bi, i] = REF_CONSENSUS
 
 
+@numba.njit(cache=True)
+def pva_rows_kernel(kin: np.ndarray, row: np.ndarray, rel: np.ndarray, start: np.ndarray,
+                    lists_start: np.ndarray, talker: np.ndarray, weight: np.ndarray,
+                    followers: np.ndarray, held: np.ndarray, mode: np.ndarray,
+                    base: np.ndarray) -> None:
+    """:meth:`References.rows` under the ``pva`` law, nothing held, for ``B`` copies of
+    one formation: from their exchanged states ``kin (B, N, 9)`` at trajectory row ``row
+    (N_TRAJ,)``, with the talkers as :func:`consensus.talker_lists` gives them and the
+    ``followers (K,)``, writes ``mode (B, N)`` and ``base (B, N, N_BASE)`` (everyone but
+    the followers on its slot of the plan) and updates ``held (B, N, 9)``. One compiled
+    home for the law, so that every engine computes the same numbers (no followers: the
+    decentralised rows)."""
+    n = rel.shape[0]
+    slots = np.empty((n, 9))
+    slots_kernel(row, rel, slots)
+    dev = np.empty(kin.shape)
+    for b in range(kin.shape[0]):
+        for i in range(n):
+            for k in range(9):
+                dev[b, i, k] = kin[b, i, k] - slots[i, k]
+            mode[b, i] = REF_TRAJECTORY
+            base[b, i, :] = 0.0
+            base[b, i, 0:3] = rel[i]
+    if followers.size == 0:
+        return
+    means = np.empty(kin.shape)
+    consensus.means_kernel(lists_start, talker, weight, dev, means)
+    has = lists_start[1:] > lists_start[:-1]
+    pva_follow(held, means, has, rel, start, followers, mode, base)
+
+
 @dataclass
 class References:
     """Reference rows for one scenario's drones: the leader on its slot of the plan, the
@@ -156,22 +187,28 @@ class References:
         if self.hold is not None:
             base[:, 0:3] = self.hold
             return traj, np.full(nd, REF_HOLD), base
-        base[:, 0:3] = self._rel
-        mode = np.full(nd, REF_TRAJECTORY)
-        if self.coupling == "decentralised":
+        mode = np.empty(nd, dtype=np.int64)
+        if self.coupling == "decentralised" or self.law == "pva":
+            key = None if heard is None else tuple(heard.tolist())
+            pva_rows_kernel(np.ascontiguousarray(exchanged, dtype=np.float64)[None],
+                            traj[0], self._rel, self._start,
+                            *consensus.talker_lists(self.graph, key), self.plan_followers,
+                            self._held[None], mode[None], base[None])
             return traj, mode, base
-        slots = np.empty((nd, 9))
-        slots_kernel(traj[0], self._rel, slots)
+        base[:, 0:3] = self._rel
+        mode[:] = REF_TRAJECTORY
+        slots = self._slots(traj[0], range(nd))
         means, has = consensus.talker_means(self.graph, (exchanged - slots)[None], heard)
-        followers = self.graph.follower_index
-        if self.law == "pv":
-            for i in followers:
-                self._follow_pv(i, slots[i], means[0, i], bool(has[i]), mode[i:i + 1],
-                                base[i])
-        elif len(followers):
-            pva_follow(self._held[None], means, has, self._rel, self._start, followers,
-                       mode[None], base[None])
+        for i in self.graph.follower_index:
+            self._follow_pv(i, slots[i], means[0, i], bool(has[i]), mode[i:i + 1], base[i])
         return traj, mode, base
+
+    @property
+    def plan_followers(self) -> np.ndarray:
+        """The drones whose rows the consensus law writes (none when decentralised)."""
+        if self.coupling == "decentralised":
+            return np.empty(0, dtype=np.int64)
+        return self.graph.follower_index
 
     def row(self, index: int, step0: int, n: int, exchanged: np.ndarray,
             heard: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -20,7 +20,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from swarm import trajectory
+from swarm import consensus, trajectory
 from swarm.control import kinds
 from swarm.control.cascade import (
     ControllerConfig,
@@ -33,7 +33,7 @@ from swarm.dynamics import rk4_kernel
 from swarm.envelope import BREACHES, breach_kernel
 from swarm.envelope import DivergenceError as DivergenceError  # (where users look for it)
 from swarm.logs import Logs
-from swarm.references import N_BASE, References, reference_kernel
+from swarm.references import N_BASE, References, pva_rows_kernel, reference_kernel
 from swarm.scenario import Scenario
 from swarm.wind import WindField, paper_signal_kernel, wind_kernel
 
@@ -191,6 +191,48 @@ def _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
     return 0
 
 
+@numba.njit(cache=True, error_model="numpy")
+def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_every, air,
+               wparams, wmodes, wgusts, env, halted, crash_step, crash_why, step0, dt,
+               log_every, log_x, log_ref, log_w, log_wind, log_d, log_u, log_sat,
+               sat_steps, chunk, rel, start, lists_start, talker, weight, followers,
+               n_followers, held):
+    """:func:`fly`'s exchange loop compiled, for ``B`` copies of ``N`` drones (rows
+    ``b * N + i``) under the ``pva`` law or decentralised: every ``chunk`` ticks of
+    ``traj (B, n, N_TRAJ)`` each copy's references from the states its drones exchange
+    (:func:`swarm.references.pva_rows_kernel`, as :meth:`References.rows` computes them),
+    then :func:`advance_parallel_kernel` over the chunk. Per copy: ``rel, start (N, 3)``,
+    its talker lists padded, ``followers[b, :n_followers[b]]``, ``held (N, 9)``
+    (updated). Returns ``(ticks done, drones crashed)``: it stops after a chunk in which
+    a drone crashed, so that the caller can halt its copy."""
+    n_copies, n = rel.shape[0], rel.shape[1]
+    kin = np.empty((n_copies, n, 9))
+    modes = mode.reshape((n_copies, n))
+    bases = base.reshape((n_copies, n, base.shape[1]))
+    done = 0
+    while done < traj.shape[1]:
+        k = min(chunk, traj.shape[1] - done)
+        for b in range(n_copies):
+            for i in range(n):
+                m = b * n + i
+                for q in range(6):
+                    kin[b, i, q] = x[m, q]
+                for q in range(3):
+                    kin[b, i, 6 + q] = c[m, S_ACC + q]
+            pva_rows_kernel(kin[b:b + 1], traj[b, done], rel[b], start[b], lists_start[b],
+                            talker[b], weight[b], followers[b, :n_followers[b]],
+                            held[b:b + 1], modes[b:b + 1], bases[b:b + 1])
+        crashed = advance_parallel_kernel(
+            x, c, g, p, plant, payload_t, traj[:, done:done + k], mode, base, dist, widx,
+            wind_every, air, wparams, wmodes, wgusts, env, halted, crash_step, crash_why,
+            step0 + done, dt, log_every, log_x, log_ref, log_w, log_wind, log_d, log_u,
+            log_sat, sat_steps)
+        done += k
+        if crashed > 0:
+            return done, crashed
+    return done, 0
+
+
 def _disturbance_row(scenario: Scenario) -> np.ndarray:
     d = scenario.disturbance
     return np.array([float(d.enabled), d.start_s, float(d.time == "shifted"),
@@ -303,14 +345,7 @@ class DroneSet:
             mode: ``(M,)`` one of the ``REF_*`` modes per owned drone.
             base: ``(M, N_BASE)`` what the mode reads (see the modes).
         """
-        lg = self.views
-        args = (self.x, self.c, self.g, self.p, self.plant, self.payload_t,
-                np.ascontiguousarray(traj), np.ascontiguousarray(mode, dtype=np.int64),
-                np.ascontiguousarray(base), self.dist, self.widx, self.wind_every,
-                self.air, self.wparams, self.wmodes, self.wgusts, self.env, self.halted,
-                self.crash_step, self.crash_why, self.step, self.dt,
-                self.scenarios[0].log_every, lg.state, lg.reference, lg.rotor_speed,
-                lg.wind, lg.disturbance_estimate, lg.inputs, lg.saturation, self.sat_steps)
+        args = self.kernel_args(traj, mode, base)
         outer = numba.get_num_threads()
         threads = self.threads(outer)
         if threads == 0:
@@ -326,24 +361,32 @@ class DroneSet:
         self.step += traj.shape[1]
         return int(crashed)
 
+    def kernel_args(self, traj: np.ndarray, mode: np.ndarray, base: np.ndarray) -> tuple:
+        """The arguments of :func:`advance_kernel` for these references (see
+        :meth:`advance`), from tick :attr:`step`."""
+        lg = self.views
+        return (self.x, self.c, self.g, self.p, self.plant, self.payload_t,
+                np.ascontiguousarray(traj), np.ascontiguousarray(mode, dtype=np.int64),
+                np.ascontiguousarray(base), self.dist, self.widx, self.wind_every,
+                self.air, self.wparams, self.wmodes, self.wgusts, self.env, self.halted,
+                self.crash_step, self.crash_why, self.step, self.dt,
+                self.scenarios[0].log_every, lg.state, lg.reference, lg.rotor_speed,
+                lg.wind, lg.disturbance_estimate, lg.inputs, lg.saturation, self.sat_steps)
+
     def threads(self, outer: int | None = None) -> int:
         """How many threads :meth:`advance` steps the drones on: :attr:`parallel_threads`
         if set, else all of numba's (``NUMBA_NUM_THREADS``) from
-        :data:`PARALLEL_MIN_DRONES` drones; 0 (the serial kernel) for a set with a
-        Python controller. ``outer``: numba's thread count, if the caller has it.
+        :data:`PARALLEL_MIN_DRONES` drones, one below; 0 (the serial kernel) for a set
+        with a Python controller. ``outer``: numba's thread count, if the caller has it.
 
-        Below that many drones, one thread: the parallel kernel if numba has only one,
-        else the serial kernel. (On one thread the parallel kernel's loop is a few %
-        faster, but narrowing numba to one thread and back costs some 10 us a call: a
-        three-drone exchange of 20 ticks then runs 10-15 % slower.)"""
+        On one thread the parallel kernel is 20-30 % faster than the serial one, narrowing
+        numba's thread count for the call included (``bench/engine.py`` prints both)."""
         if self.python_loops:
             return 0
         if self.parallel_threads is not None:
             return self.parallel_threads
         outer = numba.get_num_threads() if outer is None else outer
-        if len(self.rows) >= PARALLEL_MIN_DRONES:
-            return outer
-        return 1 if outer == 1 else 0
+        return outer if len(self.rows) >= PARALLEL_MIN_DRONES else 1
 
     def crashes(self) -> list[dict]:
         """The owned drones that left the flight envelope: ``{"row", "t", "reason"}`` each
@@ -433,12 +476,15 @@ def fly(drones: DroneSet, refs: Sequence[References],
     drones are consecutive rows of ``drones``), then ``drones.advance`` over it. A crash
     ends its scenario's run, not the batch's. ``adjust(step, mode, base)`` may change the
     references before each advance (an experiment's hook)."""
+    if drones.halted.all():
+        return
+    if adjust is None and (packed := _compiled_exchange(drones, refs)) is not None:
+        _fly_compiled(drones, refs, packed)
+        return
     starts = np.cumsum([0, *[len(r.scenario.drones) for r in refs]])
     total = drones.scenarios[0].steps
     chunk = min(r.chunk for r in refs)
     step = drones.step
-    if drones.halted.all():
-        return
     while step < total:
         n = min(chunk, total - step)
         kin = drones.exchanged()
@@ -456,11 +502,78 @@ def fly(drones: DroneSet, refs: Sequence[References],
         step += n
         if not drones.advance(traj, mode, base):
             continue  # (no crash, so no one newly halted: skip the checks)
-        for c in drones.crashes():
-            b = drones.widx[c["row"]]
-            drones.halted[starts[b]:starts[b + 1]] = True
+        _halt_crashed(drones, starts)
         if drones.halted.all():
             break
+
+
+def _halt_crashed(drones: DroneSet, starts: np.ndarray) -> None:
+    """A crash ends its scenario's run: halt the drones (rows ``starts[b]:starts[b +
+    1]``) of every scenario ``b`` that has a crashed one."""
+    for c in drones.crashes():
+        b = drones.widx[c["row"]]
+        drones.halted[starts[b]:starts[b + 1]] = True
+
+
+# Trajectory rows (copies x ticks) that one fly_kernel call takes, at most (at least one
+# chunk's): the block of ticks it flies between two returns to Python.
+_BLOCK_ROWS = 1 << 16
+
+
+def _compiled_exchange(drones: DroneSet, refs: Sequence[References]) -> tuple | None:
+    """What :func:`fly_kernel` needs about ``refs``, packed per copy, where it can fly
+    them: compiled controllers only, copies of one size in scenario order, each under
+    the ``pva`` law or decentralised, with no drone lost and nothing held. None: the
+    Python loop flies them (the ``pv`` law, a formation told to hold, an ``adjust``
+    hook)."""
+    sizes = {len(r.scenario.drones) for r in refs}
+    if (drones.python_loops or len(sizes) != 1 or len({r.chunk for r in refs}) != 1
+            or any(r.hold is not None or r.lost
+                   or (r.coupling == "consensus" and r.law != "pva") for r in refs)):
+        return None
+    n = sizes.pop()
+    if drones.rows != [(b, i) for b in range(len(refs)) for i in range(n)]:
+        return None
+    lists = [consensus.talker_lists(r.graph) for r in refs]
+    followers = [r.plan_followers for r in refs]
+    edges = max(1, *(len(q[1]) for q in lists))
+    talker = np.zeros((len(refs), edges), dtype=np.int64)
+    weight = np.zeros((len(refs), edges))
+    follow = np.zeros((len(refs), max(1, *(f.size for f in followers))), dtype=np.int64)
+    for b, ((_, t, w), f) in enumerate(zip(lists, followers, strict=True)):
+        talker[b, :t.size], weight[b, :w.size], follow[b, :f.size] = t, w, f
+    return (np.stack([r._rel for r in refs]), np.stack([r._start for r in refs]),
+            np.stack([q[0] for q in lists]), talker, weight, follow,
+            np.array([f.size for f in followers], dtype=np.int64),
+            np.stack([r._held for r in refs]))
+
+
+def _fly_compiled(drones: DroneSet, refs: Sequence[References], packed: tuple) -> None:
+    """:func:`fly` through :func:`fly_kernel`, a block of ticks a call, on the threads
+    :meth:`DroneSet.threads` names (at least one: the kernel is the parallel one)."""
+    held = packed[-1]
+    total, chunk = drones.scenarios[0].steps, refs[0].chunk
+    block = chunk * max(1, _BLOCK_ROWS // (len(refs) * chunk))
+    outer = numba.get_num_threads()
+    threads = max(1, min(drones.threads(outer), outer))
+    numba.set_num_threads(threads)
+    try:
+        while drones.step < total and not drones.halted.all():
+            step = drones.step
+            n = min(block, total - step)
+            traj = np.stack([r.trajectory_rows(step, n) for r in refs])
+            mode = np.empty(len(drones.rows), dtype=np.int64)
+            base = np.empty((len(drones.rows), N_BASE))
+            args = (*drones.kernel_args(traj, mode, base), chunk, *packed)
+            done, crashed = fly_kernel(*args)
+            drones.step += done
+            for b, r in enumerate(refs):
+                r._held[:] = held[b]
+                r._step = step + (done - 1) // chunk * chunk
+            if crashed:
+                _halt_crashed(drones, np.arange(len(refs) + 1) * len(refs[0].scenario.drones))
+    finally:
+        numba.set_num_threads(outer)
 
 
 def simulate(scenario: Scenario, kind: str | None = None,

@@ -13,7 +13,7 @@ import pytest
 from swarm.control import kinds
 from swarm.references import References
 from swarm.scenario import DroneSpec, Formation, load_scenario
-from swarm.sim import PARALLEL_MIN_DRONES, DroneSet, fly
+from swarm.sim import PARALLEL_MIN_DRONES, DroneSet, _compiled_exchange, fly
 
 ROOT = Path(__file__).resolve().parent.parent
 # Every compiled kind (mpc and registered kinds are Python: the serial kernel's).
@@ -35,9 +35,12 @@ def _batch(n_scenarios: int) -> tuple[list, list]:
 
 
 def _fly(scenarios: list, ctrls: list, threads: int) -> DroneSet:
+    """The batch on ``threads`` (0: the serial kernel, which only ``advance`` runs: the
+    Python exchange loop, forced by a hook, calls it)."""
     drones = DroneSet(scenarios, ctrls)
     drones.parallel_threads = threads
-    fly(drones, [References(s) for s in scenarios])
+    fly(drones, [References(s) for s in scenarios],
+        (lambda step, mode, base: None) if threads == 0 else None)
     return drones
 
 
@@ -67,9 +70,8 @@ def test_the_drone_count_picks_the_threads_within_numbas() -> None:
         return DroneSet([s], [replace(s.controller, kind=kind)])
 
     outer = numba.get_num_threads()
-    # A few drones on one thread: the serial kernel, unless numba has only one thread
-    # (then the parallel kernel runs without narrowing numba's thread count).
-    assert hovering(PARALLEL_MIN_DRONES - 1).threads() == (1 if outer == 1 else 0)
+    # A few drones on one thread (of the parallel kernel, faster than the serial one).
+    assert hovering(PARALLEL_MIN_DRONES - 1).threads() == 1
     assert hovering(PARALLEL_MIN_DRONES).threads() == outer
     numba.set_num_threads(1)  # as NUMBA_NUM_THREADS=1 would
     try:
@@ -91,3 +93,45 @@ def test_a_python_controller_always_gets_the_serial_kernel(n: int) -> None:
         ds = DroneSet([s], [replace(s.controller, kind=kind)])
         ds.parallel_threads = 2  # asked for, refused
         assert ds.threads() == 0, kind
+
+
+def _random_graph_batch() -> tuple[list, list]:
+    """Three seeds of a five-drone V on corners (offsets turning with the path) whose
+    graph is drawn at random: each follower hears one drone before it, some hear a
+    second; not a shipped graph."""
+    v5 = load_scenario(ROOT / "scenarios" / "v5_corners.toml")
+    rng = np.random.default_rng(11)
+    ids = v5.drone_ids
+    edges = [(ids[i], ids[int(rng.integers(i))]) for i in range(1, len(ids))]
+    edges += [(ids[i], ids[j]) for i in range(1, len(ids)) for j in range(1, len(ids))
+              if i != j and (ids[i], ids[j]) not in edges and rng.random() < 0.3]
+    s = replace(v5, duration_s=3.0, formation=replace(v5.formation, edges=tuple(edges)))
+    scenarios = [replace(s, seed=k) for k in range(3)]
+    return scenarios, [sc.controller for sc in scenarios]
+
+
+@pytest.mark.parametrize("coupling", ["consensus", "decentralised"])
+@pytest.mark.parametrize("make", [_batch, _random_graph_batch], ids=["crash", "random"])
+def test_the_compiled_exchange_loop_flies_the_python_loops_numbers(make, coupling) -> None:
+    """fly() compiles its exchange loop where it can; the Python loop (which an
+    ``adjust`` hook forces) flies the same numbers, crashes included."""
+    scenarios, ctrls = make(5) if make is _batch else make()
+    runs = []
+    for hook in (None, lambda step, mode, base: None):
+        drones = DroneSet(scenarios, ctrls)
+        refs = [References(s, coupling) for s in scenarios]
+        assert _compiled_exchange(drones, refs) is not None  # (the hook alone decides)
+        fly(drones, refs, hook)
+        runs.append((drones, refs))
+    (fast, fast_refs), (slow, slow_refs) = runs
+    for name, a in vars(fast.logs).items():
+        assert np.array_equal(np.asarray(a), np.asarray(getattr(slow.logs, name)),
+                              equal_nan=True), name
+    for name in ("x", "c", "sat_steps", "crash_step", "air", "step"):
+        a, b = getattr(fast, name), getattr(slow, name)
+        assert np.array_equal(a, b, equal_nan=True), name
+    for r, q in zip(fast_refs, slow_refs, strict=True):
+        assert np.array_equal(r._held, q._held, equal_nan=True) and r._step == q._step
+    assert np.isfinite(fast.logs.state[-1]).any()
+    if make is _batch:
+        assert sorted({int(fast.widx[c["row"]]) for c in fast.crashes()}) == [3]

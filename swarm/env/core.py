@@ -10,8 +10,8 @@ observation, the action, the state and the reward are documented in
 
 One decision is ``every = physics rate / decision_hz`` ticks. The references are
 recomputed every ``comm_every`` ticks from the exchanged states exactly as
-:func:`swarm.sim.fly` does (the same :func:`swarm.consensus.talker_means`, the same
-:func:`swarm.references.reference_kernel` modes), so a zero correction flies
+:func:`swarm.sim.fly` does (the same :func:`swarm.references.pva_rows_kernel`, the
+same :func:`swarm.references.reference_kernel` modes), so a zero correction flies
 ``swarm run`` to round-off. A decision shorter than an exchange period advances a slice
 of the exchange's plan with its extrapolation re-based at the slice's start
 (``D + D' tau + D'' tau^2 / 2`` evaluated there): the same reference, up to round-off.
@@ -48,7 +48,7 @@ from swarm.references import (
     REF_CONSENSUS_PV,
     REF_TRAJECTORY,
     References,
-    pva_follow,
+    pva_rows_kernel,
 )
 from swarm.scenario import Scenario
 from swarm.sim import DroneSet
@@ -365,29 +365,22 @@ class FormationCore:
     def _pva_rows(self, row: np.ndarray, kin: np.ndarray, which: list[int],
                   modes: np.ndarray, bases: np.ndarray) -> None:
         """:meth:`References.rows` (law ``pva``) for the copies ``which``, grouped by
-        graph so that each group is one :func:`consensus.talker_means` call."""
-        slots = np.empty((self.N, 9))
-        slots_kernel(row, self._rel, slots)
+        graph so that each group is one :func:`pva_rows_kernel` call."""
         groups: dict[int, list[int]] = {}
         for b in which:
             groups.setdefault(id(self.refs[b].graph), []).append(b)
-        everyone = np.arange(self.N, dtype=np.int64)
         for bs in groups.values():
             graph = self.refs[bs[0]].graph
-            # All copies in one group (nothing lost anywhere): slices, written in place.
-            idx: slice | np.ndarray = slice(None) if len(bs) == self.B else np.array(bs)
-            means, has = consensus.talker_means(graph, kin[idx] - slots)
+            plan = (row, self._rel, self._start, *consensus.talker_lists(graph),
+                    graph.follower_index)
+            if len(bs) == self.B:  # all copies in one group (nothing lost): in place
+                pva_rows_kernel(kin, *plan, self._held, modes, bases)
+                continue
+            idx = np.array(bs)
             held = self._held[idx]
-            m = modes[idx] if len(bs) == self.B else np.empty((len(bs), self.N), np.int64)
-            base = bases[idx] if len(bs) == self.B else np.empty((len(bs), self.N, N_BASE))
-            pva_follow(held, means, has, self._rel, self._start, everyone, m, base)
-            lead = graph.leader
-            m[:, lead] = REF_TRAJECTORY
-            base[:, lead] = 0.0
-            base[:, lead, 0:3] = self._rel[lead]
-            if len(bs) < self.B:  # (fancy indexing copied them)
-                self._held[idx] = held
-                modes[idx], bases[idx] = m, base
+            m, base = np.empty((len(bs), self.N), np.int64), np.empty((len(bs), self.N, N_BASE))
+            pva_rows_kernel(np.ascontiguousarray(kin[idx]), *plan, held, m, base)
+            self._held[idx], modes[idx], bases[idx] = held, m, base
 
     # ------------------------------------------------------------------ measurements
     def _measure(self) -> None:
