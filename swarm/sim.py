@@ -77,9 +77,9 @@ def _scratch_views(s):
 
 @numba.njit(cache=True, error_model="numpy")
 def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_every,
-                   air, wparams, wmodes, wgusts, env, halted, crash_step, crash_why, step0, dt,
-                   log_every, log_x, log_ref, log_w, log_wind, log_d, log_u, log_sat,
-                   sat_steps):
+                   air, rotor, wparams, wmodes, wgusts, env, halted, crash_step, crash_why,
+                   step0, dt, log_every, log_x, log_ref, log_w, log_wind, log_d, log_u,
+                   log_sat, sat_steps):
     """Advance ``M`` drones by ``traj.shape[1]`` ticks from global step ``step0``, one
     drone after the other.
 
@@ -90,7 +90,8 @@ def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, w
     ``base (M, N_BASE)`` how each drone's reference derives from them, ``dist (M, N_DIST)``,
     ``widx (M,)`` which scenario (wind field, trajectory) a drone belongs to,
     ``wind_every (B,)`` each scenario's ticks per wind sample (0: no wind), ``air (M, 3)``
-    each drone's air velocity as last sampled (held until the next sample),
+    each drone's air velocity as last sampled (held until the next sample), ``rotor (M,
+    4)`` the rotor speeds of each drone's last tick [rad/s] (written),
     ``wparams/wmodes/wgusts`` stacked per scenario, ``env (B,
     N_ENVELOPE)`` each scenario's flight envelope. Logs row ``step // log_every`` when
     ``step % log_every == 0``: the state at the start of the tick and what was applied
@@ -105,7 +106,7 @@ def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, w
             continue
         work, accel, ref, slot, tgt, w, u, d = _scratch_views(scratch)
         crashed += _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist,
-                                 widx, wind_every, air, wparams, wmodes, wgusts, env,
+                                 widx, wind_every, air, rotor, wparams, wmodes, wgusts, env,
                                  crash_step, crash_why, step0, dt, log_every, log_x, log_ref,
                                  log_w, log_wind, log_d, log_u, log_sat, sat_steps, work,
                                  accel, ref, slot, tgt, w, u, d)
@@ -114,9 +115,9 @@ def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, w
 
 @numba.njit(cache=True, error_model="numpy", parallel=True)
 def advance_parallel_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
-                            wind_every, air, wparams, wmodes, wgusts, env, halted, crash_step,
-                            crash_why, step0, dt, log_every, log_x, log_ref, log_w,
-                            log_wind, log_d, log_u, log_sat, sat_steps):
+                            wind_every, air, rotor, wparams, wmodes, wgusts, env, halted,
+                            crash_step, crash_why, step0, dt, log_every, log_x, log_ref,
+                            log_w, log_wind, log_d, log_u, log_sat, sat_steps):
     """:func:`advance_kernel` on numba's threads (``NUMBA_NUM_THREADS``, or fewer after
     :func:`numba.set_num_threads`): the drones are independent over a chunk and each has
     scratch rows of its own, so the numbers are the serial kernel's to the bit. Not for a
@@ -132,7 +133,7 @@ def advance_parallel_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist
             continue
         work, accel, ref, slot, tgt, w, u, d = _scratch_views(scratch[m])
         crashed += _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist,
-                                 widx, wind_every, air, wparams, wmodes, wgusts, env,
+                                 widx, wind_every, air, rotor, wparams, wmodes, wgusts, env,
                                  crash_step, crash_why, step0, dt, log_every, log_x, log_ref,
                                  log_w, log_wind, log_d, log_u, log_sat, sat_steps, work,
                                  accel, ref, slot, tgt, w, u, d)
@@ -141,7 +142,7 @@ def advance_parallel_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist
 
 @numba.njit(cache=True, error_model="numpy")
 def _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
-                  wind_every, air, wparams, wmodes, wgusts, env, crash_step, crash_why,
+                  wind_every, air, rotor, wparams, wmodes, wgusts, env, crash_step, crash_why,
                   step0, dt, log_every, log_x, log_ref, log_w, log_wind, log_d, log_u,
                   log_sat, sat_steps, work, accel, ref, slot, tgt, w, u, d):
     """Drone ``m``'s ticks of :func:`advance_kernel`, with the scratch rows ``work ..
@@ -171,6 +172,7 @@ def _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
             accel[int(dist[m, 5])] = a
         reference_kernel(traj[b], mode[m], base[m], j, dt, ref, slot)
         flags = cascade_kernel(xm, ref, cm, gm, pm, dt, w, u, d, tgt)
+        rotor[m, 0], rotor[m, 1], rotor[m, 2], rotor[m, 3] = w[0], w[1], w[2], w[3]
         if flags != 0:
             sat_steps[m] += 1
         if step % log_every == 0:
@@ -193,7 +195,7 @@ def _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
 
 @numba.njit(cache=True, error_model="numpy")
 def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_every, air,
-               wparams, wmodes, wgusts, env, halted, crash_step, crash_why, step0, dt,
+               rotor, wparams, wmodes, wgusts, env, halted, crash_step, crash_why, step0, dt,
                log_every, log_x, log_ref, log_w, log_wind, log_d, log_u, log_sat,
                sat_steps, chunk, rel, start, lists_start, talker, weight, followers,
                n_followers, held):
@@ -224,7 +226,7 @@ def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_
                             held[b:b + 1], modes[b:b + 1], bases[b:b + 1])
         crashed = advance_parallel_kernel(
             x, c, g, p, plant, payload_t, traj[:, done:done + k], mode, base, dist, widx,
-            wind_every, air, wparams, wmodes, wgusts, env, halted, crash_step, crash_why,
+            wind_every, air, rotor, wparams, wmodes, wgusts, env, halted, crash_step, crash_why,
             step0 + done, dt, log_every, log_x, log_ref, log_w, log_wind, log_d, log_u,
             log_sat, sat_steps)
         done += k
@@ -304,6 +306,7 @@ class DroneSet:
         self.wind_every = np.array([s.wind_every if s.wind.blows else 0 for s in scenarios],
                                    dtype=np.int64)
         self.air = np.zeros((m, 3))
+        self.rotor = np.zeros((m, 4))  # each drone's rotor speeds over its last tick [rad/s]
         self.env = np.stack([s.envelope.packed for s in scenarios])
         self.halted = np.zeros(m, dtype=np.bool_)  # not stepped any more
         self.crash_step = np.full(m, -1, dtype=np.int64)  # the step a drone crashed
@@ -368,7 +371,7 @@ class DroneSet:
         return (self.x, self.c, self.g, self.p, self.plant, self.payload_t,
                 np.ascontiguousarray(traj), np.ascontiguousarray(mode, dtype=np.int64),
                 np.ascontiguousarray(base), self.dist, self.widx, self.wind_every,
-                self.air, self.wparams, self.wmodes, self.wgusts, self.env, self.halted,
+                self.air, self.rotor, self.wparams, self.wmodes, self.wgusts, self.env, self.halted,
                 self.crash_step, self.crash_why, self.step, self.dt,
                 self.scenarios[0].log_every, lg.state, lg.reference, lg.rotor_speed,
                 lg.wind, lg.disturbance_estimate, lg.inputs, lg.saturation, self.sat_steps)

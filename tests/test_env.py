@@ -4,6 +4,8 @@ spaces, determinism, termination, and the zero correction flying ``swarm run``."
 from __future__ import annotations
 
 import dataclasses
+import time
+import urllib.request
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -88,6 +90,59 @@ def test_render() -> None:
     frame = e.render()
     assert isinstance(frame, np.ndarray) and frame.dtype == np.uint8
     assert (frame != 255).any()  # something is drawn
+
+
+def test_human_mode_serves_the_live_view() -> None:
+    """``"human"`` starts the viser view at the first render, on 127.0.0.1: it serves
+    the page, its frame is the environment's (the formation error as the environment
+    measures a follower's, the collided drones lost), it paces decisions to real time,
+    and a new episode starts its history afresh."""
+    drones = list(SHORT.drones)
+    drones[2] = dataclasses.replace(drones[2], initial_position_m=(4.7, 0.45, 0.0))
+    e = formation_v0.parallel_env(scenario=dataclasses.replace(SHORT, drones=tuple(drones)),
+                                  render_mode="human")
+    try:
+        e.reset(seed=2)
+        assert e.view_url is None  # nothing served before the first render
+        zero = np.zeros(3, np.float32)
+        *_, info = e.step({a: zero for a in e.agents})  # drones 1 and 2 collide
+        t0 = time.monotonic()
+        for _ in range(25):
+            *_, info = e.step({a: zero for a in e.agents})
+        wall = time.monotonic() - t0
+        assert wall >= 25 * 0.02 * 0.95  # paced to the simulation's clock
+        url = e.view_url
+        assert url is not None and url.startswith("http://127.0.0.1:")
+        with urllib.request.urlopen(url, timeout=30) as reply:
+            assert b"<html" in reply.read().lower()
+        source = e._viewer.source
+        frame = source.frame()
+        assert frame.t == pytest.approx(26 * 0.02) and frame.drone_ids.tolist() == [0, 1, 2]
+        np.testing.assert_array_equal(frame.state[0], e.core.x[0, 0])
+        assert frame.leader == 0 and frame.alive.tolist() == [True, False, False]
+        assert frame.formation[0] == 0.0
+        assert np.isnan(frame.formation[1:]).all()  # lost drones have none
+        assert [ev.kind for ev in source.events()] == ["drone_lost", "drone_lost"]
+        e.reset(seed=3)
+        assert source.frame() is None and source.events() == []
+        e.step({a: zero for a in e.agents})
+        assert source.frame().t == pytest.approx(0.02) and len(source.events()) == 2
+        assert e._viewer.view.step_errors == 0
+    finally:
+        e.close()
+    assert e.view_url is None
+    e = formation_v0.parallel_env(scenario=SHORT, render_mode="human")
+    try:
+        e.reset(seed=3)
+        for _ in range(3):
+            *_, info = e.step({a: zero for a in e.agents})
+        frame = e._viewer.source.frame()
+        assert frame.alive.all()
+        np.testing.assert_allclose(frame.formation[1:],
+                                   [info[a]["formation_error_m"] for a in SHORT_AGENTS[1:]],
+                                   rtol=1e-9)
+    finally:
+        e.close()
 
 
 def test_state() -> None:
@@ -190,6 +245,23 @@ def test_termination_on_a_collision() -> None:
     assert rew["drone_1"] < -5.0  # the termination penalty
     _, _, term, _, _ = e.step({"drone_0": np.zeros(3, np.float32)})
     assert list(term) == ["drone_0"]
+
+
+def test_a_terminated_agent_earns_nothing_in_the_batch() -> None:
+    """The batched form keeps a terminated agent's rows: its reward and shared part are
+    0 from the decision after it ended (the live ones share only among themselves)."""
+    from swarm.env.vector import FormationVectorEnv
+
+    drones = list(SHORT.drones)
+    drones[2] = dataclasses.replace(drones[2], initial_position_m=(4.7, 0.45, 0.0))
+    v = FormationVectorEnv(2, scenario=dataclasses.replace(SHORT, drones=tuple(drones)))
+    v.reset(seed=0)
+    zero = np.zeros((2, 3, 3), np.float32)
+    _, rew, term, _, info = v.step(zero)
+    assert term[:, 1:].all() and (rew[:, 1:] < -5.0).all()  # the penalty, once
+    _, rew, _, _, info = v.step(zero)
+    assert (rew[:, 1:] == 0.0).all() and (info["reward_shared"][:, 1:] == 0.0).all()
+    np.testing.assert_array_equal(info["reward_shared"][:, 0], info["reward_own"][:, 0])
 
 
 def test_termination_on_divergence() -> None:

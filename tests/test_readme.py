@@ -150,6 +150,7 @@ def test_the_readmes_rollout_runs_as_it_stands():
     assert block and block.startswith("```python\n") and block.endswith("\n```")
     code = block[len("```python\n"):-len("\n```")]
     assert len(code.splitlines()) == 5
+    assert (ROOT / "examples" / "random_rollout.py").read_text() == code + "\n"
     scope: dict = {}
     exec(compile(code, "README.md", "exec"), scope)  # (our own README's lines)
     assert scope["env"].agents == []  # it ran to the end of its episode

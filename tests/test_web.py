@@ -1112,3 +1112,39 @@ def test_swarm_launch_web_end_to_end(browser: Any, tmp_path: Path) -> None:
         finally:
             if proc.poll() is None:
                 proc.kill()
+
+
+@pytest.mark.slow
+def test_the_environments_human_mode_in_browser(browser: Any) -> None:
+    """formation_v0's ``render_mode="human"`` is this live view: a policy stepping it in
+    another thread shows three drones, moving, with the formation error charted."""
+    import threading
+
+    from swarm.env import formation_v0
+
+    env = formation_v0.parallel_env(render_mode="human")
+    env.reset(seed=5)
+    stop = threading.Event()
+    errors: list[BaseException] = []
+
+    def fly() -> None:
+        try:
+            while not stop.is_set():
+                if not env.agents:
+                    env.reset()
+                env.step({a: env.action_space(a).sample() * 0.2 for a in env.agents})
+        except BaseException as exc:  # (reported by the test's thread)
+            errors.append(exc)
+
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    runner = threading.Thread(target=fly, daemon=True)
+    runner.start()
+    try:
+        url = wh.poll(lambda: env.view_url, page, 60, what="the environment's view")
+        _check_page(page, url, 3)
+        assert env._viewer.view.step_errors == 0 and not errors
+    finally:
+        stop.set()
+        runner.join(timeout=30)
+        page.close()
+        env.close()

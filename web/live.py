@@ -293,6 +293,20 @@ class LiveSource:
                 self._events.append(Event(self._t_latest, "drone_back", drone,
                                           "liveliness regained"))
 
+    def restart(self) -> None:
+        """Forget every drone's messages, history and events (not the counters): the
+        next messages, from tick 0 again, start a new run on the same view (a new
+        episode of :mod:`swarm.env.formation_v0`)."""
+        with self._lock:
+            self._tracks.clear()
+            self._dead.clear()
+            self._events.clear()
+            self._leader = None
+            self._leader_changes.clear()
+            self._frame_cache = None
+            self._t_latest = 0.0
+            self._version += 1
+
     # -- the Source interface
 
     @property

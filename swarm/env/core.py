@@ -279,7 +279,7 @@ class FormationCore:
         else:
             d.x[:], d.c[:] = self._x0, self._c0
             d.halted[:], d.crash_step[:], d.crash_why[:], d.sat_steps[:] = False, -1, 0, 0
-            d.step, d.air[:] = 0, 0.0
+            d.step, d.air[:], d.rotor[:] = 0, 0.0, 0.0
             for b, q in enumerate(self.seeds):
                 params, modes, gusts = WindField(self.scenario.wind, q).packed
                 d.wparams[b], d.wmodes[b], d.wgusts[b] = params, modes, gusts

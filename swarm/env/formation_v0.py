@@ -124,7 +124,7 @@ def config_of(options: dict[str, Any]) -> EnvConfig:
     bad = sorted(set(options) - known)
     if bad:
         raise TypeError(f"formation_v0: unknown option(s) {bad}; expected some of "
-                        f"{sorted(known | {'scenario', 'render_mode'})}")
+                        f"{sorted(known | {'scenario', 'render_mode', 'view_host', 'view_port'})}")
     return EnvConfig(**options)
 
 
@@ -136,7 +136,8 @@ class FormationParallelEnv(ParallelEnv):
         "is_parallelizable": True, "render_fps": RENDER_FPS}
 
     def __init__(self, scenario: str | Path | Scenario | None = None,
-                 render_mode: str | None = None, **options: Any) -> None:
+                 render_mode: str | None = None, view_host: str = "127.0.0.1",
+                 view_port: int = 0, **options: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: expected one of "
                              f"{self.metadata['render_modes']} or None, got {render_mode!r}")
@@ -151,7 +152,8 @@ class FormationParallelEnv(ParallelEnv):
         self.state_space = self.core.state_space
         self.max_cycles = self.core.max_cycles
         self._seed: int | None = None
-        self._figure: Any = None
+        self._view_host, self._view_port = view_host, int(view_port)
+        self._viewer: Any = None  # the human view, from the first render
 
     def observation_space(self, agent: str) -> spaces.Space:
         return self.observation_spaces[agent]
@@ -168,6 +170,8 @@ class FormationParallelEnv(ParallelEnv):
         else:  # the next seed, drawn from the last one
             self._seed = int(np.random.default_rng(self._seed).integers(2**31))
         obs = self.core.reset([self._seed])[0]
+        if self._viewer is not None:
+            self._viewer.restart()
         self.agents = list(self.possible_agents)
         infos: dict[str, dict] = {a: {} for a in self.agents}
         return {a: obs[i] for i, a in enumerate(self.agents)}, infos
@@ -202,10 +206,9 @@ class FormationParallelEnv(ParallelEnv):
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
             return None
-        frame = self.frame()
         if self.render_mode == "rgb_array":
-            return frame
-        self._show(frame)
+            return self.frame()
+        self._show()
         return None
 
     def frame(self) -> np.ndarray:
@@ -216,28 +219,28 @@ class FormationParallelEnv(ParallelEnv):
         return top_view(core.x[0], slots, core.alive[0], core._graph_nb, leader,
                         core.lo, core.hi)
 
-    def _show(self, frame: np.ndarray) -> None:
-        """``"human"``: the frame in a matplotlib window (drawn off screen under a
-        non-interactive backend such as Agg)."""
-        import matplotlib.pyplot as plt
+    def _show(self) -> None:
+        """``"human"``: this decision in the viser view (:mod:`swarm.env.viewer`),
+        started at the first render."""
+        core = self.core
+        if self._viewer is None:
+            from swarm.env.viewer import HumanView
 
-        if self._figure is None:
-            fig, ax = plt.subplots()
-            ax.set_axis_off()
-            self._figure = (fig, ax.imshow(frame))
-        fig, image = self._figure
-        image.set_data(frame)
-        fig.canvas.draw_idle()
-        if plt.get_backend().lower() != "agg":
-            fig.canvas.flush_events()
-            plt.show(block=False)
+            self._viewer = HumanView(core.scenario, self._view_host, self._view_port)
+        d, n = core.drones, core.N
+        leader = core.refs[0].graph.leader if core.refs[0].hold is None else -1
+        self._viewer.show(core.cycles, d.step * d.dt, core.x[0],
+                          core._slots_at(d.step)[:, 0:3], d.rotor[:n], core.alive[0], leader)
+
+    @property
+    def view_url(self) -> str | None:
+        """``"human"``: the view's address once it has started (else None)."""
+        return None if self._viewer is None else self._viewer.url
 
     def close(self) -> None:
-        if self._figure is not None:
-            import matplotlib.pyplot as plt
-
-            plt.close(self._figure[0])
-            self._figure = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
 
 
 def parallel_env(**options: Any) -> FormationParallelEnv:

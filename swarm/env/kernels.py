@@ -133,8 +133,9 @@ def reward_kernel(err: np.ndarray, dist: np.ndarray, action: np.ndarray,
             total += o
         mean = total / max(count, 1)
         for i in range(N):
-            shared[b, i] = mean
-            reward[b, i] = local * own[b, i] + (1.0 - local) * mean
+            alive = before[b, i]
+            shared[b, i] = mean if alive else 0.0
+            reward[b, i] = local * own[b, i] + (1.0 - local) * mean if alive else 0.0
 
 
 @numba.njit(cache=True)

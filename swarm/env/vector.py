@@ -51,6 +51,7 @@ class FormationVectorEnv:
                                        np.broadcast_to(a.high, (*shape, *a.shape)),
                                        dtype=np.float32)
         self.max_cycles = self.core.max_cycles
+        self.render_mode = None  # (no rendering of the batch: formation_v0 renders one)
         self._seed = self.core.scenario.seed
         self._done = False
         self._last: np.ndarray | None = None
