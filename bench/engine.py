@@ -58,13 +58,13 @@ def drone_steps_per_second(n: int, steps: int, threads: int) -> float:
 def formation_rate(s: Scenario, repeats: int = 3) -> tuple[float, float, float]:
     """``simulate(s)``'s best drone-steps/s over ``repeats`` runs; the share of
     :func:`swarm.sim.fly`'s time outside the compiled exchange loop
-    (:func:`swarm.sim.fly_kernel`: the trajectory rows, the calls); the share of that
+    (:func:`swarm.engine.fly_kernel`: the trajectory rows, the calls); the share of that
     loop's time the wind takes (the same run without wind, timed the same way)."""
     warm_up(s)
     simulate(replace(s, duration_s=0.1))
 
     def timed(sc: Scenario) -> tuple[float, float]:
-        inner = sim.fly_kernel
+        inner = sim.fly_kernel  # (the name swarm.sim's fly calls)
         spent = [0.0]
 
         def kernel(*args: object) -> tuple[int, int]:

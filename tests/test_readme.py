@@ -71,6 +71,46 @@ def test_along_the_chain_pva_errors_grow_slowly_and_pv_ones_fast(generated):
         assert low < ratio < high, (law, ratio)
 
 
+@pytest.fixture(scope="module")
+def floor():
+    gen = readme_blocks.load("string_floor")
+    got = gen.rows()
+    return gen, {(air, law): m for air, law, m in got}, gen.table(got)
+
+
+def test_the_readme_string_floor_table_is_the_generated_one(floor):
+    gen, _, table = floor
+    block = readme_blocks.block((ROOT / "README.md").read_text(), gen.BLOCK)
+    assert block, "README.md lacks the generated string-floor table"
+    ours, theirs = _rows(table), _rows(block)
+    assert ours.keys() == theirs.keys()
+    for key, cells in ours.items():
+        for got, shown in zip(cells, theirs[key], strict=True):
+            if got == "-" or shown == "-":
+                assert got == shown, key
+                continue
+            # gains to 2 decimals; millimetres to 1 or 2: one unit in the last digit
+            digits = len(shown.split(".")[1])
+            assert abs(float(got) - float(shown)) <= 1.1 * 10.0**-digits, (key, got, shown)
+
+
+def test_what_the_readme_says_of_the_string_floor_holds(floor):
+    gen, rows, _ = floor
+    wind, calm = "the scenario's", "calm"
+    gains = {law: m["string_gain"] for (air, law), m in rows.items() if air == wind}
+    assert min(gains.values()) > 1.0  # none reaches 1
+    for law in ("decentralised PD", "relay (experiment)"):
+        assert abs(gains[law] - gains["pva"]) < 0.1, law  # the air's, not the law's
+    growth = {key: gen.growth_per_hop_m(m) for key, m in rows.items()}
+    assert growth[(calm, "pva, exchanges at 250 Hz")] < growth[(calm, "pva")] / 4
+    assert growth[(calm, "pva, exchanges at 1000 Hz")] <= growth[(calm, "pva, exchanges at 250 Hz")]
+    first = {key: gen.by_hop(m)[1][0] for key, m in rows.items()}
+    assert first[(calm, "pva")] < first[(wind, "pva")] / 10
+    for air in (wind, calm):
+        assert growth[(air, "pv")] > 100 * growth[(air, "pva")], air
+    assert first[(calm, "decentralised PD")] < gen.ROUND_OFF_M
+
+
 # ------------------------------------------------------------ the controllers' section
 
 

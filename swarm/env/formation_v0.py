@@ -85,6 +85,12 @@ ground, a flip, runaway speed or distance, a non-finite state), ``collision`` (t
 drones closer than ``collision_distance_m``, default two arm lengths: both end),
 ``tilt`` (beyond ``tilt_limit_deg``), ``volume`` (leaving the volume).
 
+Rendering: ``render_mode="rgb_array"`` returns the top view (:mod:`swarm.env.render`);
+``"human"`` shows the first copy in the project's live web view (:mod:`swarm.env.viewer`)
+from the first render, served on ``view_host`` (default 127.0.0.1: this machine only) and
+``view_port`` (default 0: any free port; the address is printed and in ``view_url``),
+and paces the decisions to real time.
+
 Wind: the scenario's shared field. ``reset(seed=s)`` draws it with seed ``s`` (the first
 reset without a seed keeps the scenario's own, so the default episode is ``swarm run``'s;
 a later one without a seed draws the next from the last seed). Two resets with one seed
