@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import readme_blocks
@@ -39,14 +38,7 @@ def table(r: dict[str, dict]) -> str:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--write", action="store_true", help="replace the table in README.md")
-    args = p.parse_args()
-    text = table(rows())
-    if args.write:
-        readme_blocks.write({BLOCK: text})
-    print(text)
-
+    readme_blocks.main(__doc__, lambda: {BLOCK: table(rows())})
 
 if __name__ == "__main__":
     main()

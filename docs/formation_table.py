@@ -11,7 +11,6 @@ RMS and max formation error, the string gain and the spacing errors' growth per 
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import replace
 from pathlib import Path
 
@@ -58,14 +57,7 @@ def table(reps: dict[str, dict[str, dict]]) -> str:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--write", action="store_true", help="replace the table in README.md")
-    args = p.parse_args()
-    text = table(reports())
-    if args.write:
-        readme_blocks.write({BLOCK: text})
-    print(text)
-
+    readme_blocks.main(__doc__, lambda: {BLOCK: table(reports())})
 
 if __name__ == "__main__":
     main()

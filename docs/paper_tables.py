@@ -14,7 +14,6 @@ blocks, to the printed digits, and that the figures its prose quotes are these.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import io
 import json
@@ -63,14 +62,7 @@ def blocks(res: dict[str, dict]) -> dict[str, str]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--write", action="store_true", help="replace the blocks in README.md")
-    args = p.parse_args()
-    new = blocks(results())
-    if args.write:
-        readme_blocks.write(new)
-    print("\n\n".join(new.values()))
-
+    readme_blocks.main(__doc__, lambda: blocks(results()))
 
 if __name__ == "__main__":
     main()

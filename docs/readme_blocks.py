@@ -7,9 +7,11 @@ beside this file (``formation_table.py``, ``paper_tables.py``) write theirs with
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
 import re
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 
@@ -53,3 +55,17 @@ def load(script: str) -> ModuleType:
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def main(doc: str, generate: Callable[[], dict[str, str]]) -> None:
+    """A generator's command line: print the blocks ``generate()`` returns (by name),
+    and with ``--write`` replace them in README.md. ``doc``: the generator's docstring
+    (its first line is the help)."""
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
+    p.add_argument("--write", action="store_true", help="replace the blocks in README.md")
+    args = p.parse_args()
+    blocks = generate()
+    if args.write:
+        write(blocks)
+    for name, text in blocks.items():
+        print(f"{name}:\n{text}\n" if len(blocks) > 1 else text)

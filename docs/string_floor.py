@@ -20,7 +20,6 @@ of it.
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import replace
 from pathlib import Path
 
@@ -116,14 +115,7 @@ def table(got: list[tuple[str, str, dict]]) -> str:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--write", action="store_true", help="replace the table in README.md")
-    args = p.parse_args()
-    text = table(rows())
-    if args.write:
-        readme_blocks.write({BLOCK: text})
-    print(text)
-
+    readme_blocks.main(__doc__, lambda: {BLOCK: table(rows())})
 
 if __name__ == "__main__":
     main()

@@ -12,7 +12,6 @@ README.md holds these tables, to the printed digits.
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import replace
 from pathlib import Path
 
@@ -120,15 +119,7 @@ def tables(reps: dict[str, dict]) -> dict[str, str]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--write", action="store_true", help="replace the tables in README.md")
-    args = p.parse_args()
-    blocks = tables(reports())
-    if args.write:
-        readme_blocks.write(blocks)
-    for name, text in blocks.items():
-        print(f"{name}:\n{text}\n")
-
+    readme_blocks.main(__doc__, lambda: tables(reports()))
 
 if __name__ == "__main__":
     main()

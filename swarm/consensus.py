@@ -25,9 +25,10 @@ is told the acceleration it must match, instead of learning it from its own lag.
 States are exchanged at ``comm_hz``. Between exchanges (``tau`` after one) ``pva``
 predicts each talker to move as its slot does, with its deviation from the slot
 extrapolated at constant acceleration, ``D + D' tau + D'' tau^2 / 2``; ``pv`` moves the
-reference with its held velocity. The engines (:mod:`swarm.sim`) build references from
-:func:`talker_means` (in-process) and :func:`talker_weights` (a drone process) of the
-same deviations, so both compute the same numbers.
+reference with its held velocity. The engines build references from the same edge
+lists (:func:`talker_lists`: all of them in-process, :func:`talker_weights` a drone
+process's own) and the same sum (:func:`weighted_sum`), so both compute the same
+numbers.
 """
 
 from __future__ import annotations

@@ -10,9 +10,9 @@ from docs_scripts import readme_blocks
 from swarm.compare_kinds import RECOVERY_BANDS_M
 
 ROOT = Path(__file__).resolve().parent.parent
-# The table prints metres to 3 decimals and gains to 2: a figure may differ by one unit
-# in its last digit (another CPU or BLAS rounding the same run differently), no more.
-TOL = {2: 0.011, 3: 0.0011}
+# A generated table's figure may differ from the README's by one unit in its last printed
+# digit (another CPU or BLAS rounding the same run differently), no more: TOL units.
+TOL = 1.1
 
 
 def _rows(table: str) -> dict[tuple[str, str], list[str]]:
@@ -30,11 +30,10 @@ def generated():
     return gen, reps, gen.table(reps)
 
 
-def test_the_readme_formation_table_is_the_generated_one(generated):
-    gen, _, table = generated
-    text = (ROOT / "README.md").read_text()
-    block = readme_blocks.block(text, gen.BLOCK)
-    assert block, "README.md lacks the generated formation table"
+def _assert_the_readme_shows(name: str, table: str) -> None:
+    """README.md's block ``name`` is ``table`` to the printed digits (see TOL)."""
+    block = readme_blocks.block((ROOT / "README.md").read_text(), name)
+    assert block, f"README.md lacks the generated {name!r} block"
     ours, theirs = _rows(table), _rows(block)
     assert ours.keys() == theirs.keys()
     for key, cells in ours.items():
@@ -43,7 +42,12 @@ def test_the_readme_formation_table_is_the_generated_one(generated):
                 assert got == shown, key
                 continue
             digits = len(shown.split(".")[1])
-            assert abs(float(got) - float(shown)) <= TOL[digits], (key, got, shown)
+            assert abs(float(got) - float(shown)) <= TOL * 10.0**-digits, (key, got, shown)
+
+
+def test_the_readme_formation_table_is_the_generated_one(generated):
+    gen, _, table = generated
+    _assert_the_readme_shows(gen.BLOCK, table)
 
 
 def test_consensus_ladrc_beats_decentralised_pd_on_every_formation(generated):
@@ -80,18 +84,7 @@ def floor():
 
 def test_the_readme_string_floor_table_is_the_generated_one(floor):
     gen, _, table = floor
-    block = readme_blocks.block((ROOT / "README.md").read_text(), gen.BLOCK)
-    assert block, "README.md lacks the generated string-floor table"
-    ours, theirs = _rows(table), _rows(block)
-    assert ours.keys() == theirs.keys()
-    for key, cells in ours.items():
-        for got, shown in zip(cells, theirs[key], strict=True):
-            if got == "-" or shown == "-":
-                assert got == shown, key
-                continue
-            # gains to 2 decimals; millimetres to 1 or 2: one unit in the last digit
-            digits = len(shown.split(".")[1])
-            assert abs(float(got) - float(shown)) <= 1.1 * 10.0**-digits, (key, got, shown)
+    _assert_the_readme_shows(gen.BLOCK, table)
 
 
 def test_what_the_readme_says_of_the_string_floor_holds(floor):
