@@ -346,7 +346,8 @@ class FormationCore:
         tick ``step``, as :meth:`References.rows` gives them."""
         B, N = self.B, self.N
         traj = self._traj_src.trajectory_rows(step, self.chunk)
-        traj_b = np.ascontiguousarray(np.broadcast_to(traj, (B, *traj.shape)))
+        traj_b = (traj[None] if B == 1  # (a view: one copy needs no copies)
+                  else np.ascontiguousarray(np.broadcast_to(traj, (B, *traj.shape))))
         if self.config.coupling == "decentralised":
             base = np.zeros((B, N, N_BASE))
             base[:, :, 0:3] = self._rel

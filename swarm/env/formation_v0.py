@@ -184,22 +184,23 @@ class FormationParallelEnv(ParallelEnv):
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         core = self.core
-        a = np.broadcast_to(core._neutral, (core.N, core._neutral.size)).copy()
+        a = np.empty((core.N, core._neutral.size))
+        a[:] = core._neutral
         for agent, act in actions.items():
             if act is not None:
                 a[self._index[agent]] = act
         out = core.step(a[None])
         live = self.agents
         idx = [self._index[g] for g in live]
-        obs, rew = out["obs"][0], out["reward"][0]
-        term, trunc = out["terminated"][0], bool(out["truncated"])
-        parts = {k: out[k][0] for k in ("formation_error_m", "separation_penalty", "effort",
-                                         "reward_own", "reward_shared")}
+        obs, trunc = out["obs"][0], bool(out["truncated"])
+        rew, term = out["reward"][0].tolist(), out["terminated"][0].tolist()
+        parts = {k: out[k][0].tolist() for k in ("formation_error_m", "separation_penalty",
+                                                  "effort", "reward_own", "reward_shared")}
         observations = {g: obs[i] for g, i in zip(live, idx, strict=True)}
-        rewards = {g: float(rew[i]) for g, i in zip(live, idx, strict=True)}
-        terminations = {g: bool(term[i]) for g, i in zip(live, idx, strict=True)}
+        rewards = {g: rew[i] for g, i in zip(live, idx, strict=True)}
+        terminations = {g: term[i] for g, i in zip(live, idx, strict=True)}
         truncations = dict.fromkeys(live, trunc)
-        infos = {g: {**{k: float(v[i]) for k, v in parts.items()},
+        infos = {g: {**{k: v[i] for k, v in parts.items()},
                      "terminated_by": core.reasons(0, i)} for g, i in zip(live, idx, strict=True)}
         self.agents = [g for g in live if not (terminations[g] or trunc)]
         if self.render_mode == "human":
