@@ -2,9 +2,10 @@
 form (swarm.env.vector), for 3, 12 and 100 agents, at 50 Hz decisions over the
 scenario's physics (1 kHz): ``python bench/env.py [--seconds S]``.
 
-Prints, per case: decisions per second, agent-steps per second, and the share of the
-time spent in the engine (``DroneSet.advance``: physics, wind, controllers); the rest is
-the environment's own Python and numpy (references, observations, reward, dicts). A
+Prints, per case (the best of three windows of ``S / 3``): decisions per second,
+agent-steps per second, and the share of the time spent in the engine
+(``DroneSet.advance``: physics, wind, controllers); the rest is the environment's own
+Python and numpy (references, observations, reward, dicts). A
 benchmark: it never fails.
 """
 
@@ -56,19 +57,28 @@ def _timed_engine(core: object) -> list[float]:
     return spent
 
 
+def _best_rate(step: object, spent: list[float], seconds: float) -> tuple[float, float]:
+    """Steps per second of ``step()`` and the engine's share of the time, in the best of
+    three windows of ``seconds / 3`` (this host's load comes in bursts)."""
+    best = (0.0, 0.0)
+    for _ in range(3):
+        spent[0] = 0.0
+        steps, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds / 3:
+            step()  # type: ignore[operator]
+            steps += 1
+        wall = time.perf_counter() - t0
+        best = max(best, (steps / wall, spent[0] / wall))
+    return best
+
+
 def single(n: int, seconds: float) -> tuple[float, float]:
     e = FormationParallelEnv(scenario=grid(n) if n != 3 else None, max_cycles=100_000)
     e.reset(seed=0)
     zero = {a: np.zeros(3, np.float32) for a in e.possible_agents}
     for _ in range(20):
         e.step(zero)
-    spent = _timed_engine(e.core)
-    steps, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        e.step(zero)
-        steps += 1
-    wall = time.perf_counter() - t0
-    return steps / wall, spent[0] / wall
+    return _best_rate(lambda: e.step(zero), _timed_engine(e.core), seconds)
 
 
 def batched(n: int, copies: int, seconds: float) -> tuple[float, float]:
@@ -77,16 +87,10 @@ def batched(n: int, copies: int, seconds: float) -> tuple[float, float]:
     zero = np.zeros((copies, n, 3), np.float32)
     for _ in range(5):
         v.step(zero)
-    spent = _timed_engine(v.core)
-    steps, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        v.step(zero)
-        steps += 1
-    wall = time.perf_counter() - t0
-    return steps / wall, spent[0] / wall
+    return _best_rate(lambda: v.step(zero), _timed_engine(v.core), seconds)
 
 
-def main(seconds: float = 2.0) -> None:
+def main(seconds: float = 3.0) -> None:
     print("formation_v0, 50 Hz decisions, 1 kHz physics, zero corrections ('reference')")
     print(f"{'form':<10}{'agents':>7}{'copies':>7}{'decisions/s':>14}"
           f"{'agent-steps/s':>15}{'engine share':>14}")
@@ -101,5 +105,5 @@ def main(seconds: float = 2.0) -> None:
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--seconds", type=float, default=2.0, help="per case")
+    p.add_argument("--seconds", type=float, default=3.0, help="per case")
     main(p.parse_args().seconds)
