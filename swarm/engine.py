@@ -166,6 +166,17 @@ def _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
     return 0
 
 
+@numba.njit(cache=True)
+def exchanged_kernel(x, c, out):
+    """What each drone tells its neighbours, ``out (M, 9)``: its position [m], velocity
+    [m/s] and the commanded acceleration of its last sample [m/s^2]."""
+    for m in range(x.shape[0]):
+        for q in range(6):
+            out[m, q] = x[m, q]
+        for q in range(3):
+            out[m, 6 + q] = c[m, S_ACC + q]
+
+
 @numba.njit(cache=True, error_model="numpy")
 def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_every, air,
                rotor, wparams, wmodes, wgusts, env, halted, crash_step, crash_why, step0, dt,
@@ -187,13 +198,8 @@ def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_
     done = 0
     while done < traj.shape[1]:
         k = min(chunk, traj.shape[1] - done)
+        exchanged_kernel(x, c, kin.reshape((n_copies * n, 9)))
         for b in range(n_copies):
-            for i in range(n):
-                m = b * n + i
-                for q in range(6):
-                    kin[b, i, q] = x[m, q]
-                for q in range(3):
-                    kin[b, i, 6 + q] = c[m, S_ACC + q]
             pva_rows_kernel(kin[b:b + 1], traj[b, done], rel[b], start[b], lists_start[b],
                             talker[b], weight[b], followers[b, :n_followers[b]],
                             held[b:b + 1], modes[b:b + 1], bases[b:b + 1])

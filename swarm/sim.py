@@ -24,9 +24,14 @@ import numpy as np
 from swarm import consensus, trajectory
 from swarm.control import kinds
 from swarm.control.cascade import ControllerConfig, initial_controller_state
-from swarm.control.layout import G_SLOT, S_ACC
+from swarm.control.layout import G_SLOT
 from swarm.control.mpc import Mpc
-from swarm.engine import advance_kernel, advance_parallel_kernel, fly_kernel
+from swarm.engine import (
+    advance_kernel,
+    advance_parallel_kernel,
+    exchanged_kernel,
+    fly_kernel,
+)
 from swarm.envelope import BREACHES
 from swarm.envelope import DivergenceError as DivergenceError  # (where users look for it)
 from swarm.logs import Logs
@@ -209,7 +214,9 @@ class DroneSet:
     def exchanged(self) -> np.ndarray:
         """What each owned drone tells its neighbours now ``(M, 9)``: position [m],
         velocity [m/s] and the commanded acceleration of its last sample [m/s^2]."""
-        return np.concatenate((self.x[:, 0:6], self.c[:, S_ACC:S_ACC + 3]), axis=1)
+        out = np.empty((len(self.rows), 9))
+        exchanged_kernel(self.x, self.c, out)
+        return out
 
 
 def warm_up(scenario: Scenario) -> None:
