@@ -3,11 +3,11 @@
     python bench/engine.py            # NUMBA_NUM_THREADS=2 python bench/engine.py, ...
 
 Prints a table for N = 1, 3, 100, 10 000 hovering drones at 1 kHz (no wind, so the
-figure is the model and the controllers; each the best of three runs): the serial
-kernel (what a drone set with a Python controller runs), and the parallel one on one
-thread and on all of numba's (``NUMBA_NUM_THREADS``), whatever the drone count
-(``DroneSet.threads`` takes all threads from ``swarm.sim.PARALLEL_MIN_DRONES`` drones,
-one below). Then
+figure is the model and the controllers; each the best of three runs, the three columns
+interleaved): the serial kernel (what a drone set with a Python controller runs), and
+the parallel one on one thread and on all of numba's (``NUMBA_NUM_THREADS``), whatever
+the drone count (``DroneSet.threads`` takes all threads from
+``swarm.sim.PARALLEL_MIN_DRONES`` drones, one below). Then
 ``simulate(triangle_wind)`` (three drones, turbulence and gusts, an exchange every 20
 ticks, on one thread) beside the plain three-drone figure on one thread, with the share
 of its time spent outside the compiled exchange loop and the wind's share of that loop,
@@ -36,27 +36,23 @@ from swarm.trajectory import N_TRAJ
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def drone_steps_per_second(n: int, steps: int, threads: int, repeats: int = 3) -> float:
+def drone_steps_per_second(n: int, steps: int, threads: int) -> float:
     """Hovering drones at (0, 0, 5), one advance over ``steps - 1`` ticks on ``threads``
-    threads of the parallel kernel (0: the serial kernel, the Python kinds'): the best of
-    ``repeats`` fresh sets (this host's load comes in bursts)."""
+    threads of the parallel kernel (0: the serial kernel, the Python kinds')."""
     base = load_scenario(ROOT / "scenarios" / "paper_step.toml")
     drones = tuple(DroneSpec(id=i, initial_position_m=(2.0, 1.0, 0.0)) for i in range(n))
     s = replace(base, drones=drones, duration_s=steps * base.dt_s, log_hz=10.0,
                 formation=Formation(leader=0, pinned=tuple(range(1, n))))
+    ds = DroneSet([s])
+    ds.parallel_threads = threads
     traj = np.zeros((1, steps, N_TRAJ))
     traj[:, :, 2] = 5.0  # hover at (0, 0, 5)
     mode = np.full(n, REF_TRAJECTORY)
     base_rows = np.zeros((n, N_BASE))
-    best = 0.0
-    for _ in range(repeats):
-        ds = DroneSet([s])
-        ds.parallel_threads = threads
-        ds.advance(traj[:, :1], mode, base_rows)  # warm (loads the cached machine code)
-        t0 = time.perf_counter()
-        ds.advance(traj[:, 1:], mode, base_rows)
-        best = max(best, n * (steps - 1) / (time.perf_counter() - t0))
-    return best
+    ds.advance(traj[:, :1], mode, base_rows)  # warm (loads the cached machine code)
+    t0 = time.perf_counter()
+    ds.advance(traj[:, 1:], mode, base_rows)
+    return n * (steps - 1) / (time.perf_counter() - t0)
 
 
 def formation_rate(s: Scenario, repeats: int = 3) -> tuple[float, float, float]:
@@ -107,9 +103,11 @@ def main() -> None:
           f"{'ratio':>6} {'x real time (1 kHz, 1 thread)':>30}")
     plain3 = 0.0
     for n, steps in ((1, 40001), (3, 20001), (100, 2001), (10_000, 101)):
-        serial = drone_steps_per_second(n, steps, 0)
-        one = drone_steps_per_second(n, steps, 1)
-        many = drone_steps_per_second(n, steps, threads)
+        best = [0.0, 0.0, 0.0]
+        for _ in range(3):  # interleaved, so that a burst of load meets every column alike
+            for k, th in enumerate((0, 1, threads)):
+                best[k] = max(best[k], drone_steps_per_second(n, steps, th))
+        serial, one, many = best
         plain3 = one if n == 3 else plain3
         print(f"{n:>7} {serial:>11,.0f} {one:>11,.0f} {many:>11,.0f} {many / one:>6.2f} "
               f"{one / n / 1000:>30,.1f}")
