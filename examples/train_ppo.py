@@ -27,11 +27,9 @@ from swarm.env import formation_v0
 from swarm.env.vector import FormationVectorEnv
 
 
-def make_env(scenario: str | None, max_cycles: int) -> Any:
-    options: dict[str, Any] = {"max_cycles": max_cycles}
-    if scenario is not None:
-        options["scenario"] = scenario
-    return formation_v0.parallel_env(**options)
+def env_options(scenario: str | None, max_cycles: int) -> dict[str, Any]:
+    """formation_v0's options for the scenario (None: its default) and episode length."""
+    return {"max_cycles": max_cycles, **({} if scenario is None else {"scenario": scenario})}
 
 
 def shared_policy_vec_env(venv: FormationVectorEnv) -> Any:
@@ -124,9 +122,7 @@ def main(argv: list[str] | None = None) -> None:
 
     from stable_baselines3 import PPO
 
-    options: dict[str, Any] = {"max_cycles": args.max_cycles}
-    if args.scenario is not None:
-        options["scenario"] = args.scenario
+    options = env_options(args.scenario, args.max_cycles)
     vec = shared_policy_vec_env(FormationVectorEnv(args.copies, **options))
     model = PPO("MlpPolicy", vec, n_steps=256, batch_size=256, learning_rate=3e-4,
                 policy_kwargs={"log_std_init": -2.0}, seed=args.seed, verbose=0)
@@ -135,7 +131,7 @@ def main(argv: list[str] | None = None) -> None:
     model.save(args.out / "model")
     vec.close()
 
-    env = make_env(args.scenario, args.max_cycles)
+    env = formation_v0.parallel_env(**options)
     zero = np.zeros(env.action_space(env.possible_agents[0]).shape, np.float32)
 
     def trained(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
