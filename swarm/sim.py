@@ -17,6 +17,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numba
 import numpy as np
@@ -45,6 +46,21 @@ N_DIST = 6
 # From how many drones DroneSet.advance runs the parallel kernel on all threads: below
 # it, waking the threads costs more than they gain (bench/engine.py measures both sides).
 PARALLEL_MIN_DRONES = 64
+
+T = TypeVar("T")
+
+
+def on_threads(threads: int, outer: int, run: Callable[..., T], *args: Any) -> T:
+    """``run(*args)`` with numba's parallel regions on ``threads`` threads, where that is
+    fewer than its ``outer`` count (what ``numba.get_num_threads()`` gave), and on all
+    ``outer`` after (a plain call: it sits on every small set's advance)."""
+    if threads >= outer:
+        return run(*args)
+    numba.set_num_threads(threads)
+    try:
+        return run(*args)
+    finally:
+        numba.set_num_threads(outer)
 
 
 def _disturbance_row(scenario: Scenario) -> np.ndarray:
@@ -165,14 +181,8 @@ class DroneSet:
         threads = self.threads(outer)
         if threads == 0:
             crashed = advance_kernel(*args)
-        elif threads >= outer:
-            crashed = advance_parallel_kernel(*args)
         else:
-            numba.set_num_threads(threads)
-            try:
-                crashed = advance_parallel_kernel(*args)
-            finally:
-                numba.set_num_threads(outer)
+            crashed = on_threads(threads, outer, advance_parallel_kernel, *args)
         self.step += traj.shape[1]
         return int(crashed)
 
@@ -372,10 +382,8 @@ def _fly_compiled(drones: DroneSet, refs: Sequence[References], packed: tuple) -
     held = packed[-1]
     total, chunk = drones.scenarios[0].steps, refs[0].chunk
     block = chunk * max(1, _BLOCK_ROWS // (len(refs) * chunk))
-    outer = numba.get_num_threads()
-    threads = max(1, min(drones.threads(outer), outer))
-    numba.set_num_threads(threads)
-    try:
+
+    def run() -> None:
         while drones.step < total and not drones.halted.all():
             step = drones.step
             n = min(block, total - step)
@@ -390,8 +398,9 @@ def _fly_compiled(drones: DroneSet, refs: Sequence[References], packed: tuple) -
                 r._step = step + (done - 1) // chunk * chunk
             if crashed:
                 _halt_crashed(drones, np.arange(len(refs) + 1) * len(refs[0].scenario.drones))
-    finally:
-        numba.set_num_threads(outer)
+
+    outer = numba.get_num_threads()
+    on_threads(max(1, drones.threads(outer)), outer, run)
 
 
 def simulate(scenario: Scenario, kind: str | None = None,
