@@ -4,18 +4,27 @@
     python docs/string_floor.py --write   # replace it in README.md
 
 ``chain12_corners`` (eleven hops) in its own wind and in calm air, under the laws a
-follower can fly: ``pva`` and ``pv`` (``formation.law``), decentralised PD (no coupling
-at all), and, as an experiment, a *relay*: each follower tracks its talkers' estimate of
-the leader's deviation from its slot instead of their own deviation, so that no drone's
-disturbance reaches the drones behind it (built here with :func:`swarm.sim.fly`'s
-``adjust`` hook; not a law the product offers). In calm air ``pva`` also runs with its
-states exchanged at 250 Hz and 1 kHz. Per row: the string gain (the largest ratio of the
-worst formation error between successive hop levels), the worst error at the first and
-at the last hop, and the growth per hop (the least-squares slope of the worst error
-against the hop level; the string gain is "-" where the errors are round-off).
-``tests/test_readme.py``
-checks that README.md holds this table, to the printed digits, and what the README says
-of it.
+follower can fly: ``pva`` and ``pv`` (``formation.law``), decentralised LADRC and PD (no
+coupling at all), and, as an experiment, a *relay*: each follower tracks its talkers'
+estimate of the leader's deviation from its slot instead of their own deviation, so that
+no drone's disturbance reaches the drones behind it (built here with
+:func:`swarm.sim.fly`'s ``adjust`` hook; not a law the product offers). In the wind, a
+follower that hears the leader itself at every tick (a star graph exchanging at
+``1 / dt_s``: the most a follower can know of the leader), its errors grouped by the
+chain's hops. In calm air ``pva`` also runs with its states exchanged at
+250 Hz and 1 kHz. Per row: the string gain (the largest ratio of the worst formation
+error between successive hop levels), the worst error at the first and at the last hop,
+and the growth per hop (the least-squares slope of the worst error against the hop
+level; the string gain is "-" where the errors are round-off).
+
+A second table (block ``string-seeds``) flies the chain in the scenario's wind under
+other seeds: per seed the string gain of ``pva``, of hearing the leader at every tick,
+and of the air itself,
+:func:`air_gain`: the same ratio taken of the worst horizontal difference between the air
+a drone meets and the air the leader meets at that moment.
+
+``tests/test_readme.py`` checks that README.md holds both tables, to the printed digits,
+and what the README says of them.
 """
 
 from __future__ import annotations
@@ -27,14 +36,18 @@ import numpy as np
 import readme_blocks
 
 from swarm import consensus
+from swarm.consensus import hops
 from swarm.references import REF_CONSENSUS, References
-from swarm.report import formation_metrics
+from swarm.report import formation_metrics, string_stability
 from swarm.scenario import Scenario, load_scenario
 from swarm.sim import DroneSet, RunResult, fly, simulate
 from swarm.slots import slots_kernel
 
 ROOT = Path(__file__).resolve().parent.parent
 BLOCK = "string-floor"  # its name in README.md (readme_blocks)
+SEEDS_BLOCK = "string-seeds"
+SEEDS = (1, 2, 3, 4)  # besides the scenario's own
+BOUND = "every follower hears the leader each tick"
 # Identical drones in identical air fly identical errors: a formation error below this is
 # round-off, and a ratio of two of them no string gain ("-") [m].
 ROUND_OFF_M = 1e-6
@@ -70,9 +83,45 @@ def relay(s: Scenario) -> RunResult:
     return RunResult(s, "relay", drones.logs, drones.sat_steps.copy())
 
 
+def chain_hops(s: Scenario) -> np.ndarray:
+    """Each drone's hops from the leader in ``s``'s own graph ``(N,)``."""
+    return hops(consensus.build_graph(s))
+
+
+def by_chain(s: Scenario, r: RunResult) -> dict:
+    """The string figures of run ``r`` (of ``s`` or of ``s`` with another graph),
+    its drones grouped by their hops in ``s``'s graph."""
+    per = formation_metrics(r)["drones"]
+    return string_stability({int(i): d["max_formation_error_m"] for i, d in per.items()},
+                            chain_hops(s))
+
+
+def hearing_the_leader(s: Scenario) -> RunResult:
+    """``s`` with every follower hearing the leader at every tick."""
+    leader, n = s.leader_index, len(s.drones)
+    star = replace(s.formation, edges=tuple((i, leader) for i in range(n) if i != leader))
+    return simulate(replace(s, formation=star, comm_hz=1.0 / s.dt_s))
+
+
+def air_gain(s: Scenario, r: RunResult) -> float:
+    """The string gain of the air: the largest ratio between successive hop levels of
+    the worst horizontal difference between the air a drone meets and the air the leader
+    meets at the same sample, after ``trajectory.start_s`` [m/s over m/s]."""
+    lg = r.logs
+    air = lg.wind[lg.t >= s.trajectory.start_s, :, 0:2]
+    diff = np.linalg.norm(air - air[:, s.leader_index:s.leader_index + 1], axis=-1)
+    worst = {i: float(diff[:, i].max()) for i in range(len(s.drones))}
+    return string_stability(worst, chain_hops(s))["string_gain"]
+
+
+def chain() -> Scenario:
+    """The shipped chain, ``chain12_corners``."""
+    return load_scenario(ROOT / "scenarios" / "chain12_corners.toml")
+
+
 def rows() -> list[tuple[str, str, dict]]:
     """``(air, law, swarm metrics)`` per row of the table."""
-    s = load_scenario(ROOT / "scenarios" / "chain12_corners.toml")
+    s = chain()
     calm = replace(s, wind=replace(s.wind, mean_speed_mps=0.0, turbulence="none", gusts=()))
 
     def law(sc: Scenario, name: str) -> Scenario:
@@ -82,10 +131,34 @@ def rows() -> list[tuple[str, str, dict]]:
     for air, sc in (("the scenario's", s), ("calm", calm)):
         runs += [(air, "pva", simulate(sc)), (air, "pv", simulate(law(sc, "pv"))),
                  (air, "relay (experiment)", relay(sc)),
+                 (air, "decentralised LADRC", simulate(sc, coupling="decentralised")),
                  (air, "decentralised PD", simulate(sc, kind="pd", coupling="decentralised"))]
     runs += [("calm", f"pva, exchanges at {hz:g} Hz", simulate(replace(calm, comm_hz=hz)))
              for hz in (250.0, 1000.0)]
-    return [(air, name, formation_metrics(r)["swarm"]) for air, name, r in runs]
+    out = [(air, name, formation_metrics(r)["swarm"]) for air, name, r in runs]
+    out.insert(1, ("the scenario's", BOUND, by_chain(s, hearing_the_leader(s))))
+    return out
+
+
+def seed_rows() -> list[tuple[int, float, float, float]]:
+    """``(seed, pva's string gain, hearing the leader's, the air's)`` for the scenario's
+    seed and :data:`SEEDS`."""
+    out = []
+    for seed in (chain().seed, *SEEDS):
+        s = replace(chain(), seed=seed)
+        pva = simulate(s)
+        out.append((seed, formation_metrics(pva)["swarm"]["string_gain"],
+                    by_chain(s, hearing_the_leader(s))["string_gain"], air_gain(s, pva)))
+    return out
+
+
+def seeds_table(got: list[tuple[int, float, float, float]]) -> str:
+    """The Markdown table of :func:`seed_rows`."""
+    lines = ["| seed | string gain: pva | every follower hears the leader each tick "
+             "| the air |",
+             "| ---: | ---: | ---: | ---: |"]
+    lines += [f"| {seed} | {g:.2f} | {b:.2f} | {a:.2f} |" for seed, g, b, a in got]
+    return "\n".join(lines)
 
 
 def by_hop(m: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -115,7 +188,9 @@ def table(got: list[tuple[str, str, dict]]) -> str:
 
 
 def main() -> None:
-    readme_blocks.main(__doc__, lambda: {BLOCK: table(rows())})
+    readme_blocks.main(__doc__, lambda: {BLOCK: table(rows()),
+                                         SEEDS_BLOCK: seeds_table(seed_rows())})
+
 
 if __name__ == "__main__":
     main()

@@ -15,11 +15,12 @@ ROOT = Path(__file__).resolve().parent.parent
 TOL = 1.1
 
 
-def _rows(table: str) -> dict[tuple[str, str], list[str]]:
+def _rows(table: str, labels: int) -> dict[tuple[str, ...], list[str]]:
+    """A Markdown table's rows by their first ``labels`` cells."""
     out = {}
     for line in table.splitlines()[2:]:
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        out[(cells[0], cells[1])] = cells[2:]
+        out[tuple(cells[:labels])] = cells[labels:]
     return out
 
 
@@ -30,11 +31,12 @@ def generated():
     return gen, reps, gen.table(reps)
 
 
-def _assert_the_readme_shows(name: str, table: str) -> None:
-    """README.md's block ``name`` is ``table`` to the printed digits (see TOL)."""
+def _assert_the_readme_shows(name: str, table: str, labels: int = 2) -> None:
+    """README.md's block ``name`` is ``table`` to the printed digits (see TOL); its rows
+    are named by their first ``labels`` cells."""
     block = readme_blocks.block((ROOT / "README.md").read_text(), name)
     assert block, f"README.md lacks the generated {name!r} block"
-    ours, theirs = _rows(table), _rows(block)
+    ours, theirs = _rows(table, labels), _rows(block, labels)
     assert ours.keys() == theirs.keys()
     for key, cells in ours.items():
         for got, shown in zip(cells, theirs[key], strict=True):
@@ -78,22 +80,27 @@ def test_along_the_chain_pva_errors_grow_slowly_and_pv_ones_fast(generated):
 @pytest.fixture(scope="module")
 def floor():
     gen = readme_blocks.load("string_floor")
-    got = gen.rows()
-    return gen, {(air, law): m for air, law, m in got}, gen.table(got)
+    got, seeds = gen.rows(), gen.seed_rows()
+    return (gen, {(air, law): m for air, law, m in got}, gen.table(got), seeds,
+            gen.seeds_table(seeds))
 
 
-def test_the_readme_string_floor_table_is_the_generated_one(floor):
-    gen, _, table = floor
+def test_the_readme_string_floor_tables_are_the_generated_ones(floor):
+    gen, _, table, _, seeds = floor
     _assert_the_readme_shows(gen.BLOCK, table)
+    _assert_the_readme_shows(gen.SEEDS_BLOCK, seeds, labels=1)
 
 
 def test_what_the_readme_says_of_the_string_floor_holds(floor):
-    gen, rows, _ = floor
+    gen, rows, _, seeds, _ = floor
     wind, calm = "the scenario's", "calm"
     gains = {law: m["string_gain"] for (air, law), m in rows.items() if air == wind}
     assert min(gains.values()) > 1.0  # none reaches 1
-    for law in ("decentralised PD", "relay (experiment)"):
+    for law in (gen.BOUND, "decentralised LADRC", "decentralised PD", "relay (experiment)"):
         assert abs(gains[law] - gains["pva"]) < 0.1, law  # the air's, not the law's
+    for seed, pva, hearing, air in seeds:
+        assert min(pva, hearing, air) > 1.0, seed
+        assert abs(pva - hearing) < 0.15, seed
     growth = {key: gen.growth_per_hop_m(m) for key, m in rows.items()}
     assert growth[(calm, "pva, exchanges at 250 Hz")] < growth[(calm, "pva")] / 4
     assert growth[(calm, "pva, exchanges at 1000 Hz")] <= growth[(calm, "pva, exchanges at 250 Hz")]
@@ -101,7 +108,8 @@ def test_what_the_readme_says_of_the_string_floor_holds(floor):
     assert first[(calm, "pva")] < first[(wind, "pva")] / 10
     for air in (wind, calm):
         assert growth[(air, "pv")] > 100 * growth[(air, "pva")], air
-    assert first[(calm, "decentralised PD")] < gen.ROUND_OFF_M
+    for law in ("decentralised LADRC", "decentralised PD"):
+        assert first[(calm, law)] < gen.ROUND_OFF_M, law
 
 
 # ------------------------------------------------------------ the controllers' section
