@@ -41,7 +41,6 @@ import numpy as np
 from swarm import consensus, rundir
 from swarm.agent_flags import DroneExit, add_agent_arguments
 from swarm.control import kinds
-from swarm.control.layout import S_ACC
 from swarm.lockstep import KEEP_SENT, RESEND_S, StateInbox, recipients, wait_turn
 from swarm.messages import (
     Command,
@@ -132,7 +131,7 @@ class Drone:
             flags |= Flags.LEADER
         return own_state(self.opts.run_id, self.opts.drone_id, tick, self.set.step * self.s.dt_s,
                          self.set.x[0], lg.disturbance_estimate[row, 0], lg.reference[row, 0],
-                         lg.rotor_speed[row, 0], self.set.c[0, S_ACC:S_ACC + 3], flags,
+                         lg.rotor_speed[row, 0], self.set.exchanged()[0, 6:9], flags,
                          time.time())
 
     def send(self, msg: StateMessage) -> None:
