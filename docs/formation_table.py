@@ -3,9 +3,11 @@
     python docs/formation_table.py           # print the table (Markdown)
     python docs/formation_table.py --write   # replace it in README.md
 
-Per scenario, the rows of ``swarm compare SCENARIO --json`` (the pva law, the default)
-and ``swarm compare SCENARIO --law pv --json`` (consensus-LADRC under the law before):
-RMS and max formation error, the string gain and the spacing errors' growth per hop.
+Per scenario, the rows of ``swarm compare SCENARIO --json`` (the pva law, the default:
+all four controllers of the 2 x 2 design) and ``swarm compare SCENARIO --law pv --json``
+(consensus-LADRC under the law before): RMS and max formation error, the rotors' time
+saturated after ``trajectory.start_s``, the string gain and the spacing errors' growth
+per hop.
 ``tests/test_readme.py`` checks that README.md holds this table, to the printed digits.
 """
 
@@ -25,7 +27,9 @@ SCENARIOS = ("triangle_wind", "v7_lemniscate", "v5_corners", "chain12_corners",
 BLOCK = "formation-table"  # its name in README.md (readme_blocks)
 ROWS = (("consensus_ladrc", "pva", "consensus-LADRC, pva"),
         ("consensus_ladrc", "pv", "consensus-LADRC, pv"),
-        ("decentralised_pd", "pva", "decentralised PD"))
+        ("decentralised_pd", "pva", "decentralised PD"),
+        ("decentralised_ladrc", "pva", "decentralised LADRC"),  # the 2 x 2 design's
+        ("consensus_pd", "pva", "consensus PD, pva"))  # other two cells
 
 
 def reports() -> dict[str, dict[str, dict]]:
@@ -44,20 +48,22 @@ def _cell(v: float | None, digits: int = 3) -> str:
 
 def table(reps: dict[str, dict[str, dict]]) -> str:
     """The Markdown table of :func:`reports`."""
-    lines = ["| scenario | controller | RMS formation [m] | max formation [m] | string gain "
-             "| spacing growth per hop |",
-             "| --- | --- | ---: | ---: | ---: | ---: |"]
+    lines = ["| scenario | controller | RMS formation [m] | max formation [m] "
+             "| saturated after start [s] | string gain | spacing growth per hop |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]
     for name, by_law in reps.items():
         for ctrl, law, label in ROWS:
             r = by_law[law][ctrl]
-            lines.append(f"| {name} | {label} | {_cell(r['rms_formation_error_m'])} | "
-                         f"{_cell(r['max_formation_error_m'])} | {_cell(r['string_gain'], 2)} "
-                         f"| {_cell(r['spacing_growth_per_hop'], 2)} |")
+            cells = (_cell(r["rms_formation_error_m"]), _cell(r["max_formation_error_m"]),
+                     _cell(r["saturation_after_start_s"], 2), _cell(r["string_gain"], 2),
+                     _cell(r["spacing_growth_per_hop"], 2))
+            lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def main() -> None:
     readme_blocks.main(__doc__, lambda: {BLOCK: table(reports())})
+
 
 if __name__ == "__main__":
     main()

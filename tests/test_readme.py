@@ -65,8 +65,23 @@ def test_a_twelve_row_v_holds_together_under_pva_and_not_under_pv(generated):
     v24 = reps["v24_lemniscate"]
     drones = v24["pva"]["consensus_ladrc"]["drones"]
     assert max(d["max_formation_error_m"] or 0.0 for d in drones.values()) < 0.5
-    assert v24["pva"]["consensus_ladrc"]["saturation_after_start_s"] == 0.0
     assert v24["pv"]["consensus_ladrc"]["max_formation_error_m"] > 1.0
+
+
+def test_what_the_readme_says_of_the_two_by_two_design_holds(generated):
+    _, reps, _ = generated
+    for name, by_law in reps.items():
+        rep = by_law["pva"]
+        rms = {ctrl: rep[ctrl]["rms_formation_error_m"] for ctrl in
+               ("consensus_ladrc", "decentralised_ladrc", "consensus_pd", "decentralised_pd")}
+        ratio = rms["consensus_ladrc"] / rms["decentralised_ladrc"]
+        assert 0.8 < ratio < 1.2, (name, ratio)
+        assert (ratio > 1.0) == (name != "v24_lemniscate"), (name, ratio)
+        assert rms["consensus_pd"] > rms["decentralised_pd"], name
+        assert rep["consensus_ladrc"]["saturation_after_start_s"] == 0.0, name
+        assert rep["consensus_pd"]["saturation_after_start_s"] > 0.1, name
+        others = ("consensus_ladrc", "decentralised_ladrc", "decentralised_pd")
+        assert max(rep[c]["saturation_after_start_s"] for c in others) < 0.1, name
 
 
 def test_along_the_chain_pva_errors_grow_slowly_and_pv_ones_fast(generated):
