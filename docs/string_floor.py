@@ -1,7 +1,7 @@
-"""The README's table of where the chain's string gain comes from, generated.
+"""The README's tables of where the chain's string gain comes from, generated.
 
-    python docs/string_floor.py           # print the table (Markdown)
-    python docs/string_floor.py --write   # replace it in README.md
+    python docs/string_floor.py           # print the tables (Markdown)
+    python docs/string_floor.py --write   # replace them in README.md
 
 ``chain12_corners`` (eleven hops) in its own wind and in calm air, under the laws a
 follower can fly: ``pva`` and ``pv`` (``formation.law``), decentralised LADRC and PD (no
@@ -11,17 +11,16 @@ no drone's disturbance reaches the drones behind it (built here with
 :func:`swarm.sim.fly`'s ``adjust`` hook; not a law the product offers). In the wind, a
 follower that hears the leader itself at every tick (a star graph exchanging at
 ``1 / dt_s``: the most a follower can know of the leader), its errors grouped by the
-chain's hops. In calm air ``pva`` also runs with its states exchanged at
-250 Hz and 1 kHz. Per row: the string gain (the largest ratio of the worst formation
+chain's hops. In calm air ``pva`` also runs with its states exchanged at 250 Hz and
+1 kHz. Per row: the string gain (the largest ratio of the worst formation
 error between successive hop levels), the worst error at the first and at the last hop,
 and the growth per hop (the least-squares slope of the worst error against the hop
 level; the string gain is "-" where the errors are round-off).
 
 A second table (block ``string-seeds``) flies the chain in the scenario's wind under
 other seeds: per seed the string gain of ``pva``, of hearing the leader at every tick,
-and of the air itself,
-:func:`air_gain`: the same ratio taken of the worst horizontal difference between the air
-a drone meets and the air the leader meets at that moment.
+and of the air itself (:func:`air_gain`: the same ratio taken of the worst horizontal
+difference between the air a drone meets and the air the leader meets at that moment).
 
 ``tests/test_readme.py`` checks that README.md holds both tables, to the printed digits,
 and what the README says of them.
