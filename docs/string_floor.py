@@ -46,7 +46,7 @@ ROOT = Path(__file__).resolve().parent.parent
 BLOCK = "string-floor"  # its name in README.md (readme_blocks)
 SEEDS_BLOCK = "string-seeds"
 SEEDS = (1, 2, 3, 4)  # besides the scenario's own
-BOUND = "every follower hears the leader each tick"
+HEARING_THE_LEADER = "every follower hears the leader each tick"
 # Identical drones in identical air fly identical errors: a formation error below this is
 # round-off, and a ratio of two of them no string gain ("-") [m].
 ROUND_OFF_M = 1e-6
@@ -135,7 +135,8 @@ def rows() -> list[tuple[str, str, dict]]:
     runs += [("calm", f"pva, exchanges at {hz:g} Hz", simulate(replace(calm, comm_hz=hz)))
              for hz in (250.0, 1000.0)]
     out = [(air, name, formation_metrics(r)["swarm"]) for air, name, r in runs]
-    out.insert(1, ("the scenario's", BOUND, by_chain(s, hearing_the_leader(s))))
+    # beside pva: grouped by the chain's hops, not its own graph's (all one hop)
+    out.insert(1, ("the scenario's", HEARING_THE_LEADER, by_chain(s, hearing_the_leader(s))))
     return out
 
 

@@ -111,7 +111,8 @@ def test_what_the_readme_says_of_the_string_floor_holds(floor):
     wind, calm = "the scenario's", "calm"
     gains = {law: m["string_gain"] for (air, law), m in rows.items() if air == wind}
     assert min(gains.values()) > 1.0  # none reaches 1
-    for law in (gen.BOUND, "decentralised LADRC", "decentralised PD", "relay (experiment)"):
+    for law in (gen.HEARING_THE_LEADER, "decentralised LADRC", "decentralised PD",
+                "relay (experiment)"):
         assert abs(gains[law] - gains["pva"]) < 0.1, law  # the air's, not the law's
     for seed, pva, hearing, air in seeds:
         assert min(pva, hearing, air) > 1.0, seed
