@@ -143,9 +143,9 @@ def rows() -> list[tuple[str, str, dict]]:
 def seed_rows() -> list[tuple[int, float, float, float]]:
     """``(seed, pva's string gain, hearing the leader's, the air's)`` for the scenario's
     seed and :data:`SEEDS`."""
-    out = []
-    for seed in (chain().seed, *SEEDS):
-        s = replace(chain(), seed=seed)
+    out, shipped = [], chain()
+    for seed in (shipped.seed, *SEEDS):
+        s = replace(shipped, seed=seed)
         pva = simulate(s)
         out.append((seed, formation_metrics(pva)["swarm"]["string_gain"],
                     by_chain(s, hearing_the_leader(s))["string_gain"], air_gain(s, pva)))
