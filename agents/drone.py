@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm import consensus, rundir
+from swarm import consensus, rundir, warmup
 from swarm.agent_flags import DroneExit, add_agent_arguments
 from swarm.control import kinds
 from swarm.lockstep import KEEP_SENT, RESEND_S, StateInbox, recipients, wait_turn
@@ -53,7 +53,7 @@ from swarm.messages import (
 from swarm.references import References
 from swarm.rundir import EventLog
 from swarm.scenario import Scenario, load_scenario
-from swarm.sim import DroneSet, warm_up
+from swarm.sim import DroneSet
 from swarm.transport import MONITOR_HZ, Bus, Endpoints, IdInUseError, endpoints_from_args, logs_key
 
 EXIT_OK, EXIT_ID_IN_USE, EXIT_STALLED, EXIT_NO_START, EXIT_BAD_INPUT, EXIT_CRASHED = (
@@ -468,12 +468,13 @@ def main(opts: DroneOptions, bus: Bus | None = None) -> int:
         print(f"drone {opts.drone_id}: {opts.scenario}: no [[drone]] with id {opts.drone_id} "
               f"(ids: {list(scenario.drone_ids)})", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if bus is None and not opts.realtime:  # (the whole process: when the drone has it alone)
+        batch_scheduling()  # (before numba starts its threads, which inherit it)
+    # Load every kernel it may fly, as leader or follower, before it says "alive": what
+    # compiled after the start would stall the drones that wait on it.
+    warmup.ensure(["drone"], scenario, opts.coupling, opts.kind, out=sys.stdout)
     if bus is not None:
-        warm_up(scenario)
         return fly(opts, scenario, bus)
-    if not opts.realtime:  # (the whole process: only when the drone has it alone)
-        batch_scheduling()
-    warm_up(scenario)  # load the machine code before saying "alive"
     from swarm.transport import ZenohBus  # (zenoh loads only for a drone on the network)
 
     with ZenohBus(opts.run_id, opts.endpoints) as zenoh_bus:
@@ -494,7 +495,8 @@ def fly(opts: DroneOptions, scenario: Scenario, bus: Bus) -> int:
         if drone.stats["id_conflicts"]:
             raise IdInUseError(f"drone {opts.drone_id} is already alive in run "
                                f"{opts.run_id!r} (its states are on the bus)")
-        bus.declare_alive(opts.drone_id)
+        # (a launch's own drones, probe_s = 0, were handed their ids: no wait for others')
+        bus.declare_alive(opts.drone_id, timeout_s=1.0 if opts.probe_s > 0 else 0.0)
     except IdInUseError as exc:
         print(f"drone {opts.drone_id}: {exc}", file=sys.stderr)
         return EXIT_ID_IN_USE

@@ -3,12 +3,13 @@ beside the in-process engine on the same scenario, in one run.
 
     python bench/distributed.py [--seconds 10]
 
-For N = 3, 6, 12 drones (a V behind the triangle_wind leader, comm_hz = 50) it prints
-lock-step ticks per second, the real-time factor, the in-process engine's factor, and
-the CPU a drone process used per tick (all its threads, and its loop's own thread).
-Wall time counts from the start command to the last drone's last state (process start
-and Zenoh discovery excluded). Beside each row it measures the bare barrier: N processes
-that only exchange state messages over the same bus and feed as the drones
+First the quick start's warm start-up: spawn to first tick of three launches of
+``triangle_wind``. Then, for N = 3, 6, 12 drones (a V behind the triangle_wind leader,
+comm_hz = 50) it prints lock-step ticks per second, the real-time factor, the in-process
+engine's factor, and the CPU a drone process used per tick (all its threads, and its
+loop's own thread). Wall time counts from the start command to the last drone's last
+state (process start and Zenoh discovery excluded). Beside each row it measures the bare
+barrier: N processes that only exchange state messages over the same bus and feed as the drones
 (``ZenohBus`` + ``StateInbox``, in the same topology, the star through the launcher's
 ``Coordinator``, each addressing and waiting as a drone does: ``agents.drone.recipients``
 and ``wait_turn``), no plant, no controller, no launcher: the ceiling the drones work
@@ -105,7 +106,26 @@ def bare_barrier(n: int, ticks: int, star: bool) -> float:
     return min(got)
 
 
+def startup(runs: int = 3) -> list[float]:
+    """Spawn to first tick [s] of ``runs`` warm launches of the quick start's triangle
+    (flown for 2 s): from the launcher's first spawn to the start it sends once every
+    drone process has loaded its kernels and said it is alive (``startup_s``)."""
+    s = replace(load_scenario("triangle_wind"), duration_s=2.0)
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "s.toml"
+        path.write_text(scenario_to_toml(s))
+        for k in range(runs):
+            run = launch(LaunchOptions(scenario=path, out=Path(tmp) / f"run{k}", plots=False))
+            out.append(json.loads((run / "manifest.json").read_text())["startup_s"])
+    return out
+
+
 def main(seconds: float) -> None:
+    times = startup()
+    print(f"warm launch of triangle_wind, 3 drone processes: spawn to first tick "
+          f"{min(times):.2f}-{max(times):.2f} s over {len(times)} launches "
+          f"({', '.join(f'{t:.2f}' for t in times)})", flush=True)
     print(f"{'drones':>6} {'topology':>8} {'ticks/s':>9} {'x real time':>12} "
           f"{'in-process x':>13} {'bare barrier ticks/s':>21} {'drone CPU us/tick':>18} "
           f"{'loop us/tick':>13}")

@@ -30,8 +30,9 @@ import numpy as np
 import swarm.sim as sim
 from swarm.references import N_BASE, REF_TRAJECTORY, References
 from swarm.scenario import DroneSpec, Formation, Scenario, load_scenario
-from swarm.sim import DroneSet, fly, simulate, warm_up
+from swarm.sim import DroneSet, fly, simulate
 from swarm.trajectory import N_TRAJ
+from swarm.warmup import warm_drone
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -60,7 +61,7 @@ def formation_rate(s: Scenario, repeats: int = 3) -> tuple[float, float, float]:
     :func:`swarm.sim.fly`'s time outside the compiled exchange loop
     (:func:`swarm.engine.fly_kernel`: the trajectory rows, the calls); the share of that
     loop's time the wind takes (the same run without wind, timed the same way)."""
-    warm_up(s)
+    warm_drone(s)
     simulate(replace(s, duration_s=0.1))
 
     def timed(sc: Scenario) -> tuple[float, float]:

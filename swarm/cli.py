@@ -27,11 +27,12 @@ def load(path: str, law: str | None = None) -> Scenario:
 def run_main(scenario_path: str, controller: str | None, coupling: str, out: str | None,
              plots: bool, law: str | None = None) -> Path:
     """``swarm run``: the in-process engine; writes and returns the run directory."""
-    from swarm import rundir
+    from swarm import rundir, warmup
     from swarm.report import run_metrics, write_run
     from swarm.sim import simulate
 
     scenario = load(scenario_path, law)
+    warmup.ensure(["engine"], scenario, coupling, controller)  # (not timed: once per install)
     t0 = time.perf_counter()
     result = simulate(scenario, kind=controller, coupling=coupling)
     wall = time.perf_counter() - t0
@@ -68,9 +69,10 @@ def compare_main(scenario_path: str, out: str | None, plots: bool, as_json: bool
                  law: str | None = None, controllers: str | None = None) -> dict:
     """``swarm compare``: consensus-LADRC against decentralised PD on the same wind (the
     2 x 2 design), or with ``controllers`` the kinds named there (the paper's Table 5)."""
-    from swarm import rundir
+    from swarm import rundir, warmup
 
     scenario = load(scenario_path, law)
+    warmup.ensure(["engine"], scenario)
     path = Path(out) if out else rundir.default_run_dir(scenario.name, tag="compare")
     if controllers is not None:
         from swarm.compare_kinds import compare_kinds
@@ -165,7 +167,8 @@ def _print_launch_summary(path: Path) -> str:
     m, man = run.metrics["swarm"], run.manifest
     print(f"{man['scenario']}: {man['controller']} over {len(man['drone_ids'])} processes "
           f"({'real-time' if man.get('realtime') else 'lock-step'}), {man['status']}, "
-          f"wall {man['wall_s']:.2f} s")
+          f"wall {man['wall_s']:.2f} s" + (f" (drones started in {man['startup_s']:.1f} s)"
+                                           if man.get("startup_s") is not None else ""))
     print(f"  RMS formation error {_metres(m['rms_formation_error_m'])}, max "
           f"{_metres(m['max_formation_error_m'])}; RMS tracking "
           f"{_metres(m['rms_tracking_error_m'])}")
@@ -298,6 +301,38 @@ def check_main(scenario_path: str, as_json: bool) -> Scenario:
     return s
 
 
+def scenarios_main() -> dict[str, str]:
+    """``swarm scenarios``: the shipped scenarios, one line each (what any command that
+    takes a scenario also takes by name)."""
+    from swarm.scenario import shipped_folder, shipped_scenarios, summary
+
+    lines = {}
+    for name, path in shipped_scenarios().items():
+        s = load_scenario(path)
+        n = len(s.drones)
+        lines[name] = (f"{n} drone{'s' if n != 1 else ''}, {s.duration_s:g} s: "
+                       f"{s.description or summary(s)}")
+    width = max(map(len, lines), default=0)
+    for name, line in lines.items():
+        print(f"{name:<{width}}  {line}")
+    print(f"({len(lines)} in {shipped_folder()})")
+    return lines
+
+
+def warmup_main(scenario_path: str, parts: str) -> float:
+    """``swarm warmup``: compile (or load) the kernels of ``parts`` for a scenario now."""
+    from swarm import warmup
+
+    names = [p.strip() for p in parts.split(",") if p.strip()]
+    bad = [p for p in names if p not in warmup.PARTS]
+    if bad or not names:
+        raise CliError(f"--parts: expected some of {','.join(warmup.PARTS)}, got {parts!r}")
+    s = load_scenario(scenario_path)
+    took = warmup.ensure([p for p in warmup.PARTS if p in names], s)
+    print(f"{', '.join(names)}: ready in {took:.1f} s (cache {warmup.cache_folder()})")
+    return took
+
+
 def gather_main(run_dir: str, folders: list[str], plots: bool) -> list[int]:
     """``swarm gather``: merge drones' logs copied from other machines into a run."""
     from swarm.launch import gather
@@ -333,13 +368,6 @@ def web_main(args: argparse.Namespace) -> None:
                   coupling=args.coupling)
 
 
-def _default_scenario(name: str) -> str:
-    here = Path("scenarios") / name
-    if here.exists():
-        return str(here)
-    return str(Path(__file__).resolve().parent.parent / "scenarios" / name)
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="swarm", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -358,7 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="consensus law (default: the scenario's formation.law)")
 
     pp = sub.add_parser("paper", help="reproduce the paper's Table 2 beside its values")
-    pp.add_argument("scenario", nargs="?", default=_default_scenario("paper_step.toml"))
+    pp.add_argument("scenario", nargs="?", default="paper_step")
     pp.add_argument("--json", action="store_true", help="print one JSON object")
     c = sub.add_parser("compare", help="consensus-LADRC vs decentralised PD, same wind")
     c.add_argument("scenario")
@@ -372,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "e.g. ladrc,pd,smc,backstepping,mpc")
     _module_flag(c)
     mg = sub.add_parser("margins", help="inner-loop margins and sensitivity peaks at hover")
-    mg.add_argument("scenario", nargs="?", default=_default_scenario("paper_step.toml"))
+    mg.add_argument("scenario", nargs="?", default="paper_step")
     mg.add_argument("--delay-ms", type=float, default=None, metavar="MS",
                     help="input delay of the delay cases [ms] (default: one sample)")
     mg.add_argument("--motor-tau-ms", type=float, default=20.0, metavar="MS",
@@ -466,6 +494,14 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--pm-min", type=float, default=30.0, metavar="DEG",
                     help="eligible points have at least this nominal phase margin [deg]")
 
+    sub.add_parser("scenarios", help="list the shipped scenarios (each takes its name)")
+    wu = sub.add_parser("warmup", help="compile the kernels now (once per install; "
+                        "launch and run do it when needed)")
+    wu.add_argument("scenario", nargs="?", default="triangle_wind")
+    wu.add_argument("--parts", default="drone,engine,env", metavar="P1,P2",
+                    help="what to compile: drone (a drone process), engine (swarm run), "
+                         "env (formation_v0); default all")
+
     ag = sub.add_parser("agent", help="run one drone against a launch (here or elsewhere)")
     add_agent_arguments(ag)
     return p
@@ -504,6 +540,10 @@ def main(argv: list[str] | None = None) -> int:
                       args.robustness, args.duration, args.batch, args.pm_min)
         elif args.command == "agent":
             return agent_main(args)
+        elif args.command == "scenarios":
+            scenarios_main()
+        elif args.command == "warmup":
+            warmup_main(args.scenario, args.parts)
         elif args.command == "gather":
             gather_main(args.run_dir, args.folders, not args.no_plots)
         elif args.command == "replay":

@@ -15,6 +15,7 @@ cleanly with the data kept.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import json
 import os
@@ -31,13 +32,13 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm import consensus, rundir
+from swarm import consensus, rundir, warmup
 from swarm.agent_flags import DroneExit
 from swarm.logs import Logs
 from swarm.messages import Command, ControlMessage, Flags, StateHead, StateMessage
 from swarm.report import write_run
-from swarm.scenario import Scenario, load_scenario
-from swarm.sim import RunResult, controller_name, warm_up
+from swarm.scenario import Scenario, load_scenario, scenario_path
+from swarm.sim import RunResult, controller_name
 from swarm.transport import Bus, Endpoints, ZenohBus, free_tcp_endpoint, logs_key
 
 
@@ -120,7 +121,7 @@ class Coordinator:
 
 @dataclass
 class LaunchOptions:
-    scenario: Path
+    scenario: Path  # a file, or a shipped scenario's name
     out: Path | None = None
     realtime: bool = False
     endpoints: Endpoints = field(default_factory=Endpoints)
@@ -128,8 +129,8 @@ class LaunchOptions:
     kind: str | None = None
     local_ids: tuple[int, ...] | None = None  # drones to start here (default: all)
     topology: str = "auto"  # "mesh" | "star" | "auto" (see choose_topology)
-    stall_timeout_s: float = 5.0
-    alive_timeout_s: float = 60.0
+    stall_timeout_s: float = 5.0  # from the start, which waits for every drone to load
+    alive_timeout_s: float = 60.0  # from the drones' spawn, after the launcher compiled
     fetch_timeout_s: float = 20.0  # how long to wait for a remote drone's logs [s]
     plots: bool = True
     # callback(bus, scenario, run_id) once the bus is up (the web view)
@@ -176,8 +177,11 @@ def drone_command(opts: LaunchOptions, drone_id: int, run_id: str, hub: str,
 
 def launch(opts: LaunchOptions) -> Path:
     """Run a scenario across processes; returns the run directory."""
+    # Every drone reads the file the launcher read, wherever its working folder.
+    opts = dataclasses.replace(opts, scenario=scenario_path(opts.scenario).resolve())
     scenario = load_scenario(opts.scenario)
-    warm_up(scenario)  # compile once here, so the drones load machine code from the cache
+    # Compile once, here: the drones then load the machine code from the cache.
+    kernels_s = warmup.ensure(["drone"], scenario, opts.coupling, opts.kind)
     run_id = make_run_id(scenario.name)
     out = opts.out or rundir.default_run_dir(scenario.name)
     out.mkdir(parents=True, exist_ok=True)
@@ -227,6 +231,7 @@ def launch(opts: LaunchOptions) -> Path:
         bus.watch_alive(on_alive)
         if opts.on_bus is not None:
             opts.on_bus(bus, scenario, run_id)
+        spawned = time.time()
         for i in local:
             folder = logs / str(i)
             folder.mkdir(exist_ok=True)
@@ -237,16 +242,17 @@ def launch(opts: LaunchOptions) -> Path:
                                             start_new_session=True)
         print(f"run {run_id}: {len(local)} drone processes, hub {hub}, out {out}, "
               f"{'star' if coordinator else 'mesh'}", flush=True)
-        status = "completed"
+        status, startup_s = "completed", None
         try:
-            missing = bus.wait_alive(ids, opts.alive_timeout_s)
+            missing, dead = _wait_alive(bus, ids, procs, opts.alive_timeout_s)
             if missing:
-                dead = {i: p.poll() for i, p in procs.items() if p.poll() is not None}
                 events.add("start_failed", detail=f"drones {sorted(missing)} never came "
                                                   f"alive; exited: {dead}")
-                raise LaunchError(f"drones {sorted(missing)} never came alive within "
-                                  f"{opts.alive_timeout_s:g} s (see {logs}/<id>/stdout.log)")
-            start = time.time() + 0.2
+                raise LaunchError(_start_failure(missing, dead, opts.alive_timeout_s, logs))
+            # Real time: a common start a little ahead, so every drone has heard it by
+            # then; lock-step drones start as the command arrives.
+            start = time.time() + (0.2 if opts.realtime else 0.0)
+            startup_s = start - spawned
             bus.publish_control(ControlMessage(run_id, Command.START, -1, 0.0, start))
             events.add("start", t=0.0, detail=f"{len(ids)} drones, "
                        f"{'real-time' if opts.realtime else 'lock-step'}, run {run_id}")
@@ -274,8 +280,34 @@ def launch(opts: LaunchOptions) -> Path:
                       status=status, realtime=opts.realtime,
                       drones=_drone_summaries(out, ids), wall_s=time.time() - wall0,
                       stats={"received": rec.received}, faults=faults,
-                      remote_logs=remote_logs)
+                      remote_logs=remote_logs, kernels_s=kernels_s, startup_s=startup_s)
     return out
+
+
+def _wait_alive(bus: Bus, ids: Iterable[int], procs: dict[int, subprocess.Popen],
+                timeout_s: float) -> tuple[set[int], dict[int, int]]:
+    """Until every drone of ``ids`` is alive, one of the local ones exited (it never
+    will be), or ``timeout_s`` [s] passed: the ids still missing and the exit codes of
+    the local processes that ended."""
+    end = time.monotonic() + timeout_s
+    while True:
+        missing = bus.wait_alive(ids, min(0.2, max(end - time.monotonic(), 0.0)))
+        dead = {i: code for i, p in procs.items() if (code := p.poll()) is not None}
+        if not missing or time.monotonic() >= end or set(dead) & missing:
+            return missing, dead
+
+
+def _start_failure(missing: set[int], dead: dict[int, int], timeout_s: float,
+                   logs: Path) -> str:
+    """One line on why the run could not start, with the last line a dead drone wrote."""
+    gone = sorted(set(dead) & missing)
+    if not gone:
+        return (f"drones {sorted(missing)} never came alive within {timeout_s:g} s "
+                f"(see {logs}/<id>/stdout.log)")
+    i = gone[0]
+    lines = (logs / str(i) / "stdout.log").read_text(errors="replace").strip().splitlines()
+    return (f"drone {i} exited before it came alive ({_exit_reason(dead[i])}): "
+            f"{lines[-1] if lines else 'it wrote nothing'} (see {logs}/{i}/stdout.log)")
 
 
 def _await_last_states(rec: Recorder, ids: list[int], lost_at: dict[int, float],

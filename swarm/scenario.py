@@ -7,6 +7,9 @@ keys, wrong types and impossible values are rejected with the file and the key p
 
 The dataclasses validate their own values (``__post_init__`` raises ``ValueError``
 whose message starts with the field name); the loader adds the file and the path.
+
+The scenarios the project ships (``scenarios/*.toml`` in a clone, ``swarm/scenarios/`` in
+an installed wheel) can be named instead of a path: :func:`scenario_path` resolves a name.
 """
 
 from __future__ import annotations
@@ -354,13 +357,51 @@ def unreachable_followers(f: Formation, ids: list[int]) -> list[int]:
 # ---------------------------------------------------------------------------- loading
 
 
+def shipped_folder() -> Path | None:
+    """Where the shipped scenarios are: ``swarm/scenarios/`` in an installed wheel (the
+    build maps the top-level ``scenarios/`` there), else the clone's ``scenarios/`` beside
+    the package; None if neither exists."""
+    package = Path(__file__).resolve().parent
+    for folder in (package / "scenarios", package.parent / "scenarios"):
+        if folder.is_dir():
+            return folder
+    return None
+
+
+def shipped_scenarios() -> dict[str, Path]:
+    """The shipped scenarios by name (the file's stem), in name order."""
+    folder = shipped_folder()
+    return {} if folder is None else {p.stem: p for p in sorted(folder.glob("*.toml"))}
+
+
+def scenario_path(arg: str | Path) -> Path:
+    """The file a scenario argument names: an existing file is itself; a bare name (no
+    folder; ``.toml`` optional) that is no file here is the shipped scenario of that name;
+    any other path is returned as it is (reading it says what is wrong).
+
+    Raises:
+        ScenarioError: a bare name that is neither a file nor a shipped scenario, in one
+            line that lists the shipped names.
+    """
+    path = Path(arg)
+    if path.is_file() or path.parent != Path("."):
+        return path
+    shipped = shipped_scenarios()
+    name = path.name.removesuffix(".toml")
+    if name in shipped:
+        return shipped[name]
+    raise ScenarioError(f"{arg}: no such file, and no shipped scenario of that name "
+                        f"(shipped: {', '.join(shipped) or 'none found'})")
+
+
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file.
+    """Read and validate a scenario file, or the shipped scenario a bare name names
+    (:func:`scenario_path`).
 
     Raises:
         ScenarioError: naming the file and the key, for a file that cannot be run.
     """
-    path = Path(path)
+    path = scenario_path(path)
     try:
         text = path.read_text()
     except OSError as exc:

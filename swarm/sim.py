@@ -22,7 +22,7 @@ from typing import Any, TypeVar
 import numba
 import numpy as np
 
-from swarm import consensus, trajectory
+from swarm import consensus
 from swarm.control import kinds
 from swarm.control.cascade import ControllerConfig, initial_controller_state
 from swarm.control.layout import G_SLOT
@@ -227,14 +227,6 @@ class DroneSet:
         out = np.empty((len(self.rows), 9))
         exchanged_kernel(self.x, self.c, out)
         return out
-
-
-def warm_up(scenario: Scenario) -> None:
-    """Compile (or load from the cache) the engine's kernels for this scenario's types by
-    stepping a throwaway copy of its first drone once; call it before timing matters."""
-    one = DroneSet([scenario], rows=[(0, 0)])
-    traj = trajectory.evaluate(scenario.trajectory, np.zeros(1))[None]
-    one.advance(traj, np.zeros(1, dtype=np.int64), np.zeros((1, N_BASE)))
 
 
 @dataclass

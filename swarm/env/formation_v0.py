@@ -5,8 +5,8 @@ project's own physics, shared wind field and flight controllers.
 form (:func:`pettingzoo.utils.conversions.parallel_to_aec`, out-of-bounds actions
 clipped, order enforced), ``raw_env(**options)`` the AEC form without the wrappers.
 Agents are ``drone_<id>`` in the scenario's order. The options are those of
-:class:`swarm.env.core.EnvConfig` plus ``scenario`` (a path or a
-:class:`~swarm.scenario.Scenario`; default ``scenarios/triangle_wind.toml``) and
+:class:`swarm.env.core.EnvConfig` plus ``scenario`` (a path, a shipped
+scenario's name or a :class:`~swarm.scenario.Scenario`; default ``triangle_wind``) and
 ``render_mode``.
 
 Time. Physics at the scenario's rate (``1/dt_s``, 1 kHz by default); one decision every
@@ -113,12 +113,13 @@ from swarm.env.core import EnvConfig, FormationCore
 from swarm.env.render import top_view
 from swarm.scenario import Scenario, load_scenario
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "triangle_wind.toml"
+DEFAULT_SCENARIO = "triangle_wind"  # a shipped scenario, found from any folder
 RENDER_FPS = 25
 
 
 def scenario_of(scenario: str | Path | Scenario | None) -> Scenario:
-    """A scenario from a path, a :class:`Scenario` or None (the default)."""
+    """A scenario from a path, a shipped scenario's name, a :class:`Scenario` or None
+    (the default)."""
     if isinstance(scenario, Scenario):
         return scenario
     return load_scenario(DEFAULT_SCENARIO if scenario is None else scenario)

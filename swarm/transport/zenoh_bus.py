@@ -421,10 +421,12 @@ class ZenohBus(_BusCore):
 
         Once the session has a link (if it connects anywhere), a liveliness query and the
         liveliness history (for ``timeout_s`` [s]) check that no token of that
-        id is alive. Race window: two buses that declare the same id before either's
-        token has reached the other both succeed (propagation takes about a millisecond
-        on loopback, longer just after the session opened); after that Zenoh keeps one
-        entry per key, and the first holder to leave makes watchers see the id gone.
+        id is alive; ``timeout_s = 0`` checks only the tokens already seen (for a caller
+        that was handed its id, as a launch's own drones are). Race window: two buses
+        that declare the same id before either's token has reached the other both
+        succeed (propagation takes about a millisecond on loopback, longer just after the
+        session opened); after that Zenoh keeps one entry per key, and the first holder
+        to leave makes watchers see the id gone.
 
         Raises:
             IdInUseError: a token for that id is alive (here or elsewhere in the run).
@@ -442,8 +444,8 @@ class ZenohBus(_BusCore):
                and not (self._session.info.peers_zid() or self._session.info.routers_zid())):
             time.sleep(0.01)
         deadline = time.monotonic() + timeout_s
-        replies = self._session.liveliness().get(key, timeout=timeout_s)
-        taken = any(r.ok is not None for r in replies)
+        taken = timeout_s > 0 and any(
+            r.ok is not None for r in self._session.liveliness().get(key, timeout=timeout_s))
         # The history of the liveliness subscriber can arrive after the query's answer.
         while not taken and time.monotonic() < deadline:
             taken = drone_id in self.alive_ids()
