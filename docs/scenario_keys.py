@@ -198,6 +198,7 @@ def render() -> str:
         "- Drone ids are unique; `formation.leader`, `formation.successor`, "
         "`formation.pinned` and `formation.edges` name drone ids, and every follower "
         "reaches the leader through the edges (or is pinned).",
+        "- `disturbance.drones` and `plant.drones` name drone ids, each once.",
         "- `vehicle.rotor_speed_max_rad_s` lifts the vehicle (4 b w_max^2 > m g).",
         "",
     ]

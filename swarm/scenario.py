@@ -138,9 +138,15 @@ class Disturbance:
                      doc="d(t), or d(t - start_s)")
     # d peaks at about 2.7: 100 times that is 27 g, past any quadrotor's thrust.
     scale: float = spec(1.0, lo=-100.0, hi=100.0, doc="multiplies d")  # [-]
+    drones: tuple[int, ...] = spec((), lo=0, hi=MAX_ID,
+                                   doc="the drone ids d hits; empty: every drone")
 
     def __post_init__(self) -> None:
         check_ranges(self)  # (the choices of axis, unit and time too)
+
+    def covers(self, drone_id: int) -> bool:
+        """Whether d(t) enters drone ``drone_id`` (when enabled)."""
+        return not self.drones or drone_id in self.drones
 
     @property
     def reading(self) -> str:
@@ -162,9 +168,16 @@ class Plant:
                              doc="a mass added at the centre of mass at payload_at_s (0: none)")
     payload_at_s: float = spec(10.0, lo=0.0, hi=TIME_S, unit="s",  # [s]
                                doc="when the payload is picked up")
+    drones: tuple[int, ...] = spec((), lo=0, hi=MAX_ID,
+                                   doc="the drone ids that fly this vehicle and payload; "
+                                       "empty: every drone (the others fly the model)")
 
     def __post_init__(self) -> None:
         check_ranges(self)
+
+    def covers(self, drone_id: int) -> bool:
+        """Whether drone ``drone_id`` flies this true vehicle (else the model's)."""
+        return not self.drones or drone_id in self.drones
 
     def vehicles(self, model: Vehicle) -> tuple[Vehicle, Vehicle]:
         """The true vehicle before and after the payload."""
@@ -275,6 +288,13 @@ class Scenario:
                 raise ValueError(f"formation.pinned[{k}]: {who} is not a follower id")
         if f.successor != -1 and (f.successor not in ids or f.successor == f.leader):
             raise ValueError(f"formation.successor: {f.successor} is not a follower id")
+        for table, named in (("disturbance", self.disturbance.drones),
+                             ("plant", self.plant.drones)):
+            for k, who in enumerate(named):
+                if who not in ids:
+                    raise ValueError(f"{table}.drones[{k}]: {who} is not a drone id {ids}")
+                if named.index(who) != k:
+                    raise ValueError(f"{table}.drones[{k}]: duplicate id {who}")
         lost = unreachable_followers(f, ids)
         if lost:
             raise ValueError(f"formation.edges: followers {lost} cannot reach the leader "

@@ -63,10 +63,25 @@ def on_threads(threads: int, outer: int, run: Callable[..., T], *args: Any) -> T
         numba.set_num_threads(outer)
 
 
-def _disturbance_row(scenario: Scenario) -> np.ndarray:
+def _disturbance_row(scenario: Scenario, index: int) -> np.ndarray:
+    """Drone ``index``'s packed disturbance row (:data:`N_DIST`): off for a drone that
+    ``disturbance.drones`` leaves out."""
     d = scenario.disturbance
-    return np.array([float(d.enabled), d.start_s, float(d.time == "shifted"),
+    on = d.enabled and d.covers(scenario.drones[index].id)
+    return np.array([float(on), d.start_s, float(d.time == "shifted"),
                      float(d.unit == "force"), d.scale, "xyz".index(d.axis)])
+
+
+def _plant_rows(scenario: Scenario, index: int) -> tuple[np.ndarray, float]:
+    """Drone ``index``'s true vehicle before and after its payload ``(2, N_PARAMS)``, and
+    when the payload is added [s] (inf: never). A drone that ``plant.drones`` leaves out
+    flies the model's vehicle, with no payload."""
+    plant, model = scenario.plant, scenario.vehicle
+    if not plant.covers(scenario.drones[index].id):
+        return np.stack([model.packed, model.packed]), np.inf
+    before, after = plant.vehicles(model)
+    return (np.stack([before.packed, after.packed]),
+            plant.payload_at_s if plant.payload_kg > 0 else np.inf)
 
 
 class DroneSet:
@@ -109,15 +124,13 @@ class DroneSet:
         for r, (b, _) in enumerate(self.rows):
             self.c[r] = self.controllers[b].initial_state(x0[r:r + 1], self.g[r:r + 1])[0]
         self.p = np.stack([scenarios[b].vehicle.packed for b, _ in self.rows])
-        self.plant = np.stack([[v.packed for v in scenarios[b].plant.vehicles(
-            scenarios[b].vehicle)] for b, _ in self.rows])
-        self.payload_t = np.array([scenarios[b].plant.payload_at_s
-                                   if scenarios[b].plant.payload_kg > 0 else np.inf
-                                   for b, _ in self.rows])
+        plants = [_plant_rows(scenarios[b], i) for b, i in self.rows]
+        self.plant = np.stack([q[0] for q in plants])
+        self.payload_t = np.array([q[1] for q in plants])
         self._claim_python_controllers()
         # Threads for the parallel kernel; None: by the drone count (see threads()).
         self.parallel_threads: int | None = None
-        self.dist = np.stack([_disturbance_row(scenarios[b]) for b, _ in self.rows])
+        self.dist = np.stack([_disturbance_row(scenarios[b], i) for b, i in self.rows])
         used = sorted({b for b, _ in self.rows})
         fields = {b: WindField(scenarios[b].wind, scenarios[b].seed) for b in used}
         packs = [fields[b].packed if b in fields else fields[used[0]].packed

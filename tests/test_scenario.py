@@ -99,3 +99,40 @@ def test_missing_file_and_bad_toml_are_clear(tmp_path):
 def test_rates_must_divide_the_step_rate():
     with pytest.raises(ScenarioError, match=r"t\.toml: comm_hz: must divide"):
         parse_scenario(MINIMAL.replace('name = "t"', 'name = "t"\ncomm_hz = 30.0'), "t.toml")
+
+
+
+# ------------------------------------------------------------------- the named drones
+
+NAMED = MINIMAL + """
+[disturbance]
+enabled = true
+drones = [0, 2]
+[plant]
+payload_kg = 0.05
+drones = [1]
+"""
+
+
+def test_named_drones_load_and_round_trip():
+    s = parse_scenario(NAMED, "t.toml")
+    assert s.disturbance.drones == (0, 2) and s.plant.drones == (1,)
+    assert [s.disturbance.covers(i) for i in (0, 1, 2)] == [True, False, True]
+    assert [s.plant.covers(i) for i in (0, 1, 2)] == [False, True, False]
+    assert parse_scenario(scenario_to_toml(s), "again") == s
+    # Without the key: the disturbance and plant for every drone.
+    plain = parse_scenario(MINIMAL, "t.toml")
+    assert all(plain.disturbance.covers(i) and plain.plant.covers(i) for i in (0, 1, 2))
+
+
+@pytest.mark.parametrize(("old", "new", "match"), [
+    ("drones = [0, 2]", "drones = [0, 7]",
+     r"^t\.toml: disturbance\.drones\[1\]: 7 is not a drone id \[0, 1, 2\]$"),
+    ("drones = [0, 2]", "drones = [2, 2]", r"^t\.toml: disturbance\.drones\[1\]: duplicate id 2$"),
+    ("drones = [1]", "drones = [3]", r"^t\.toml: plant\.drones\[0\]: 3 is not a drone id"),
+    ("drones = [1]", "drones = [-1]", r"^t\.toml: plant\.drones\[0\]: -1 is outside \[0, 65535\]"),
+])
+def test_drone_list_errors_name_the_key(old, new, match):
+    assert old in NAMED
+    with pytest.raises(ScenarioError, match=match):
+        parse_scenario(NAMED.replace(old, new, 1), "t.toml")

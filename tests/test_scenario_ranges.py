@@ -23,6 +23,7 @@ from swarm.scenario import (
     Disturbance,
     DroneSpec,
     Formation,
+    Plant,
     Scenario,
     ScenarioError,
     Trajectory,
@@ -36,7 +37,9 @@ SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
 # The dataclasses whose every number has a range (ControllerConfig's parts and the
 # envelope have none yet: docs/scenarios.md shows what they lack).
 RANGED = (Scenario, DroneSpec, Trajectory, Disturbance, Formation, Vehicle, WindConfig,
-          GustConfig)
+          GustConfig, Plant)
+# What the tables with required keys need to be built with their defaults.
+REQUIRED = {GustConfig: {"start_s": 0.0}, DroneSpec: {"id": 0}}
 TRIANGLE = (ROOT / "scenarios" / "triangle_wind.toml").read_text()
 
 
@@ -76,7 +79,7 @@ def test_every_numeric_key_has_a_range_a_unit_and_a_meaning(cls):
 
 @pytest.mark.parametrize("cls", RANGED[1:], ids=lambda c: c.__name__)
 def test_the_defaults_lie_inside_their_ranges(cls):
-    default = cls(start_s=0.0) if cls is GustConfig else cls(id=0) if cls is DroneSpec else cls()
+    default = cls(**REQUIRED.get(cls, {}))
     check_ranges(default)  # raises if not
 
 
@@ -227,6 +230,8 @@ def test_docs_list_every_key_with_its_range():
     for row in ("| `vehicle.mass_kg` | float | kg | 0.2 | [0.01, 50] |",
                 "| `wind.gusts[].amplitude_mps` | float | m/s | 3 | [0, 50] |",
                 "| `drone[].offset_m` | [float, float, float] | m | [0, 0, 0] | [-10000, 10000] |",
+                "| `disturbance.drones` | [int, ...] |  | [] | [0, 65535] |",
+                "| `plant.drones` | [int, ...] |  | [] | [0, 65535] |",
                 "| `duration_s` | float | s | required | [1e-5, 604800] |"):
         assert row in text, row
 

@@ -1,4 +1,6 @@
-"""The in-process engine: the paper's step flies, batches equal single runs."""
+"""The in-process engine: the paper's step flies, batches equal single runs, a drone's
+own reference row is its row of all, and a disturbance or plant for named drones hits
+those alone."""
 
 from __future__ import annotations
 
@@ -88,3 +90,49 @@ def test_one_drones_reference_row_equals_its_row_of_all(policy, law, frame):
             np.testing.assert_array_equal(t_i, traj)
             assert m_i.tolist() == [mode[i]]
             np.testing.assert_array_equal(b_i[0], base[i])  # the same sum, to the bit
+
+
+# ------------------------------------------------- a disturbance or plant for some drones
+
+
+@pytest.fixture(scope="module")
+def triangle():
+    """The triangle, 3 s."""
+    return replace(load_scenario(ROOT / "scenarios" / "triangle_wind.toml"), duration_s=3.0)
+
+
+def _states(s, coupling="decentralised"):
+    logs = simulate(s, coupling=coupling).logs
+    return {k: np.asarray(v) for k, v in vars(logs).items() if k != "t"}
+
+
+def _equal(a, b, which):
+    return all(np.array_equal(a[k][:, which], b[k][:, which], equal_nan=True) for k in a)
+
+
+@pytest.mark.parametrize("table", ["disturbance", "plant"])
+def test_a_disturbance_or_plant_for_the_leader_alone_hits_the_leader_alone(triangle, table):
+    """Decentralised (nobody reads another): with ``drones = [leader]`` the followers fly
+    what they fly without it, the leader what it flies when it hits every drone."""
+    lead = triangle.leader_index
+    followers = [i for i in range(len(triangle.drones)) if i != lead]
+    if table == "disturbance":
+        on = replace(triangle.disturbance, enabled=True, start_s=1.0, axis="y", scale=2.0)
+        none = replace(triangle, disturbance=replace(on, enabled=False))
+    else:
+        on = replace(triangle.plant, payload_kg=0.1, payload_at_s=1.0, mass_scale=1.1)
+        none = replace(triangle, plant=replace(on, payload_kg=0.0, mass_scale=1.0))
+    every = replace(triangle, **{table: on})
+    named = replace(triangle, **{table: replace(on, drones=(triangle.formation.leader,))})
+    got, all_hit, nobody = _states(named), _states(every), _states(none)
+    assert _equal(got, nobody, followers) and _equal(got, all_hit, [lead])
+    # ... and it does hit the leader.
+    assert np.abs(got["state"][:, lead, 0:3] - nobody["state"][:, lead, 0:3]).max() > 1e-3
+
+
+def test_naming_every_drone_is_naming_none(triangle):
+    ids = triangle.drone_ids
+    on = replace(triangle.disturbance, enabled=True, start_s=1.0)
+    a = _states(replace(triangle, disturbance=on), "consensus")
+    b = _states(replace(triangle, disturbance=replace(on, drones=ids[::-1])), "consensus")
+    assert _equal(a, b, slice(None))
