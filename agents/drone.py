@@ -50,7 +50,7 @@ from swarm.messages import (
     own_state,
     validate_run_id,
 )
-from swarm.references import References
+from swarm.references import References, as_told
 from swarm.rundir import EventLog
 from swarm.scenario import Scenario, load_scenario
 from swarm.sim import DroneSet, warm_up
@@ -96,7 +96,8 @@ class Drone:
         ctrl = scenario.controller if opts.kind is None else replace(scenario.controller,
                                                                      kind=opts.kind)
         self.set = DroneSet([scenario], [ctrl], rows=[(0, self.index)], log_folder=self.folder)
-        self.refs = References(scenario, opts.coupling)
+        # A follower is not told the leader's detours (nor flies them as a successor).
+        self.refs = References(as_told(scenario, self.index), opts.coupling)
         self._talk: set[int] = set()  # whose states the reference reads
         self._listen: set[int] = set()  # who reads this drone's state
         self._graph: object = None  # the graph those were computed for

@@ -199,14 +199,17 @@ def render() -> str:
         "`formation.pinned` and `formation.edges` name drone ids, and every follower "
         "reaches the leader through the edges (or is pinned).",
         "- `disturbance.drones` and `plant.drones` name drone ids, each once.",
+        "- A detour goes out and comes back within its duration: `2 ramp_s <= duration_s`.",
         "- `vehicle.rotor_speed_max_rad_s` lifts the vehicle (4 b w_max^2 > m g).",
         "",
     ]
     for table in tables():
         title = table.header if table.header == "top level" else f"`{table.header}`"
-        lines += [f"## {title}",
-                  "", _summary(table.cls), "",
-                  "| " + " | ".join(COLUMNS) + " |",
+        lines += [f"## {title}", "", _summary(table.cls), ""]
+        if not table.rows:  # (a table that only holds tables, such as [leader])
+            lines += ["No keys of its own: its tables follow.", ""]
+            continue
+        lines += ["| " + " | ".join(COLUMNS) + " |",
                   "|" + "|".join("---" for _ in COLUMNS) + "|"]
         lines += ["| " + " | ".join(_cell(c) for c in row) + " |" for row in table.rows]
         lines.append("")

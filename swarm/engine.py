@@ -15,7 +15,7 @@ from swarm.control.cascade import cascade_kernel
 from swarm.control.layout import N_REF, S_ACC, TARGET
 from swarm.dynamics import rk4_kernel
 from swarm.envelope import breach_kernel
-from swarm.references import pva_rows_kernel, reference_kernel
+from swarm.references import B_DEVIATION, REF_CONSENSUS, pva_rows_kernel, reference_kernel
 from swarm.wind import paper_signal_kernel, wind_kernel
 
 # Scratch rows one drone's tick needs (its own set per drone in flight, so that drones can
@@ -182,15 +182,17 @@ def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_
                rotor, wparams, wmodes, wgusts, env, halted, crash_step, crash_why, step0, dt,
                log_every, log_x, log_ref, log_w, log_wind, log_d, log_u, log_sat,
                sat_steps, chunk, rel, start, lists_start, talker, weight, followers,
-               n_followers, held):
+               n_followers, held, lead, detour):
     """:func:`fly`'s exchange loop compiled, for ``B`` copies of ``N`` drones (rows
     ``b * N + i``) under the ``pva`` law or decentralised: every ``chunk`` ticks of
     ``traj (B, n, N_TRAJ)`` each copy's references from the states its drones exchange
     (:func:`swarm.references.pva_rows_kernel`, as :meth:`References.rows` computes them),
     then :func:`advance_parallel_kernel` over the chunk. Per copy: ``rel, start (N, 3)``,
     its talker lists padded, ``followers[b, :n_followers[b]]``, ``held (N, 9)``
-    (updated). Returns ``(ticks done, drones crashed)``: it stops after a chunk in which
-    a drone crashed, so that the caller can halt its copy."""
+    (updated), ``lead[b]`` the drone on a detour (-1: none) and ``detour[b, q] (9,)`` its
+    deviation over chunk ``q`` (:meth:`References.detour_at` the chunk's first tick).
+    Returns ``(ticks done, drones crashed)``: it stops after a chunk in which a drone
+    crashed, so that the caller can halt its copy."""
     n_copies, n = rel.shape[0], rel.shape[1]
     kin = np.empty((n_copies, n, 9))
     modes = mode.reshape((n_copies, n))
@@ -203,6 +205,11 @@ def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_
             pva_rows_kernel(kin[b:b + 1], traj[b, done], rel[b], start[b], lists_start[b],
                             talker[b], weight[b], followers[b, :n_followers[b]],
                             held[b:b + 1], modes[b:b + 1], bases[b:b + 1])
+            i = lead[b]
+            if i >= 0:  # (as References._fly_detour writes it)
+                modes[b, i] = REF_CONSENSUS
+                for q in range(detour.shape[2]):
+                    bases[b, i, B_DEVIATION + q] = detour[b, done // chunk, q]
         crashed = advance_parallel_kernel(
             x, c, g, p, plant, payload_t, traj[:, done:done + k], mode, base, dist, widx,
             wind_every, air, rotor, wparams, wmodes, wgusts, env, halted, crash_step, crash_why,

@@ -7,20 +7,30 @@ drone, a *mode* and a *base* row; over the ticks that follow, :func:`reference_k
 reference row ``[p (3), v (3), a (3), psi]`` the flight controller tracks. The
 in-process engine uses :meth:`References.rows` for all drones at once, a drone process
 :meth:`References.row` for itself; both compute the same numbers.
+
+The leader's detours off the plan (``[[leader.detour]]``, :mod:`swarm.detour`) ride on
+the consensus mode: the leader's row is its slot plus a "deviation" that is the detour's
+offset, velocity and acceleration at the chunk's first tick, which
+:func:`reference_kernel` extrapolates at constant acceleration over the chunk, as it
+does a follower's deviation. The chunk is then ``comm_every`` ticks, what a drone process
+flies between two updates, so both engines fly the same numbers; holding the detour's
+acceleration that long errs by at most its jerk times the chunk
+(:func:`swarm.detour.jerk_max`). The followers are never told the detours: their rows
+read only the states they hear (:func:`as_told` drops them from a follower's copy).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numba
 import numpy as np
 
-from swarm import consensus, trajectory
+from swarm import consensus, detour, trajectory
 from swarm.consensus import COUPLINGS
 from swarm.control.layout import N_REF
-from swarm.scenario import Scenario
+from swarm.scenario import Leader, Scenario
 from swarm.slots import slot_kernel, slots_kernel
 from swarm.trajectory import T_HEADING
 
@@ -32,6 +42,7 @@ REF_HOLD = 2  # a fixed position base[0:3]
 REF_CONSENSUS_PV = 3  # pv: position base[0:3] moving with velocity base[3:6], and an
 # acceleration feed-forward base[6:9] (zero: bench/disturbance_sharing.py sets one)
 N_BASE = 12
+B_DEVIATION = 3  # REF_CONSENSUS: base[3:12] the deviation D, D', D'' (a detour's d, d', d'')
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -127,10 +138,21 @@ def pva_rows_kernel(kin: np.ndarray, row: np.ndarray, rel: np.ndarray, start: np
     pva_follow(held, means, has, rel, start, followers, mode, base)
 
 
+def as_told(scenario: Scenario, index: int) -> Scenario:
+    """The scenario as drone ``index`` is told it: the ``[leader]`` table (the detours)
+    is the leader's alone, so a follower's copy has none. A follower that becomes the
+    leader's successor therefore flies no detour: it was never told of one (and the
+    in-process engine, which knows them all, flies none after the leader is lost)."""
+    if index == scenario.leader_index or not scenario.leader.detours:
+        return scenario
+    return replace(scenario, leader=Leader())
+
+
 @dataclass
 class References:
-    """Reference rows for one scenario's drones: the leader on its slot of the plan, the
-    followers from consensus (``formation.law``), or, decentralised, each on its slot.
+    """Reference rows for one scenario's drones: the leader on its slot of the plan (and
+    off it on the scenario's detours), the followers from consensus (``formation.law``),
+    or, decentralised, each on its slot (the leader still on its detours).
 
     Mutable on purpose: drones can be lost during a distributed run.
     """
@@ -159,12 +181,40 @@ class References:
         # Offsets from the first leader's: a successor keeps the formation where it was.
         self._rel = self.graph.offsets - self.graph.offsets[self.scenario.leader_index]
         self._step = 0  # the tick of the last update
+        self._detours = self.scenario.leader.detours
 
     @property
     def chunk(self) -> int:
-        """Ticks between reference updates."""
+        """Ticks between reference updates: ``comm_every`` where followers listen or the
+        leader flies a detour (its row is updated as often as a drone process updates it:
+        see the module docstring), else up to 1000 (every row is a plan's slot)."""
         followers = len(self.scenario.drones) > 1 and self.coupling == "consensus"
-        return self.scenario.comm_every if followers else min(self.scenario.steps, 1000)
+        if followers or self._detours:
+            return self.scenario.comm_every
+        return min(self.scenario.steps, 1000)
+
+    @property
+    def detour_flier(self) -> int | None:
+        """The drone (index) that flies the scenario's detours now: the scenario's leader,
+        until it is lost or everyone holds; None then, or without detours."""
+        lead = self.scenario.leader_index
+        if not self._detours or lead in self.lost or self.hold is not None:
+            return None
+        return lead
+
+    def detour_at(self, steps: np.ndarray) -> np.ndarray:
+        """The detours' ``[d, d', d'']`` rows ``(K, 9)`` at ticks ``steps (K,)``: the
+        deviation the detour flier's row holds over a chunk from each tick."""
+        return detour.evaluate(self._detours,
+                               np.asarray(steps, dtype=np.float64) * self.scenario.dt_s)
+
+    def _fly_detour(self, index: int, step0: int, mode: np.ndarray, base: np.ndarray) -> None:
+        """Drone ``index``'s row, ``mode (1,)`` and ``base (N_BASE,)``, on the detour from
+        tick ``step0`` if it is the :attr:`detour_flier` (else left as it is)."""
+        if index != self.detour_flier:
+            return
+        mode[0] = REF_CONSENSUS
+        base[B_DEVIATION:B_DEVIATION + detour.N_DETOUR] = self.detour_at(np.array([step0]))[0]
 
     def rows(self, step0: int, n: int, exchanged: np.ndarray, heard: np.ndarray | None = None,
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -194,13 +244,16 @@ class References:
                             traj[0], self._rel, self._start,
                             *consensus.talker_lists(self.graph, key), self.plan_followers,
                             self._held[None], mode[None], base[None])
-            return traj, mode, base
-        base[:, 0:3] = self._rel
-        mode[:] = REF_TRAJECTORY
-        slots = self._slots(traj[0], range(nd))
-        means, has = consensus.talker_means(self.graph, (exchanged - slots)[None], heard)
-        for i in self.graph.follower_index:
-            self._follow_pv(i, slots[i], means[0, i], bool(has[i]), mode[i:i + 1], base[i])
+        else:
+            base[:, 0:3] = self._rel
+            mode[:] = REF_TRAJECTORY
+            slots = self._slots(traj[0], range(nd))
+            means, has = consensus.talker_means(self.graph, (exchanged - slots)[None], heard)
+            for i in self.graph.follower_index:
+                self._follow_pv(i, slots[i], means[0, i], bool(has[i]), mode[i:i + 1],
+                                base[i])
+        lead = self.scenario.leader_index
+        self._fly_detour(lead, step0, mode[lead:lead + 1], base[lead])
         return traj, mode, base
 
     @property
@@ -225,7 +278,9 @@ class References:
             return traj, np.array([REF_HOLD]), base
         if self.coupling == "decentralised" or index == self.graph.leader:
             base[0, 0:3] = self._rel[index]
-            return traj, np.array([REF_TRAJECTORY]), base
+            mode = np.array([REF_TRAJECTORY], dtype=np.int64)
+            self._fly_detour(index, step0, mode, base[0])
+            return traj, mode, base
         js, wi = consensus.talker_weights(self.graph, index,
                                           None if heard is None else tuple(heard.tolist()))
         mean = None

@@ -190,6 +190,43 @@ class Plant:
 
 
 @dataclass(frozen=True)
+class Detour:
+    """A leg off the plan that only the leader flies: out by ``offset_m`` over ``ramp_s``
+    from ``start_s``, and back over the last ``ramp_s`` of ``duration_s``, its position,
+    velocity and acceleration continuous (``swarm/detour.py`` states the law). Detours
+    that overlap add up."""
+
+    start_s: float = spec(lo=0.0, hi=TIME_S, unit="s",  # [s]
+                          doc="when the leader starts to go out")
+    duration_s: float = spec(lo=0.0, hi=TIME_S, unit="s",  # [s]
+                             doc="from start_s until it is back on the plan; > 0")
+    offset_m: tuple[float, float, float] = spec(  # [m]
+        lo=-OFFSET_M, hi=OFFSET_M, unit="m", doc="how far off the plan, in the world frame")
+    ramp_s: float = spec(lo=0.0, hi=TIME_S, unit="s",  # [s]
+                         doc="the time to go out, and the time to come back; > 0, "
+                             "2 ramp_s <= duration_s")
+
+    def __post_init__(self) -> None:
+        for name in ("duration_s", "ramp_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be > 0, got {fmt(getattr(self, name))}")
+        check_ranges(self)
+        if 2.0 * self.ramp_s > self.duration_s:
+            raise ValueError(f"ramp_s: going out and back (2 x {fmt(self.ramp_s)} s) takes "
+                             f"longer than duration_s ({fmt(self.duration_s)} s)")
+
+
+@dataclass(frozen=True)
+class Leader:
+    """What the leader alone is told: detours off the plan. The followers never are
+    (under consensus they follow the leader where it is), nor is a successor (it was a
+    follower): after the leader is lost nobody flies them."""
+
+    detours: tuple[Detour, ...] = spec((), toml="detour",
+                                       doc="legs off the plan, one [[leader.detour]] each")
+
+
+@dataclass(frozen=True)
 class Formation:
     """Leader-following formation: the graph, and what to do when drones are lost.
 
@@ -240,6 +277,7 @@ class Scenario:
     vehicle: Vehicle = field(default_factory=Vehicle)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     trajectory: Trajectory = field(default_factory=Trajectory)
+    leader: Leader = field(default_factory=Leader)  # what only the leader flies
     disturbance: Disturbance = field(default_factory=Disturbance)
     wind: WindConfig = field(default_factory=WindConfig)
     formation: Formation = field(default_factory=Formation)

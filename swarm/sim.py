@@ -395,6 +395,10 @@ def _fly_compiled(drones: DroneSet, refs: Sequence[References], packed: tuple) -
     held = packed[-1]
     total, chunk = drones.scenarios[0].steps, refs[0].chunk
     block = chunk * max(1, _BLOCK_ROWS // (len(refs) * chunk))
+    # The drone of each copy on a detour (-1: none); nothing is lost or held here, so the
+    # same one all along.
+    lead = np.array([-1 if (i := r.detour_flier) is None else i for r in refs],
+                    dtype=np.int64)
 
     def run() -> None:
         while drones.step < total and not drones.halted.all():
@@ -403,7 +407,9 @@ def _fly_compiled(drones: DroneSet, refs: Sequence[References], packed: tuple) -
             traj = np.stack([r.trajectory_rows(step, n) for r in refs])
             mode = np.empty(len(drones.rows), dtype=np.int64)
             base = np.empty((len(drones.rows), N_BASE))
-            args = (*drones.kernel_args(traj, mode, base), chunk, *packed)
+            firsts = step + chunk * np.arange(-(-n // chunk))  # each chunk's first tick
+            detour = np.stack([r.detour_at(firsts) for r in refs])
+            args = (*drones.kernel_args(traj, mode, base), chunk, *packed, lead, detour)
             done, crashed = fly_kernel(*args)
             drones.step += done
             for b, r in enumerate(refs):

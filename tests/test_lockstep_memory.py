@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import agents.drone
 from agents.drone import EXIT_ID_IN_USE, EXIT_OK, DroneOptions, main
 from swarm import consensus
 from swarm.control import kinds
@@ -34,7 +35,7 @@ from swarm.lockstep import StateInbox
 from swarm.logs import Logs
 from swarm.messages import Command, ControlMessage, Flags, StateMessage, encode_state
 from swarm.references import References
-from swarm.scenario import Scenario, load_scenario, scenario_to_toml
+from swarm.scenario import Detour, Leader, Scenario, load_scenario, scenario_to_toml
 from swarm.sim import DroneSet, simulate
 from swarm.transport import (
     Bus,
@@ -390,3 +391,28 @@ def test_every_controller_kind_flies_the_same_in_lockstep_as_in_the_engine(tmp_p
     got, ref = fleet.states(), simulate(s).logs.state
     assert got.shape == ref.shape and np.isfinite(got).all()
     assert np.max(np.abs(got[..., 0:3] - ref[..., 0:3])) <= 1e-9
+
+
+def test_the_leaders_detour_flies_the_same_in_lockstep_as_in_the_engine(tmp_path,
+                                                                          monkeypatch):
+    """The leader flies its detour; each follower drops the [leader] table before it
+    builds its references (it follows the leader where it is): the run is the engine's."""
+    told: dict[int, tuple] = {}
+    real = agents.drone.References
+
+    def spy(scenario: Scenario, coupling: str = "consensus") -> References:
+        told[threading.current_thread().name] = scenario.leader.detours
+        return real(scenario, coupling)
+
+    monkeypatch.setattr(agents.drone, "References", spy)
+    out = Detour(start_s=0.5, duration_s=1.5, offset_m=(0.0, 1.0, 0.3), ramp_s=0.5)
+    path, s = scenario_file(tmp_path, 2.5, leader=Leader(detours=(out,)))
+    fleet = Fleet(path, s, tmp_path / "run")
+    assert fleet.fly() == dict.fromkeys(s.drone_ids, EXIT_OK)
+    assert told == {"drone-0": (out,), "drone-1": (), "drone-2": ()}
+    got, ref = fleet.states(), simulate(s).logs.state
+    assert got.shape == ref.shape and np.isfinite(got).all()
+    assert np.max(np.abs(got[..., 0:3] - ref[..., 0:3])) <= 1e-9
+    # The followers went off the plan with their leader (the equality says something).
+    plan = simulate(replace(s, leader=Leader())).logs.state
+    assert np.max(np.abs(plan[:, 1:, 0:3] - got[:, 1:, 0:3])) > 0.3

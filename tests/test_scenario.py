@@ -6,7 +6,10 @@ from pathlib import Path
 
 import pytest
 
+from swarm import cli
 from swarm.scenario import (
+    Detour,
+    Leader,
     ScenarioError,
     ScenarioWarning,
     load_scenario,
@@ -101,10 +104,19 @@ def test_rates_must_divide_the_step_rate():
         parse_scenario(MINIMAL.replace('name = "t"', 'name = "t"\ncomm_hz = 30.0'), "t.toml")
 
 
+# ------------------------------------------- the leader's detours, the named drones
 
-# ------------------------------------------------------------------- the named drones
-
-NAMED = MINIMAL + """
+DETOURS = MINIMAL + """
+[[leader.detour]]
+start_s = 0.2
+duration_s = 0.5
+offset_m = [0.0, 2.0, 1.0]
+ramp_s = 0.25
+[[leader.detour]]
+start_s = 0.4
+duration_s = 0.4
+offset_m = [-1.0, 0.0, 0.0]
+ramp_s = 0.1
 [disturbance]
 enabled = true
 drones = [0, 2]
@@ -114,25 +126,56 @@ drones = [1]
 """
 
 
-def test_named_drones_load_and_round_trip():
-    s = parse_scenario(NAMED, "t.toml")
+def test_detours_and_named_drones_load_and_round_trip():
+    s = parse_scenario(DETOURS, "t.toml")
+    assert s.leader == Leader(detours=(
+        Detour(start_s=0.2, duration_s=0.5, offset_m=(0.0, 2.0, 1.0), ramp_s=0.25),
+        Detour(start_s=0.4, duration_s=0.4, offset_m=(-1.0, 0.0, 0.0), ramp_s=0.1)))
     assert s.disturbance.drones == (0, 2) and s.plant.drones == (1,)
     assert [s.disturbance.covers(i) for i in (0, 1, 2)] == [True, False, True]
     assert [s.plant.covers(i) for i in (0, 1, 2)] == [False, True, False]
-    assert parse_scenario(scenario_to_toml(s), "again") == s
-    # Without the key: the disturbance and plant for every drone.
+    text = scenario_to_toml(s)
+    assert "[[leader.detour]]" in text and parse_scenario(text, "again") == s
+    # Without the tables: no detours, and the disturbance and plant for every drone.
     plain = parse_scenario(MINIMAL, "t.toml")
+    assert plain.leader == Leader() and plain.leader.detours == ()
     assert all(plain.disturbance.covers(i) and plain.plant.covers(i) for i in (0, 1, 2))
+    assert parse_scenario(scenario_to_toml(plain), "again") == plain
 
 
 @pytest.mark.parametrize(("old", "new", "match"), [
+    ("ramp_s = 0.25", "ramp_s = 0.3",
+     r"^t\.toml: leader\.detour\[0\]\.ramp_s: going out and back \(2 x 0\.3 s\) takes "
+     r"longer than duration_s \(0\.5 s\)$"),
+    ("ramp_s = 0.1", "ramp_s = 0.0", r"^t\.toml: leader\.detour\[1\]\.ramp_s: must be > 0"),
+    ("duration_s = 0.4", "duration_s = -0.4",
+     r"^t\.toml: leader\.detour\[1\]\.duration_s: must be > 0"),
+    ("start_s = 0.2", "start_s = -0.2",
+     r"^t\.toml: leader\.detour\[0\]\.start_s: -0\.2 is outside \[0, 604800\] s$"),
+    ("offset_m = [0.0, 2.0, 1.0]", "offset_m = [0.0, 2.0]",
+     r"^t\.toml: leader\.detour\[0\]\.offset_m: expected 3 numbers, got 2$"),
+    ("offset_m = [0.0, 2.0, 1.0]", "offset_m = [0.0, 2e5, 1.0]",
+     r"^t\.toml: leader\.detour\[0\]\.offset_m\[1\]: 200000 is outside"),
+    ("ramp_s = 0.25\n", "", r"^t\.toml: leader\.detour\[0\]\.ramp_s: required key is missing$"),
+    ("[[leader.detour]]\nstart_s = 0.4", "[[leader.detour]]\nstart_s = 0.4\nspeed = 1",
+     r"^t\.toml: leader\.detour\[1\]\.speed: unknown key"),
     ("drones = [0, 2]", "drones = [0, 7]",
      r"^t\.toml: disturbance\.drones\[1\]: 7 is not a drone id \[0, 1, 2\]$"),
     ("drones = [0, 2]", "drones = [2, 2]", r"^t\.toml: disturbance\.drones\[1\]: duplicate id 2$"),
     ("drones = [1]", "drones = [3]", r"^t\.toml: plant\.drones\[0\]: 3 is not a drone id"),
     ("drones = [1]", "drones = [-1]", r"^t\.toml: plant\.drones\[0\]: -1 is outside \[0, 65535\]"),
 ])
-def test_drone_list_errors_name_the_key(old, new, match):
-    assert old in NAMED
+def test_detour_and_drone_list_errors_name_the_key(old, new, match):
+    assert old in DETOURS
     with pytest.raises(ScenarioError, match=match):
-        parse_scenario(NAMED.replace(old, new, 1), "t.toml")
+        parse_scenario(DETOURS.replace(old, new, 1), "t.toml")
+
+
+def test_swarm_check_validates_the_detours(tmp_path, capsys):
+    good, bad = tmp_path / "good.toml", tmp_path / "bad.toml"
+    good.write_text(DETOURS)
+    bad.write_text(DETOURS.replace("ramp_s = 0.25", "ramp_s = 0.3", 1))
+    assert cli.main(["check", str(good)]) == 0
+    assert "[[leader.detour]]" in capsys.readouterr().out
+    assert cli.main(["check", str(bad)]) == 2
+    assert capsys.readouterr().err.startswith(f"swarm: {bad}: leader.detour[0].ramp_s: ")

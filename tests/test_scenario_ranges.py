@@ -20,6 +20,7 @@ from swarm.dynamics import Vehicle
 from swarm.ranges import RANGE, UNIT, check_ranges, fmt, spec
 from swarm.scenario import (
     MAX_DRONE_STEPS,
+    Detour,
     Disturbance,
     DroneSpec,
     Formation,
@@ -37,9 +38,11 @@ SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
 # The dataclasses whose every number has a range (ControllerConfig's parts and the
 # envelope have none yet: docs/scenarios.md shows what they lack).
 RANGED = (Scenario, DroneSpec, Trajectory, Disturbance, Formation, Vehicle, WindConfig,
-          GustConfig, Plant)
+          GustConfig, Detour, Plant)
 # What the tables with required keys need to be built with their defaults.
-REQUIRED = {GustConfig: {"start_s": 0.0}, DroneSpec: {"id": 0}}
+REQUIRED = {GustConfig: {"start_s": 0.0}, DroneSpec: {"id": 0},
+            Detour: {"start_s": 0.0, "duration_s": 1.0, "offset_m": (0.0, 0.0, 0.0),
+                     "ramp_s": 0.5}}
 TRIANGLE = (ROOT / "scenarios" / "triangle_wind.toml").read_text()
 
 
@@ -230,6 +233,7 @@ def test_docs_list_every_key_with_its_range():
     for row in ("| `vehicle.mass_kg` | float | kg | 0.2 | [0.01, 50] |",
                 "| `wind.gusts[].amplitude_mps` | float | m/s | 3 | [0, 50] |",
                 "| `drone[].offset_m` | [float, float, float] | m | [0, 0, 0] | [-10000, 10000] |",
+                "| `leader.detour[].ramp_s` | float | s | required | [0, 604800] |",
                 "| `disturbance.drones` | [int, ...] |  | [] | [0, 65535] |",
                 "| `plant.drones` | [int, ...] |  | [] | [0, 65535] |",
                 "| `duration_s` | float | s | required | [1e-5, 604800] |"):

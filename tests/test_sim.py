@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.scenario import load_scenario
+from swarm.scenario import Detour, Leader, load_scenario
 from swarm.sim import simulate, simulate_batch
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -60,16 +60,21 @@ def test_saturation_is_counted(paper):
     assert np.all(r.logs.rotor_speed <= paper.vehicle.rotor_speed_max_rad_s + 1e-9)
 
 
+@pytest.mark.parametrize("detours", [(), (Detour(start_s=0.05, duration_s=0.3,
+                                                    offset_m=(1.0, -2.0, 0.5), ramp_s=0.1),)],
+                         ids=["plan", "detour"])
 @pytest.mark.parametrize(("policy", "law", "frame"), [
     ("successor", "pva", "path"), ("hold", "pva", "world"), ("successor", "pv", "world"),
     ("hold", "pv", "path")])
-def test_one_drones_reference_row_equals_its_row_of_all(policy, law, frame):
-    """What a drone process computes for itself is what the in-process engine does."""
+def test_one_drones_reference_row_equals_its_row_of_all(policy, law, frame, detours):
+    """What a drone process computes for itself is what the in-process engine does (the
+    leader on its detour too, while it flies)."""
     from swarm.references import References
     from swarm.scenario import Formation
 
     s = load_scenario(ROOT / "scenarios" / "v7_lemniscate.toml")
-    s = replace(s, formation=replace(s.formation, leader_loss=policy, law=law, frame=frame))
+    s = replace(s, formation=replace(s.formation, leader_loss=policy, law=law, frame=frame),
+                leader=Leader(detours=detours))
     assert isinstance(s.formation, Formation)
     rng = np.random.default_rng(7)
     every, mine = References(s), [References(s) for _ in s.drones]

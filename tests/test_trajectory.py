@@ -2,7 +2,8 @@
 
 The checks differentiate the rows by central differences on a fine grid; a waypoint
 path must moreover be flyable (continuous velocity, bounded acceleration), start and
-end at rest, and pass close to its waypoints.
+end at rest, and pass close to its waypoints. The leader's detours off the plan
+(:mod:`swarm.detour`) are held to the same checks, and to their closed form.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from swarm.scenario import ScenarioError, Trajectory, parse_scenario
+from swarm import detour
+from swarm.scenario import Detour, ScenarioError, Trajectory, parse_scenario
 from swarm.trajectory import N_TRAJ, T_HEADING, evaluate, waypoint_blends
 
 DT_S = 1e-3  # grid step of the finite differences [s]
@@ -323,3 +325,100 @@ def test_the_heading_turns_no_faster_than_the_limit_and_follows_the_segments(rat
     k = np.flatnonzero(t >= b.centre_s[1] + 1.875 * 90.0 / rate_dps / 2 + 0.01)[0]
     if t[k] < b.centre_s[2] - 1.875 * 150.0 / rate_dps / 2:
         assert np.isclose(np.angle(np.exp(1j * (r[k, T_HEADING] - b.heading_rad[1]))), 0.0)
+
+
+# ------------------------------------------------------------- the leader's detours
+
+OUT_AND_BACK = Detour(start_s=1.0, duration_s=6.0, offset_m=(2.0, -1.0, 0.5), ramp_s=1.5)
+DETOURS = {
+    "out_and_back": (OUT_AND_BACK,),
+    # Out and straight back: the second ramp starts as the first ends.
+    "no_plateau": (Detour(start_s=0.0, duration_s=2.0, offset_m=(0.0, 3.0, 0.0), ramp_s=1.0),),
+    # The second goes out while the first is still out, and comes back after it.
+    "overlapping": (OUT_AND_BACK, Detour(start_s=3.0, duration_s=5.0, offset_m=(-1.0, 0.0, 2.0),
+                                         ramp_s=2.0)),
+}
+
+
+def _ramp_ends(detours: tuple[Detour, ...]) -> np.ndarray:
+    """Where a detour's jerk steps: both ends of both its ramps [s]."""
+    return np.array([x for d in detours for x in (
+        d.start_s, d.start_s + d.ramp_s, d.start_s + d.duration_s - d.ramp_s,
+        d.start_s + d.duration_s)])
+
+
+def _detour_grid(detours: tuple[Detour, ...]) -> np.ndarray:
+    """Times [s] from a second before the first detour to a second after the last."""
+    return np.arange(-1.0, max(d.start_s + d.duration_s for d in detours) + 1.0, DT_S)
+
+
+@pytest.mark.parametrize("name", DETOURS)
+def test_detour_columns_are_derivatives(name):
+    ds = DETOURS[name]
+    t = _detour_grid(ds)
+    r = detour.evaluate(ds, t)
+    assert r.shape == (t.size, detour.N_DETOUR) and np.isfinite(r).all()
+    p, v, a = r[:, detour.D_POS:detour.D_POS + 3], r[:, detour.D_VEL:detour.D_VEL + 3], \
+        r[:, detour.D_ACC:detour.D_ACC + 3]
+    assert_derivative(t, p, v, _ramp_ends(ds), f"{name} d'")
+    assert_derivative(t, v, a, _ramp_ends(ds), f"{name} d''")
+    # C2: nothing steps, not even the acceleration (only the jerk does, at the ramp ends,
+    # by no more than its bound).
+    for x, dx in ((p, v), (v, a)):
+        assert np.abs(np.diff(x, axis=0)).max() <= 3.0 * DT_S * np.abs(dx).max()
+    assert np.abs(np.diff(a, axis=0)).max() <= DT_S * detour.jerk_max(ds) * (1.0 + 1e-9)
+    # Off the detours' spans the leader is on the plan, exactly.
+    start, end = min(d.start_s for d in ds), max(d.start_s + d.duration_s for d in ds)
+    assert np.all(r[(t <= start) | (t >= end)] == 0.0)
+
+
+def test_a_detour_is_continuous_at_its_ramp_ends():
+    d = OUT_AND_BACK
+    off, ramp = np.asarray(d.offset_m), d.ramp_s
+    eps = 1e-6  # [s] either side of a ramp's end
+    # Either side the smoothstep is within 10 u^3, its rate 30 u^2 and its second
+    # derivative 60 u of its value at the end (u = eps / ramp): position, velocity and
+    # acceleration meet there.
+    near = np.array([10.0 * (eps / ramp) ** 3, 30.0 * (eps / ramp) ** 2 / ramp,
+                     60.0 * (eps / ramp) / ramp**2]) * np.linalg.norm(off) * 1.01 + 1e-14
+    for end, level in zip(_ramp_ends((d,)), (0.0, 1.0, 1.0, 0.0), strict=True):
+        r = detour.evaluate((d,), np.array([end - eps, end, end + eps]))
+        # At the end itself: off the plan by 0 or by the whole offset, at rest.
+        np.testing.assert_array_equal(r[1], np.concatenate([level * off, np.zeros(6)]))
+        for side in (r[0], r[2]):
+            gap = np.abs(side - r[1]).reshape(3, 3).max(axis=1)  # d, d', d''
+            assert np.all(gap <= near), (end, gap, near)
+
+
+def test_a_detour_flies_its_closed_form():
+    d = OUT_AND_BACK
+    off, ramp = np.asarray(d.offset_m), d.ramp_s
+    t = _detour_grid((d,))
+    r = detour.evaluate((d,), t)
+    # Between the ramps: the whole offset, at rest.
+    out = (t >= d.start_s + ramp) & (t <= d.start_s + d.duration_s - ramp)
+    assert np.all(r[out, 0:3] == off) and np.all(r[out, 3:9] == 0.0)
+    # Peak speed s'(1/2) = 30/16 at each ramp's middle; peak acceleration
+    # s''((3 - sqrt 3) / 6) = 10 / sqrt 3, a sixth of the way in from either end.
+    speed, accel = 1.875 * off / ramp, 10.0 / np.sqrt(3.0) * off / ramp**2
+    mid = detour.evaluate((d,), np.array([d.start_s + 0.5 * ramp,
+                                          d.start_s + d.duration_s - 0.5 * ramp]))
+    np.testing.assert_allclose(mid[:, 3:6], [speed, -speed], rtol=1e-15)
+    u = (3.0 - np.sqrt(3.0)) / 6.0
+    peak = detour.evaluate((d,), np.array([d.start_s + u * ramp]))[0]
+    np.testing.assert_allclose(peak[6:9], accel, rtol=1e-12)
+    assert np.abs(r[:, 3:6]).max(axis=0) == pytest.approx(np.abs(speed), rel=1e-12)
+    assert np.all(np.abs(r[:, 6:9]).max(axis=0) <= np.abs(accel) * (1.0 + 1e-12))
+
+
+def test_detours_sum_and_a_row_is_the_same_alone_or_in_a_block():
+    ds = DETOURS["overlapping"]
+    t = _detour_grid(ds)
+    both = detour.evaluate(ds, t)
+    np.testing.assert_array_equal(both, detour.evaluate(ds[:1], t) + detour.evaluate(ds[1:], t))
+    assert np.all(detour.evaluate((), t) == 0.0)
+    # The engine evaluates one chunk's first tick at a time, or a block of them: the
+    # same bits either way.
+    some = t[:: len(t) // 97]
+    alone = np.concatenate([detour.evaluate(ds, some[k:k + 1]) for k in range(some.size)])
+    np.testing.assert_array_equal(alone, detour.evaluate(ds, some))

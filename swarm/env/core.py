@@ -139,6 +139,10 @@ class FormationCore:
     def __init__(self, scenario: Scenario, copies: int, config: EnvConfig) -> None:
         if copies < 1:
             raise ValueError(f"copies: must be >= 1, got {copies}")
+        if scenario.leader.detours:  # (its plans are its own: see _plans)
+            raise ValueError(f"leader.detour: the environment does not fly the leader's "
+                             f"detours ({scenario.name} has {len(scenario.leader.detours)}; "
+                             "swarm run and swarm launch fly them)")
         self.config = cf = config
         self.every = decision_ticks(scenario, cf.decision_hz)
         if cf.kind is not None:
