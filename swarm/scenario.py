@@ -141,9 +141,15 @@ class Disturbance:
                      doc="d(t), or d(t - start_s)")
     # d peaks at about 2.7: 100 times that is 27 g, past any quadrotor's thrust.
     scale: float = spec(1.0, lo=-100.0, hi=100.0, doc="multiplies d")  # [-]
+    drones: tuple[int, ...] = spec((), lo=0, hi=MAX_ID,
+                                   doc="the drone ids d hits; empty: every drone")
 
     def __post_init__(self) -> None:
         check_ranges(self)  # (the choices of axis, unit and time too)
+
+    def covers(self, drone_id: int) -> bool:
+        """Whether d(t) enters drone ``drone_id`` (when enabled)."""
+        return not self.drones or drone_id in self.drones
 
     @property
     def reading(self) -> str:
@@ -165,9 +171,16 @@ class Plant:
                              doc="a mass added at the centre of mass at payload_at_s (0: none)")
     payload_at_s: float = spec(10.0, lo=0.0, hi=TIME_S, unit="s",  # [s]
                                doc="when the payload is picked up")
+    drones: tuple[int, ...] = spec((), lo=0, hi=MAX_ID,
+                                   doc="the drone ids that fly this vehicle and payload; "
+                                       "empty: every drone (the others fly the model)")
 
     def __post_init__(self) -> None:
         check_ranges(self)
+
+    def covers(self, drone_id: int) -> bool:
+        """Whether drone ``drone_id`` flies this true vehicle (else the model's)."""
+        return not self.drones or drone_id in self.drones
 
     def vehicles(self, model: Vehicle) -> tuple[Vehicle, Vehicle]:
         """The true vehicle before and after the payload."""
@@ -177,6 +190,43 @@ class Plant:
                            model.inertia_kg_m2[1] * self.inertia_scale,
                            model.inertia_kg_m2[2] * self.inertia_scale))
         return before, dataclasses.replace(before, mass_kg=before.mass_kg + self.payload_kg)
+
+
+@dataclass(frozen=True)
+class Detour:
+    """A leg off the plan that only the leader flies: out by ``offset_m`` over ``ramp_s``
+    from ``start_s``, and back over the last ``ramp_s`` of ``duration_s``, its position,
+    velocity and acceleration continuous (``swarm/detour.py`` states the law). Detours
+    that overlap add up."""
+
+    start_s: float = spec(lo=0.0, hi=TIME_S, unit="s",  # [s]
+                          doc="when the leader starts to go out")
+    duration_s: float = spec(lo=0.0, hi=TIME_S, unit="s",  # [s]
+                             doc="from start_s until it is back on the plan; > 0")
+    offset_m: tuple[float, float, float] = spec(  # [m]
+        lo=-OFFSET_M, hi=OFFSET_M, unit="m", doc="how far off the plan, in the world frame")
+    ramp_s: float = spec(lo=0.0, hi=TIME_S, unit="s",  # [s]
+                         doc="the time to go out, and the time to come back; > 0, "
+                             "2 ramp_s <= duration_s")
+
+    def __post_init__(self) -> None:
+        for name in ("duration_s", "ramp_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be > 0, got {fmt(getattr(self, name))}")
+        check_ranges(self)
+        if 2.0 * self.ramp_s > self.duration_s:
+            raise ValueError(f"ramp_s: going out and back (2 x {fmt(self.ramp_s)} s) takes "
+                             f"longer than duration_s ({fmt(self.duration_s)} s)")
+
+
+@dataclass(frozen=True)
+class Leader:
+    """What the leader alone is told: detours off the plan. The followers never are
+    (under consensus they follow the leader where it is), nor is a successor (it was a
+    follower): after the leader is lost nobody flies them."""
+
+    detours: tuple[Detour, ...] = spec((), toml="detour",
+                                       doc="legs off the plan, one [[leader.detour]] each")
 
 
 @dataclass(frozen=True)
@@ -230,6 +280,7 @@ class Scenario:
     vehicle: Vehicle = field(default_factory=Vehicle)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     trajectory: Trajectory = field(default_factory=Trajectory)
+    leader: Leader = field(default_factory=Leader)  # what only the leader flies
     disturbance: Disturbance = field(default_factory=Disturbance)
     wind: WindConfig = field(default_factory=WindConfig)
     formation: Formation = field(default_factory=Formation)
@@ -278,6 +329,13 @@ class Scenario:
                 raise ValueError(f"formation.pinned[{k}]: {who} is not a follower id")
         if f.successor != -1 and (f.successor not in ids or f.successor == f.leader):
             raise ValueError(f"formation.successor: {f.successor} is not a follower id")
+        for table, named in (("disturbance", self.disturbance.drones),
+                             ("plant", self.plant.drones)):
+            for k, who in enumerate(named):
+                if who not in ids:
+                    raise ValueError(f"{table}.drones[{k}]: {who} is not a drone id {ids}")
+                if named.index(who) != k:
+                    raise ValueError(f"{table}.drones[{k}]: duplicate id {who}")
         lost = unreachable_followers(f, ids)
         if lost:
             raise ValueError(f"formation.edges: followers {lost} cannot reach the leader "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -229,3 +230,11 @@ def test_the_readme_env_table_is_the_generated_one():
             for u, v in zip(x.split("±"), y.split("±"), strict=True):
                 digits = len(v.strip().split(".")[1])
                 assert abs(float(u) - float(v)) <= 1.1 * 10 ** -digits, (a[0], x, y)
+
+
+def test_the_readme_first_run_figures_are_the_measured_ones():
+    gen = readme_blocks.load("first_run")
+    measured = json.loads(gen.MEASURED.read_text(),  # strict JSON: no NaN or Infinity
+                          parse_constant=lambda c: pytest.fail(f"{gen.MEASURED}: {c}"))
+    assert readme_blocks.block((ROOT / "README.md").read_text(), gen.BLOCK) == gen.block(measured)
+    assert all(measured[case]["status"] == "completed" for case in ("quiet", "busy", "warm"))
