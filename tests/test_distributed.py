@@ -82,6 +82,20 @@ def events(out: Path) -> list[dict]:
     return [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines() if x]
 
 
+def test_a_detour_only_the_leader_flies_launches_as_it_runs(tmp_path):
+    s = load_scenario(ROOT / "scenarios" / "leader_detour.toml")
+    d = s.leader.detours[0]
+    s = replace(s, duration_s=d.start_s + d.duration_s + 1.0)  # out and back
+    path = tmp_path / "scenario.toml"
+    path.write_text(scenario_to_toml(s))
+    Launch(path, tmp_path / "run").finish()
+    run, ref = read_run(tmp_path / "run"), simulate(s)
+    assert np.max(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
+    away = np.abs(ref.logs.state[:, 1, 1] - simulate(s, coupling="decentralised").logs.state[
+        :, 1, 1]).max()
+    assert away > 0.5 * d.offset_m[1]  # (the followers went round it too)
+
+
 @pytest.mark.parametrize("topology", ["mesh", "star"])
 def test_lockstep_equals_the_in_process_engine(tmp_path, topology):
     path = scenario_file(tmp_path, 6.0)

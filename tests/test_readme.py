@@ -238,3 +238,28 @@ def test_the_readme_first_run_figures_are_the_measured_ones():
                           parse_constant=lambda c: pytest.fail(f"{gen.MEASURED}: {c}"))
     assert readme_blocks.block((ROOT / "README.md").read_text(), gen.BLOCK) == gen.block(measured)
     assert all(measured[case]["status"] == "completed" for case in ("quiet", "busy", "warm"))
+
+
+@pytest.fixture(scope="module")
+def off_plan():
+    gen = readme_blocks.load("leader_table")
+    reps = gen.reports()
+    return gen, reps, gen.table(reps)
+
+
+def test_the_readme_leader_table_is_the_generated_one(off_plan):
+    gen, _, table = off_plan
+    _assert_the_readme_shows(gen.BLOCK, table)
+
+
+def test_consensus_ladrc_takes_the_formation_round_the_leader_s_detour(off_plan):
+    gen, reps, _ = off_plan
+    for name in gen.SCENARIOS:
+        rep = reps[name]
+        ours = rep["consensus_ladrc"]
+        for key in ("rms_formation_error_m", "max_formation_error_m"):
+            for other in ("decentralised_ladrc", "decentralised_pd"):
+                assert ours[key] < 0.25 * rep[other][key], (name, key, other)
+            assert ours[key] < rep["consensus_pd"][key], (name, key)
+        on_plan = reps[name + gen.ON_PLAN]["consensus_ladrc"]["rms_formation_error_m"]
+        assert ours["rms_formation_error_m"] <= 2.0 * on_plan, name

@@ -1,0 +1,65 @@
+"""The README's table of formations whose leader leaves the plan, generated from what
+``swarm compare SCENARIO --json`` prints.
+
+    python docs/leader_table.py           # print the table (Markdown)
+    python docs/leader_table.py --write   # replace it in README.md
+
+Per scenario, the four cells of the 2 x 2 design: RMS and max formation error and the
+rotors' time saturated after ``trajectory.start_s``; beside each scenario the same
+scenario without its detours (``[leader]`` dropped), to show what leaving the plan
+costs each controller. ``tests/test_readme.py`` checks that README.md holds this table,
+to the printed digits, and what the README says of it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import readme_blocks
+
+from swarm.compare import compare
+from swarm.scenario import Leader, load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = ("leader_detour",)
+BLOCK = "leader-table"  # its name in README.md (readme_blocks)
+ROWS = (("consensus_ladrc", "consensus-LADRC"), ("decentralised_ladrc", "decentralised LADRC"),
+        ("consensus_pd", "consensus PD"), ("decentralised_pd", "decentralised PD"))
+ON_PLAN = " (on the plan)"  # the label's suffix for the scenario without its detours
+
+
+def reports() -> dict[str, dict]:
+    """``{label: compare report}``: each scenario, then the same without its detours."""
+    out: dict[str, dict] = {}
+    for name in SCENARIOS:
+        s = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+        out[name] = compare(s, None)
+        out[name + ON_PLAN] = compare(replace(s, leader=Leader()), None)
+    return out
+
+
+def _cell(v: float | None, digits: int = 3) -> str:
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def table(reps: dict[str, dict]) -> str:
+    """The Markdown table of :func:`reports`."""
+    lines = ["| scenario | controller | RMS formation [m] | max formation [m] "
+             "| saturated after start [s] |",
+             "| --- | --- | ---: | ---: | ---: |"]
+    for name, rep in reps.items():
+        for ctrl, label in ROWS:
+            r = rep[ctrl]
+            cells = (_cell(r["rms_formation_error_m"]), _cell(r["max_formation_error_m"]),
+                     _cell(r["saturation_after_start_s"], 2))
+            lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    readme_blocks.main(__doc__, lambda: {BLOCK: table(reports())})
+
+
+if __name__ == "__main__":
+    main()
