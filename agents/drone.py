@@ -33,12 +33,13 @@ import queue
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from swarm import consensus, rundir, warmup
+from swarm import consensus, rundir, steering, warmup
 from swarm.agent_flags import DroneExit, add_agent_arguments
 from swarm.control import kinds
 from swarm.lockstep import KEEP_SENT, RESEND_S, StateInbox, recipients, wait_turn
@@ -47,6 +48,7 @@ from swarm.messages import (
     ControlMessage,
     Flags,
     StateMessage,
+    SteerMessage,
     own_state,
     validate_run_id,
 )
@@ -54,6 +56,7 @@ from swarm.references import References, as_told
 from swarm.rundir import EventLog
 from swarm.scenario import Scenario, load_scenario
 from swarm.sim import DroneSet
+from swarm.steering import Setpoint, Steering, SteerStats, check, steerable_ids
 from swarm.transport import MONITOR_HZ, Bus, Endpoints, IdInUseError, endpoints_from_args, logs_key
 
 EXIT_OK, EXIT_ID_IN_USE, EXIT_STALLED, EXIT_NO_START, EXIT_BAD_INPUT, EXIT_CRASHED = (
@@ -83,12 +86,14 @@ class DroneOptions:
     # A drone on another machine than the launcher serves its logs this long after its
     # run (until the launcher says it has them), so the run directory is whole.
     serve_logs_s: float = 0.0  # [s]; 0: the launcher reads them from the disk
+    steer: Path | None = None  # a steering.jsonl whose setpoints for this drone it replays
 
 
 class Drone:
     """The drone's run: state, inbox, references and the tick loop."""
 
-    def __init__(self, opts: DroneOptions, scenario: Scenario, bus: Bus) -> None:
+    def __init__(self, opts: DroneOptions, scenario: Scenario, bus: Bus,
+                 replayed: Sequence[Setpoint] = ()) -> None:
         self.opts, self.s, self.bus = opts, scenario, bus
         self.ids = scenario.drone_ids
         self.index = self.ids.index(opts.drone_id)
@@ -97,7 +102,16 @@ class Drone:
                                                                      kind=opts.kind)
         self.set = DroneSet([scenario], [ctrl], rows=[(0, self.index)], log_folder=self.folder)
         # A follower is not told the leader's detours (nor flies them as a successor).
-        self.refs = References(as_told(scenario, self.index), opts.coupling)
+        # A steerable drone takes setpoints: replayed from a file, or live (on_steer).
+        self.pilot = (Steering(scenario, [sp for sp in replayed if sp.drone_id == opts.drone_id])
+                      if opts.drone_id in steerable_ids(scenario) else None)
+        self.refs = References(as_told(scenario, self.index), opts.coupling,
+                               steering=self.pilot)
+        self.setpoints: queue.SimpleQueue[tuple[SteerMessage, float]] = queue.SimpleQueue()
+        self.refusals = SteerStats()  # setpoints for drones that are not steerable
+        self.steer_delay = Spread()  # real time: sent to taken [s]
+        self._steer_logged = 0
+        (self.folder / "steering.jsonl").unlink(missing_ok=True)
         self._talk: set[int] = set()  # whose states the reference reads
         self._listen: set[int] = set()  # who reads this drone's state
         self._graph: object = None  # the graph those were computed for
@@ -199,6 +213,37 @@ class Drone:
         if not alive and drone_id != self.opts.drone_id:
             self.lost_q.put(drone_id)
             self.inbox.wake()
+
+    def on_steer(self, msg: SteerMessage) -> None:
+        """A setpoint (transport thread): this drone's own are queued for the next tick;
+        the scenario's leader counts those for drones nobody may steer."""
+        if msg.drone_id == self.opts.drone_id and self.pilot is not None:
+            self.setpoints.put((msg, time.time()))
+        elif (self.index == self.s.leader_index
+              and msg.drone_id not in steerable_ids(self.s)):
+            check(self.s, msg.drone_id, msg.kind, msg.value, self.refusals)
+
+    def take_setpoints(self, tick: int) -> None:
+        """The setpoints that came since the last tick take effect at ``tick`` (the last
+        one counts); each applied one is logged in ``steering.jsonl``."""
+        if self.pilot is None:
+            return
+        while not self.setpoints.empty():
+            msg, _arrived = self.setpoints.get()
+            self.pilot.take(tick, msg.drone_id, msg.kind, msg.value)
+            if self.opts.realtime and msg.wall_s > 0:
+                self.steer_delay.add(time.time() - msg.wall_s)
+
+    def log_setpoints(self) -> None:
+        """Append the setpoints applied since the last call to ``steering.jsonl``."""
+        if self.pilot is None:
+            return
+        new = self.pilot.applied[self._steer_logged:]
+        if new:
+            with (self.folder / "steering.jsonl").open("a") as f:
+                for sp in new:
+                    f.write(rundir.dumps(sp.as_json(wall=time.time()), indent=None) + "\n")
+            self._steer_logged += len(new)
 
     def on_control(self, msg: ControlMessage) -> None:
         self.controls.put(msg)
@@ -372,7 +417,9 @@ class Drone:
                 row[0:6], row[6:9] = m.state[0:6], m.acceleration
             heard = np.isfinite(kin[:, 0])
             n = min(s.comm_every, total - self.set.step)
+            self.take_setpoints(tick)
             traj, mode, base = self.refs.row(self.index, self.set.step, n, kin, heard)
+            self.log_setpoints()
             sat0 = self.set.sat_steps[0]
             self.set.advance(traj[None], mode, base)
             saturated = Flags.SATURATED if self.set.sat_steps[0] > sat0 else 0
@@ -400,6 +447,9 @@ class Drone:
                    "dropped_stale": self.inbox.dropped_stale, "crashes": self.set.crashes(),
                    "message_delay_s": self.delay.summary(),
                    "staleness_s": self.staleness.summary(), **self.stats,
+                   "steering": {**(self.pilot.stats.as_dict() if self.pilot else {}),
+                                **{k: v for k, v in self.refusals.as_dict().items() if v},
+                                "delay_s": self.steer_delay.summary()},
                    **self.cpu_since_start()}
         (self.folder / "done.json").write_text(rundir.dumps(summary))
         self.events.add("stop", t=self.set.step * self.s.dt_s, drone_id=self.opts.drone_id,
@@ -469,25 +519,33 @@ def main(opts: DroneOptions, bus: Bus | None = None) -> int:
         print(f"drone {opts.drone_id}: {opts.scenario}: no [[drone]] with id {opts.drone_id} "
               f"(ids: {list(scenario.drone_ids)})", file=sys.stderr)
         return EXIT_BAD_INPUT
+    try:
+        replayed = [] if opts.steer is None else steering.read(opts.steer, scenario)
+    except ValueError as exc:
+        print(f"drone {opts.drone_id}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     if bus is None and not opts.realtime:  # (the whole process: when the drone has it alone)
         batch_scheduling()  # (before numba starts its threads, which inherit it)
     # Load every kernel it may fly, as leader or follower, before it says "alive": what
     # compiled after the start would stall the drones that wait on it.
     warmup.ensure(["drone"], scenario, opts.coupling, opts.kind, out=sys.stdout)
     if bus is not None:
-        return fly(opts, scenario, bus)
+        return fly(opts, scenario, bus, replayed)
     from swarm.transport import ZenohBus  # (zenoh loads only for a drone on the network)
 
     with ZenohBus(opts.run_id, opts.endpoints) as zenoh_bus:
-        return fly(opts, scenario, zenoh_bus)
+        return fly(opts, scenario, zenoh_bus, replayed)
 
 
-def fly(opts: DroneOptions, scenario: Scenario, bus: Bus) -> int:
+def fly(opts: DroneOptions, scenario: Scenario, bus: Bus,
+        replayed: Sequence[Setpoint] = ()) -> int:
     """The drone's life on ``bus``: listen, claim its id, wait for "start", fly, and
     serve its logs if asked; returns the exit code."""
-    drone = Drone(opts, scenario, bus)
+    drone = Drone(opts, scenario, bus, replayed)
     bus.subscribe_states(drone.on_own_id, sender=opts.drone_id)
     bus.subscribe_control(drone.on_control)
+    if drone.pilot is not None or drone.index == scenario.leader_index:
+        bus.subscribe_steer(drone.on_steer)
     bus.watch_alive(drone.on_alive)
     end = time.monotonic() + opts.probe_s
     while time.monotonic() < end and not drone.stats["id_conflicts"]:
@@ -538,7 +596,8 @@ def options_from_args(ns: argparse.Namespace) -> DroneOptions:
         scenario=Path(ns.scenario), drone_id=ns.id, run_id=ns.run_id, out=Path(ns.out),
         endpoints=endpoints_from_args(ns), realtime=ns.realtime, coupling=ns.coupling,
         kind=ns.controller, stall_timeout_s=ns.stall_timeout, star=ns.star,
-        probe_s=ns.probe, serve_logs_s=ns.serve_logs)
+        probe_s=ns.probe, serve_logs_s=ns.serve_logs,
+        steer=None if ns.steer is None else Path(ns.steer))
 
 
 def cli(argv: list[str] | None = None) -> int:

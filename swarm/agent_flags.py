@@ -52,6 +52,9 @@ def add_agent_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stall-timeout", type=float, default=10.0, metavar="S")
     parser.add_argument("--probe", type=float, default=2.0, metavar="S",
                         help="listen S seconds for a drone already flying under this id first")
+    parser.add_argument("--steer", default=None, metavar="FILE",
+                        help="replay the setpoints of this steering.jsonl that are this "
+                             "drone's, at their ticks (live setpoints are taken too)")
     parser.add_argument("--star", action="store_true",
                         help="take neighbours' states from the launcher's combined messages")
     parser.add_argument("--serve-logs", type=float, default=60.0, metavar="S",

@@ -25,22 +25,31 @@ def load(path: str, law: str | None = None) -> Scenario:
 
 
 def run_main(scenario_path: str, controller: str | None, coupling: str, out: str | None,
-             plots: bool, law: str | None = None) -> Path:
-    """``swarm run``: the in-process engine; writes and returns the run directory."""
-    from swarm import rundir, warmup
+             plots: bool, law: str | None = None, steer: str | None = None) -> Path:
+    """``swarm run``: the in-process engine; writes and returns the run directory.
+    ``steer``: a ``steering.jsonl`` to replay (a launch's, say)."""
+    from swarm import rundir, steering, warmup
     from swarm.report import run_metrics, write_run
     from swarm.sim import simulate
 
     scenario = load(scenario_path, law)
+    try:
+        setpoints = [] if steer is None else steering.read(steer, scenario)
+    except ValueError as exc:
+        raise CliError(f"--steer: {exc}") from None
     warmup.ensure(["engine"], scenario, coupling, controller)  # (not timed: once per install)
     t0 = time.perf_counter()
-    result = simulate(scenario, kind=controller, coupling=coupling)
+    result = simulate(scenario, kind=controller, coupling=coupling, steering=setpoints)
     wall = time.perf_counter() - t0
     path = Path(out) if out else rundir.default_run_dir(scenario.name)
     result.events = [{"t": 0.0, "kind": "start", "detail": "in-process engine"},
                      {"t": scenario.duration_s, "kind": "stop",
                       "detail": f"wall {wall:.3f} s"}]
-    write_run(result, path, plots=plots, wall_s=wall)
+    pilot = result.steering
+    write_run(result, path, plots=plots, wall_s=wall,
+              steering=None if pilot is None else pilot.stats.as_dict())
+    if pilot is not None:
+        steering.write(path / "steering.jsonl", pilot.applied)
     if result.crashes:
         raise DivergenceError(f"{result.crash_line()}; its data so far is in {path}")
     m = run_metrics(result)["swarm"]
@@ -140,7 +149,8 @@ def launch_main(args: argparse.Namespace) -> Path:
                          fetch_timeout_s=args.fetch_timeout,
                          stall_timeout_s=args.stall_timeout, plots=not args.no_plots,
                          topology=args.topology, on_bus=on_bus,
-                         controller_modules=tuple(args.controller_module))
+                         controller_modules=tuple(args.controller_module),
+                         steer=Path(args.steer) if args.steer else None)
     try:
         path = launch(opts)
     except LaunchError as exc:
@@ -384,6 +394,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.add_argument("--law", choices=FORMATION_LAWS, default=None,
                    help="consensus law (default: the scenario's formation.law)")
+    r.add_argument("--steer", default=None, metavar="FILE",
+                   help="replay these setpoints at their ticks (a run's steering.jsonl)")
 
     pp = sub.add_parser("paper", help="reproduce the paper's Table 2 beside its values")
     pp.add_argument("scenario", nargs="?", default="paper_step")
@@ -438,6 +450,9 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--stall-timeout", type=float, default=5.0, metavar="S",
                     help="end the run if a drone makes no progress for S seconds")
     la.add_argument("--no-plots", action="store_true")
+    la.add_argument("--steer", default=None, metavar="FILE",
+                    help="the steered drones replay these setpoints at their ticks (a run's "
+                         "steering.jsonl); live setpoints are taken too")
     add_endpoint_arguments(la)
 
     ga = sub.add_parser("gather", help="merge logs copied from drones that flew elsewhere")
@@ -521,7 +536,7 @@ def main(argv: list[str] | None = None) -> int:
             _check_kind(args.controller, "--controller")
         if args.command == "run":
             run_main(args.scenario, args.controller, args.coupling, args.out,
-                     not args.no_plots, args.law)
+                     not args.no_plots, args.law, args.steer)
         elif args.command == "paper":
             paper_main(args.scenario, args.json)
         elif args.command == "compare":

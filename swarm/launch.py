@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm import consensus, rundir, warmup
+from swarm import consensus, rundir, steering, warmup
 from swarm.agent_flags import DroneExit
 from swarm.logs import Logs
 from swarm.messages import Command, ControlMessage, Flags, StateHead, StateMessage
@@ -136,6 +136,7 @@ class LaunchOptions:
     # callback(bus, scenario, run_id) once the bus is up (the web view)
     on_bus: Callable[[Bus, Scenario, str], object] | None = None
     controller_modules: tuple[str, ...] = ()  # each drone process imports these first
+    steer: Path | None = None  # a steering.jsonl the steered drones replay
 
 
 STAR_ABOVE_NEIGHBOURS = 3.0
@@ -169,6 +170,8 @@ def drone_command(opts: LaunchOptions, drone_id: int, run_id: str, hub: str,
         cmd += ["--controller", opts.kind]
     if star:
         cmd.append("--star")
+    if opts.steer is not None:
+        cmd += ["--steer", str(Path(opts.steer).resolve())]
     cmd += ["--coupling", opts.coupling]
     for m in opts.controller_modules:  # (a file by its absolute path: the drone's cwd may differ)
         cmd += ["--controller-module", str(Path(m).resolve()) if m.endswith(".py") else m]
@@ -180,6 +183,11 @@ def launch(opts: LaunchOptions) -> Path:
     # Every drone reads the file the launcher read, wherever its working folder.
     opts = dataclasses.replace(opts, scenario=scenario_path(opts.scenario).resolve())
     scenario = load_scenario(opts.scenario)
+    if opts.steer is not None:
+        try:  # (refused here, before a drone starts, not by each drone)
+            steering.read(opts.steer, scenario)
+        except ValueError as exc:
+            raise LaunchError(f"--steer: {exc}") from None
     # Compile once, here: the drones then load the machine code from the cache.
     kernels_s = warmup.ensure(["drone"], scenario, opts.coupling, opts.kind)
     run_id = make_run_id(scenario.name)
@@ -270,6 +278,7 @@ def launch(opts: LaunchOptions) -> Path:
             kind = opts.kind or scenario.controller.kind
             result = _assemble(scenario, out, controller_name(kind, opts.coupling, len(ids)),
                                merge_events_of=ids)
+            merge_steering(out, ids)
             events.add("stop", t=_sim_time(scenario, max(rec.last_tick.values(), default=0)),
                        detail=f"{status}; wall {time.time() - wall0:.2f} s, "
                               f"{rec.received} states heard")
@@ -429,6 +438,16 @@ def _reap(procs: dict[int, subprocess.Popen], events: rundir.EventLog, s: Scenar
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(p.pid, signal.SIGKILL)
             p.wait()
+
+
+def merge_steering(out: Path, ids: Iterable[int]) -> None:
+    """The setpoints every drone applied (``drones/<id>/steering.jsonl``) as the run's
+    ``steering.jsonl``, in tick order: what ``--steer`` replays. None applied: no file."""
+    applied = [sp for i in ids if (f := out / "drones" / str(i) / "steering.jsonl").exists()
+               for sp in steering.read(f)]
+    (out / "steering.jsonl").unlink(missing_ok=True)
+    if applied:
+        steering.write(out / "steering.jsonl", applied)
 
 
 def _assemble(s: Scenario, out: Path, controller: str,

@@ -5,7 +5,7 @@ Every message is little-endian and starts with the same 8-byte header::
     offset  size  field
     0       4     magic  b"LSWM"
     4       2     u16    schema version (``SCHEMA_VERSION``)
-    6       1     u8     kind (1 = state, 2 = control, 3 = tick)
+    6       1     u8     kind (1 = state, 2 = control, 3 = tick, 4 = steer)
     7       1     u8     n, the run id's length in bytes (1..32)
     8       n     ascii  run id, ``[A-Za-z0-9_-]{1,32}``
 
@@ -17,6 +17,8 @@ then a fixed body per kind:
 * control (21 bytes): u8 command code, i32 drone_id, f64 t, f64 value.
 * tick (the star topology's combined message): u64 tick, u16 count, then ``count``
   times a u16 length and a state message of that tick, header included.
+* steer (39 bytes): u16 drone_id, u8 setpoint kind (1 = position, 2 = velocity), u32
+  seq, then 4 f64: the setpoint (3) and wall_s (1).
 
 A decoder accepts a payload only if its length is exactly the header's plus the body's,
 so any truncation or trailing garbage is rejected. Float arrays may hold any IEEE value
@@ -49,16 +51,20 @@ __all__ = [
     "MessageError",
     "MessageKind",
     "SchemaVersionError",
+    "SetpointKind",
     "StateHead",
     "StateMessage",
+    "SteerMessage",
     "TickEntry",
     "decode",
     "decode_control",
     "decode_state",
+    "decode_steer",
     "decode_tick",
     "encode",
     "encode_control",
     "encode_state",
+    "encode_steer",
     "encode_tick",
     "join_tick",
     "own_state",
@@ -89,6 +95,7 @@ _HEADER = struct.Struct("<4sHBB")
 _STATE_SCALARS = struct.Struct("<HIQd")  # drone_id, flags, tick, t
 _STATE_BODY = struct.Struct(f"<HIQd{_N_FLOATS}d")
 _CONTROL_BODY = struct.Struct("<Bidd")
+_STEER_BODY = struct.Struct("<HBI4d")  # drone_id, kind, seq, setpoint (3), wall_s
 _UINT64_MAX = 2**64 - 1
 _UINT32_MAX = 2**32 - 1
 
@@ -117,6 +124,7 @@ class MessageKind(enum.IntEnum):
     STATE = 1
     CONTROL = 2
     TICK = 3
+    STEER = 4
 
 
 class Flags(enum.IntFlag):
@@ -149,6 +157,15 @@ class Command(enum.StrEnum):
     """Finish the run gracefully: write results and exit."""
     DROP = "drop"
     """Remove ``drone_id`` from the communication graph (simulated link or drone loss)."""
+
+
+class SetpointKind(enum.IntEnum):
+    """What a :class:`SteerMessage`'s setpoint is (u8 on the wire)."""
+
+    POSITION = 1
+    """Go to this world position [m], within the scenario's speed and acceleration."""
+    VELOCITY = 2
+    """Fly at this world velocity [m/s] (clamped to the scenario's speed limit)."""
 
 
 _COMMAND_CODES: dict[str, int] = {c.value: i + 1 for i, c in enumerate(Command)}
@@ -342,6 +359,71 @@ class ControlMessage:
         object.__setattr__(self, "drone_id", int(self.drone_id))
         object.__setattr__(self, "t", float(self.t))
         object.__setattr__(self, "value", float(self.value))
+
+
+@dataclass(frozen=True)
+class SteerMessage:
+    """A steering setpoint for one drone, from a pilot (``swarm.steer``): never trusted,
+    the drone checks it against its scenario (:mod:`swarm.steering`)."""
+
+    run_id: str
+    """The run it steers."""
+    drone_id: int
+    """The drone it steers (0..65535)."""
+    kind: SetpointKind
+    """What the setpoint is (an int on construction is converted)."""
+    value: tuple[float, float, float]
+    """The setpoint, world frame: a position [m] or a velocity [m/s] (finite)."""
+    seq: int = 0
+    """The sender's count (u32), to tell its setpoints apart in the logs."""
+    wall_s: float = 0.0
+    """The sender's wall clock when sent [s] (the real-time delay is measured from it)."""
+
+    def __post_init__(self) -> None:
+        validate_run_id(self.run_id)
+        _check_int("drone_id", self.drone_id, 0, MAX_DRONE_ID)
+        if self.kind not in tuple(SetpointKind):
+            raise ValueError(f"kind: expected one of {[int(k) for k in SetpointKind]}, "
+                             f"got {self.kind!r}")
+        _check_int("seq", self.seq, 0, _UINT32_MAX)
+        value = tuple(float(v) for v in self.value)
+        if len(value) != 3:
+            raise ValueError(f"value: expected 3 numbers, got {len(value)}")
+        for v in (*value, self.wall_s):
+            _check_finite("value", v)
+        object.__setattr__(self, "kind", SetpointKind(self.kind))
+        object.__setattr__(self, "value", value)
+        object.__setattr__(self, "wall_s", float(self.wall_s))
+
+
+def encode_steer(msg: SteerMessage) -> bytes:
+    """Serialise a steering setpoint: ``47 + len(run_id)`` bytes."""
+    if not isinstance(msg, SteerMessage):
+        raise ValueError(f"expected a SteerMessage, got {type(msg).__name__}")
+    try:
+        body = _STEER_BODY.pack(msg.drone_id, msg.kind, msg.seq, *msg.value, msg.wall_s)
+    except (struct.error, TypeError) as exc:
+        raise ValueError(f"invalid steer message: {exc}") from exc
+    return _header(msg.run_id, MessageKind.STEER) + body
+
+
+def decode_steer(data: bytes | bytearray | memoryview) -> SteerMessage:
+    """Parse a steering setpoint.
+
+    Raises:
+        SchemaVersionError: the header carries another schema version.
+        MessageError: anything else wrong (magic, kind, length, run id, an unknown
+            setpoint kind, a non-finite number).
+    """
+    data = _as_bytes(data)
+    kind, run_id, off = _parse_header(data)
+    _check_kind(kind, MessageKind.STEER)
+    _check_length(data, off + _STEER_BODY.size)
+    drone_id, what, seq, x, y, z, wall = _STEER_BODY.unpack_from(data, off)
+    try:
+        return SteerMessage(run_id, drone_id, what, (x, y, z), seq, wall)
+    except ValueError as exc:
+        raise MessageError(str(exc)) from None
 
 
 # Messages built without __post_init__ (fields valid by construction), arrays as views.

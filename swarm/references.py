@@ -32,6 +32,7 @@ from swarm.consensus import COUPLINGS
 from swarm.control.layout import N_REF
 from swarm.scenario import Leader, Scenario
 from swarm.slots import slot_kernel, slots_kernel
+from swarm.steering import Steering, steerable_ids
 from swarm.trajectory import T_HEADING
 
 # How a drone's reference derives from the trajectory rows over a chunk (``mode``), and
@@ -41,6 +42,8 @@ REF_CONSENSUS = 1  # pva: its slot + the talkers' mean deviation D, D', D'' (bas
 REF_HOLD = 2  # a fixed position base[0:3]
 REF_CONSENSUS_PV = 3  # pv: position base[0:3] moving with velocity base[3:6], and an
 # acceleration feed-forward base[6:9] (zero: bench/disturbance_sharing.py sets one)
+REF_FREE = 4  # a point of its own, not on the plan (steering): base[0:3] its position,
+# base[3:6] its velocity, base[6:9] its acceleration, held over the chunk
 N_BASE = 12
 B_DEVIATION = 3  # REF_CONSENSUS: base[3:12] the deviation D, D', D'' (a detour's d, d', d'')
 
@@ -70,6 +73,11 @@ def reference_kernel(traj, mode, base, j, dt, r, slot):
         for k in range(3):
             r[k] = base[k] + base[3 + k] * tau
             r[3 + k] = base[3 + k]
+            r[6 + k] = base[6 + k]
+    elif mode == REF_FREE:
+        for k in range(3):
+            r[k] = base[k] + base[3 + k] * tau + 0.5 * base[6 + k] * tau * tau
+            r[3 + k] = base[3 + k] + base[6 + k] * tau
             r[6 + k] = base[6 + k]
     else:  # hold a position
         for k in range(3):
@@ -162,6 +170,7 @@ class References:
     graph: consensus.Graph = field(init=False)
     hold: np.ndarray | None = None  # (N, 3) everyone holds these positions (policy "hold")
     lost: set[int] = field(default_factory=set)  # indices of drones lost
+    steering: Steering | None = None  # a pilot's setpoints (:mod:`swarm.steering`)
     # Per follower, what it last heard: pva the talkers' mean deviation from their slots
     # (D, D', D''), NaN until it first hears someone; pv its reference (position,
     # velocity), its start until then.
@@ -182,6 +191,8 @@ class References:
         self._rel = self.graph.offsets - self.graph.offsets[self.scenario.leader_index]
         self._step = 0  # the tick of the last update
         self._detours = self.scenario.leader.detours
+        ids = self.scenario.drone_ids
+        self._steerable = [ids.index(i) for i in steerable_ids(self.scenario)]
 
     @property
     def chunk(self) -> int:
@@ -189,7 +200,7 @@ class References:
         leader flies a detour (its row is updated as often as a drone process updates it:
         see the module docstring), else up to 1000 (every row is a plan's slot)."""
         followers = len(self.scenario.drones) > 1 and self.coupling == "consensus"
-        if followers or self._detours:
+        if followers or self._detours or self.steering is not None:
             return self.scenario.comm_every
         return min(self.scenario.steps, 1000)
 
@@ -230,6 +241,13 @@ class References:
             ``(traj (n, N_TRAJ), mode (N,), base (N, N_BASE))`` as :meth:`DroneSet.advance`
             takes.
         """
+        traj, mode, base = self._plan_rows(step0, n, exchanged, heard)
+        self._steer([(i, i) for i in self._steerable], step0, traj, mode, base)
+        return traj, mode, base
+
+    def _plan_rows(self, step0: int, n: int, exchanged: np.ndarray, heard: np.ndarray | None,
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`rows` on the plan and the detours, before any steering."""
         traj = self.trajectory_rows(step0, n)
         self._step = step0
         nd = len(self.scenario.drones)
@@ -270,6 +288,33 @@ class References:
         :meth:`rows` to the bit (it reads only whom the drone hears, in the same sum:
         :func:`consensus.weighted_sum`). Only drone ``index``'s held reference is
         updated."""
+        traj, mode, base = self._plan_row(index, step0, n, exchanged, heard)
+        if index in self._steerable:
+            self._steer([(0, index)], step0, traj, mode, base)
+        return traj, mode, base
+
+    def _steer(self, rows: Sequence[tuple[int, int]], step0: int, traj: np.ndarray,
+               mode: np.ndarray, base: np.ndarray) -> None:
+        """Replace the row of each steered drone of ``rows`` (``(row, drone index)``
+        pairs) by its steered point's (:meth:`Steering.base`), which starts where the
+        row's reference is at ``step0``. Nobody is steered in a formation told to hold,
+        nor once lost."""
+        if self.steering is None or self.hold is not None:
+            return
+        ref, scratch = np.empty(N_REF), np.empty(9)
+        for r, i in rows:
+            if i in self.lost:
+                continue
+            reference_kernel(traj, mode[r], base[r], 0, self.scenario.dt_s, ref, scratch)
+            got = self.steering.base(i, step0, ref)
+            if got is not None:
+                mode[r] = REF_FREE
+                base[r, :] = 0.0
+                base[r, 0:9] = got
+
+    def _plan_row(self, index: int, step0: int, n: int, exchanged: np.ndarray,
+             heard: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`row` on the plan and the detours, before any steering."""
         traj = self.trajectory_rows(step0, n)
         self._step = step0
         base = np.zeros((1, N_BASE))

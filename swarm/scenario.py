@@ -221,12 +221,23 @@ class Detour:
 
 @dataclass(frozen=True)
 class Leader:
-    """What the leader alone is told: detours off the plan. The followers never are
-    (under consensus they follow the leader where it is), nor is a successor (it was a
-    follower): after the leader is lost nobody flies them."""
+    """What the leader alone is told: detours off the plan, and how a pilot may steer it
+    (:mod:`swarm.steering`). The followers never are (under consensus they follow the
+    leader where it is), nor is a successor (it was a follower): after the leader is
+    lost nobody flies the detours."""
 
     detours: tuple[Detour, ...] = spec((), toml="detour",
                                        doc="legs off the plan, one [[leader.detour]] each")
+    max_speed_mps: float = spec(3.0, lo=1e-3, hi=50.0, unit="m/s",  # [m/s]
+                                doc="steering: the fastest a steered drone is taken")
+    max_accel_mps2: float = spec(2.0, lo=1e-3, hi=20.0, unit="m/s^2",  # [m/s^2]
+                                 doc="steering: the hardest a steered drone is accelerated")
+    steerable: tuple[int, ...] = spec((), lo=0, hi=MAX_ID,
+                                      doc="steering: drone ids besides the leader that "
+                                          "accept setpoints")
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
 
 
 @dataclass(frozen=True)
@@ -329,13 +340,14 @@ class Scenario:
                 raise ValueError(f"formation.pinned[{k}]: {who} is not a follower id")
         if f.successor != -1 and (f.successor not in ids or f.successor == f.leader):
             raise ValueError(f"formation.successor: {f.successor} is not a follower id")
-        for table, named in (("disturbance", self.disturbance.drones),
-                             ("plant", self.plant.drones)):
+        for table, named in (("disturbance.drones", self.disturbance.drones),
+                             ("plant.drones", self.plant.drones),
+                             ("leader.steerable", self.leader.steerable)):
             for k, who in enumerate(named):
                 if who not in ids:
-                    raise ValueError(f"{table}.drones[{k}]: {who} is not a drone id {ids}")
+                    raise ValueError(f"{table}[{k}]: {who} is not a drone id {ids}")
                 if named.index(who) != k:
-                    raise ValueError(f"{table}.drones[{k}]: duplicate id {who}")
+                    raise ValueError(f"{table}[{k}]: duplicate id {who}")
         lost = unreachable_followers(f, ids)
         if lost:
             raise ValueError(f"formation.edges: followers {lost} cannot reach the leader "

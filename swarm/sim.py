@@ -38,6 +38,7 @@ from swarm.envelope import DivergenceError as DivergenceError  # (where users lo
 from swarm.logs import Logs
 from swarm.references import N_BASE, References
 from swarm.scenario import Scenario
+from swarm.steering import Setpoint, Steering
 from swarm.wind import WindField
 
 # Packed disturbance row: enabled, start [s], shifted (0/1), per-mass (0/1), scale, axis.
@@ -257,6 +258,7 @@ class RunResult:
     # What Python parts of the controllers report (the mpc kind's QP solve times), per
     # drone that has one.
     controller_stats: list[dict] = field(default_factory=list)
+    steering: Steering | None = None  # the setpoints applied, and their counts
 
     def crash_line(self) -> str | None:
         """One line naming the first crash, or None."""
@@ -273,18 +275,23 @@ def controller_name(kind: str, coupling: str, n_drones: int) -> str:
 
 
 def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
-                   coupling: str = "consensus") -> list[RunResult]:
+                   coupling: str = "consensus",
+                   steering: Sequence[Sequence[Setpoint]] | None = None) -> list[RunResult]:
     """Run a batch of structurally identical scenarios together (Monte Carlo).
 
     Args:
         scenarios: the batch (same drones count, timing, wind structure).
         kind: inner-loop controller ("ladrc" | "pd"), default: each scenario's.
         coupling: "consensus" | "decentralised".
+        steering: per scenario, setpoints to apply at their ticks (none: nobody steers).
     """
     ctrls = [s.controller if kind is None else _with_kind(s.controller, kind)
              for s in scenarios]
     drones = DroneSet(scenarios, ctrls)
-    fly(drones, [References(s, coupling) for s in scenarios])
+    pilots = [Steering(s, sp) if sp else None
+              for s, sp in zip(scenarios, steering or [()] * len(scenarios), strict=True)]
+    fly(drones, [References(s, coupling, steering=p)
+                 for s, p in zip(scenarios, pilots, strict=True)])
     n_of = [len(s.drones) for s in scenarios]
     starts = np.cumsum([0, *n_of])
     out = []
@@ -298,7 +305,7 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
                  if starts[b] <= r < starts[b + 1] and hasattr(lp, "stats")]
         out.append(RunResult(s, controller_name(ctrls[b].kind, coupling, n_of[b]), sub,
                              drones.sat_steps[sl].copy(), crashes=crashes,
-                             controller_stats=stats))
+                             controller_stats=stats, steering=pilots[b]))
     return out
 
 
@@ -358,10 +365,10 @@ def _compiled_exchange(drones: DroneSet, refs: Sequence[References]) -> tuple | 
     them: compiled controllers only, copies of one size in scenario order, each under
     the ``pva`` law or decentralised, with no drone lost and nothing held. None: the
     Python loop flies them (the ``pv`` law, a formation told to hold, an ``adjust``
-    hook)."""
+    hook, steering)."""
     sizes = {len(r.scenario.drones) for r in refs}
     if (drones.python_loops or len(sizes) != 1 or len({r.chunk for r in refs}) != 1
-            or any(r.hold is not None or r.lost
+            or any(r.hold is not None or r.lost or r.steering is not None
                    or (r.coupling == "consensus" and r.law != "pva") for r in refs)):
         return None
     n = sizes.pop()
@@ -414,10 +421,12 @@ def _fly_compiled(drones: DroneSet, refs: Sequence[References], packed: tuple) -
     on_threads(max(1, drones.threads(outer)), outer, run)
 
 
-def simulate(scenario: Scenario, kind: str | None = None,
-             coupling: str = "consensus") -> RunResult:
-    """Run one scenario in-process; see :func:`simulate_batch`."""
-    return simulate_batch([scenario], kind, coupling)[0]
+def simulate(scenario: Scenario, kind: str | None = None, coupling: str = "consensus",
+             steering: Sequence[Setpoint] = ()) -> RunResult:
+    """Run one scenario in-process; see :func:`simulate_batch`. ``steering``: setpoints
+    to apply at their ticks (a run's ``steering.jsonl``, :func:`swarm.steering.read`);
+    the result's ``steering`` is what was applied."""
+    return simulate_batch([scenario], kind, coupling, [steering])[0]
 
 
 def _with_kind(cfg: ControllerConfig, kind: str) -> ControllerConfig:

@@ -32,9 +32,11 @@ from typing import Literal, TextIO
 
 import numpy as np
 
+from swarm.messages import SetpointKind
 from swarm.references import References
 from swarm.scenario import Scenario
 from swarm.sim import DroneSet, simulate
+from swarm.steering import Setpoint, Steering
 
 Part = Literal["drone", "engine", "env"]
 PARTS: tuple[Part, ...] = ("drone", "engine", "env")
@@ -63,13 +65,14 @@ def warm_drone(scenario: Scenario, coupling: str = "consensus",
                kind: str | None = None) -> None:
     """Load (compiling if need be) what a drone process of ``scenario`` calls: its plant
     and flight controller (``kind``, default the scenario's), and its references as the
-    leader and as a follower, under ``coupling``. A throwaway drone of each role flies
-    one exchange period."""
+    leader and as a follower, under ``coupling``, and steered. A throwaway drone of each
+    role flies one exchange period (the leader steered: a setpoint to stay put)."""
     ctrl = scenario.controller if kind is None else replace(scenario.controller, kind=kind)
     n, leader = len(scenario.drones), scenario.leader_index
     roles = [leader, *[i for i in range(n) if i != leader][:1]]
     heard = np.ones(n, dtype=np.bool_)
-    refs = References(scenario, coupling)
+    stay = Setpoint(0, scenario.formation.leader, SetpointKind.VELOCITY, (0.0, 0.0, 0.0))
+    refs = References(scenario, coupling, steering=Steering(scenario, [stay]))
     for index in roles:
         one = DroneSet([scenario], [ctrl], rows=[(0, index)])
         kin = np.repeat(one.exchanged(), n, axis=0)  # (every drone heard, at one place)

@@ -19,11 +19,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.messages import SCHEMA_VERSION, StateMessage, encode_state
+from swarm.messages import (
+    SCHEMA_VERSION,
+    SetpointKind,
+    StateMessage,
+    SteerMessage,
+    encode_state,
+    encode_steer,
+)
 from swarm.rundir import read_run
 from swarm.scenario import load_scenario, scenario_to_toml
 from swarm.sim import simulate
-from swarm.transport import MONITOR_HZ, Endpoints, ZenohBus, state_key
+from swarm.transport import MONITOR_HZ, Endpoints, ZenohBus, state_key, steer_key
 
 ROOT = Path(__file__).resolve().parent.parent
 pytestmark = pytest.mark.slow
@@ -46,9 +53,11 @@ class Launch:
             [sys.executable, "-m", "swarm.cli", "launch", str(scenario), "--out", str(out),
              "--no-plots", *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
             text=True)
-        line = self.proc.stdout.readline()
-        m = re.search(r"run (\S+): \d+ drone processes, hub (\S+),", line)
-        assert m, f"unexpected first line: {line!r}"
+        seen = []  # (a cold cache's compile lines come first)
+        while not (m := re.search(r"run (\S+): \d+ drone processes, hub (\S+),",
+                                  line := self.proc.stdout.readline())) and line:
+            seen.append(line)
+        assert m, f"no 'run ...' line, only: {seen!r}"
         self.run_id, self.hub = m.group(1), m.group(2)
 
     def finish(self, timeout: float = 120.0) -> str:
@@ -402,3 +411,54 @@ def test_a_users_controller_flies_in_swarm_run_and_swarm_launch_alike(tmp_path):
     assert run.manifest["controller"] == single.manifest["controller"] == "consensus_plain_pd"
     assert np.isfinite(run.arrays["state"]).all()
     assert np.max(np.abs(run.arrays["state"][..., 0:3] - single.arrays["state"][..., 0:3])) <= 1e-9
+
+
+def test_a_launch_steered_live_equals_its_replay_and_refuses_what_it_must(tmp_path):
+    """A pilot steers the leader of a lock-step launch through the Python API, among a
+    flood of setpoints it must refuse, clamp or supersede, and garbage; the launch ends
+    normally, counts them, and equals ``swarm run --steer`` of its log (and so does a
+    launch replaying that log)."""
+    from swarm import steering
+    from swarm.steer import Pilot
+
+    s = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
+    # (long enough that the run outlasts the flood: its last setpoint is applied)
+    s = replace(s, duration_s=90.0, leader=replace(s.leader, steerable=(1,)))
+    path = tmp_path / "scenario.toml"
+    path.write_text(scenario_to_toml(s))
+    launch = Launch(path, tmp_path / "run")
+    with Pilot(launch.run_id, connect=launch.hub) as pilot:
+        wait_until(lambda: launch.logged_rows(0) > 200, 60.0, "the leader to fly")
+        pilot.velocity(0, (0.0, 1.0, 0.0))
+        wait_until(lambda: launch.logged_rows(0) > 600, 60.0, "the leader to fly on")
+        pilot.velocity(0, (50.0, 0.0, 0.0))  # beyond max_speed_mps: clamped
+        flood = []  # 10 000 setpoints, encoded first, then sent as fast as the bus takes
+        for k in range(10_000):
+            to, kind = ((0, SetpointKind.POSITION), (9, SetpointKind.VELOCITY),  # no such
+                        (2, SetpointKind.VELOCITY))[k % 3]  # (2: a drone nobody may steer)
+            flood.append(encode_steer(SteerMessage(launch.run_id, to, kind,
+                                                   (float(k % 7), 2.0, 5.0), k)))
+            if k % 1000 == 0:
+                flood.append(b"garbage, not a message")
+        for payload in flood:
+            pilot.bus.publish_raw(steer_key(launch.run_id), payload)
+        pilot.position(0, (2.0, 8.0, 6.0))
+        pilot.velocity(1, (0.2, 0.0, 0.0))  # the other steerable drone
+    launch.finish()
+    run = read_run(tmp_path / "run")
+    assert run.manifest["status"] == "completed"
+    leader = run.manifest["drones"]["0"]["steering"]
+    assert leader["clamped"] >= 1 and leader["superseded"] > 0
+    third = len(range(1, 10_000, 3))  # each refused kind: every third of the flood
+    assert leader["unknown_drone"] == third and leader["not_steerable"] == third
+    assert run.manifest["drones"]["0"]["bus"]["malformed"] >= 10
+    log = steering.read(tmp_path / "run" / "steering.jsonl", s)
+    assert {sp.drone_id for sp in log} == {0, 1}
+    assert log[-1].value in ((2.0, 8.0, 6.0), (0.2, 0.0, 0.0))  # the last: all came before
+    replay = simulate(s, steering=log)
+    assert np.max(np.abs(run.arrays["state"][..., 0:3] - replay.logs.state[..., 0:3])) <= 1e-9
+    assert np.abs(replay.logs.state[-1, 0, 0:3] - (2.0, 8.0, 6.0)).max() < 0.1  # it went
+    again = Launch(path, tmp_path / "again", "--steer", str(tmp_path / "run" / "steering.jsonl"))
+    again.finish()
+    rerun = read_run(tmp_path / "again")
+    assert np.max(np.abs(rerun.arrays["state"][..., 0:3] - replay.logs.state[..., 0:3])) <= 1e-9

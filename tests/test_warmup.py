@@ -56,7 +56,9 @@ PROBE = textwrap.dedent("""
     from swarm import warmup
     from swarm.references import References
     from swarm.scenario import load_scenario
+    from swarm.messages import SetpointKind
     from swarm.sim import DroneSet
+    from swarm.steering import Setpoint, Steering
 
     s, coupling, kind = load_scenario(sys.argv[1]), sys.argv[2], sys.argv[3]
     kind = None if kind == "-" else kind
@@ -71,7 +73,8 @@ PROBE = textwrap.dedent("""
     ctrl = s.controller if kind is None else replace(s.controller, kind=kind)
     for lose_leader in (False, True):
         for index in range(n):
-            refs = References(s, coupling)
+            go = Setpoint(1, s.drone_ids[index], SetpointKind.POSITION, (1.0, 2.0, 3.0))
+            refs = References(s, coupling, steering=Steering(s, [go]))  # (leader: steered)
             if lose_leader:
                 refs.lose(s.leader_index)
                 if index == s.leader_index:

@@ -43,6 +43,7 @@ from swarm.transport.keys import (
     monitor_pattern,
     state_key,
     state_pattern,
+    steer_key,
     tick_key,
 )
 from swarm.transport.memory import InProcessBus, InProcessHub
@@ -78,6 +79,7 @@ __all__ = [
     "monitor_pattern",
     "state_key",
     "state_pattern",
+    "steer_key",
     "tick_key",
     "zenoh_config",
 ]

@@ -28,8 +28,10 @@ from swarm.messages import (
     SchemaVersionError,
     StateHead,
     StateMessage,
+    SteerMessage,
     decode_control,
     decode_state,
+    decode_steer,
     peek_state,
     split_tick,
     validate_run_id,
@@ -174,6 +176,15 @@ class Bus(Protocol):
 
     def subscribe_control(self, callback: Callable[[ControlMessage], None]) -> None:
         """Call ``callback`` for every valid control message not published by this bus."""
+        ...
+
+    def publish_steer(self, msg: SteerMessage) -> None:
+        """Publish a steering setpoint on ``steer_key(run)``."""
+        ...
+
+    def subscribe_steer(self, callback: Callable[[SteerMessage], None]) -> None:
+        """Call ``callback`` for every well-formed setpoint of this run from another bus
+        (well-formed, not trusted: the drone checks it against its scenario)."""
         ...
 
     def publish_raw(self, key: str, payload: bytes) -> None:
@@ -353,6 +364,12 @@ class _BusCore:
             self._count("received")
             self._call(callback, msg)
 
+    def _on_steer(self, payload: bytes, callback: Callable[[SteerMessage], None]) -> None:
+        msg = self._decode(payload, decode_steer)
+        if msg is not None:
+            self._count("received")
+            self._call(callback, msg)
+
     def _on_tick(self, payload: bytes, callback: Callable[[int, list[StateMessage]], None],
                  keep: Callable[[int, int], bool] | None) -> None:
         got = self._tick_states(payload, keep)
@@ -381,7 +398,7 @@ class _BusCore:
         if self._closed:
             raise RuntimeError("bus is closed")
 
-    def _check_outgoing(self, msg: StateMessage | ControlMessage) -> None:
+    def _check_outgoing(self, msg: StateMessage | ControlMessage | SteerMessage) -> None:
         self._check_open()
         if msg.run_id != self.run_id:
             raise ValueError(f"message of run {msg.run_id!r} published on run {self.run_id!r}")

@@ -103,6 +103,11 @@ def control_key(run_id: str) -> str:
     return f"swarm/{validate_run_id(run_id)}/ctl"
 
 
+def steer_key(run_id: str) -> str:
+    """``swarm/<run>/steer``: pilots' setpoints for the run's drones."""
+    return f"swarm/{validate_run_id(run_id)}/steer"
+
+
 def _id_from_key(key: str) -> int | None:
     """The drone id in ``swarm/<run>/drone/<id>/state`` or ``swarm/<run>/alive/<id>``."""
     chunks = key.split("/")

@@ -29,8 +29,10 @@ from swarm.messages import (
     ControlMessage,
     StateHead,
     StateMessage,
+    SteerMessage,
     encode_control,
     encode_state,
+    encode_steer,
     join_tick,
 )
 from swarm.transport.bus import Feed, IdInUseError, _BusCore, file_answer, file_index
@@ -44,6 +46,7 @@ from swarm.transport.keys import (
     monitor_pattern,
     state_key,
     state_pattern,
+    steer_key,
     tick_key,
 )
 
@@ -254,6 +257,16 @@ class InProcessBus(_BusCore):
         """Call ``callback`` for every valid control message from another bus."""
         self._subscribe(control_key(self.run_id),
                         lambda _key, payload: self._on_control(payload, callback))
+
+    def publish_steer(self, msg: SteerMessage) -> None:
+        """Publish ``msg`` on ``steer_key(run)``."""
+        self._check_outgoing(msg)
+        self._put(steer_key(self.run_id), encode_steer(msg))
+
+    def subscribe_steer(self, callback: Callable[[SteerMessage], None]) -> None:
+        """Call ``callback`` for every well-formed setpoint of this run from another bus."""
+        self._subscribe(steer_key(self.run_id),
+                        lambda _key, payload: self._on_steer(payload, callback))
 
     def subscribe_ticks(self, callback: Callable[[int, list[StateMessage]], None],
                         keep: Callable[[int, int], bool] | None = None) -> None:

@@ -37,8 +37,10 @@ from swarm.messages import (
     ControlMessage,
     StateHead,
     StateMessage,
+    SteerMessage,
     encode_control,
     encode_state,
+    encode_steer,
     join_tick,
 )
 from swarm.transport.bus import Feed, IdInUseError, _BusCore, file_answer, file_index
@@ -52,6 +54,7 @@ from swarm.transport.keys import (
     monitor_pattern,
     state_key,
     state_pattern,
+    steer_key,
     tick_key,
 )
 
@@ -414,6 +417,23 @@ class ZenohBus(_BusCore):
         another session."""
         self._declare_subscriber(
             control_key(self.run_id), lambda s: self._on_control(s.payload.to_bytes(), callback)
+        )
+
+    def publish_steer(self, msg: SteerMessage) -> None:
+        """Publish ``msg`` on ``steer_key(run)``.
+
+        Raises:
+            ValueError: ``msg`` belongs to another run.
+            RuntimeError: the bus is closed.
+        """
+        self._check_outgoing(msg)
+        self._put(steer_key(self.run_id), encode_steer(msg))
+
+    def subscribe_steer(self, callback: Callable[[SteerMessage], None]) -> None:
+        """Call ``callback`` (on a Zenoh thread) for every well-formed setpoint of this
+        run from another session."""
+        self._declare_subscriber(
+            steer_key(self.run_id), lambda s: self._on_steer(s.payload.to_bytes(), callback)
         )
 
     def declare_alive(self, drone_id: int, timeout_s: float = 1.0) -> None:
