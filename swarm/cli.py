@@ -311,6 +311,22 @@ def check_main(scenario_path: str, as_json: bool) -> Scenario:
     return s
 
 
+def steer_main(args: argparse.Namespace) -> int:
+    """``swarm steer``: the keyboard in a terminal steers a launch's drone."""
+    from swarm.steer import terminal
+    from swarm.transport import endpoints_from_args
+
+    if not args.step > 0:
+        raise CliError(f"--step: must be > 0, got {args.step:g}")
+    try:
+        sent = terminal(args.run_id, args.drone, endpoints=endpoints_from_args(args),
+                        step=args.step, timeout_s=args.wait)
+    except (LookupError, ValueError) as exc:  # (no such run here; a malformed run id)
+        raise CliError(str(exc)) from None
+    print(f"{args.run_id}: {sent} setpoints sent")
+    return sent
+
+
 def scenarios_main() -> dict[str, str]:
     """``swarm scenarios``: the shipped scenarios, one line each (what any command that
     takes a scenario also takes by name)."""
@@ -517,6 +533,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="what to compile: drone (a drone process), engine (swarm run), "
                          "env (formation_v0); default all")
 
+    st_ = sub.add_parser("steer", help="steer a running launch's leader from the keyboard")
+    st_.add_argument("run_id", help="the launch's run id (it prints it)")
+    st_.add_argument("--drone", type=int, default=None,
+                     help="the drone to steer (default: the one whose states say it leads)")
+    st_.add_argument("--step", type=float, default=0.5, metavar="MPS",
+                     help="velocity change per key press [m/s] (default 0.5)")
+    st_.add_argument("--wait", type=float, default=10.0, metavar="S",
+                     help="how long to look for the run's drones [s] (default 10)")
+    add_endpoint_arguments(st_)
+
     ag = sub.add_parser("agent", help="run one drone against a launch (here or elsewhere)")
     add_agent_arguments(ag)
     return p
@@ -555,6 +581,8 @@ def main(argv: list[str] | None = None) -> int:
                       args.robustness, args.duration, args.batch, args.pm_min)
         elif args.command == "agent":
             return agent_main(args)
+        elif args.command == "steer":
+            steer_main(args)
         elif args.command == "scenarios":
             scenarios_main()
         elif args.command == "warmup":

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -462,3 +463,37 @@ def test_a_launch_steered_live_equals_its_replay_and_refuses_what_it_must(tmp_pa
     again.finish()
     rerun = read_run(tmp_path / "again")
     assert np.max(np.abs(rerun.arrays["state"][..., 0:3] - replay.logs.state[..., 0:3])) <= 1e-9
+
+
+@pytest.mark.skipif(shutil.which("tmux") is None, reason="needs tmux to type into a terminal")
+def test_swarm_steer_flies_the_leader_from_the_keyboard(tmp_path):
+    from swarm import steering
+
+    s = replace(load_scenario(ROOT / "scenarios" / "triangle_wind.toml"), duration_s=300.0)
+    path = tmp_path / "scenario.toml"
+    path.write_text(scenario_to_toml(s))
+    launch = Launch(path, tmp_path / "run", "--realtime")  # (a pilot's pace)
+    name = f"steer-{launch.run_id}"
+    subprocess.run(["tmux", "new-session", "-d", "-s", name, "-x", "120", "-y", "20",
+                    sys.executable, "-m", "swarm.cli", "steer", launch.run_id, "--connect",
+                    launch.hub], check=True, cwd=ROOT)
+    try:
+        def pane() -> str:
+            return subprocess.run(["tmux", "capture-pane", "-p", "-t", name],
+                                  capture_output=True, text=True).stdout
+
+        wait_until(lambda: "position [m]" in pane(), 60.0, "the leader's state on screen")
+        for key in ("w", "w", "a"):
+            subprocess.run(["tmux", "send-keys", "-t", name, key], check=True)
+        wait_until(lambda: "+1.00   +0.50   +0.00" in pane() and "(3 sent)" in pane(), 10.0,
+                   "the setpoint on screen")
+        subprocess.run(["tmux", "send-keys", "-t", name, "q"], check=True)
+        wait_until(lambda: (tmp_path / "run" / "drones" / "0" / "steering.jsonl").exists(),
+                   10.0, "the leader to log a setpoint")
+    finally:
+        subprocess.run(["tmux", "kill-session", "-t", name], capture_output=True)
+        launch.proc.send_signal(signal.SIGINT)  # (the rest of the run is not needed)
+        launch.proc.communicate(timeout=60)
+    applied = steering.read(tmp_path / "run" / "steering.jsonl")
+    assert [sp.value for sp in applied][-1] == (1.0, 0.5, 0.0)
+    assert applied[-1].drone_id == s.formation.leader  # (found by its LEADER flag)

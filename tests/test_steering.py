@@ -188,3 +188,26 @@ def test_the_leader_table_keys_are_checked():
     s = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
     with pytest.raises(ValueError, match=r"leader\.steerable\[0\]: 9 is not a drone id"):
         replace(s, leader=Leader(steerable=(9,)))
+
+
+def test_the_terminal_s_keys_change_the_velocity_setpoint():
+    from swarm.steer import after_key, screen
+
+    v = (0.0, 0.0, 0.0)
+    for key in ("w", "KEY_UP", "a", "r", "x"):  # (x means nothing)
+        v = after_key(v, key, 0.5)
+    assert v == (1.0, 0.5, 0.5)
+    assert after_key(v, "KEY_DOWN", 0.5) == (0.5, 0.5, 0.5)
+    assert after_key(v, " ") == (0.0, 0.0, 0.0)
+    assert after_key(v, "q") is None
+    lines = screen("run-1", 0, v, None, 3)
+    assert "+1.00   +0.50   +0.50" in lines[3] and "(3 sent)" in lines[3]
+    assert lines[4] == "drone: not heard yet"
+
+
+def test_swarm_steer_refuses_a_run_nobody_flies(capsys):
+    from swarm.transport import free_tcp_endpoint
+
+    hub = free_tcp_endpoint()  # (nothing listens there)
+    assert cli.main(["steer", "no-such-run", "--connect", hub, "--wait", "0.3"]) == 2
+    assert "no drone of run 'no-such-run'" in capsys.readouterr().err
