@@ -18,10 +18,18 @@ from swarm.scenario import FORMATION_LAWS, Scenario, ScenarioError, load_scenari
 from swarm.transport import add_endpoint_arguments
 
 
-def load(path: str, law: str | None = None) -> Scenario:
-    """The scenario at ``path``, its formation law replaced by ``law`` if given."""
+def load(path: str, law: str | None = None, coupling: str = "consensus") -> Scenario:
+    """The scenario at ``path``, its formation law replaced by ``law`` if given; a
+    CliError if ``coupling`` cannot fly it."""
+    from swarm.references import DECENTRALISED_NEEDS_A_PLAN
+
     s = load_scenario(path)
-    return s if law is None else replace(s, formation=replace(s.formation, law=law))
+    if coupling == "decentralised" and s.formation.plan == "leader":
+        raise CliError(f"{path}: {DECENTRALISED_NEEDS_A_PLAN}")
+    try:
+        return s if law is None else replace(s, formation=replace(s.formation, law=law))
+    except ValueError as exc:
+        raise CliError(f"--law: {exc}") from None
 
 
 def run_main(scenario_path: str, controller: str | None, coupling: str, out: str | None,
@@ -32,7 +40,7 @@ def run_main(scenario_path: str, controller: str | None, coupling: str, out: str
     from swarm.report import run_metrics, write_run
     from swarm.sim import simulate
 
-    scenario = load(scenario_path, law)
+    scenario = load(scenario_path, law, coupling)
     try:
         setpoints = [] if steer is None else steering.read(steer, scenario)
     except ValueError as exc:
@@ -80,7 +88,7 @@ def compare_main(scenario_path: str, out: str | None, plots: bool, as_json: bool
     2 x 2 design), or with ``controllers`` the kinds named there (the paper's Table 5)."""
     from swarm import rundir, warmup
 
-    scenario = load(scenario_path, law)
+    scenario = load(scenario_path, law, "decentralised" if controllers is None else "consensus")
     warmup.ensure(["engine"], scenario)
     path = Path(out) if out else rundir.default_run_dir(scenario.name, tag="compare")
     if controllers is not None:

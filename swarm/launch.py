@@ -36,6 +36,7 @@ from swarm import consensus, rundir, steering, warmup
 from swarm.agent_flags import DroneExit
 from swarm.logs import Logs
 from swarm.messages import Command, ControlMessage, Flags, StateHead, StateMessage
+from swarm.references import DECENTRALISED_NEEDS_A_PLAN
 from swarm.report import write_run
 from swarm.scenario import Scenario, load_scenario, scenario_path
 from swarm.sim import RunResult, controller_name
@@ -183,6 +184,8 @@ def launch(opts: LaunchOptions) -> Path:
     # Every drone reads the file the launcher read, wherever its working folder.
     opts = dataclasses.replace(opts, scenario=scenario_path(opts.scenario).resolve())
     scenario = load_scenario(opts.scenario)
+    if opts.coupling == "decentralised" and scenario.formation.plan == "leader":
+        raise LaunchError(f"{opts.scenario}: {DECENTRALISED_NEEDS_A_PLAN}")
     if opts.steer is not None:
         try:  # (refused here, before a drone starts, not by each drone)
             steering.read(opts.steer, scenario)

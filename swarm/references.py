@@ -156,6 +156,11 @@ def as_told(scenario: Scenario, index: int) -> Scenario:
     return replace(scenario, leader=Leader())
 
 
+DECENTRALISED_NEEDS_A_PLAN = (
+    "formation.plan: 'leader' tells the followers no plan, so decentralised drones have "
+    "none to fly; fly it with consensus coupling")
+
+
 @dataclass
 class References:
     """Reference rows for one scenario's drones: the leader on its slot of the plan (and
@@ -179,6 +184,9 @@ class References:
     def __post_init__(self) -> None:
         if self.coupling not in COUPLINGS:
             raise ValueError(f"coupling: expected one of {COUPLINGS}, got {self.coupling!r}")
+        self.plan = self.scenario.formation.plan
+        if self.plan == "leader" and self.coupling == "decentralised":
+            raise ValueError(DECENTRALISED_NEEDS_A_PLAN)
         self.graph = consensus.build_graph(self.scenario)
         self.law = self.scenario.formation.law
         n = len(self.scenario.drones)
@@ -256,7 +264,14 @@ class References:
             base[:, 0:3] = self.hold
             return traj, np.full(nd, REF_HOLD), base
         mode = np.empty(nd, dtype=np.int64)
-        if self.coupling == "decentralised" or self.law == "pva":
+        if self.plan == "leader":
+            base[:, 0:3] = self._rel
+            mode[:] = REF_TRAJECTORY  # (the leader's row; the followers' follow)
+            means, has = consensus.talker_means(self.graph, self._off_slots(exchanged)[None],
+                                                heard)
+            for i in self.graph.follower_index:
+                self._follow_free(i, means[0, i], bool(has[i]), mode[i:i + 1], base[i])
+        elif self.coupling == "decentralised" or self.law == "pva":
             key = None if heard is None else tuple(heard.tolist())
             pva_rows_kernel(np.ascontiguousarray(exchanged, dtype=np.float64)[None],
                             traj[0], self._rel, self._start,
@@ -331,9 +346,14 @@ class References:
         mean = None
         if js.size:
             mean = np.empty(9)
-            consensus.weighted_sum(wi, np.arange(js.size), exchanged[js]
-                                   - self._slots(traj[0], js), mean)
+            told = (self._off_slots(exchanged)[js] if self.plan == "leader"
+                    else exchanged[js] - self._slots(traj[0], js))
+            consensus.weighted_sum(wi, np.arange(js.size), told, mean)
         mode = np.empty(1, dtype=np.int64)
+        if self.plan == "leader":
+            self._follow_free(index, mean if mean is not None else np.full(9, np.nan),
+                              js.size > 0, mode, base[0])
+            return traj, mode, base
         if self.law == "pv":
             slot = self._slots(traj[0], [index])[0]
             self._follow_pv(index, slot, mean, js.size > 0, mode, base[0])
@@ -347,6 +367,35 @@ class References:
                    np.array([index], dtype=np.int64), modes, bases)
         mode[0], base[0] = modes[0, index], bases[0, index]
         return traj, mode, base
+
+    def _off_slots(self, exchanged: np.ndarray) -> np.ndarray:
+        """``formation.plan = "leader"``: what each drone's exchanged row says of the
+        leader's point, ``(N, 9)``: its position less its offset from the leader, its
+        velocity and acceleration (no plan: the slots are the offsets alone)."""
+        out = np.array(exchanged, dtype=np.float64)
+        out[:, 0:3] -= self._rel
+        return out
+
+    def _follow_free(self, i: int, mean: np.ndarray, has: bool, mode: np.ndarray,
+                     base: np.ndarray) -> None:
+        """``formation.plan = "leader"``: follower ``i``'s mode ``(1,)`` and base
+        ``(N_BASE,)`` (written) from its talkers' mean ``(9,)`` of :meth:`_off_slots`, if
+        it ``has`` one: its offset from that point, moving with its velocity and
+        acceleration (:data:`REF_FREE`); else from what it last heard, held and not
+        extrapolated; else (never heard) it holds its start."""
+        h = self._held[i]
+        if has:
+            h[:] = mean
+        elif not np.isnan(h[0]):
+            h[3:9] = 0.0
+        base[:] = 0.0
+        if np.isnan(h[0]):
+            base[0:3] = self._start[i]
+            mode[0] = REF_HOLD
+            return
+        base[0:3] = h[0:3] + self._rel[i]
+        base[3:9] = h[3:9]
+        mode[0] = REF_FREE
 
     def _slots(self, row: np.ndarray, which: Sequence[int] | np.ndarray) -> np.ndarray:
         """Slot kinematics ``(K, 9)`` of drones ``which`` at trajectory row ``row``."""
@@ -388,7 +437,10 @@ class References:
         out = self._slots(row, range(n))[:, 0:3]
         if self.coupling == "consensus":
             for i in self.graph.followers():
-                if self.law == "pv":
+                if self.plan == "leader":
+                    ok = np.isfinite(self._held[i, 0])
+                    out[i] = self._held[i, 0:3] + self._rel[i] if ok else self._start[i]
+                elif self.law == "pv":
                     out[i] = self._held[i, 0:3]
                 elif np.isfinite(self._held[i, 0]):
                     out[i] += self._held[i, 0:3]
@@ -410,7 +462,8 @@ class References:
             self.graph = self.graph.without(index)
             return None
         succ = self._successor(index)
-        if self.scenario.formation.leader_loss == "hold" or succ is None:
+        # (plan "leader": nobody else knows a plan to lead on, so everyone holds)
+        if self.scenario.formation.leader_loss == "hold" or succ is None or self.plan == "leader":
             self.hold = self._last_references()
             self.hold[index] = np.nan
             return None

@@ -37,6 +37,7 @@ FORMATION_LAWS = ("pva", "pv")
 """``pva``: neighbours' positions, velocities and accelerations (consensus tracking);
 ``pv``: positions and velocities only (the law before schema 2)."""
 FORMATION_FRAMES = ("world", "path")
+FORMATION_PLANS = ("shared", "leader")
 """Offsets fixed in the world, or turning with the path's heading."""
 
 # Shared ranges (see swarm.ranges): a small quadrotor's world is 100 km across and its
@@ -260,6 +261,9 @@ class Formation:
                               doc="real-time mode: older neighbour states are ignored")
     law: str = spec("pva", choices=FORMATION_LAWS,
                     doc="what of the neighbours' states a reference uses")
+    plan: str = spec("shared", choices=FORMATION_PLANS,
+                     doc="every drone knows the plan, or only the leader does (the followers "
+                         "fly on what they hear)")
     frame: str = spec("world", choices=FORMATION_FRAMES,
                       doc="offsets fixed in the world, or turning with the heading")
 
@@ -270,6 +274,10 @@ class Formation:
         if not self.staleness_s > 0:
             raise ValueError(f"staleness_s: must be > 0, got {self.staleness_s}")
         check_ranges(self)  # (the choices of leader_loss, law and frame too)
+        if self.plan == "leader" and (self.law, self.frame) != ("pva", "world"):
+            raise ValueError(f"plan: 'leader' flies the pva law with offsets in the world "
+                             f"frame (the leader's heading does not travel on the wire), "
+                             f"got law {self.law!r}, frame {self.frame!r}")
 
 
 @dataclass(frozen=True)

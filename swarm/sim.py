@@ -365,10 +365,10 @@ def _compiled_exchange(drones: DroneSet, refs: Sequence[References]) -> tuple | 
     them: compiled controllers only, copies of one size in scenario order, each under
     the ``pva`` law or decentralised, with no drone lost and nothing held. None: the
     Python loop flies them (the ``pv`` law, a formation told to hold, an ``adjust``
-    hook, steering)."""
+    hook, steering, followers not told the plan)."""
     sizes = {len(r.scenario.drones) for r in refs}
     if (drones.python_loops or len(sizes) != 1 or len({r.chunk for r in refs}) != 1
-            or any(r.hold is not None or r.lost or r.steering is not None
+            or any(r.hold is not None or r.lost or r.steering is not None or r.plan != "shared"
                    or (r.coupling == "consensus" and r.law != "pva") for r in refs)):
         return None
     n = sizes.pop()

@@ -497,3 +497,21 @@ def test_swarm_steer_flies_the_leader_from_the_keyboard(tmp_path):
     applied = steering.read(tmp_path / "run" / "steering.jsonl")
     assert [sp.value for sp in applied][-1] == (1.0, 0.5, 0.0)
     assert applied[-1].drone_id == s.formation.leader  # (found by its LEADER flag)
+
+
+def test_followers_not_told_the_plan_launch_as_they_run(tmp_path):
+    from swarm import steering
+    from swarm.steering import Setpoint
+
+    s = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
+    s = replace(s, duration_s=12.0, formation=replace(s.formation, plan="leader"))
+    path = tmp_path / "scenario.toml"
+    path.write_text(scenario_to_toml(s))
+    log = tmp_path / "steer.jsonl"
+    steering.write(log, [Setpoint(200, 0, SetpointKind.VELOCITY, (0.0, 1.5, 0.0)),
+                         Setpoint(400, 0, SetpointKind.POSITION, (2.0, 4.0, 6.0))])
+    Launch(path, tmp_path / "run", "--steer", str(log)).finish()
+    run = read_run(tmp_path / "run")
+    ref = simulate(s, steering=steering.read(log))
+    assert np.max(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
+    assert steering.read(tmp_path / "run" / "steering.jsonl") == steering.read(log)

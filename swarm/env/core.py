@@ -139,7 +139,10 @@ class FormationCore:
     def __init__(self, scenario: Scenario, copies: int, config: EnvConfig) -> None:
         if copies < 1:
             raise ValueError(f"copies: must be >= 1, got {copies}")
-        if scenario.leader.detours:  # (its plans are its own: see _plans)
+        if scenario.formation.plan != "shared":  # (its plans are its own: see _plans)
+            raise ValueError(f"formation.plan: the environment's drones all fly the plan "
+                             f"({scenario.name} tells only its leader)")
+        if scenario.leader.detours:
             raise ValueError(f"leader.detour: the environment does not fly the leader's "
                              f"detours ({scenario.name} has {len(scenario.leader.detours)}; "
                              "swarm run and swarm launch fly them)")
