@@ -107,7 +107,7 @@ class Drone:
                       if opts.drone_id in steerable_ids(scenario) else None)
         self.refs = References(as_told(scenario, self.index), opts.coupling,
                                steering=self.pilot)
-        self.setpoints: queue.SimpleQueue[tuple[SteerMessage, float]] = queue.SimpleQueue()
+        self.setpoints: queue.SimpleQueue[SteerMessage] = queue.SimpleQueue()
         self.refusals = SteerStats()  # setpoints for drones that are not steerable
         self.steer_delay = Spread()  # real time: sent to taken [s]
         self._steer_logged = 0
@@ -218,18 +218,19 @@ class Drone:
         """A setpoint (transport thread): this drone's own are queued for the next tick;
         the scenario's leader counts those for drones nobody may steer."""
         if msg.drone_id == self.opts.drone_id and self.pilot is not None:
-            self.setpoints.put((msg, time.time()))
+            self.setpoints.put(msg)
         elif (self.index == self.s.leader_index
               and msg.drone_id not in steerable_ids(self.s)):
             check(self.s, msg.drone_id, msg.kind, msg.value, self.refusals)
 
     def take_setpoints(self, tick: int) -> None:
         """The setpoints that came since the last tick take effect at ``tick`` (the last
-        one counts); each applied one is logged in ``steering.jsonl``."""
+        one counts; :meth:`log_setpoints` logs it once applied); in real time, how long
+        each took from its sender is recorded."""
         if self.pilot is None:
             return
         while not self.setpoints.empty():
-            msg, _arrived = self.setpoints.get()
+            msg = self.setpoints.get()
             self.pilot.take(tick, msg.drone_id, msg.kind, msg.value)
             if self.opts.realtime and msg.wall_s > 0:
                 self.steer_delay.add(time.time() - msg.wall_s)

@@ -211,3 +211,32 @@ def test_swarm_steer_refuses_a_run_nobody_flies(capsys):
     hub = free_tcp_endpoint()  # (nothing listens there)
     assert cli.main(["steer", "no-such-run", "--connect", hub, "--wait", "0.3"]) == 2
     assert "no drone of run 'no-such-run'" in capsys.readouterr().err
+
+
+def test_the_view_s_target_sends_where_it_is_dragged_to_the_leader():
+    import viser
+
+    from swarm.transport import InProcessHub
+    from web.steer_target import SteerTarget
+
+    s = short()
+    hub = InProcessHub()
+    view_bus, leader_bus = hub.bus("run-1"), hub.bus("run-1")
+    got: list[SteerMessage] = []
+    leader_bus.subscribe_steer(got.append)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        target = SteerTarget(server, view_bus, "run-1", s, min_interval_s=60.0)
+        from swarm import trajectory
+
+        first = trajectory.evaluate(s.trajectory, np.zeros(1))[0, 0:3]  # the leader's
+        np.testing.assert_allclose(target.handle.position, first)
+        for x in (1.0, 2.0, 3.0):  # a drag: the first move, then nothing for a minute
+            target.handle.position = (x, 4.0, 5.0)
+            target.moved()
+        target.moved(final=True)  # where it ends, always
+    finally:
+        server.stop()
+    assert [(m.drone_id, m.kind, m.value) for m in got] == [
+        (s.formation.leader, P, (1.0, 4.0, 5.0)), (s.formation.leader, P, (3.0, 4.0, 5.0))]
+    assert target.sent == 2

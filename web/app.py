@@ -27,6 +27,7 @@ from web.live import LiveSource
 from web.model import Source
 from web.replay import CompareSource, load_source
 from web.scene import ViewConfig
+from web.steer_target import SteerTarget
 from web.view import SwarmView
 
 __all__ = [
@@ -193,15 +194,19 @@ def live_on_bus(host: str = "127.0.0.1", port: int = 0, *, kind: str | None = No
         announce: receives the line with the URL.
     """
     views: list[SwarmView] = []
+    targets: list[SteerTarget] = []
 
     def on_bus(bus: Any, scenario: Any, run_id: str) -> SwarmView:
         view = serve(live_source(bus, scenario, kind=kind, coupling=coupling), host, port,
                      config=config)
+        # The leader's target, to drag: its position goes to the leader as setpoints.
+        targets.append(SteerTarget(view.server, bus, run_id, scenario))
         views.append(view)  # keeps it referenced for the launch's lifetime
         announce(f"live view of run {run_id}: {view.url}")
         return view
 
     on_bus.views = views  # type: ignore[attr-defined]
+    on_bus.targets = targets  # type: ignore[attr-defined]
     return on_bus
 
 
@@ -225,5 +230,9 @@ def live_main(bus: Any, host: str = "127.0.0.1", port: int = 8080, *,
         announce: receives the line with the URL.
     """
     overrides = {} if drone_ids is None else {"drone_ids": list(drone_ids)}
-    _block(serve(live_source(bus, scenario, kind=kind, coupling=coupling, **overrides),
-                 host, port), announce)
+    view = serve(live_source(bus, scenario, kind=kind, coupling=coupling, **overrides),
+                 host, port)
+    # The leader's target, to drag (it needs the scenario: where it starts, whom it steers).
+    target = None if scenario is None else SteerTarget(view.server, bus, bus.run_id, scenario)
+    _block(view, announce)
+    del target
