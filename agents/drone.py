@@ -521,7 +521,8 @@ def main(opts: DroneOptions, bus: Bus | None = None) -> int:
               f"(ids: {list(scenario.drone_ids)})", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        replayed = [] if opts.steer is None else steering.read(opts.steer, scenario)
+        replayed = (steering.recorded(scenario) if opts.steer is None
+                    else steering.read(opts.steer, scenario))
     except ValueError as exc:
         print(f"drone {opts.drone_id}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -17,6 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import readme_blocks
+from readme_blocks import cell
 
 from swarm.compare import compare
 from swarm.scenario import Leader, load_scenario
@@ -39,10 +40,6 @@ def reports() -> dict[str, dict]:
     return out
 
 
-def _cell(v: float | None, digits: int = 3) -> str:
-    return "-" if v is None else f"{v:.{digits}f}"
-
-
 def table(reps: dict[str, dict]) -> str:
     """The Markdown table of :func:`reports`."""
     lines = ["| scenario | controller | RMS formation [m] | max formation [m] "
@@ -51,8 +48,8 @@ def table(reps: dict[str, dict]) -> str:
     for name, rep in reps.items():
         for ctrl, label in ROWS:
             r = rep[ctrl]
-            cells = (_cell(r["rms_formation_error_m"]), _cell(r["max_formation_error_m"]),
-                     _cell(r["saturation_after_start_s"], 2))
+            cells = (cell(r["rms_formation_error_m"]), cell(r["max_formation_error_m"]),
+                     cell(r["saturation_after_start_s"], 2))
             lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

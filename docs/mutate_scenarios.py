@@ -164,6 +164,7 @@ class Mutant:
     op: str  # one of OPS
     key: str  # the key path it changed
     text: str  # the mutated TOML
+    folder: Path  # the shipped scenario's (where a relative leader.steering is found)
 
 
 def base_data(path: Path) -> dict:
@@ -185,14 +186,15 @@ def mutate(path: Path, op: str, pick: int) -> Mutant:
     parent, last = _get(data, target[:-1]), target[-1]
     source = f"mutant-{path.stem}.toml"
     if op == "duplicate":
-        return Mutant(source, path.name, op, key_text(target), dump(data, dup=target))
+        return Mutant(source, path.name, op, key_text(target), dump(data, dup=target),
+                      path.parent)
     if op == "delete":
         del parent[last]
     elif op == "wrong_type":
         parent[last] = _wrong_type(parent[last])
     else:
         parent[last] = _numeric(op, parent[last])
-    return Mutant(source, path.name, op, key_text(target), dump(data))
+    return Mutant(source, path.name, op, key_text(target), dump(data), path.parent)
 
 
 def draw(rng: random.Random) -> Mutant:
@@ -254,7 +256,7 @@ def judge(m: Mutant) -> Verdict:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            s = parse_scenario(m.text, m.source)
+            s = parse_scenario(m.text, m.source, m.folder)
     except ScenarioError as exc:
         kind = "refused" if names_a_key(str(exc), m.source) else "unnamed"
         return Verdict(kind, str(exc))

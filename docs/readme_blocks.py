@@ -39,6 +39,11 @@ def replace_in(text: str, name: str, body: str) -> str:
     return pattern.sub(lambda _: f"{begin}\n{body}\n{end}", text)
 
 
+def cell(v: float | None, digits: int = 3) -> str:
+    """A generated table's figure to ``digits`` decimals, ``-`` where there is none."""
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
 def write(blocks: dict[str, str]) -> None:
     """Replace each named block of README.md by its new body."""
     text = README.read_text()

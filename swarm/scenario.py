@@ -236,6 +236,9 @@ class Leader:
     steerable: tuple[int, ...] = spec((), lo=0, hi=MAX_ID,
                                       doc="steering: drone ids besides the leader that "
                                           "accept setpoints")
+    steering: str = spec("", doc="steering: a steering.jsonl the run replays (unless "
+                                 "--steer names another), relative to the scenario's "
+                                 "folder; empty: none")
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -484,11 +487,13 @@ def load_scenario(path: str | Path) -> Scenario:
         text = path.read_text()
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    return parse_scenario(text, str(path))
+    return parse_scenario(text, str(path), path.parent)
 
 
-def parse_scenario(text: str, source: str = "<string>") -> Scenario:
-    """Parse scenario TOML ``text``; ``source`` names it in errors."""
+def parse_scenario(text: str, source: str = "<string>", folder: Path | None = None
+                   ) -> Scenario:
+    """Parse scenario TOML ``text``; ``source`` names it in errors, and a relative
+    ``leader.steering`` is found in ``folder`` (default: the working folder)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -498,7 +503,18 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         scenario = _build(Scenario, data, "", source)
     for w in caught:
         warnings.warn(f"{source}: {w.message}", ScenarioWarning, stacklevel=2)
-    return scenario
+    if not scenario.leader.steering:
+        return scenario
+    # Its recorded steering, found and checked now (a run must not fail later on it).
+    log = ((folder or Path.cwd()) / scenario.leader.steering).resolve()
+    from swarm import steering  # (it imports this module)
+
+    try:
+        steering.read(log, scenario)
+    except ValueError as exc:
+        raise ScenarioError(f"{source}: leader.steering: {exc}") from None
+    return dataclasses.replace(scenario,
+                               leader=dataclasses.replace(scenario.leader, steering=str(log)))
 
 
 def _toml_line(text: str, exc: tomllib.TOMLDecodeError) -> str:

@@ -38,7 +38,7 @@ from swarm.envelope import DivergenceError as DivergenceError  # (where users lo
 from swarm.logs import Logs
 from swarm.references import N_BASE, References
 from swarm.scenario import Scenario
-from swarm.steering import Setpoint, Steering
+from swarm.steering import Setpoint, Steering, recorded
 from swarm.wind import WindField
 
 # Packed disturbance row: enabled, start [s], shifted (0/1), per-mass (0/1), scale, axis.
@@ -283,13 +283,15 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
         scenarios: the batch (same drones count, timing, wind structure).
         kind: inner-loop controller ("ladrc" | "pd"), default: each scenario's.
         coupling: "consensus" | "decentralised".
-        steering: per scenario, setpoints to apply at their ticks (none: nobody steers).
+        steering: per scenario, setpoints to apply at their ticks (default: each one's
+            recorded steering, ``leader.steering``, if it has one).
     """
     ctrls = [s.controller if kind is None else _with_kind(s.controller, kind)
              for s in scenarios]
     drones = DroneSet(scenarios, ctrls)
+    setpoints = steering or [recorded(s) for s in scenarios]
     pilots = [Steering(s, sp) if sp else None
-              for s, sp in zip(scenarios, steering or [()] * len(scenarios), strict=True)]
+              for s, sp in zip(scenarios, setpoints, strict=True)]
     fly(drones, [References(s, coupling, steering=p)
                  for s, p in zip(scenarios, pilots, strict=True)])
     n_of = [len(s.drones) for s in scenarios]
@@ -424,9 +426,10 @@ def _fly_compiled(drones: DroneSet, refs: Sequence[References], packed: tuple) -
 def simulate(scenario: Scenario, kind: str | None = None, coupling: str = "consensus",
              steering: Sequence[Setpoint] = ()) -> RunResult:
     """Run one scenario in-process; see :func:`simulate_batch`. ``steering``: setpoints
-    to apply at their ticks (a run's ``steering.jsonl``, :func:`swarm.steering.read`);
-    the result's ``steering`` is what was applied."""
-    return simulate_batch([scenario], kind, coupling, [steering])[0]
+    to apply at their ticks (a run's ``steering.jsonl``, :func:`swarm.steering.read`;
+    default: the scenario's recorded steering, if any); the result's ``steering`` is what
+    was applied."""
+    return simulate_batch([scenario], kind, coupling, [steering] if steering else None)[0]
 
 
 def _with_kind(cfg: ControllerConfig, kind: str) -> ControllerConfig:

@@ -234,6 +234,11 @@ def read(path: str | Path, scenario: Scenario | None = None) -> list[Setpoint]:
     return out
 
 
+def recorded(scenario: Scenario) -> list[Setpoint]:
+    """The setpoints of the scenario's own steering (``leader.steering``), none without."""
+    return read(scenario.leader.steering, scenario) if scenario.leader.steering else []
+
+
 def write(path: Path, setpoints: Iterable[Setpoint]) -> None:
     """Write setpoints as :func:`read` reads them, in tick order."""
     rows = sorted(setpoints, key=lambda sp: (sp.tick, sp.drone_id))

@@ -415,14 +415,16 @@ def test_a_users_controller_flies_in_swarm_run_and_swarm_launch_alike(tmp_path):
 
 
 def test_a_launch_steered_live_equals_its_replay_and_refuses_what_it_must(tmp_path):
-    """A pilot steers the leader of a lock-step launch through the Python API, among a
-    flood of setpoints it must refuse, clamp or supersede, and garbage; the launch ends
-    normally, counts them, and equals ``swarm run --steer`` of its log (and so does a
-    launch replaying that log)."""
+    """A pilot steers the leader of a lock-step launch of leader_steered (no plan: the
+    followers are told none, and the leader replays its recorded setpoints) through the
+    Python API, among a flood of setpoints it must refuse, clamp or supersede, and
+    garbage; the launch ends normally, counts them, and equals ``swarm run --steer`` of
+    its log (and so does a launch replaying that log)."""
     from swarm import steering
     from swarm.steer import Pilot
 
-    s = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
+    s = load_scenario(ROOT / "scenarios" / "leader_steered.toml")
+    recorded = steering.recorded(s)
     # (long enough that the run outlasts the flood: its last setpoint is applied)
     s = replace(s, duration_s=90.0, leader=replace(s.leader, steerable=(1,)))
     path = tmp_path / "scenario.toml"
@@ -455,10 +457,16 @@ def test_a_launch_steered_live_equals_its_replay_and_refuses_what_it_must(tmp_pa
     assert run.manifest["drones"]["0"]["bus"]["malformed"] >= 10
     log = steering.read(tmp_path / "run" / "steering.jsonl", s)
     assert {sp.drone_id for sp in log} == {0, 1}
-    assert log[-1].value in ((2.0, 8.0, 6.0), (0.2, 0.0, 0.0))  # the last: all came before
+    # the recorded ones took effect at their ticks (or a live one of the same tick did)
+    assert {sp.tick for sp in recorded} <= {sp.tick for sp in log if sp.drone_id == 0}
+    # the pilot's last two were applied, so everything sent before them arrived
+    assert {(0, (2.0, 8.0, 6.0)), (1, (0.2, 0.0, 0.0))} <= {(sp.drone_id, sp.value)
+                                                           for sp in log}
     replay = simulate(s, steering=log)
     assert np.max(np.abs(run.arrays["state"][..., 0:3] - replay.logs.state[..., 0:3])) <= 1e-9
-    assert np.abs(replay.logs.state[-1, 0, 0:3] - (2.0, 8.0, 6.0)).max() < 0.1  # it went
+    last = [sp for sp in log if sp.drone_id == 0][-1]
+    assert last.kind == SetpointKind.POSITION  # (the recorded home, here) and it went there
+    assert np.abs(replay.logs.state[-1, 0, 0:3] - last.value).max() < 0.1
     again = Launch(path, tmp_path / "again", "--steer", str(tmp_path / "run" / "steering.jsonl"))
     again.finish()
     rerun = read_run(tmp_path / "again")

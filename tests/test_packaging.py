@@ -22,7 +22,7 @@ def test_the_wheel_lists_every_package_of_the_tree_and_the_scenarios():
                                          "web.*"])
     assert sorted(tool["packages"]) == sorted([*found, "swarm.scenarios"])
     assert tool["package-dir"] == {"swarm.scenarios": "scenarios"}
-    assert tool["package-data"]["swarm.scenarios"] == ["*.toml"]
+    assert tool["package-data"]["swarm.scenarios"] == ["*.toml", "*.jsonl"]
 
 
 def test_the_shipped_scenarios_are_the_folder_s_files():

@@ -240,3 +240,23 @@ def test_the_view_s_target_sends_where_it_is_dragged_to_the_leader():
     assert [(m.drone_id, m.kind, m.value) for m in got] == [
         (s.formation.leader, P, (1.0, 4.0, 5.0)), (s.formation.leader, P, (3.0, 4.0, 5.0))]
     assert target.sent == 2
+
+
+def test_a_scenario_s_recorded_steering_is_found_beside_it_and_checked(tmp_path, monkeypatch):
+    from swarm.scenario import ScenarioError, scenario_to_toml
+
+    s = short(4.0, steering="mine.jsonl")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "elsewhere").mkdir()
+    path = tmp_path / "elsewhere" / "s.toml"
+    text = scenario_to_toml(s)
+    path.write_text(text)
+    with pytest.raises(ScenarioError, match=r"s\.toml: leader\.steering: .*mine\.jsonl: cannot "):
+        load_scenario(path)
+    steering.write(tmp_path / "elsewhere" / "mine.jsonl", [Setpoint(10, 0, V, (0.5, 0, 0))])
+    got = load_scenario(path)  # (from another folder: found beside the scenario)
+    assert got.leader.steering == str(tmp_path / "elsewhere" / "mine.jsonl")
+    assert simulate(got).steering.applied == steering.read(got.leader.steering)
+    (tmp_path / "elsewhere" / "mine.jsonl").write_text('{"tick": 1}\n')
+    with pytest.raises(ScenarioError, match=r"leader\.steering: .*mine\.jsonl:1: drone_id"):
+        load_scenario(path)
