@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -272,3 +273,30 @@ def test_consensus_ladrc_takes_the_formation_where_the_leader_goes(off_plan):
     ours = reps["leader_detour"]["consensus_ladrc"]["rms_formation_error_m"]
     on_plan = reps["leader_detour" + gen.ON_PLAN]["consensus_ladrc"]["rms_formation_error_m"]
     assert ours <= 2.0 * on_plan
+
+
+@pytest.fixture(scope="module")
+def harder():
+    gen = readme_blocks.load("leader_accel")
+    got = gen.rows()
+    return gen, got, gen.table(got)
+
+
+def test_the_readme_leader_acceleration_table_is_the_generated_one(harder):
+    gen, _, table = harder
+    _assert_the_readme_shows(gen.BLOCK, table, labels=1)
+
+
+def test_consensus_ladrc_is_the_tightest_however_hard_the_leader_is_flown(harder):
+    _, got, _ = harder
+    assert [a for a, _ in got] == sorted(a for a, _ in got)
+    for _, rms in got:
+        assert rms["consensus_ladrc"] < rms["consensus_pd"] < rms["decentralised_pd"]
+        assert rms["consensus_ladrc"] < 0.04
+    from swarm.scenario import load_scenario  # "the 30 deg tilt limit gives about 5.7 m/s^2"
+
+    s = load_scenario(ROOT / "scenarios" / "leader_detour.toml")
+    tilt = s.controller.position.tilt_max_deg
+    assert tilt == 30.0
+    assert round(s.vehicle.gravity_mps2 * math.tan(math.radians(tilt)), 1) == 5.7
+    assert max(a for a, _ in got) > 5.7
