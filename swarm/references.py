@@ -17,6 +17,12 @@ flies between two updates, so both engines fly the same numbers; holding the det
 acceleration that long errs by at most its jerk times the chunk
 (:func:`swarm.detour.jerk_max`). The followers are never told the detours: their rows
 read only the states they hear (:func:`as_told` drops them from a follower's copy).
+
+A steered drone (:mod:`swarm.steering`) leaves its row for a point of its own
+(:data:`REF_FREE`: position, velocity and acceleration, at constant acceleration over the
+chunk), from where its row's reference was at its first setpoint. With
+``formation.plan = "leader"`` a follower's row is such a point too, from its talkers'
+positions less their offsets, their velocities and accelerations: it reads no plan.
 """
 
 from __future__ import annotations
@@ -253,8 +259,8 @@ class References:
         self._steer([(i, i) for i in self._steerable], step0, traj, mode, base)
         return traj, mode, base
 
-    def _plan_rows(self, step0: int, n: int, exchanged: np.ndarray, heard: np.ndarray | None,
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _plan_rows(self, step0: int, n: int, exchanged: np.ndarray,
+                   heard: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`rows` on the plan and the detours, before any steering."""
         traj = self.trajectory_rows(step0, n)
         self._step = step0
@@ -328,7 +334,7 @@ class References:
                 base[r, 0:9] = got
 
     def _plan_row(self, index: int, step0: int, n: int, exchanged: np.ndarray,
-             heard: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  heard: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`row` on the plan and the detours, before any steering."""
         traj = self.trajectory_rows(step0, n)
         self._step = step0
