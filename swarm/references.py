@@ -49,7 +49,7 @@ REF_HOLD = 2  # a fixed position base[0:3]
 REF_CONSENSUS_PV = 3  # pv: position base[0:3] moving with velocity base[3:6], and an
 # acceleration feed-forward base[6:9] (zero: bench/disturbance_sharing.py sets one)
 REF_FREE = 4  # a point of its own, not on the plan (steering): base[0:3] its position,
-# base[3:6] its velocity, base[6:9] its acceleration, held over the chunk
+# base[3:6] its velocity, base[6:9] its acceleration, held over the chunk, base[9] its yaw
 N_BASE = 12
 B_DEVIATION = 3  # REF_CONSENSUS: base[3:12] the deviation D, D', D'' (a detour's d, d', d'')
 
@@ -85,6 +85,7 @@ def reference_kernel(traj, mode, base, j, dt, r, slot):
             r[k] = base[k] + base[3 + k] * tau + 0.5 * base[6 + k] * tau * tau
             r[3 + k] = base[3 + k] + base[6 + k] * tau
             r[6 + k] = base[6 + k]
+        r[9] = base[9]
     else:  # hold a position
         for k in range(3):
             r[k] = base[k]
@@ -332,6 +333,7 @@ class References:
                 mode[r] = REF_FREE
                 base[r, :] = 0.0
                 base[r, 0:9] = got
+                base[r, 9] = ref[9]  # (the yaw its row had: setpoints say nothing of it)
 
     def _plan_row(self, index: int, step0: int, n: int, exchanged: np.ndarray,
                   heard: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -387,8 +389,8 @@ class References:
         """``formation.plan = "leader"``: follower ``i``'s mode ``(1,)`` and base
         ``(N_BASE,)`` (written) from its talkers' mean ``(9,)`` of :meth:`_off_slots`, if
         it ``has`` one: its offset from that point, moving with its velocity and
-        acceleration (:data:`REF_FREE`); else from what it last heard, held and not
-        extrapolated; else (never heard) it holds its start."""
+        acceleration (:data:`REF_FREE`), at the yaw it started with; else from what it last
+        heard, held and not extrapolated; else (never heard) it holds its start."""
         h = self._held[i]
         if has:
             h[:] = mean
@@ -401,6 +403,7 @@ class References:
             return
         base[0:3] = h[0:3] + self._rel[i]
         base[3:9] = h[3:9]
+        base[9] = self.scenario.drones[i].initial_yaw_rad  # (no plan: it keeps its heading)
         mode[0] = REF_FREE
 
     def _slots(self, row: np.ndarray, which: Sequence[int] | np.ndarray) -> np.ndarray:

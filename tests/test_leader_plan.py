@@ -41,6 +41,8 @@ def test_a_follower_s_rows_do_not_depend_on_the_plan():
         f = a.graph.follower_index
         assert np.array_equal(mode_a[f], mode_b[f]) and np.array_equal(base_a[f], base_b[f])
         assert (mode_a[f] == REF_FREE).all()
+        yaws = [s.drones[i].initial_yaw_rad for i in f]
+        assert np.array_equal(base_a[f, 9], yaws)  # (its own heading, not the plan's)
 
 
 def test_a_follower_s_point_is_its_talkers_offset_by_its_slot():

@@ -72,8 +72,8 @@ def test_a_position_setpoint_is_reached_within_the_limits_and_held(target, speed
 
 def test_the_free_reference_is_a_constant_acceleration_arc():
     base = np.zeros(12)
-    base[0:9] = [1.0, 2.0, 3.0, 0.5, -0.5, 0.1, 0.2, 0.3, -0.4]
-    traj = np.zeros((20, 16))
+    base[0:10] = [1.0, 2.0, 3.0, 0.5, -0.5, 0.1, 0.2, 0.3, -0.4, 0.7]
+    traj = np.full((20, 16), 9.0)  # (nothing of the plan is read)
     r, scratch = np.empty(10), np.empty(9)
     for j in (0, 7, 19):
         reference_kernel(traj, REF_FREE, base, j, 1e-3, r, scratch)
@@ -82,6 +82,7 @@ def test_the_free_reference_is_a_constant_acceleration_arc():
                                    + 0.5 * base[6:9] * tau * tau, atol=1e-15)
         np.testing.assert_allclose(r[3:6], base[3:6] + base[6:9] * tau, atol=1e-15)
         np.testing.assert_allclose(r[6:9], base[6:9], atol=0)
+        assert r[9] == base[9]
 
 
 def test_setpoints_are_never_trusted():
