@@ -400,9 +400,9 @@ def test_the_leaders_detour_flies_the_same_in_lockstep_as_in_the_engine(tmp_path
     told: dict[int, tuple] = {}
     real = agents.drone.References
 
-    def spy(scenario: Scenario, coupling: str = "consensus") -> References:
+    def spy(scenario: Scenario, coupling: str = "consensus", **more: object) -> References:
         told[threading.current_thread().name] = scenario.leader.detours
-        return real(scenario, coupling)
+        return real(scenario, coupling, **more)
 
     monkeypatch.setattr(agents.drone, "References", spy)
     out = Detour(start_s=0.5, duration_s=1.5, offset_m=(0.0, 1.0, 0.3), ramp_s=0.5)

@@ -49,8 +49,8 @@ class SteerTarget:
         self.sent = 0
         self._last = -np.inf
         self._lock = threading.Lock()
-        self.handle.on_update(lambda _event: self.moved())
-        self.handle.on_drag_end(lambda _event: self.moved(final=True))
+        # (one callback for the whole drag: phases "start", "update" and "end")
+        self.handle.on_update(lambda event: self.moved(final=getattr(event, "phase", "") == "end"))
 
     def moved(self, final: bool = False) -> None:
         """Send the gizmo's position as a setpoint (counted in :attr:`sent`), unless one
