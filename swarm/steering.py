@@ -159,11 +159,6 @@ class Steering:
         x, y, z = (float(v) for v in value)
         self.schedule([Setpoint(tick, drone_id, SetpointKind(kind), (x, y, z))])
 
-    def steers(self) -> bool:
-        """Whether any setpoint was or will be applied (the engines then update every
-        steered drone each exchange period)."""
-        return bool(self._due or self._now)
-
     def base(self, index: int, step: int, reference: np.ndarray) -> np.ndarray | None:
         """Drone ``index``'s steered reference from tick ``step`` (a multiple of
         ``comm_every``) over one exchange period: ``[p, v, a] (9,)``, or None while it is
