@@ -325,8 +325,8 @@ class References:
             return
         ref, scratch = np.empty(N_REF), np.empty(9)
         for r, i in rows:
-            if i in self.lost:
-                continue
+            if i in self.lost or not self.steering.steered(i, step0):
+                continue  # (the common case, each tick of a leader's process: no setpoint)
             reference_kernel(traj, mode[r], base[r], 0, self.scenario.dt_s, ref, scratch)
             got = self.steering.base(i, step0, ref)
             if got is not None:

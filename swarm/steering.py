@@ -159,6 +159,11 @@ class Steering:
         x, y, z = (float(v) for v in value)
         self.schedule([Setpoint(tick, drone_id, SetpointKind(kind), (x, y, z))])
 
+    def steered(self, index: int, step: int) -> bool:
+        """Whether drone ``index`` flies a steered point from tick ``step`` on (a setpoint
+        is in force or takes effect then): :meth:`base` gives it."""
+        return index in self._now or (step // self.s.comm_every, index) in self._due
+
     def base(self, index: int, step: int, reference: np.ndarray) -> np.ndarray | None:
         """Drone ``index``'s steered reference from tick ``step`` (a multiple of
         ``comm_every``) over one exchange period: ``[p, v, a] (9,)``, or None while it is
