@@ -71,8 +71,10 @@ def fresh_install(work: Path) -> Install:
     subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)],
                    check=True)
     wheel = next((work / "dist").glob("*.whl"))
+    # --ignore-installed: a copy of this package in the site-packages the environment
+    # sees (CI's own `pip install .`) would otherwise satisfy the wheel and be what runs.
     subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "-q", "--no-index",
-                    str(wheel)], check=True, capture_output=True)
+                    "--no-deps", "--ignore-installed", str(wheel)], check=True, capture_output=True)
     return Install(venv / "bin")
 
 
