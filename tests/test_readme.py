@@ -257,7 +257,7 @@ def test_the_readme_leader_table_is_the_generated_one(off_plan):
 # fractions of decentralised LADRC's and decentralised PD's.
 OFF_PLAN_SHARE = {
     "leader_detour": {"rms_formation_error_m": 0.25, "max_formation_error_m": 0.25},
-    "leader_pushed": {"rms_formation_error_m": 0.3, "max_formation_error_m": 0.25}}
+    "leader_pushed": {"rms_formation_error_m": 0.25, "max_formation_error_m": 0.25}}
 
 
 def test_consensus_ladrc_takes_the_formation_where_the_leader_goes(off_plan):
@@ -273,6 +273,40 @@ def test_consensus_ladrc_takes_the_formation_where_the_leader_goes(off_plan):
     ours = reps["leader_detour"]["consensus_ladrc"]["rms_formation_error_m"]
     on_plan = reps["leader_detour" + gen.ON_PLAN]["consensus_ladrc"]["rms_formation_error_m"]
     assert ours <= 2.0 * on_plan
+
+
+@pytest.fixture(scope="module")
+def pushed():
+    gen = readme_blocks.load("leader_push")
+    got = gen.rows()
+    return gen, got, gen.table(got)
+
+
+def test_the_readme_leader_push_table_is_the_generated_one(pushed):
+    gen, _, table = pushed
+    _assert_the_readme_shows(gen.BLOCK, table, labels=1)
+
+
+def test_consensus_pays_once_the_push_is_past_what_the_leader_takes_back(pushed):
+    gen, got, _ = pushed
+    from swarm.scenario import load_scenario
+
+    s = load_scenario(ROOT / "scenarios" / f"{gen.SCENARIO}.toml")
+    tilt_limited = s.vehicle.gravity_mps2 * math.tan(math.radians(
+        s.controller.position.tilt_max_deg))
+    assert round(tilt_limited, 1) == 5.7  # "about 5.7 m/s^2"
+    assert s.disturbance.scale in [r["scale"] for r in got]  # "the shipped scenario"
+    below = [r for r in got if r["peak_mps2"] < tilt_limited]
+    past = [r for r in got if r["peak_mps2"] > tilt_limited]
+    assert below and past
+    for r in below:  # the leader's loops take it back; consensus buys little
+        assert r["departure_m"] < 1.0
+        assert r["rms"]["consensus_ladrc"] > 0.5 * r["rms"]["decentralised_ladrc"]
+    for r in past:  # metres off the plan; only consensus goes with it
+        assert r["departure_m"] > 2.0
+        for other in ("decentralised_ladrc", "decentralised_pd"):
+            assert r["rms"]["consensus_ladrc"] < 0.3 * r["rms"][other]
+    assert all(r["rms"]["consensus_pd"] > r["rms"]["decentralised_pd"] for r in got)
 
 
 @pytest.fixture(scope="module")
