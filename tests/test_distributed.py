@@ -29,7 +29,7 @@ from swarm.messages import (
     encode_steer,
 )
 from swarm.rundir import read_run
-from swarm.scenario import load_scenario, scenario_to_toml
+from swarm.scenario import load_scenario, scenario_path, scenario_to_toml, shipped_scenarios
 from swarm.sim import simulate
 from swarm.transport import MONITOR_HZ, Endpoints, ZenohBus, state_key, steer_key
 
@@ -90,6 +90,21 @@ def wait_until(cond, deadline_s: float, what: str) -> None:
 
 def events(out: Path) -> list[dict]:
     return [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines() if x]
+
+
+@pytest.mark.parametrize("name", list(shipped_scenarios()))
+def test_every_shipped_scenario_launches_in_lock_step_as_it_runs(name, tmp_path):
+    """The whole flight, from the name alone (a user's first command), one process per
+    drone: the same positions as ``swarm run`` to 1e-9 m."""
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "swarm.cli", "launch", name, "--out", str(out),
+                           "--no-plots"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    run, ref = read_run(out), simulate(load_scenario(scenario_path(name)))
+    assert run.manifest["status"] == "completed"
+    assert run.arrays["state"].shape == ref.logs.state.shape
+    assert np.max(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
 
 
 def test_a_detour_only_the_leader_flies_launches_as_it_runs(tmp_path):
