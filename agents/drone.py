@@ -147,7 +147,7 @@ class Drone:
         return own_state(self.opts.run_id, self.opts.drone_id, tick, self.set.step * self.s.dt_s,
                          self.set.x[0], lg.disturbance_estimate[row, 0], lg.reference[row, 0],
                          lg.rotor_speed[row, 0], self.set.exchanged()[0, 6:9], flags,
-                         time.time())
+                         time.time(), self.refs.frame_heading(self.index, self.set.step))
 
     def send(self, msg: StateMessage) -> None:
         self.publish(msg)
@@ -413,13 +413,15 @@ class Drone:
                 break
             kin = np.full((len(self.ids), 9), np.nan)  # as DroneSet.exchanged() rows
             kin[self.index] = self.set.exchanged()[0]
+            headings = np.zeros((len(self.ids), 2))  # (References.frame_heading's)
             for i, m in msgs.items():
-                row = kin[self.ids.index(i)]
-                row[0:6], row[6:9] = m.state[0:6], m.acceleration
+                j = self.ids.index(i)
+                kin[j, 0:6], kin[j, 6:9], headings[j] = m.state[0:6], m.acceleration, m.heading
             heard = np.isfinite(kin[:, 0])
             n = min(s.comm_every, total - self.set.step)
             self.take_setpoints(tick)
-            traj, mode, base = self.refs.row(self.index, self.set.step, n, kin, heard)
+            traj, mode, base = self.refs.row(self.index, self.set.step, n, kin, heard,
+                                             headings)
             self.log_setpoints()
             sat0 = self.set.sat_steps[0]
             self.set.advance(traj[None], mode, base)

@@ -11,9 +11,9 @@ Every message is little-endian and starts with the same 8-byte header::
 
 then a fixed body per kind:
 
-* state (238 bytes): u16 drone_id, u32 flags, u64 tick, f64 t, then 27 f64:
+* state (254 bytes): u16 drone_id, u32 flags, u64 tick, f64 t, then 29 f64:
   state (12), disturbance (4), reference (3), rotor_speed (4), acceleration (3),
-  wall_s (1).
+  heading (2), wall_s (1).
 * control (21 bytes): u8 command code, i32 drone_id, f64 t, f64 value.
 * tick (the star topology's combined message): u64 tick, u16 count, then ``count``
   times a u16 length and a state message of that tick, header included.
@@ -73,9 +73,10 @@ __all__ = [
     "validate_run_id",
 ]
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 """Bumped on any change of the layout; a decoder rejects every other version
-(2: the state carries the commanded acceleration and the sender's wall clock)."""
+(2: the state carries the commanded acceleration and the sender's wall clock; 3: the
+heading of the formation's frame as the sender flies it)."""
 
 MAGIC = b"LSWM"
 """The first four bytes of every message (ladrc-swarm message)."""
@@ -89,7 +90,9 @@ DISTURBANCE_DIM = 4
 REFERENCE_DIM = 3
 ROTOR_DIM = 4
 ACCELERATION_DIM = 3
-_N_FLOATS = STATE_DIM + DISTURBANCE_DIM + REFERENCE_DIM + ROTOR_DIM + ACCELERATION_DIM + 1
+HEADING_DIM = 2
+_N_FLOATS = (STATE_DIM + DISTURBANCE_DIM + REFERENCE_DIM + ROTOR_DIM + ACCELERATION_DIM
+             + HEADING_DIM + 1)
 
 _HEADER = struct.Struct("<4sHBB")
 _STATE_SCALARS = struct.Struct("<HIQd")  # drone_id, flags, tick, t
@@ -234,7 +237,8 @@ def _check_finite(name: str, value: object) -> None:
         raise ValueError(f"{name}: expected a finite number, got {value}")
 
 
-_ARRAY_FIELDS = ("state", "disturbance", "reference", "rotor_speed", "acceleration")
+_ARRAY_FIELDS = ("state", "disturbance", "reference", "rotor_speed", "acceleration",
+                 "heading")
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -269,6 +273,10 @@ class StateMessage:
     """(3,) the acceleration its outer loop commanded in the last sample [m/s^2], world
     frame, net of the disturbance it expects to cancel: what a neighbour's ``pva``
     reference feeds forward (zero from a sender that commands none)."""
+    heading: np.ndarray = field(default_factory=lambda: np.zeros(HEADING_DIM))
+    """(2,) the heading of the formation's path frame as the sender flies it [rad] and its
+    rate [rad/s]: how a follower that is told no plan turns its offset
+    (``formation.plan = "leader"``; zero in the world frame)."""
     wall_s: float = 0.0
     """The sender's wall clock (Unix time) when it built the message [s]; 0: not given.
     Across machines a receiver's delay figures are only as good as the clocks' sync."""
@@ -295,6 +303,7 @@ class StateMessage:
         )
         object.__setattr__(self, "acceleration",
                            _float_vector("acceleration", self.acceleration, ACCELERATION_DIM))
+        object.__setattr__(self, "heading", _float_vector("heading", self.heading, HEADING_DIM))
         object.__setattr__(self, "wall_s", float(self.wall_s))
 
     def __eq__(self, other: object) -> bool:
@@ -434,12 +443,14 @@ _I_DIST = STATE_DIM
 _I_REF = _I_DIST + DISTURBANCE_DIM
 _I_ROT = _I_REF + REFERENCE_DIM
 _I_ACC = _I_ROT + ROTOR_DIM
-_I_WALL = _I_ACC + ACCELERATION_DIM
+_I_HEAD = _I_ACC + ACCELERATION_DIM
+_I_WALL = _I_HEAD + HEADING_DIM
 
 
 def own_state(run_id: str, drone_id: int, tick: int, t: float, state: np.ndarray,
               disturbance: np.ndarray, reference: np.ndarray, rotor_speed: np.ndarray,
-              acceleration: np.ndarray, flags: int = 0, wall_s: float = 0.0) -> StateMessage:
+              acceleration: np.ndarray, flags: int = 0, wall_s: float = 0.0,
+              heading: np.ndarray | tuple[float, float] = (0.0, 0.0)) -> StateMessage:
     """A drone's own state message, built faster than by the constructor (the per-tick
     path): the arrays are copied into one read-only buffer, their shapes and the time
     checked; the integers are the caller's (out of range, the encoder refuses them).
@@ -448,13 +459,14 @@ def own_state(run_id: str, drone_id: int, tick: int, t: float, state: np.ndarray
         ValueError: a wrong shape or a non-finite ``t``.
     """
     floats = np.concatenate((state, disturbance, reference, rotor_speed, acceleration,
-                             (wall_s,)), dtype=np.float64)
+                             heading, (wall_s,)), dtype=np.float64)
     if floats.shape != (_N_FLOATS,) or np.shape(state) != (STATE_DIM,) or np.shape(
             rotor_speed) != (ROTOR_DIM,) or np.shape(reference) != (REFERENCE_DIM,) or (
-            np.shape(acceleration) != (ACCELERATION_DIM,)):
-        raise ValueError(f"state, disturbance, reference, rotor_speed, acceleration: "
-                         f"expected {STATE_DIM}, {DISTURBANCE_DIM}, {REFERENCE_DIM}, "
-                         f"{ROTOR_DIM} and {ACCELERATION_DIM} floats, got "
+            np.shape(acceleration) != (ACCELERATION_DIM,)) or (
+            np.shape(heading) != (HEADING_DIM,)):
+        raise ValueError(f"state, disturbance, reference, rotor_speed, acceleration, "
+                         f"heading: expected {STATE_DIM}, {DISTURBANCE_DIM}, {REFERENCE_DIM}, "
+                         f"{ROTOR_DIM}, {ACCELERATION_DIM} and {HEADING_DIM} floats, got "
                          f"{floats.shape[0] - 1} in all")
     t = float(t)
     if not math.isfinite(t):
@@ -469,7 +481,8 @@ def own_state(run_id: str, drone_id: int, tick: int, t: float, state: np.ndarray
     _set(msg, "disturbance", floats[_I_DIST:_I_REF])
     _set(msg, "reference", floats[_I_REF:_I_ROT])
     _set(msg, "rotor_speed", floats[_I_ROT:_I_ACC])
-    _set(msg, "acceleration", floats[_I_ACC:_I_WALL])
+    _set(msg, "acceleration", floats[_I_ACC:_I_HEAD])
+    _set(msg, "heading", floats[_I_HEAD:_I_WALL])
     _set(msg, "wall_s", float(wall_s))
     _set(msg, "flags", int(flags))
     return msg
@@ -482,7 +495,7 @@ def encode_state(msg: StateMessage) -> bytes:
         msg: the message.
 
     Returns:
-        The payload, ``246 + len(run_id)`` bytes.
+        The payload, ``262 + len(run_id)`` bytes.
 
     Raises:
         ValueError: if a field is invalid (a message built by bypassing its constructor).
@@ -500,6 +513,7 @@ def encode_state(msg: StateMessage) -> bytes:
             *msg.reference.tolist(),
             *msg.rotor_speed.tolist(),
             *msg.acceleration.tolist(),
+            *msg.heading.tolist(),
             msg.wall_s,
         )
     except (struct.error, AttributeError, TypeError) as exc:
@@ -723,7 +737,8 @@ def decode_state(data: bytes | bytearray | memoryview) -> StateMessage:
     _set(msg, "disturbance", floats[_I_DIST:_I_REF])
     _set(msg, "reference", floats[_I_REF:_I_ROT])
     _set(msg, "rotor_speed", floats[_I_ROT:_I_ACC])
-    _set(msg, "acceleration", floats[_I_ACC:_I_WALL])
+    _set(msg, "acceleration", floats[_I_ACC:_I_HEAD])
+    _set(msg, "heading", floats[_I_HEAD:_I_WALL])
     _set(msg, "wall_s", float(floats[_I_WALL]))
     _set(msg, "flags", head.flags)
     return msg

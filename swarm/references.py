@@ -22,7 +22,12 @@ A steered drone (:mod:`swarm.steering`) leaves its row for a point of its own
 (:data:`REF_FREE`: position, velocity and acceleration, at constant acceleration over the
 chunk), from where its row's reference was at its first setpoint. With
 ``formation.plan = "leader"`` a follower's row is such a point too, from its talkers'
-positions less their offsets, their velocities and accelerations: it reads no plan.
+positions less their offsets, their velocities and accelerations: it reads no plan. In
+the path frame its offset turns with the frame's heading (:data:`REF_FREE_TURNING`),
+which travels on the wire: the leader sends its plan's heading and rate, a follower the
+weighted mean of its talkers', held at that rate over the chunk
+(:meth:`References.frame_heading`). A steered leader turns the formation as its plan's
+heading does: setpoints say nothing of headings.
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ from swarm import consensus, detour, trajectory
 from swarm.consensus import COUPLINGS
 from swarm.control.layout import N_REF
 from swarm.scenario import Leader, Scenario
-from swarm.slots import slot_kernel, slots_kernel
+from swarm.slots import slot_kernel, slots_kernel, turned_kernel, unturned
 from swarm.steering import Steering, steerable_ids
 from swarm.trajectory import T_HEADING
 
@@ -50,7 +55,9 @@ REF_CONSENSUS_PV = 3  # pv: position base[0:3] moving with velocity base[3:6], a
 # acceleration feed-forward base[6:9] (zero: bench/disturbance_sharing.py sets one)
 REF_FREE = 4  # a point of its own, not on the plan (steering): base[0:3] its position,
 # base[3:6] its velocity, base[6:9] its acceleration, held over the chunk, base[9] its yaw
-N_BASE = 12
+REF_FREE_TURNING = 5  # its offset base[12:15] from a point (base[0:9] as REF_FREE's), in a
+# frame at heading base[10] turning at base[11] (held over the chunk); base[9] its yaw
+N_BASE = 15
 B_DEVIATION = 3  # REF_CONSENSUS: base[3:12] the deviation D, D', D'' (a detour's d, d', d'')
 
 
@@ -85,6 +92,13 @@ def reference_kernel(traj, mode, base, j, dt, r, slot):
             r[k] = base[k] + base[3 + k] * tau + 0.5 * base[6 + k] * tau * tau
             r[3 + k] = base[3 + k] + base[6 + k] * tau
             r[6 + k] = base[6 + k]
+        r[9] = base[9]
+    elif mode == REF_FREE_TURNING:
+        for k in range(3):
+            slot[k] = base[k] + base[3 + k] * tau + 0.5 * base[6 + k] * tau * tau
+            slot[3 + k] = base[3 + k] + base[6 + k] * tau
+            slot[6 + k] = base[6 + k]
+        turned_kernel(slot, base[10] + base[11] * tau, base[11], 0.0, base[12:15], r)
         r[9] = base[9]
     else:  # hold a position
         for k in range(3):
@@ -163,6 +177,11 @@ def as_told(scenario: Scenario, index: int) -> Scenario:
     return replace(scenario, leader=Leader())
 
 
+def _wrap(angle):
+    """``angle`` [rad] wrapped into ``[-pi, pi)``."""
+    return np.remainder(angle + np.pi, 2.0 * np.pi) - np.pi
+
+
 DECENTRALISED_NEEDS_A_PLAN = (
     "formation.plan: 'leader' tells the followers no plan, so decentralised drones have "
     "none to fly; fly it with consensus coupling")
@@ -200,6 +219,10 @@ class References:
         self._start = np.array([d.initial_position_m for d in self.scenario.drones],
                                dtype=float)
         self._held = np.full((n, 9), np.nan)
+        # plan "leader" in the path frame: per follower, the frame's heading it last heard
+        # [rad], its rate [rad/s] and the tick it heard them at
+        self.turns = self.plan == "leader" and self.scenario.formation.frame == "path"
+        self._turn = np.zeros((n, 3))
         if self.law == "pv":  # until a follower first hears someone, it holds its start
             self._held[:, 0:3], self._held[:, 3:6] = self._start, 0.0
         # Offsets from the first leader's: a successor keeps the formation where it was.
@@ -260,6 +283,22 @@ class References:
         self._steer([(i, i) for i in self._steerable], step0, traj, mode, base)
         return traj, mode, base
 
+    def frame_heading(self, index: int, step: int) -> np.ndarray:
+        """The heading [rad] and rate [rad/s] of the formation's frame as drone ``index``
+        flies it at tick ``step`` ``(2,)``, what its state message carries: zero unless a
+        follower is told no plan in the path frame; the leader's plan's heading; a
+        follower's as it last heard it, at its rate since."""
+        if not self.turns:
+            return np.zeros(2)
+        if index == self.graph.leader:
+            return self.trajectory_rows(step, 1)[0, T_HEADING:T_HEADING + 2].copy()
+        h, w, since = self._turn[index]
+        return np.array([h + w * ((step - since) * self.scenario.dt_s), w])
+
+    def frame_headings(self, step: int) -> np.ndarray:
+        """:meth:`frame_heading` of every drone ``(N, 2)``."""
+        return np.array([self.frame_heading(i, step) for i in range(len(self.scenario.drones))])
+
     def _plan_rows(self, step0: int, n: int, exchanged: np.ndarray,
                    heard: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`rows` on the plan and the detours, before any steering."""
@@ -271,7 +310,16 @@ class References:
             base[:, 0:3] = self.hold
             return traj, np.full(nd, REF_HOLD), base
         mode = np.empty(nd, dtype=np.int64)
-        if self.plan == "leader":
+        if self.turns:
+            base[:, 0:3] = self._rel
+            mode[:] = REF_TRAJECTORY  # (the leader's row; the followers' follow)
+            headings = self.frame_headings(step0)
+            key = None if heard is None else tuple(heard.tolist())
+            for i in self.graph.follower_index:
+                js, wi = consensus.talker_weights(self.graph, i, key)
+                self._follow_turning(i, step0, js, wi, exchanged, headings, mode[i:i + 1],
+                                     base[i])
+        elif self.plan == "leader":
             base[:, 0:3] = self._rel
             mode[:] = REF_TRAJECTORY  # (the leader's row; the followers' follow)
             means, has = consensus.talker_means(self.graph, self._off_slots(exchanged)[None],
@@ -304,13 +352,15 @@ class References:
         return self.graph.follower_index
 
     def row(self, index: int, step0: int, n: int, exchanged: np.ndarray,
-            heard: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            heard: np.ndarray | None = None, headings: np.ndarray | None = None,
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`rows` for drone ``index`` alone, as a drone process needs it:
         ``(traj (n, N_TRAJ), mode (1,), base (1, N_BASE))``, row ``index`` of
         :meth:`rows` to the bit (it reads only whom the drone hears, in the same sum:
-        :func:`consensus.weighted_sum`). Only drone ``index``'s held reference is
-        updated."""
-        traj, mode, base = self._plan_row(index, step0, n, exchanged, heard)
+        :func:`consensus.weighted_sum`). ``headings (N, 2)``: the frame headings its
+        talkers' messages carry (:meth:`frame_heading`; read where :attr:`turns`). Only
+        drone ``index``'s held reference is updated."""
+        traj, mode, base = self._plan_row(index, step0, n, exchanged, heard, headings)
         if index in self._steerable:
             self._steer([(0, index)], step0, traj, mode, base)
         return traj, mode, base
@@ -336,7 +386,8 @@ class References:
                 base[r, 9] = ref[9]  # (the yaw its row had: setpoints say nothing of it)
 
     def _plan_row(self, index: int, step0: int, n: int, exchanged: np.ndarray,
-                  heard: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  heard: np.ndarray | None, headings: np.ndarray | None = None,
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`row` on the plan and the detours, before any steering."""
         traj = self.trajectory_rows(step0, n)
         self._step = step0
@@ -351,6 +402,13 @@ class References:
             return traj, mode, base
         js, wi = consensus.talker_weights(self.graph, index,
                                           None if heard is None else tuple(heard.tolist()))
+        if self.turns:
+            if headings is None:
+                raise ValueError("a follower told no plan in the path frame needs its "
+                                 "talkers' headings")
+            mode = np.empty(1, dtype=np.int64)
+            self._follow_turning(index, step0, js, wi, exchanged, headings, mode, base[0])
+            return traj, mode, base
         mean = None
         if js.size:
             mean = np.empty(9)
@@ -406,6 +464,44 @@ class References:
         base[9] = self.scenario.drones[i].initial_yaw_rad  # (no plan: it keeps its heading)
         mode[0] = REF_FREE
 
+    def _follow_turning(self, i: int, step0: int, js: np.ndarray, wi: np.ndarray,
+                        exchanged: np.ndarray, headings: np.ndarray, mode: np.ndarray,
+                        base: np.ndarray) -> None:
+        """:meth:`_follow_free` in the path frame: follower ``i``'s mode ``(1,)`` and base
+        ``(N_BASE,)`` (written) from its talkers ``js`` with weights ``wi``. Each talker
+        says where the leader's point is (its state less its offset turned by the heading
+        its message carries, :func:`swarm.slots.unturned`) and the frame's heading (taken
+        within half a turn of the first talker's, itself within half a turn of the
+        follower's own, so that a mean across +-pi is one) and rate; their weighted mean is the point the follower's offset turns about, at that
+        heading and rate (:data:`REF_FREE_TURNING`). Heard nobody: it holds the point
+        and turns no further."""
+        held, turn = self._held[i], self._turn[i]
+        own = turn[0] + turn[1] * ((step0 - turn[2]) * self.scenario.dt_s)
+        if js.size:
+            first = own + _wrap(headings[js[0], 0] - own)
+            h = first + _wrap(headings[js, 0] - first)
+            told = np.empty((js.size, 11))
+            told[:, 0:9] = unturned(exchanged[js, 0:9], h, headings[js, 1], self._rel[js])
+            told[:, 9], told[:, 10] = h, headings[js, 1]
+            mean = np.empty(11)
+            consensus.weighted_sum(wi, np.arange(js.size), told, mean)
+            held[:] = mean[0:9]
+            turn[:] = mean[9], mean[10], step0
+        else:
+            if not np.isnan(held[0]):
+                held[3:9] = 0.0
+            turn[:] = own, 0.0, step0
+        base[:] = 0.0
+        if np.isnan(held[0]):
+            base[0:3] = self._start[i]
+            mode[0] = REF_HOLD
+            return
+        base[0:9] = held
+        base[9] = self.scenario.drones[i].initial_yaw_rad  # (no plan: it keeps its heading)
+        base[10], base[11] = turn[0], turn[1]
+        base[12:15] = self._rel[i]
+        mode[0] = REF_FREE_TURNING
+
     def _slots(self, row: np.ndarray, which: Sequence[int] | np.ndarray) -> np.ndarray:
         """Slot kinematics ``(K, 9)`` of drones ``which`` at trajectory row ``row``."""
         out = np.empty((len(which), 9))
@@ -448,7 +544,12 @@ class References:
             for i in self.graph.followers():
                 if self.plan == "leader":
                     ok = np.isfinite(self._held[i, 0])
-                    out[i] = self._held[i, 0:3] + self._rel[i] if ok else self._start[i]
+                    pva = np.zeros(9)
+                    if ok:  # (the frame's heading: zero in the world frame)
+                        pva[0:3] = self._held[i, 0:3]
+                        turned_kernel(pva, self.frame_heading(i, self._step)[0], 0.0, 0.0,
+                                      self._rel[i], pva)
+                    out[i] = pva[0:3] if ok else self._start[i]
                 elif self.law == "pv":
                     out[i] = self._held[i, 0:3]
                 elif np.isfinite(self._held[i, 0]):

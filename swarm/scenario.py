@@ -277,10 +277,9 @@ class Formation:
         if not self.staleness_s > 0:
             raise ValueError(f"staleness_s: must be > 0, got {self.staleness_s}")
         check_ranges(self)  # (the choices of leader_loss, law and frame too)
-        if self.plan == "leader" and (self.law, self.frame) != ("pva", "world"):
-            raise ValueError(f"plan: 'leader' flies the pva law with offsets in the world "
-                             f"frame (the leader's heading does not travel on the wire), "
-                             f"got law {self.law!r}, frame {self.frame!r}")
+        if self.plan == "leader" and self.law != "pva":
+            raise ValueError(f"plan: 'leader' flies the pva law (its followers need the "
+                             f"talkers' accelerations), got law {self.law!r}")
 
 
 @dataclass(frozen=True)

@@ -26,18 +26,45 @@ from swarm.trajectory import T_HEADING, evaluate
 
 
 @numba.njit(cache=True, error_model="numpy")
-def slot_kernel(row: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
-    """Slot kinematics ``out (9,)`` ``[S, S', S'']`` for body offset ``b (3,)`` at the
-    trajectory row ``row (N_TRAJ,)``."""
-    h, w, al = row[T_HEADING], row[T_HEADING + 1], row[T_HEADING + 2]
+def turned_kernel(pva: np.ndarray, h: float, w: float, al: float, b: np.ndarray,
+                  out: np.ndarray) -> None:
+    """``out (9,)`` ``[S, S', S'']``: body offset ``b (3,)`` from the point whose position,
+    velocity and acceleration are ``pva[0:9]``, in a frame at heading ``h`` [rad] turning
+    at ``w`` [rad/s] and ``al`` [rad/s^2] (the module docstring's formula). ``out`` may
+    be ``pva``: each entry is written after the one it reads."""
     ch, sh = (1.0, 0.0) if h == 0.0 else (math.cos(h), math.sin(h))  # (world frame: 0)
     ox = ch * b[0] - sh * b[1]
     oy = sh * b[0] + ch * b[1]
-    out[0], out[1], out[2] = row[0] + ox, row[1] + oy, row[2] + b[2]
-    out[3], out[4], out[5] = row[3] - w * oy, row[4] + w * ox, row[5]
-    out[6] = row[6] - al * oy - w * w * ox
-    out[7] = row[7] + al * ox - w * w * oy
-    out[8] = row[8]
+    out[0], out[1], out[2] = pva[0] + ox, pva[1] + oy, pva[2] + b[2]
+    out[3], out[4], out[5] = pva[3] - w * oy, pva[4] + w * ox, pva[5]
+    out[6] = pva[6] - al * oy - w * w * ox
+    out[7] = pva[7] + al * ox - w * w * oy
+    out[8] = pva[8]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def slot_kernel(row: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """Slot kinematics ``out (9,)`` ``[S, S', S'']`` for body offset ``b (3,)`` at the
+    trajectory row ``row (N_TRAJ,)``."""
+    turned_kernel(row, row[T_HEADING], row[T_HEADING + 1], row[T_HEADING + 2], b, out)
+
+
+def unturned(pva: np.ndarray, h: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`turned_kernel` with ``al = 0``, for ``K`` rows at once: the
+    point ``(K, 9)`` from which body offsets ``b (K, 3)``, at headings ``h (K,)`` turning
+    at ``w (K,)``, put drones whose position, velocity and acceleration are ``pva (K,
+    9)`` (what a follower that is told no plan reads from its talkers)."""
+    ch, sh = np.cos(h), np.sin(h)
+    ox, oy = ch * b[:, 0] - sh * b[:, 1], sh * b[:, 0] + ch * b[:, 1]
+    out = np.array(pva, dtype=np.float64)
+    out[:, 0] -= ox
+    out[:, 1] -= oy
+    out[:, 2] -= b[:, 2]
+    out[:, 3] += w * oy
+    out[:, 4] -= w * ox
+    out[:, 6] += w * w * ox
+    out[:, 7] += w * w * oy
+    return out
 
 
 @numba.njit(cache=True, error_model="numpy")

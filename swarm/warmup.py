@@ -76,7 +76,8 @@ def warm_drone(scenario: Scenario, coupling: str = "consensus",
     for index in roles:
         one = DroneSet([scenario], [ctrl], rows=[(0, index)])
         kin = np.repeat(one.exchanged(), n, axis=0)  # (every drone heard, at one place)
-        traj, mode, base = refs.row(index, 0, scenario.comm_every, kin, heard)
+        traj, mode, base = refs.row(index, 0, scenario.comm_every, kin, heard,
+                                    refs.frame_headings(0))
         one.advance(traj[None], mode, base)
 
 

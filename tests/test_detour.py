@@ -140,7 +140,8 @@ def test_the_followers_rows_never_read_the_detours(off, law, coupling):
         on = detour.evaluate(s.leader.detours, np.array([step * s.dt_s]))[0]
         if k < 8:
             assert mode[lead] == REF_CONSENSUS and mode_b[lead] == REF_TRAJECTORY
-            assert np.array_equal(base[lead, B_DEVIATION:], on)
+            assert np.array_equal(base[lead, B_DEVIATION:B_DEVIATION + on.size], on)
+            assert not base[lead, B_DEVIATION + on.size:].any()
             assert np.array_equal(base[lead, :B_DEVIATION], base_b[lead, :B_DEVIATION])
             assert (np.abs(on).max() > 0) == (DETOUR.start_s < step * s.dt_s
                                               < DETOUR.start_s + DETOUR.duration_s)

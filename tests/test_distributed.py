@@ -522,11 +522,12 @@ def test_swarm_steer_flies_the_leader_from_the_keyboard(tmp_path):
     assert applied[-1].drone_id == s.formation.leader  # (found by its LEADER flag)
 
 
-def test_followers_not_told_the_plan_launch_as_they_run(tmp_path):
+@pytest.mark.parametrize("name", ["triangle_wind", "v5_corners"])  # (world, path frame)
+def test_followers_not_told_the_plan_launch_as_they_run(tmp_path, name):
     from swarm import steering
     from swarm.steering import Setpoint
 
-    s = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
+    s = load_scenario(ROOT / "scenarios" / f"{name}.toml")
     s = replace(s, duration_s=12.0, formation=replace(s.formation, plan="leader"))
     path = tmp_path / "scenario.toml"
     path.write_text(scenario_to_toml(s))

@@ -48,6 +48,7 @@ states = st.builds(
     rotor_speed=vectors(4),
     flags=st.integers(0, 2**32 - 1),
     acceleration=vectors(3),
+    heading=vectors(2),
     wall_s=st.floats(allow_nan=True, allow_infinity=True),
 )
 controls = st.builds(
@@ -72,6 +73,7 @@ def make_state(**overrides: object) -> StateMessage:
         rotor_speed=np.full(4, 400.0),
         flags=Flags.LEADER | Flags.RESEND,
         acceleration=[0.5, -0.25, 9.0],
+        heading=[-3.0, 0.125],
         wall_s=1.7e9,
     )
     fields.update(overrides)
@@ -104,7 +106,7 @@ def test_state_layout_and_helpers() -> None:
     msg = make_state()
     data = encode_state(msg)
     assert data[:4] == MAGIC
-    assert len(data) == 246 + len("run-1")
+    assert len(data) == 262 + len("run-1")
     out = decode_state(data)
     np.testing.assert_array_equal(out.position, [0.0, 1.0, 2.0])
     np.testing.assert_array_equal(out.velocity, [3.0, 4.0, 5.0])
@@ -339,7 +341,7 @@ def test_own_state_equals_the_checked_constructor_and_copies():
     arrays = [np.array(getattr(msg, f)) for f in ("state", "disturbance", "reference",
                                                     "rotor_speed", "acceleration")]
     fast = own_state(msg.run_id, msg.drone_id, msg.tick, msg.t, *arrays, msg.flags,
-                     msg.wall_s)
+                     msg.wall_s, np.array(msg.heading))
     assert fast == msg and decode_state(encode_state(fast)) == msg
     arrays[0][0] = 99.0  # the sender's arrays move on; the message does not
     assert fast.state[0] == msg.state[0] and not fast.state.flags.writeable
