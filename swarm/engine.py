@@ -65,7 +65,8 @@ def advance_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, w
     ``wind_every (B,)`` each scenario's ticks per wind sample (0: no wind), ``air (M, 3)``
     each drone's air velocity as last sampled (held until the next sample), ``rotor (M,
     4)`` the rotor speeds of each drone's last tick [rad/s] (written),
-    ``wparams/wmodes/wgusts`` stacked per scenario, ``env (B,
+    ``wparams/wmodes`` stacked per scenario, ``wgusts`` per drone (a gust may hit only
+    some: :func:`swarm.wind.gusts.gusts_for`), ``env (B,
     N_ENVELOPE)`` each scenario's flight envelope. Logs row ``step // log_every`` when
     ``step % log_every == 0``: the state at the start of the tick and what was applied
     over it. A drone whose state leaves the envelope gets ``crash_step`` (the step it
@@ -135,7 +136,7 @@ def _drone_kernel(m, x, c, g, p, plant, payload_t, traj, mode, base, dist, widx,
             h = 0.5 * (every - 1) * dt
             wind[0], wind[1], wind[2] = wind_kernel(
                 t + h, xm[0] + h * xm[3], xm[1] + h * xm[4], xm[2] + h * xm[5],
-                wparams[b], wmodes[b], wgusts[b], terms)
+                wparams[b], wmodes[b], wgusts[m], terms)
         accel[0] = accel[1] = accel[2] = 0.0
         if dist[m, 0] != 0.0 and t >= dist[m, 1]:
             tau = t - dist[m, 1] if dist[m, 2] != 0.0 else t

@@ -40,6 +40,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from swarm.ranges import MAX_DRONE_ID
+
 __all__ = [
     "MAGIC",
     "MAX_DRONE_ID",
@@ -84,7 +86,6 @@ MAGIC = b"LSWM"
 RUN_ID_PATTERN = re.compile(r"[A-Za-z0-9_-]{1,32}")
 """A run id: 1 to 32 ascii letters, digits, ``_`` or ``-`` (safe in a Zenoh key)."""
 
-MAX_DRONE_ID = 0xFFFF
 STATE_DIM = 12
 DISTURBANCE_DIM = 4
 REFERENCE_DIM = 3

@@ -28,7 +28,7 @@ from typing import Any
 from swarm.control.cascade import ControllerConfig
 from swarm.dynamics import Vehicle
 from swarm.envelope import Envelope
-from swarm.ranges import check_ranges, fmt, spec
+from swarm.ranges import MAX_DRONE_ID, check_ranges, fmt, spec
 from swarm.wind import WindConfig
 
 TRAJECTORIES = ("hover", "waypoints", "circle", "lemniscate")
@@ -45,7 +45,7 @@ FORMATION_PLANS = ("shared", "leader")
 POSITION_M = 1e5  # |coordinate| limit [m]
 OFFSET_M = 1e4  # |formation offset| limit [m]
 TIME_S = 604800.0  # a week [s]
-MAX_ID = 65535  # drone ids travel as 16 bits
+MAX_ID = MAX_DRONE_ID
 MAX_DRONE_STEPS = 1e9  # physics steps x drones: 8 min at the benchmark's 2.2 M drone-steps/s
 # Logged samples x drones: each drone-sample is 31 float64 of logs, so about 5 GB.
 MAX_LOGGED_SAMPLES = 2e7
@@ -315,6 +315,7 @@ class Scenario:
         check_ranges(self)
         if not self.drones:
             raise ValueError("drone: a scenario needs at least one [[drone]]")
+        self._check_plant()
         rates = [("log_hz", self.log_hz), ("comm_hz", self.comm_hz)]
         if self.wind.blows:  # (a calm scenario samples nothing)
             rates.append(("wind.sample_hz", self.wind.sample_hz))
@@ -350,9 +351,12 @@ class Scenario:
                 raise ValueError(f"formation.pinned[{k}]: {who} is not a follower id")
         if f.successor != -1 and (f.successor not in ids or f.successor == f.leader):
             raise ValueError(f"formation.successor: {f.successor} is not a follower id")
-        for table, named in (("disturbance.drones", self.disturbance.drones),
-                             ("plant.drones", self.plant.drones),
-                             ("leader.steerable", self.leader.steerable)):
+        named_ids = [("disturbance.drones", self.disturbance.drones),
+                     ("plant.drones", self.plant.drones),
+                     ("leader.steerable", self.leader.steerable),
+                     *((f"wind.gusts[{g}].drones", gust.drones)
+                       for g, gust in enumerate(self.wind.gusts))]
+        for table, named in named_ids:
             for k, who in enumerate(named):
                 if who not in ids:
                     raise ValueError(f"{table}[{k}]: {who} is not a drone id {ids}")
@@ -402,6 +406,20 @@ class Scenario:
     def log_every(self) -> int:
         """Physics steps per logged sample."""
         return round(1.0 / (self.log_hz * self.dt_s))
+
+    def _check_plant(self) -> None:
+        """The vehicle that flies, before and after its payload, must be one (its rotors
+        must lift it): said now, naming the key, not when a run builds it."""
+        p = self.plant
+        try:
+            dataclasses.replace(p, payload_kg=0.0).vehicles(self.vehicle)
+        except ValueError as exc:
+            raise ValueError(f"plant.mass_scale: {p.mass_scale} times the vehicle's mass: "
+                             f"{exc}") from None
+        try:
+            p.vehicles(self.vehicle)
+        except ValueError as exc:
+            raise ValueError(f"plant.payload_kg: {p.payload_kg} kg more: {exc}") from None
 
     @property
     def drone_ids(self) -> tuple[int, ...]:

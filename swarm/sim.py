@@ -40,6 +40,7 @@ from swarm.references import N_BASE, References
 from swarm.scenario import Scenario
 from swarm.steering import Setpoint, Steering, recorded
 from swarm.wind import WindField
+from swarm.wind.gusts import gusts_for
 
 # Packed disturbance row: enabled, start [s], shifted (0/1), per-mass (0/1), scale, axis.
 N_DIST = 6
@@ -139,7 +140,9 @@ class DroneSet:
         try:
             self.wparams = np.stack([q[0] for q in packs])
             self.wmodes = np.stack([q[1] for q in packs])
-            self.wgusts = np.stack([q[2] for q in packs])
+            # per drone: a gust that names drones (gust.drones) hits only those
+            self.wgusts = np.stack([gusts_for(packs[b][2], scenarios[b].wind.gusts,
+                                              scenarios[b].drones[i].id) for b, i in self.rows])
         except ValueError:
             raise ValueError("a batch must share the wind field's structure "
                              "(n_modes, number of gusts)") from None

@@ -107,6 +107,22 @@ def test_every_shipped_scenario_launches_in_lock_step_as_it_runs(name, tmp_path)
     assert np.max(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
 
 
+def test_a_gust_and_a_push_for_named_drones_launch_as_they_run(tmp_path):
+    """gust_only's gust on one follower alone, d(t) on the other: each drone process
+    meets only what names it, as swarm run's drones do."""
+    s = load_scenario(ROOT / "scenarios" / "gust_only.toml")
+    gust = replace(s.wind.gusts[0], drones=(s.drone_ids[1],))
+    s = replace(s, wind=replace(s.wind, gusts=(gust,)),
+                disturbance=replace(s.disturbance, enabled=True, drones=(s.drone_ids[2],)))
+    path = tmp_path / "scenario.toml"
+    path.write_text(scenario_to_toml(s))
+    Launch(path, tmp_path / "run").finish()
+    run, ref = read_run(tmp_path / "run"), simulate(s)
+    assert np.max(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
+    wind = np.abs(ref.logs.wind).max(axis=(0, 2))  # (gust_only: no other wind)
+    assert wind[1] > 1.0 and wind[0] == wind[2] == 0.0
+
+
 def test_a_detour_only_the_leader_flies_launches_as_it_runs(tmp_path):
     s = load_scenario(ROOT / "scenarios" / "leader_detour.toml")
     d = s.leader.detours[0]

@@ -27,6 +27,7 @@ from swarm.env import formation_v0
 from swarm.env.core import decision_ticks
 from swarm.scenario import load_scenario
 from swarm.sim import simulate
+from swarm.wind import GustConfig, WindField
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
@@ -229,6 +230,31 @@ def test_a_zero_correction_flies_swarm_run() -> None:
             worst = max(worst, float(np.abs(e.core.x[0, :, 0:3] - ref).max()))
     assert worst < 1e-9, worst
     assert e.max_cycles == 1100
+
+
+def test_a_gust_for_the_leader_alone_blows_in_its_wind_only() -> None:
+    """A gust over the whole triangle that names the leader: the env still flies swarm
+    run, and the leader's wind is the field's with the gust, the followers' the field's
+    without it."""
+    lead = SHORT.leader_index
+    gust = GustConfig(start_s=0.5, origin_m=SHORT.drones[lead].initial_position_m,
+                      speed_mps=5.0, amplitude_mps=5.0, direction=(0.0, 1.0, 0.0),
+                      half_length_m=30.0, drones=(SHORT.formation.leader,))
+    s = dataclasses.replace(SHORT, wind=dataclasses.replace(SHORT.wind, gusts=(gust,)))
+    e = formation_v0.parallel_env(scenario=s)
+    e.reset()
+    run, every = simulate(s), decision_ticks(s, 50.0) // s.log_every
+    for k in range(1, e.max_cycles):
+        e.step({a: np.zeros(3, np.float32) for a in e.agents})
+        assert np.abs(e.core.x[0, :, 0:3] - run.logs.state[k * every, :, 0:3]).max() < 1e-9
+    t, pos = e.core.drones.step * s.dt_s, e.core.x[0, :, 0:3]
+    with_it = WindField(s.wind, s.seed).velocity(t, pos)
+    without = WindField(SHORT.wind, s.seed).velocity(t, pos)
+    assert (np.abs(with_it - without).max(axis=1) > 0.5).all()  # (it is over every drone)
+    got = e.core._wind()[0]
+    assert np.array_equal(got[lead], with_it[lead])
+    others = [i for i in range(len(s.drones)) if i != lead]
+    assert np.array_equal(got[others], without[others])
 
 
 def test_termination_on_a_collision() -> None:

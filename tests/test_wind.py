@@ -6,6 +6,7 @@ tolerances are set from the sampling error of the estimate they check (stated at
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import os
@@ -36,6 +37,9 @@ from swarm.wind import (
     paper_signal_kernel,
     wind_kernel,
 )
+
+from swarm.wind.gusts import gusts_for
+from swarm.wind.kernel import SOURCE_ALL, velocity_batch
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -446,6 +450,29 @@ def test_gusts_sum() -> None:
         ).gusts(t, pts)
         np.testing.assert_allclose(both.gusts(t, pts), expected, atol=1e-15)
     assert both.packed[2].shape == (2, GUST_COLUMNS)
+
+
+def test_a_gust_that_names_drones_is_no_gust_for_the_others() -> None:
+    """``drones``: the named drones meet the gust as everyone does without it; any other
+    meets the field without that gust, to the bit, anywhere, at any time."""
+    a = GustConfig(start_s=0.0, amplitude_mps=4.0, half_length_m=5.0, drones=(2, 7))
+    b = GustConfig(start_s=0.5, amplitude_mps=1.0, direction=(0.0, 1.0, 0.0))
+    cfg = dict(mean_speed_mps=3.0, turbulence="dryden", w20_mps=4.0, n_modes=8)
+    both = WindField(WindConfig(gusts=(a, b), **cfg), 5)
+    every = WindField(WindConfig(gusts=(dataclasses.replace(a, drones=()), b), **cfg), 5)
+    without = WindField(WindConfig(gusts=(b,), **cfg), 5)
+    params, modes, gusts = both.packed
+    pts = np.random.default_rng(3).uniform(-20, 20, size=(40, 3))
+    hit = False
+    for t in np.linspace(0.0, 8.0, 33):
+        for drone_id, like in ((2, every), (7, every), (0, without), (3, without)):
+            got, want = np.empty((len(pts), 3)), np.empty((len(pts), 3))
+            velocity_batch(t, pts, params, modes, gusts_for(gusts, both.config.gusts, drone_id),
+                           SOURCE_ALL, got)
+            velocity_batch(t, pts, *like.packed, SOURCE_ALL, want)
+            assert np.array_equal(got, want), (t, drone_id)
+        hit |= not np.array_equal(every.velocity(t, pts), without.velocity(t, pts))
+    assert hit  # (the gust blew somewhere)
 
 
 # --- kernel agreement, shapes, the paper signal --------------------------------------------

@@ -287,9 +287,9 @@ class FormationCore:
             d.x[:], d.c[:] = self._x0, self._c0
             d.halted[:], d.crash_step[:], d.crash_why[:], d.sat_steps[:] = False, -1, 0, 0
             d.step, d.air[:], d.rotor[:] = 0, 0.0, 0.0
-            for b, q in enumerate(self.seeds):
-                params, modes, gusts = WindField(self.scenario.wind, q).packed
-                d.wparams[b], d.wmodes[b], d.wgusts[b] = params, modes, gusts
+            for b, q in enumerate(self.seeds):  # (the gusts do not depend on the seed)
+                params, modes, _ = WindField(self.scenario.wind, q).packed
+                d.wparams[b], d.wmodes[b] = params, modes
         self.refs = [References(self.scenario, self.config.coupling) for _ in range(self.B)]
         for r in self.refs[1:]:  # one graph object while nothing is lost: one group below
             r.graph = self.refs[0].graph
@@ -482,11 +482,17 @@ class FormationCore:
         d, out = self.drones, np.zeros((self.B, self.N, 3))
         t = d.step * d.dt
         pos = np.nan_to_num(self.x[:, :, 0:3])
+        shared = not any(g.drones for g in self.scenario.wind.gusts)
         for b in range(self.B):
             if d.wind_every[b] > 0:
                 flat = np.ascontiguousarray(pos[b])
-                velocity_batch(float(t), flat, d.wparams[b], d.wmodes[b], d.wgusts[b],
-                               SOURCE_ALL, out[b])
+                if shared:  # (every drone meets every gust: one call for the copy)
+                    velocity_batch(float(t), flat, d.wparams[b], d.wmodes[b],
+                                   d.wgusts[b * self.N], SOURCE_ALL, out[b])
+                    continue
+                for i in range(self.N):  # (each drone its own gusts: DroneSet.wgusts)
+                    velocity_batch(float(t), flat[i:i + 1], d.wparams[b], d.wmodes[b],
+                                   d.wgusts[b * self.N + i], SOURCE_ALL, out[b, i:i + 1])
         return out
 
     def state(self) -> np.ndarray:

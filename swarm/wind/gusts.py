@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.ranges import check_ranges, spec
+from swarm.ranges import MAX_DRONE_ID, check_ranges, spec
 from swarm.wind._checks import check_finite, check_vector3, fail
 from swarm.wind.kernel import (
     G_HX,
@@ -57,6 +57,8 @@ class GustConfig:
         doc="gust velocity direction (normalised, so only its direction matters)")
     half_length_m: float = spec(10.0, lo=0.1, hi=1e4, unit="m",  # d_m [m]
                                 doc="d_m, half the gust length")
+    drones: tuple[int, ...] = spec((), lo=0, hi=MAX_DRONE_ID,
+                                   doc="the drone ids it hits; empty: every drone")
 
     def __post_init__(self) -> None:
         check_finite("start_s", self.start_s)
@@ -73,6 +75,10 @@ class GustConfig:
         if check_finite("half_length_m", self.half_length_m) <= 0:
             fail("half_length_m", f"must be > 0 [m], got {self.half_length_m!r}")
         check_ranges(self)
+
+    def covers(self, drone_id: int) -> bool:
+        """Whether the gust hits drone ``drone_id``."""
+        return not self.drones or drone_id in self.drones
 
     @property
     def unit_direction(self) -> tuple[float, float, float]:
@@ -126,3 +132,14 @@ def pack_gusts(
         row[G_TWO_D] = 2.0 * gust.half_length_m
         row[G_PI_OVER_D] = math.pi / gust.half_length_m
     return rows, tuple(speeds)
+
+
+def gusts_for(packed: np.ndarray, gusts: Sequence[GustConfig], drone_id: int) -> np.ndarray:
+    """The packed gusts ``(G, GUST_COLUMNS)`` as drone ``drone_id`` meets them: a gust
+    that names other drones (``drones``) is one no point is ever inside (its length
+    negative), so the kernel adds nothing of it, and the rows keep their count."""
+    out = np.array(packed)
+    for row, gust in zip(out, gusts, strict=True):
+        if not gust.covers(drone_id):
+            row[G_TWO_D] = -1.0
+    return out
