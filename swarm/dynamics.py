@@ -47,6 +47,7 @@ P_MASS, P_ARM, P_IX, P_IY, P_IZ, P_IR = 0, 1, 2, 3, 4, 5
 P_K1, P_K2, P_K3, P_K4, P_K5, P_K6 = 6, 7, 8, 9, 10, 11
 P_B, P_D, P_WMAX, P_G, P_QDRAG = 12, 13, 14, 15, 16
 N_PARAMS = 17
+N_STATE = 12  # a drone's state: the layout of the module docstring
 
 
 @dataclass(frozen=True)
@@ -250,7 +251,7 @@ def rk4_kernel(x: np.ndarray, w: np.ndarray, p: np.ndarray, wind: np.ndarray,
                accel: np.ndarray, dt: float, work: np.ndarray) -> None:
     """Advance ``x (12,)`` in place by one RK4 step, rotor speeds and wind held.
 
-    ``work`` is a ``(5, 12)`` scratch array (no allocation on the hot path).
+    ``work`` is a ``(5, N_STATE)`` scratch array (no allocation on the hot path).
     """
     u1, u2, u3, u4, wsum = mix_kernel(w, p)
     k1, k2, k3, k4, xs = work[0], work[1], work[2], work[3], work[4]
@@ -277,7 +278,7 @@ def _derivatives_batch(x, w, p, wind, accel, out):
 
 @numba.njit(cache=True, error_model="numpy")
 def _rk4_batch(x, w, p, wind, accel, dt):
-    work = np.empty((5, 12))
+    work = np.empty((5, N_STATE))
     for n in range(x.shape[0]):
         rk4_kernel(x[n], w[n], p[n], wind[n], accel[n], dt, work)
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from swarm.control.cascade import cascade_kernel
 from swarm.control.layout import N_REF, S_ACC, TARGET
-from swarm.dynamics import rk4_kernel
+from swarm.dynamics import N_STATE, rk4_kernel
 from swarm.envelope import breach_kernel
 from swarm.references import B_DEVIATION, REF_CONSENSUS, pva_rows_kernel, reference_kernel
 from swarm.wind import paper_signal_kernel, wind_kernel
@@ -22,7 +22,8 @@ from swarm.wind import paper_signal_kernel, wind_kernel
 # be stepped in parallel): RK4 stages (5, 12), disturbance accel [m/s^2], the reference
 # row, the slot kinematics, the inner loops' target, rotor speeds [rad/s], inputs,
 # disturbance estimates. (The held air velocity outlives a call: DroneSet.air.)
-_SCRATCH = (60, 3, N_REF, 9, TARGET, 4, 4, 4)
+_RK4_WORK = 5 * N_STATE  # rk4_kernel's work rows (5, N_STATE)
+_SCRATCH = (_RK4_WORK, 3, N_REF, 9, TARGET, 4, 4, 4)
 
 
 @numba.njit(cache=True)
@@ -36,8 +37,8 @@ def _scratch_size():
 @numba.njit(cache=True)
 def _scratch_views(s):
     """One drone's scratch rows (:data:`_SCRATCH`), views into ``s (_scratch_size(),)``."""
-    work = s[0:60].reshape((5, 12))
-    o = 60
+    work = s[0:_RK4_WORK].reshape((5, N_STATE))
+    o = _RK4_WORK
     accel = s[o:o + 3]
     o += 3
     ref = s[o:o + N_REF]

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.dynamics import N_STATE
+
 
 def _logged(width: int | None, dtype: type = np.float64, fill: float = np.nan) -> dict:
     """A logged array's metadata: ``(T, M, width)``, or ``(T, M)`` if ``width`` is None."""
@@ -25,8 +27,9 @@ class Logs:
     """Logged time series of a set of drones, ``T`` rows at ``log_hz``."""
 
     t: np.ndarray  # (T,) sample times [s]
-    # (T, M, 12) x, y, z [m], vx, vy, vz [m/s] (world), theta, phi, psi [rad], p, q, r [rad/s]
-    state: np.ndarray = field(metadata=_logged(12))
+    # (T, M, N_STATE) x, y, z [m], vx, vy, vz [m/s] (world), theta, phi, psi [rad], p, q, r
+    # [rad/s]
+    state: np.ndarray = field(metadata=_logged(N_STATE))
     reference: np.ndarray = field(metadata=_logged(3))  # (T, M, 3) the position reference [m]
     rotor_speed: np.ndarray = field(metadata=_logged(4))  # (T, M, 4) [rad/s]
     wind: np.ndarray = field(metadata=_logged(3))  # (T, M, 3) air velocity at the drone [m/s]

@@ -40,6 +40,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from swarm.dynamics import N_STATE
 from swarm.ranges import MAX_DRONE_ID
 
 __all__ = [
@@ -86,7 +87,7 @@ MAGIC = b"LSWM"
 RUN_ID_PATTERN = re.compile(r"[A-Za-z0-9_-]{1,32}")
 """A run id: 1 to 32 ascii letters, digits, ``_`` or ``-`` (safe in a Zenoh key)."""
 
-STATE_DIM = 12
+STATE_DIM = N_STATE
 DISTURBANCE_DIM = 4
 REFERENCE_DIM = 3
 ROTOR_DIM = 4

@@ -472,9 +472,10 @@ class References:
         says where the leader's point is (its state less its offset turned by the heading
         its message carries, :func:`swarm.slots.unturned`) and the frame's heading (taken
         within half a turn of the first talker's, itself within half a turn of the
-        follower's own, so that a mean across +-pi is one) and rate; their weighted mean is the point the follower's offset turns about, at that
-        heading and rate (:data:`REF_FREE_TURNING`). Heard nobody: it holds the point
-        and turns no further."""
+        follower's own, so that a mean across +-pi is one) and rate; their weighted mean
+        is the point the follower's offset turns about, at that heading and rate
+        (:data:`REF_FREE_TURNING`). Heard nobody: it holds the point and turns no
+        further."""
         held, turn = self._held[i], self._turn[i]
         own = turn[0] + turn[1] * ((step0 - turn[2]) * self.scenario.dt_s)
         if js.size:

@@ -27,6 +27,7 @@ from swarm.control import kinds
 from swarm.control.cascade import ControllerConfig, initial_controller_state
 from swarm.control.layout import G_SLOT
 from swarm.control.mpc import Mpc
+from swarm.dynamics import N_STATE
 from swarm.engine import (
     advance_kernel,
     advance_parallel_kernel,
@@ -114,7 +115,7 @@ class DroneSet:
         self.dt = s0.dt_s
         self.step = 0
         m = len(self.rows)
-        x0 = np.zeros((m, 12))
+        x0 = np.zeros((m, N_STATE))
         for r, (b, i) in enumerate(self.rows):
             spec = scenarios[b].drones[i]
             x0[r, 0:3] = spec.initial_position_m

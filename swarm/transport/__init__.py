@@ -49,7 +49,6 @@ from swarm.transport.keys import (
 from swarm.transport.memory import InProcessBus, InProcessHub
 
 if TYPE_CHECKING:
-    from swarm.lockstep import Gathered, Received, StateInbox
     from swarm.transport.zenoh_bus import ZenohBus, zenoh_config
 
 __all__ = [
@@ -59,13 +58,10 @@ __all__ = [
     "BusStats",
     "Endpoints",
     "Feed",
-    "Gathered",
     "IdInUseError",
     "InProcessBus",
     "InProcessHub",
     "QueueFeed",
-    "Received",
-    "StateInbox",
     "ZenohBus",
     "add_endpoint_arguments",
     "addressed_pattern",
@@ -84,14 +80,11 @@ __all__ = [
     "zenoh_config",
 ]
 
-# Loaded on first use: zenoh_bus imports zenoh; swarm.lockstep imports this package's
-# bus module (importing it here would be a cycle).
+# Loaded on first use: zenoh_bus imports zenoh. (The lock-step inbox, which reads a
+# bus's feeds, is swarm.lockstep's: this package does not name it, so no cycle.)
 _LAZY = {
     "ZenohBus": "swarm.transport.zenoh_bus",
     "zenoh_config": "swarm.transport.zenoh_bus",
-    "StateInbox": "swarm.lockstep",
-    "Gathered": "swarm.lockstep",
-    "Received": "swarm.lockstep",
 }
 
 
