@@ -90,8 +90,9 @@ def machine() -> dict:
         load = os.getloadavg()[0]
     except OSError:
         load = float("nan")
-    return {"cpu": cpu, "cores": os.cpu_count(), "load_average_1min": load,
-            "python": platform.python_version(), "numba": numba.__version__}
+    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
+            "load_average_1min": load, "python": platform.python_version(),
+            "numba": numba.__version__}
 
 
 def main(calls: int = 100_000, repeat: int = 5, interpreted_calls: int = 2_000,
@@ -111,7 +112,9 @@ def main(calls: int = 100_000, repeat: int = 5, interpreted_calls: int = 2_000,
                    "budget_1khz_pct_compiled": 100.0 * cb / BUDGET_US,
                    "budget_1khz_pct_interpreted": 100.0 * ib / BUDGET_US}
     paper = PAPER_LADRC_PCT / PAPER_PD_PCT
-    result = {"machine": machine(), "calls": calls, "repeat": repeat,
+    command = (f"python bench/controllers.py --calls {calls} --repeat {repeat} "
+               f"--interpreted-calls {interpreted_calls} --json")
+    result = {"command": command, "machine": machine(), "calls": calls, "repeat": repeat,
               "interpreted_calls": interpreted_calls, "kinds": rows,
               "ladrc_over_pd": {"compiled": rows["ladrc"]["compiled_over_pd"],
                                 "interpreted": rows["ladrc"]["interpreted_over_pd"],

@@ -1,7 +1,7 @@
 """Benchmark: the distributed engine (one process per drone over Zenoh, lock-step)
 beside the in-process engine on the same scenario, in one run.
 
-    python bench/distributed.py [--seconds 10]
+    python bench/distributed.py [--seconds 10] [--json]
 
 First the quick start's warm start-up: spawn to first tick of three launches of
 ``triangle_wind``. Then, for N = 3, 6, 12 drones (a V behind the triangle_wind leader,
@@ -13,16 +13,23 @@ barrier: N processes that only exchange state messages over the same bus and fee
 (``ZenohBus`` + ``StateInbox``, in the same topology, the star through the launcher's
 ``Coordinator``, each addressing and waiting as a drone does: ``agents.drone.recipients``
 and ``wait_turn``), no plant, no controller, no launcher: the ceiling the drones work
-under. A benchmark: it prints, it does not fail.
+under. ``--json`` prints the same figures as one strict JSON object instead (the
+machine's facts beside them; each key names its unit; the launcher's own lines go to
+stderr meanwhile). A benchmark: it prints, it does not fail.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing
+import os
+import platform
+import sys
 import tempfile
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -33,6 +40,7 @@ from swarm import consensus
 from swarm.launch import Coordinator, LaunchOptions, launch
 from swarm.lockstep import KEEP_SENT, RESEND_S, StateInbox, recipients, wait_turn
 from swarm.messages import StateMessage
+from swarm.rundir import dumps
 from swarm.scenario import DroneSpec, Formation, load_scenario, scenario_to_toml
 from swarm.sim import simulate
 from swarm.transport import Endpoints, ZenohBus, free_tcp_endpoint
@@ -121,14 +129,51 @@ def startup(runs: int = 3) -> list[float]:
     return out
 
 
-def main(seconds: float) -> None:
+def machine() -> dict:
+    """What the figures were measured on."""
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = None
+    return {"cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "load_average_1min": load}
+
+
+@contextlib.contextmanager
+def stdout_to_stderr() -> Iterator[None]:
+    """What this process and its children print meanwhile goes to stderr, so that stdout
+    holds the JSON object alone."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def main(seconds: float, as_json: bool = False) -> dict:
+    """Measure, print the table (or the JSON object), return the figures."""
+    if as_json:
+        with stdout_to_stderr():
+            result = measure(seconds, lambda _line: None)
+        print(dumps(result))
+        return result
+    return measure(seconds, lambda line: print(line, flush=True))
+
+
+def measure(seconds: float, say: Callable[[str], None]) -> dict:
+    """The start-up times and one lock-step row per case; ``say`` prints the lines."""
     times = startup()
-    print(f"warm launch of triangle_wind, 3 drone processes: spawn to first tick "
-          f"{min(times):.2f}-{max(times):.2f} s over {len(times)} launches "
-          f"({', '.join(f'{t:.2f}' for t in times)})", flush=True)
-    print(f"{'drones':>6} {'topology':>8} {'ticks/s':>9} {'x real time':>12} "
-          f"{'in-process x':>13} {'bare barrier ticks/s':>21} {'drone CPU us/tick':>18} "
-          f"{'loop us/tick':>13}")
+    say(f"warm launch of triangle_wind, 3 drone processes: spawn to first tick "
+        f"{min(times):.2f}-{max(times):.2f} s over {len(times)} launches "
+        f"({', '.join(f'{t:.2f}' for t in times)})")
+    say(f"{'drones':>6} {'topology':>8} {'ticks/s':>9} {'x real time':>12} "
+        f"{'in-process x':>13} {'bare barrier ticks/s':>21} {'drone CPU us/tick':>18} "
+        f"{'loop us/tick':>13}")
+    rows = []
     for n, topology in ((3, "mesh"), (3, "star"), (6, "mesh"), (6, "star"), (12, "mesh"),
                         (12, "star")):
         s = v_formation(n, seconds)
@@ -152,12 +197,19 @@ def main(seconds: float) -> None:
             cpu = np.mean([(d["cpu_user_s"] + d["cpu_system_s"]) / d["ticks"] for d in done])
             loop = np.mean([d["cpu_loop_s"] / d["ticks"] for d in done])
         bare = bare_barrier(n, int(ticks), topology == "star")
-        print(f"{n:>6} {topology:>8} {ticks / wall:>9.0f} {seconds / wall:>12.1f} "
-              f"{inproc:>13.0f} {bare:>21.0f} {cpu * 1e6:>18.0f} {loop * 1e6:>13.0f}",
-              flush=True)
+        rows.append({"drones": n, "topology": topology, "comm_hz": s.comm_hz,
+                     "ticks_per_s": ticks / wall, "real_time_x": seconds / wall,
+                     "in_process_real_time_x": inproc, "bare_barrier_ticks_per_s": bare,
+                     "drone_cpu_us_per_tick": cpu * 1e6, "loop_cpu_us_per_tick": loop * 1e6})
+        say(f"{n:>6} {topology:>8} {ticks / wall:>9.0f} {seconds / wall:>12.1f} "
+            f"{inproc:>13.0f} {bare:>21.0f} {cpu * 1e6:>18.0f} {loop * 1e6:>13.0f}")
+    return {"command": f"python bench/distributed.py --seconds {seconds:g} --json",
+            "machine": machine(), "seconds": seconds, "startup_s": times, "lockstep": rows}
 
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser()
     p.add_argument("--seconds", type=float, default=10.0)
-    main(p.parse_args().seconds)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    ns = p.parse_args()
+    main(ns.seconds, ns.json)

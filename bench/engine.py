@@ -1,6 +1,6 @@
 """Benchmark: drone-steps per second of the in-process engine (physics + full cascade).
 
-    python bench/engine.py            # NUMBA_NUM_THREADS=2 python bench/engine.py, ...
+    python bench/engine.py [--json]   # NUMBA_NUM_THREADS=2 python bench/engine.py, ...
 
 Prints a table for N = 1, 3, 100, 10 000 hovering drones at 1 kHz (no wind, so the
 figure is the model and the controllers; each the best of three runs, the three columns
@@ -13,11 +13,15 @@ ticks, on one thread) beside the plain three-drone figure on one thread, with th
 of its time spent outside the compiled exchange loop and the wind's share of that loop,
 and the wall time of a whole ``swarm run`` process. Compile time is excluded (the numba
 cache is warmed first). A benchmark, not a test: it prints figures and never fails on a
-slow machine.
+slow machine. ``--json`` prints the same figures as one strict JSON object instead (the
+machine's facts beside them; each key names its unit).
 """
 
 from __future__ import annotations
 
+import argparse
+import os
+import platform
 import subprocess
 import sys
 import time
@@ -29,6 +33,7 @@ import numpy as np
 
 import swarm.sim as sim
 from swarm.references import N_BASE, REF_TRAJECTORY, References
+from swarm.rundir import dumps
 from swarm.scenario import DroneSpec, Formation, Scenario, load_scenario
 from swarm.sim import DroneSet, fly, simulate
 from swarm.trajectory import N_TRAJ
@@ -96,13 +101,26 @@ def formation_rate(s: Scenario, repeats: int = 3) -> tuple[float, float, float]:
     return rate, 1.0 - kernel / total, 1.0 - kernel_calm / kernel
 
 
-def main() -> None:
+def machine() -> dict:
+    """What the figures were measured on."""
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = None
+    return {"cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "numba": numba.__version__,
+            "numba_threads": numba.get_num_threads(), "load_average_1min": load}
+
+
+def main(as_json: bool = False) -> dict:
+    """Measure, print the table (or the JSON object), return the figures."""
+    say = (lambda _line: None) if as_json else (lambda line: print(line, flush=True))
     threads = numba.get_num_threads()
-    print(f"drone-steps/s of hovering drones; serial: the kernel of the Python kinds; "
-          f"parallel kernel on 1 and on {threads} threads (NUMBA_NUM_THREADS)")
-    print(f"{'drones':>7} {'serial':>11} {'1 thread':>11} {f'{threads} threads':>11} "
-          f"{'ratio':>6} {'x real time (1 kHz, 1 thread)':>30}")
-    plain3 = 0.0
+    say(f"drone-steps/s of hovering drones; serial: the kernel of the Python kinds; "
+        f"parallel kernel on 1 and on {threads} threads (NUMBA_NUM_THREADS)")
+    say(f"{'drones':>7} {'serial':>11} {'1 thread':>11} {f'{threads} threads':>11} "
+        f"{'ratio':>6} {'x real time (1 kHz, 1 thread)':>30}")
+    hover, plain3 = [], 0.0
     for n, steps in ((1, 40001), (3, 20001), (100, 2001), (10_000, 101)):
         best = [0.0, 0.0, 0.0]
         for _ in range(3):  # interleaved, so that a burst of load meets every column alike
@@ -110,20 +128,38 @@ def main() -> None:
                 best[k] = max(best[k], drone_steps_per_second(n, steps, th))
         serial, one, many = best
         plain3 = one if n == 3 else plain3
-        print(f"{n:>7} {serial:>11,.0f} {one:>11,.0f} {many:>11,.0f} {many / one:>6.2f} "
-              f"{one / n / 1000:>30,.1f}")
+        hover.append({"drones": n, "steps": steps, "serial_drone_steps_per_s": serial,
+                      "one_thread_drone_steps_per_s": one,
+                      "all_threads_drone_steps_per_s": many,
+                      "all_over_one_thread_ratio": many / one,
+                      "one_thread_real_time_x": one / n / 1000})
+        say(f"{n:>7} {serial:>11,.0f} {one:>11,.0f} {many:>11,.0f} {many / one:>6.2f} "
+            f"{one / n / 1000:>30,.1f}")
     tri = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
     rate, python_share, wind_share = formation_rate(tri)
-    print(f"simulate(triangle_wind): {rate:,.0f} drone-steps/s, against {plain3:,.0f} for "
-          f"3 hovering drones without wind (one advance); {python_share:.0%} of its time "
-          f"outside the compiled loop, and the wind {wind_share:.0%} of the loop's")
+    say(f"simulate(triangle_wind): {rate:,.0f} drone-steps/s, against {plain3:,.0f} for "
+        f"3 hovering drones without wind (one advance); {python_share:.0%} of its time "
+        f"outside the compiled loop, and the wind {wind_share:.0%} of the loop's")
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "swarm.cli", "run", "scenarios/paper_step.toml",
                     "--no-plots", "--out", "/tmp/bench-engine-run"], cwd=ROOT, check=True,
                    capture_output=True)
-    print(f"whole 'swarm run scenarios/paper_step.toml --no-plots' process: "
-          f"{time.perf_counter() - t0:.2f} s (imports included)")
+    run_s = time.perf_counter() - t0
+    say(f"whole 'swarm run scenarios/paper_step.toml --no-plots' process: "
+        f"{run_s:.2f} s (imports included)")
+    result = {"command": "python bench/engine.py --json", "machine": machine(),
+              "hover": hover,
+              "triangle_wind": {"drone_steps_per_s": rate,
+                                "calm_three_drones_drone_steps_per_s": plain3,
+                                "outside_compiled_loop_fraction": python_share,
+                                "wind_fraction_of_loop": wind_share},
+              "swarm_run_paper_step_wall_s": run_s}
+    if as_json:
+        print(dumps(result))
+    return result
 
 
 if __name__ == "__main__":
-    main()
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    main(p.parse_args().json)

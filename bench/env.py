@@ -1,18 +1,21 @@
 """Steps per second of formation_v0 (PettingZoo parallel, one copy) and of its batched
 form (swarm.env.vector), for 3, 12 and 100 agents, at 50 Hz decisions over the
-scenario's physics (1 kHz): ``python bench/env.py [--seconds S]``.
+scenario's physics (1 kHz): ``python bench/env.py [--seconds S] [--json]``.
 
 Prints, per case (the best of three windows of ``S / 3``): decisions per second,
 agent-steps per second, and the share of the time spent in the engine
 (``DroneSet.advance``: physics, wind, controllers); the rest is the environment's own
-Python and numpy (references, observations, reward, dicts). A
-benchmark: it never fails.
+Python and numpy (references, observations, reward, dicts). ``--json`` prints the same
+figures as one strict JSON object instead (the machine's facts beside them; each key
+names its unit). A benchmark: it never fails.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
+import platform
 import time
 from pathlib import Path
 
@@ -20,6 +23,7 @@ import numpy as np
 
 from swarm.env.formation_v0 import FormationParallelEnv
 from swarm.env.vector import FormationVectorEnv
+from swarm.rundir import dumps
 from swarm.scenario import DroneSpec, Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -90,20 +94,47 @@ def batched(n: int, copies: int, seconds: float) -> tuple[float, float]:
     return _best_rate(lambda: v.step(zero), _timed_engine(v.core), seconds)
 
 
-def main(seconds: float = 3.0) -> None:
-    print("formation_v0, 50 Hz decisions, 1 kHz physics, zero corrections ('reference')")
-    print(f"{'form':<10}{'agents':>7}{'copies':>7}{'decisions/s':>14}"
-          f"{'agent-steps/s':>15}{'engine share':>14}")
+def machine() -> dict:
+    """What the figures were measured on."""
+    import numba
+
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = None
+    return {"cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "numba": numba.__version__,
+            "numba_threads": numba.get_num_threads(), "load_average_1min": load}
+
+
+def main(seconds: float = 3.0, as_json: bool = False) -> dict:
+    """Measure every case, print the table (or the JSON object), return the figures."""
+    say = (lambda _line: None) if as_json else (lambda line: print(line, flush=True))
+    say("formation_v0, 50 Hz decisions, 1 kHz physics, zero corrections ('reference')")
+    say(f"{'form':<10}{'agents':>7}{'copies':>7}{'decisions/s':>14}"
+        f"{'agent-steps/s':>15}{'engine share':>14}")
+    cases = []
+
+    def row(form: str, n: int, copies: int, rate: float, eng: float) -> None:
+        cases.append({"form": form, "agents": n, "copies": copies, "decisions_per_s": rate,
+                      "agent_steps_per_s": rate * n * copies, "engine_fraction": eng})
+        say(f"{form:<10}{n:>7}{copies:>7}{rate:>14,.0f}{rate * n * copies:>15,.0f}"
+            f"{eng:>13.0%}")
+
     for n in (3, 12, 100):
-        rate, eng = single(n, seconds)
-        print(f"{'parallel':<10}{n:>7}{1:>7}{rate:>14,.0f}{rate * n:>15,.0f}{eng:>13.0%}")
+        row("parallel", n, 1, *single(n, seconds))
     for n, copies in ((3, 16), (3, 64), (3, 256), (12, 64), (100, 8)):
-        rate, eng = batched(n, copies, seconds)
-        print(f"{'batched':<10}{n:>7}{copies:>7}{rate:>14,.0f}{rate * n * copies:>15,.0f}"
-              f"{eng:>13.0%}")
+        row("batched", n, copies, *batched(n, copies, seconds))
+    result = {"command": f"python bench/env.py --seconds {seconds:g} --json",
+              "machine": machine(), "seconds_per_case": seconds, "cases": cases}
+    if as_json:
+        print(dumps(result))
+    return result
 
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--seconds", type=float, default=3.0, help="per case")
-    main(p.parse_args().seconds)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    ns = p.parse_args()
+    main(ns.seconds, ns.json)

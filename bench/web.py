@@ -22,9 +22,11 @@ Each repeat also measures, in fresh processes under the same load:
 Run from the repository root::
 
     python bench/web.py [--seconds 20] [--repeat 3] [--rate 50] [--pose-hz 30]
-                        [--no-floor] [--no-launcher] [--browser] [--no-client]
+                        [--no-floor] [--no-launcher] [--browser] [--no-client] [--json]
 
-Target: < 10 % of one core for the view. A benchmark prints figures; it does not fail.
+Target: < 10 % of one core for the view. ``--json`` prints the same figures as one
+strict JSON object instead (the machine's facts and the arguments beside them; each key
+names its unit). A benchmark prints figures; it does not fail.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import signal
 import statistics
 import subprocess
@@ -57,6 +60,7 @@ CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no
                  "--disable-quic", "--no-first-run", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync"]
 MODES = ("view", "launcher", "floor")  # what a child process runs
+TARGET_CPU_FRACTION = 0.10  # the view's CPU, of one core
 
 
 def _thread_cpu() -> dict[int, tuple[str, float]]:
@@ -287,10 +291,31 @@ def _report(label: str, r: dict[str, Any]) -> None:
           f"{r['wall_s']:.0f} s ({threads}){rx}{extra}; update errors {r['step_errors']}")
 
 
+def _figures(r: dict[str, Any]) -> dict[str, Any]:
+    """One measurement as the JSON object names it (each key with its unit)."""
+    out = {"wall_s": r["wall_s"], "cpu_fraction_of_one_core": r["server_cpu_share"],
+           "states_per_s": r["messages_per_s"], "step_errors": r["step_errors"],
+           "per_thread_cpu_fraction_of_one_core": r["per_thread_cpu_share"]}
+    if "client_bytes_per_s" in r:
+        out["client_bytes_per_s"] = r["client_bytes_per_s"]
+    return out
+
+
+def machine() -> dict[str, Any]:
+    """What the figures were measured on."""
+    try:
+        load: float | None = os.getloadavg()[0]
+    except OSError:
+        load = None
+    return {"cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "load_average_1min": load}
+
+
 def main(seconds: float = 20.0, rate: float | None = None, pose_hz: float = 30.0,
          browser: bool = False, floor: bool = True, repeat: int = 1, client: bool = True,
-         launcher: bool = True) -> list[dict[str, Any]]:
-    """Run the benchmark ``repeat`` times and print the figures.
+         launcher: bool = True, as_json: bool = False) -> list[dict[str, Any]]:
+    """Run the benchmark ``repeat`` times and print the figures (or, with ``as_json``,
+    one JSON object).
 
     Each repeat measures the ``--web`` launch, then (unless switched off) the launcher
     alone and bare viser at the same pose rate, each in a fresh process, so they are
@@ -306,41 +331,63 @@ def main(seconds: float = 20.0, rate: float | None = None, pose_hz: float = 30.0
         repeat: measurements of each (medians are printed too).
         client: connect a client at all (False: the cost with nobody watching).
         launcher: measure the launch without the view beside it.
+        as_json: print one strict JSON object instead of the lines.
 
     Returns:
         The view's figures, one dict per repeat.
     """
+    say = (lambda _line: None) if as_json else print
+    report = (lambda _label, _r: None) if as_json else _report
     who = ("no client" if not client else "headless chromium" if browser
            else "1 websocket client")
-    print(f"swarm launch triangle_wind --web (3 drone processes over Zenoh on loopback, "
-          f"real time, states at {rate or 50:g} Hz each), poses at {pose_hz:g} Hz, {who}; "
-          "launcher alone = the same launch without the view; bare viser = three node "
-          "updates per batch at the same rate:")
+    say(f"swarm launch triangle_wind --web (3 drone processes over Zenoh on loopback, "
+        f"real time, states at {rate or 50:g} Hz each), poses at {pose_hz:g} Hz, {who}; "
+        "launcher alone = the same launch without the view; bare viser = three node "
+        "updates per batch at the same rate:")
     views, bases, floors = [], [], []
     for _ in range(repeat):
         views.append(run_once("view", seconds, rate, pose_hz, browser, client=client))
-        _report("view (launch --web)", views[-1])
+        report("view (launch --web)", views[-1])
         if launcher:
             bases.append(run_once("launcher", seconds, rate, pose_hz, browser, client=client))
-            _report("launcher alone     ", bases[-1])
+            report("launcher alone     ", bases[-1])
         if floor:
             floors.append(run_once("floor", seconds, rate, pose_hz, browser, client=client))
-            _report("bare viser         ", floors[-1])
+            report("bare viser         ", floors[-1])
     med = statistics.median(r["server_cpu_share"] for r in views)
     line = f"  median: launch --web {100 * med:.1f} %"
+    medians: dict[str, float] = {"launch_web_cpu_fraction_of_one_core": med}
     if bases:
         bmed = statistics.median(r["server_cpu_share"] for r in bases)
         line += (f", launcher alone {100 * bmed:.1f} %, the view {100 * (med - bmed):.1f} % "
-                 "(target < 10 %)")
+                 f"(target < {100 * TARGET_CPU_FRACTION:g} %)")
+        medians["launcher_alone_cpu_fraction_of_one_core"] = bmed
+        medians["view_cpu_fraction_of_one_core"] = med - bmed
     if floors:
         fmed = statistics.median(r["server_cpu_share"] for r in floors)
         line += f", bare viser {100 * fmed:.1f} %"
-    print(line)
+        medians["bare_viser_cpu_fraction_of_one_core"] = fmed
+    say(line)
     try:
         load = os.getloadavg()[0]
-        print(f"  load average {load:.2f} on {os.cpu_count()} cores")
+        say(f"  load average {load:.2f} on {os.cpu_count()} cores")
     except OSError:
         pass
+    if as_json:
+        args = [f"--seconds {seconds:g}", f"--repeat {repeat}", f"--pose-hz {pose_hz:g}",
+                *([f"--rate {rate:g}"] if rate else []), *(["--browser"] if browser else []),
+                *([] if floor else ["--no-floor"]), *([] if launcher else ["--no-launcher"]),
+                *([] if client else ["--no-client"])]
+        result = {"command": f"python bench/web.py {' '.join(args)} --json",
+                  "machine": machine(), "seconds": seconds, "repeat": repeat,
+                  "comm_hz": rate or 50.0, "pose_hz": pose_hz, "client": who,
+                  "target_view_cpu_fraction_of_one_core": TARGET_CPU_FRACTION,
+                  "median": medians,
+                  "repeats": [{"launch_web": _figures(views[k]),
+                               **({"launcher_alone": _figures(bases[k])} if bases else {}),
+                               **({"bare_viser": _figures(floors[k])} if floors else {})}
+                              for k in range(repeat)]}
+        print(json.dumps(result, indent=2, allow_nan=False))
     return views
 
 
@@ -363,6 +410,7 @@ if __name__ == "__main__":
                             help="skip the launch without the view")
         parser.add_argument("--browser", action="store_true", help="use headless chromium")
         parser.add_argument("--no-client", action="store_true", help="nobody connects")
+        parser.add_argument("--json", action="store_true", help="print one JSON object")
         ns = parser.parse_args()
         main(ns.seconds, ns.rate, ns.pose_hz, ns.browser, not ns.no_floor, ns.repeat,
-             client=not ns.no_client, launcher=not ns.no_launcher)
+             client=not ns.no_client, launcher=not ns.no_launcher, as_json=ns.json)

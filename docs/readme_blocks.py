@@ -1,8 +1,11 @@
-"""Generated blocks of README.md: the one place that finds and replaces them.
+"""Generated blocks of README.md and the documentation site's pages (docs/*.md): the
+one place that finds and replaces them.
 
-A block sits between ``<!-- NAME: begin -->`` and ``<!-- NAME: end -->``. The generators
-beside this file (``formation_table.py``, ``paper_tables.py``) write theirs with
-``--write``; the tests read them back and compare (``load`` imports a generator).
+A block sits between ``<!-- NAME: begin -->`` and ``<!-- NAME: end -->``, on exactly one
+page (:func:`page_of`), so that a section moves between pages with its markers and
+nothing else changes. The generators beside this file (``formation_table.py``,
+``paper_tables.py``, ...) write theirs with ``--write``; the tests read them back and
+compare (:func:`shown`; ``load`` imports a generator).
 """
 
 from __future__ import annotations
@@ -19,12 +22,39 @@ ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 
 
+def pages() -> list[Path]:
+    """README.md and the site's pages."""
+    return [README, *sorted((ROOT / "docs").glob("*.md"))]
+
+
+def page_of(name: str) -> Path:
+    """The one page that holds block ``name``.
+
+    Raises:
+        ValueError: no page holds it, or more than one does.
+    """
+    begin, _ = markers(name)
+    found = [p for p in pages() if begin in p.read_text()]
+    if len(found) != 1:
+        where = ", ".join(str(p.relative_to(ROOT)) for p in found) or "no page"
+        raise ValueError(f"block {name!r}: expected on one page, found on {where}")
+    return found[0]
+
+
+def shown(name: str) -> str | None:
+    """What the pages show between ``name``'s markers (None if no page has them)."""
+    try:
+        return block(page_of(name).read_text(), name)
+    except ValueError:
+        return None
+
+
 def markers(name: str) -> tuple[str, str]:
     return f"<!-- {name}: begin -->", f"<!-- {name}: end -->"
 
 
 def block(text: str, name: str) -> str | None:
-    """What README ``text`` holds between ``name``'s markers, None if it has none."""
+    """What page ``text`` holds between ``name``'s markers, None if it has none."""
     begin, end = markers(name)
     m = re.search(re.escape(begin) + r"\n(.*?)\n" + re.escape(end), text, re.S)
     return None if m is None else m.group(1)
@@ -35,7 +65,7 @@ def replace_in(text: str, name: str, body: str) -> str:
     begin, end = markers(name)
     pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
     if not pattern.search(text):
-        raise ValueError(f"README.md has no {begin} ... {end} block")
+        raise ValueError(f"the page has no {begin} ... {end} block")
     return pattern.sub(lambda _: f"{begin}\n{body}\n{end}", text)
 
 
@@ -45,11 +75,10 @@ def cell(v: float | None, digits: int = 3) -> str:
 
 
 def write(blocks: dict[str, str]) -> None:
-    """Replace each named block of README.md by its new body."""
-    text = README.read_text()
+    """Replace each named block, on its page, by its new body."""
     for name, body in blocks.items():
-        text = replace_in(text, name, body)
-    README.write_text(text)
+        page = page_of(name)
+        page.write_text(replace_in(page.read_text(), name, body))
 
 
 def load(script: str) -> ModuleType:
@@ -64,10 +93,10 @@ def load(script: str) -> ModuleType:
 
 def main(doc: str, generate: Callable[[], dict[str, str]]) -> None:
     """A generator's command line: print the blocks ``generate()`` returns (by name),
-    and with ``--write`` replace them in README.md. ``doc``: the generator's docstring
+    and with ``--write`` replace them on their pages. ``doc``: the generator's docstring
     (its first line is the help)."""
     p = argparse.ArgumentParser(description=doc.splitlines()[0])
-    p.add_argument("--write", action="store_true", help="replace the blocks in README.md")
+    p.add_argument("--write", action="store_true", help="replace the blocks on their pages")
     args = p.parse_args()
     blocks = generate()
     if args.write:

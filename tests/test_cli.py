@@ -8,10 +8,13 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from swarm.rundir import read_run
 
 ROOT = Path(__file__).resolve().parent.parent
+
+pytestmark = pytest.mark.slow  # each test starts `python -m swarm.cli`
 
 
 def swarm(*args: str, check: bool = True) -> subprocess.CompletedProcess:

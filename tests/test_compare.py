@@ -9,6 +9,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from swarm.compare import settle_after
 from swarm.scenario import load_scenario, scenario_to_toml
@@ -17,6 +18,7 @@ from swarm.sim import simulate
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow  # a `swarm compare` subprocess
 def test_compare_json_and_run_directory(tmp_path):
     s = load_scenario(ROOT / "scenarios" / "gust_only.toml")
     path = tmp_path / "g.toml"

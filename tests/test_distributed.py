@@ -34,7 +34,7 @@ from swarm.sim import simulate
 from swarm.transport import MONITOR_HZ, Endpoints, ZenohBus, state_key, steer_key
 
 ROOT = Path(__file__).resolve().parent.parent
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.network]  # processes over Zenoh
 
 
 def scenario_file(tmp: Path, seconds: float, **changes) -> Path:

@@ -24,6 +24,8 @@ ROOT = Path(__file__).resolve().parents[1]
 RUN = "drone-test"
 DEADLINE_S = 5.0
 
+pytestmark = pytest.mark.network  # the tree fixture opens three Zenoh sessions
+
 
 def wait_until(pred, timeout_s: float = DEADLINE_S) -> bool:
     deadline = time.monotonic() + timeout_s

@@ -93,6 +93,7 @@ def test_render() -> None:
     assert (frame != 255).any()  # something is drawn
 
 
+@pytest.mark.network  # render_mode="human" serves the view on a viser server
 def test_human_mode_serves_the_live_view() -> None:
     """``"human"`` starts the viser view at the first render, on 127.0.0.1: it serves
     the page, its frame is the environment's (the formation error as the environment
@@ -174,6 +175,7 @@ def test_decision_rate_must_divide_the_physics_rate() -> None:
         formation_v0.parallel_env(scenario=SHORT, decison_hz=30.0)
 
 
+@pytest.mark.slow  # a soak: 10 000 decisions per mode (8-15 s each)
 @pytest.mark.parametrize("mode", ["reference", "attitude", "rotor"])
 def test_every_observation_inside_its_space(mode: str) -> None:
     """10 000 random decisions (resetting whenever an episode ends), with every optional

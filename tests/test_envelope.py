@@ -10,6 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from swarm.envelope import BREACHES, Envelope, breach_kernel
 from swarm.scenario import load_scenario, scenario_to_toml
@@ -63,6 +64,7 @@ def test_a_crash_in_a_batch_stops_its_own_scenario_only():
     np.testing.assert_array_equal(together[1].logs.state, simulate(bad).logs.state)
 
 
+@pytest.mark.slow  # a `swarm run` subprocess
 def test_swarm_run_names_the_drone_exits_non_zero_and_writes_the_data(tmp_path):
     s = _triangle(4.0, sink=True)
     path = tmp_path / "sink.toml"

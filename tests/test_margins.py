@@ -108,11 +108,6 @@ FIGURES = {"gm_db", "pm_deg", "w_pc_rad_s", "w_gc_rad_s", "dm", "dgm_db", "dpm_d
 
 
 @pytest.fixture(scope="module")
-def paper():
-    return load_scenario(SCENARIO)
-
-
-@pytest.fixture(scope="module")
 def every_loop(paper):
     return inner_margins(paper.controller, paper.vehicle, paper.dt_s, motor_tau_s=0.005)
 
@@ -254,6 +249,7 @@ def test_the_discrete_model_steps_as_the_simulator_does(paper, channel, kind):
     assert np.max(np.abs(sim)) > 0.3 * step  # (it did move)
 
 
+@pytest.mark.slow  # the whole `swarm margins`, its 12 plots drawn (30 s)
 def test_margins_json_is_strict_and_nested_channel_kind_model_case(tmp_path, capsys):
     assert cli.main(["margins", str(SCENARIO), "--json", "--out", str(tmp_path / "m"),
                      "--delay-ms", "2", "--motor-tau-ms", "5"]) == 0

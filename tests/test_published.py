@@ -62,6 +62,7 @@ def test_settling_time_is_the_sampled_step_responses(den):
     assert lo - 1e-9 <= step_settling_time(den) <= hi + 1e-9
 
 
+@pytest.mark.slow  # a 2.8 M-sample step response (11 s); [pd_inner] above checks the loop coarser
 def test_the_pd_loop_settles_in_3_706_s():
     # s^2 + 15 s + 15 (the README's figure): 3.70580 s, so 3.706 to 3 decimals.
     lo, hi = _sampled_settling([1.0, 15.0, 15.0], h=1e-5)
@@ -136,10 +137,9 @@ def _tokens(text: str) -> tuple[list[str], list[str]]:
 
 def test_the_readme_blocks_are_the_generated_ones(generated):
     gen, res = generated
-    text = (ROOT / "README.md").read_text()
     for name, body in gen.blocks(res).items():
-        shown = readme_blocks.block(text, name)
-        assert shown is not None, f"README.md lacks the generated {name} block"
+        shown = readme_blocks.shown(name)
+        assert shown is not None, f"no page has the generated {name} block"
         (words, nums), (swords, snums) = _tokens(body), _tokens(shown)
         assert words == swords, f"{name}: the text differs; run python docs/paper_tables.py --write"
         for got, was in zip(nums, snums, strict=True):
@@ -268,8 +268,9 @@ CLAIMS = [
 
 
 def _prose(name: str) -> str:
-    """A README section without its heading and its generated blocks."""
-    text = (ROOT / "README.md").read_text()
+    """A section of the README or the site, without its heading and generated blocks."""
+    pages = [p.read_text() for p in readme_blocks.pages()]
+    text = next((t for t in pages if SECTIONS[name] in t), "")
     start = text.index(SECTIONS[name])
     end = text.find("\n## ", start + 1)
     body = text[start + len(SECTIONS[name]):end if end > 0 else None]

@@ -1,4 +1,5 @@
-"""The README's formation figures are what the commands print, and say what they claim."""
+"""The figures of the README and the site's pages are what the commands print, and say
+what they claim."""
 
 from __future__ import annotations
 
@@ -34,10 +35,10 @@ def generated():
 
 
 def _assert_the_readme_shows(name: str, table: str, labels: int = 2) -> None:
-    """README.md's block ``name`` is ``table`` to the printed digits (see TOL); its rows
+    """The pages' block ``name`` is ``table`` to the printed digits (see TOL); its rows
     are named by their first ``labels`` cells."""
-    block = readme_blocks.block((ROOT / "README.md").read_text(), name)
-    assert block, f"README.md lacks the generated {name!r} block"
+    block = readme_blocks.shown(name)
+    assert block, f"no page has the generated {name!r} block"
     ours, theirs = _rows(table, labels), _rows(block, labels)
     assert ours.keys() == theirs.keys()
     for key, cells in ours.items():
@@ -150,13 +151,12 @@ def _cells(table: str) -> dict[str, list[str]]:
 
 def test_the_readme_controller_tables_are_the_generated_ones(table5):
     gen, _, blocks = table5
-    text = (ROOT / "README.md").read_text()
-    assert readme_blocks.block(text, gen.USER_BLOCK) == blocks[gen.USER_BLOCK]
+    assert readme_blocks.shown(gen.USER_BLOCK) == blocks[gen.USER_BLOCK]
     for name, table in blocks.items():
         if name == gen.USER_BLOCK:
             continue
-        shown = readme_blocks.block(text, name)
-        assert shown, f"README.md lacks the generated block {name}"
+        shown = readme_blocks.shown(name)
+        assert shown, f"no page has the generated block {name}"
         ours, theirs = _cells(table), _cells(shown)
         assert ours.keys() == theirs.keys(), name
         for key, cells in ours.items():
@@ -204,22 +204,21 @@ def test_what_the_readme_says_of_the_controllers_holds(table5):
 
 
 def test_the_readmes_rollout_runs_as_it_stands():
-    text = (ROOT / "README.md").read_text()
-    block = readme_blocks.block(text, "env-rollout")
+    block = readme_blocks.shown("env-rollout")
     assert block and block.startswith("```python\n") and block.endswith("\n```")
     code = block[len("```python\n"):-len("\n```")]
     assert len(code.splitlines()) == 5
     assert (ROOT / "examples" / "random_rollout.py").read_text() == code + "\n"
     scope: dict = {}
-    exec(compile(code, "README.md", "exec"), scope)  # (our own README's lines)
+    exec(compile(code, "env-rollout", "exec"), scope)  # (our own page's lines)
     assert scope["env"].agents == []  # it ran to the end of its episode
 
 
 def test_the_readme_env_table_is_the_generated_one():
     gen = readme_blocks.load("env_table")
     ours = gen.table(gen.rows())
-    shown = readme_blocks.block((ROOT / "README.md").read_text(), gen.BLOCK)
-    assert shown, "README.md lacks the generated env table"
+    shown = readme_blocks.shown(gen.BLOCK)
+    assert shown, "no page has the generated env table"
     for got, seen in zip(ours.splitlines(), shown.splitlines(), strict=True):
         a = [c.strip() for c in got.strip("|").split("|")]
         b = [c.strip() for c in seen.strip("|").split("|")]
@@ -237,8 +236,17 @@ def test_the_readme_first_run_figures_are_the_measured_ones():
     gen = readme_blocks.load("first_run")
     measured = json.loads(gen.MEASURED.read_text(),  # strict JSON: no NaN or Infinity
                           parse_constant=lambda c: pytest.fail(f"{gen.MEASURED}: {c}"))
-    assert readme_blocks.block((ROOT / "README.md").read_text(), gen.BLOCK) == gen.block(measured)
+    assert readme_blocks.shown(gen.BLOCK) == gen.block(measured)
     assert all(measured[case]["status"] == "completed" for case in ("quiet", "busy", "warm"))
+
+
+def test_the_readme_fast_loop_figure_is_the_measured_one():
+    gen = readme_blocks.load("fast_tier")
+    measured = json.loads(gen.MEASURED.read_text(),  # strict JSON: no NaN or Infinity
+                          parse_constant=lambda c: pytest.fail(f"{gen.MEASURED}: {c}"))
+    assert readme_blocks.shown(gen.BLOCK) == gen.block(measured)
+    assert measured["returncode"] == 0 and measured["failed"] == 0
+    assert measured["wall_s"] < 180.0  # the issue's "under 3 minutes"
 
 
 @pytest.fixture(scope="module")

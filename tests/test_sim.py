@@ -16,11 +16,6 @@ from swarm.sim import simulate, simulate_batch
 ROOT = Path(__file__).resolve().parent.parent
 
 
-@pytest.fixture(scope="module")
-def paper():
-    return load_scenario(ROOT / "scenarios" / "paper_step.toml")
-
-
 @pytest.mark.parametrize("kind", ["ladrc", "pd"])
 def test_paper_step_reaches_its_targets_before_the_disturbance(paper, kind):
     s = replace(paper, duration_s=5.0)

@@ -358,7 +358,7 @@ def _wired(name: str) -> bool:
     return name in kinds.BUILTIN
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="module")  # (overrides conftest.py's: the disturbance off)
 def paper():
     s = load_scenario(ROOT / "scenarios" / "paper_step.toml")
     return replace(s, disturbance=replace(s.disturbance, enabled=False))

@@ -206,6 +206,7 @@ def test_the_terminal_s_keys_change_the_velocity_setpoint():
     assert lines[4] == "drone: not heard yet"
 
 
+@pytest.mark.network  # swarm steer opens a Zenoh session
 def test_swarm_steer_refuses_a_run_nobody_flies(capsys):
     from swarm.transport import free_tcp_endpoint
 
@@ -214,6 +215,7 @@ def test_swarm_steer_refuses_a_run_nobody_flies(capsys):
     assert "no drone of run 'no-such-run'" in capsys.readouterr().err
 
 
+@pytest.mark.network  # a viser server
 def test_the_view_s_target_sends_where_it_is_dragged_to_the_leader():
     import viser
 

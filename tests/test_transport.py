@@ -203,6 +203,7 @@ def test_keys_and_run_id_validation() -> None:
 # ---------------------------------------------------------------------------- zenoh bus
 
 
+@pytest.mark.network  # Zenoh sessions
 def test_two_peers_exchange_states_and_control(zbus: Callable[..., ZenohBus]) -> None:
     a, b = zbus(hub=True), zbus()
     assert isinstance(a, Bus)
@@ -227,6 +228,7 @@ def test_two_peers_exchange_states_and_control(zbus: Callable[..., ZenohBus]) ->
         a.publish_state(state("run-b", 1))
 
 
+@pytest.mark.network  # Zenoh sessions
 def test_malformed_payloads_are_counted_and_dropped(zbus: Callable[..., ZenohBus]) -> None:
     a, b = zbus(hub=True), zbus()
     got = Inbox()
@@ -249,6 +251,7 @@ def test_malformed_payloads_are_counted_and_dropped(zbus: Callable[..., ZenohBus
     assert all(m.run_id == "run-a" for m in got.snapshot())
 
 
+@pytest.mark.network  # Zenoh sessions
 def test_a_state_feed_is_read_on_its_own_thread_and_filters_like_a_callback(
         zbus: Callable[..., ZenohBus]) -> None:
     a, b = zbus(hub=True), zbus()
@@ -271,6 +274,7 @@ def test_a_state_feed_is_read_on_its_own_thread_and_filters_like_a_callback(
         inbox.put(state("run-a", 1))
 
 
+@pytest.mark.network  # Zenoh sessions
 def test_an_addressed_feed_gets_only_what_is_addressed_to_it(
         zbus: Callable[..., ZenohBus]) -> None:
     a, b = zbus(hub=True), zbus()
@@ -285,6 +289,7 @@ def test_an_addressed_feed_gets_only_what_is_addressed_to_it(
     assert [to_4.latest(i) for i in (2, 3, 5)] == [None] * 3  # 14 and 41 are not 4
 
 
+@pytest.mark.network  # Zenoh sessions
 def test_a_feed_wait_times_out_and_wakes_early(zbus: Callable[..., ZenohBus]) -> None:
     bus = zbus(hub=True)
     inbox = StateInbox(feed=bus.state_feed())
@@ -300,6 +305,7 @@ def test_a_feed_wait_times_out_and_wakes_early(zbus: Callable[..., ZenohBus]) ->
     assert inbox.wait_for(0, {1}, deadline_s=DEADLINE_S).missing == {1}  # closed: no hang
 
 
+@pytest.mark.network  # Zenoh sessions
 def test_the_relay_path_forwards_payloads_and_a_tick_feed_decodes_what_it_keeps(
         zbus: Callable[..., ZenohBus]) -> None:
     hub, a, b = zbus(hub=True), zbus(), zbus()
@@ -337,6 +343,7 @@ def test_monitor_keys_are_apart_from_the_state_keys() -> None:
     assert b.stats.malformed == 1 and len(monitor.snapshot()) == 1
 
 
+@pytest.mark.network  # Zenoh sessions
 def test_runs_are_isolated(zbus: Callable[..., ZenohBus]) -> None:
     a1, a2 = zbus("alpha", hub=True), zbus("alpha")
     b1, b2 = zbus("beta"), zbus("beta")
@@ -351,6 +358,7 @@ def test_runs_are_isolated(zbus: Callable[..., ZenohBus]) -> None:
     assert a2.stats.foreign_run == b2.stats.foreign_run == 0
 
 
+@pytest.mark.network  # Zenoh sessions
 def test_liveliness_join_leave_and_duplicate_id(zbus: Callable[..., ZenohBus]) -> None:
     a, b, c = zbus(hub=True), zbus(), zbus()
     events = Inbox()
@@ -375,6 +383,7 @@ def test_liveliness_join_leave_and_duplicate_id(zbus: Callable[..., ZenohBus]) -
     assert a.wait_alive({4}, 0.01) == {4}
 
 
+@pytest.mark.network  # a Zenoh session in a Python subprocess
 def test_sigkilled_process_is_seen_gone(zbus: Callable[..., ZenohBus], hub_endpoint: str) -> None:
     a = zbus(hub=True)
     events = Inbox()
@@ -408,6 +417,7 @@ def test_sigkilled_process_is_seen_gone(zbus: Callable[..., ZenohBus], hub_endpo
         proc.stdout.close()
 
 
+@pytest.mark.network  # a Zenoh session in a Python subprocess
 def test_process_that_forgets_close_still_exits(hub_endpoint: str) -> None:
     # zenoh-python's callback threads are non-daemon: without the exit hook in
     # ZenohBus this child would hang at interpreter exit.
@@ -425,6 +435,7 @@ def test_process_that_forgets_close_still_exits(hub_endpoint: str) -> None:
     assert done.returncode == 0
 
 
+@pytest.mark.network  # Zenoh sessions
 def test_closed_bus_refuses_and_close_is_idempotent(zbus: Callable[..., ZenohBus]) -> None:
     a = zbus(hub=True)
     a.close()
@@ -433,6 +444,7 @@ def test_closed_bus_refuses_and_close_is_idempotent(zbus: Callable[..., ZenohBus
         a.publish_state(state("run-a", 1))
 
 
+@pytest.mark.network  # Zenoh sessions
 def test_client_without_router_fails_clearly() -> None:
     with pytest.raises(ConnectionError, match="zenoh session"):
         ZenohBus("run-a", Endpoints(mode="client", connect=(free_tcp_endpoint(),)))

@@ -86,6 +86,7 @@ def test_common_random_numbers(base):
     assert [s.plant.mass_scale for s in s0[:3]] == [s.plant.mass_scale for s in s0[3:]]
 
 
+@pytest.mark.slow  # workers=2: a process pool
 def test_result_does_not_depend_on_workers(base, local):
     two = tune(base, "roll", WO, WC, workers=2, robustness=True, **SMALL)
     for key in local["maps"]:
@@ -128,6 +129,7 @@ def test_unknown_executor_and_missing_scheduler(base):
         tune(base, "roll", WO[:1], WC[:1], executor="dask", **SMALL)
 
 
+@pytest.mark.slow  # a Dask LocalCluster of two worker processes
 def test_dask_equals_local_bit_for_bit(base, local):
     distributed = pytest.importorskip(
         "distributed", reason="dask is not installed: pip install 'ladrc-swarm[dask]'")

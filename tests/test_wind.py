@@ -37,7 +37,6 @@ from swarm.wind import (
     paper_signal_kernel,
     wind_kernel,
 )
-
 from swarm.wind.gusts import gusts_for
 from swarm.wind.kernel import SOURCE_ALL, velocity_batch
 
@@ -331,6 +330,7 @@ def _digest(field: WindField) -> str:
     return h.hexdigest()
 
 
+@pytest.mark.slow  # a Python subprocess
 def test_another_process_builds_the_bit_identical_field() -> None:
     code = (
         "from swarm.wind import GustConfig, WindConfig, WindField\n"

@@ -1,0 +1,225 @@
+"""The benchmarks page's figures, from what the bench scripts printed with ``--json``
+(kept in ``docs/bench/<script>.json``).
+
+    python bench/engine.py --json > docs/bench/engine.json   # measure (each block names
+                                                              # the command that did)
+    python docs/benchmarks.py           # print the blocks (Markdown)
+    python docs/benchmarks.py --write   # replace them in docs/benchmarks.md
+
+``tests/test_bench_page.py`` checks that the page holds the blocks of the JSON files.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import readme_blocks
+
+MEASURED = Path(__file__).resolve().parent / "bench"
+SCRIPTS = ("engine", "env", "distributed", "web", "controllers")
+MACHINE = ("cores", "platform", "python", "load_average_1min")  # every script's facts
+# What each renderer reads, beside "command" and "machine".
+NEEDS = {
+    "engine": ("hover", "triangle_wind", "swarm_run_paper_step_wall_s"),
+    "env": ("seconds_per_case", "cases"),
+    "distributed": ("seconds", "startup_s", "lockstep"),
+    "web": ("repeat", "seconds", "comm_hz", "pose_hz", "client", "median",
+            "target_view_cpu_fraction_of_one_core"),
+    "controllers": ("calls", "repeat", "interpreted_calls", "kinds", "ladrc_over_pd"),
+}
+# The issues' targets, which the blocks hold the figures against.
+ENGINE_TARGET_DRONE_STEPS_PER_S = 1.0e6  # simulate(triangle_wind), one thread
+DISTRIBUTED_TARGET_REAL_TIME_X = {3: 20.0, 12: 3.0}  # lock-step, mesh
+ENV_TARGET_DECISIONS_PER_S = 5_000.0  # parallel, 3 agents
+ENV_TARGET_BATCHED_AGENT_STEPS_PER_S = 100_000.0  # batched, the best case
+
+
+def block_name(script: str) -> str:
+    return f"bench-{script}"
+
+
+def _refuse(constant: str) -> None:
+    raise ValueError(f"not strict JSON: {constant}")
+
+
+def measured(script: str) -> dict:
+    """``docs/bench/<script>.json``, read as strict JSON (NaN or Infinity refused)."""
+    return json.loads((MEASURED / f"{script}.json").read_text(), parse_constant=_refuse)
+
+
+def _n(v: float | None, digits: int = 0) -> str:
+    """A figure with thousands separated, ``-`` where there is none."""
+    return "-" if v is None else f"{v:,.{digits}f}"
+
+
+def _pct(fraction: float) -> str:
+    return f"{100 * fraction:.0f} %"
+
+
+def _span(values: list[float], scale: float = 1.0) -> str:
+    """One figure, or the lowest and highest of several."""
+    lo, hi = _n(min(values) / scale), _n(max(values) / scale)
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
+def _met(ok: bool) -> str:
+    return "met" if ok else "not met"
+
+
+def _head(script: str, r: dict) -> str:
+    """The command that measured the figures and what it ran on."""
+    m = r["machine"]
+    jit = (f", numba {m['numba']}" if "numba" in m else "") + (
+        f" on {m['numba_threads']} threads" if "numba_threads" in m else "")
+    load = m["load_average_1min"]
+    return (f"`{r['command']} > docs/bench/{script}.json`: one run on a {m['cores']}-core "
+            f"machine ({m['platform']}, Python {m['python']}{jit}), its 1-minute load "
+            f"average {_n(load, 1)} at the end.")
+
+
+def _table(header: tuple[str, ...], rows: list[tuple[str, ...]]) -> str:
+    lines = ["| " + " | ".join(header) + " |",
+             "| " + " | ".join(["---"] + ["---:"] * (len(header) - 1)) + " |"]
+    return "\n".join([*lines, *("| " + " | ".join(row) + " |" for row in rows)])
+
+
+def engine(r: dict) -> str:
+    threads = r["machine"]["numba_threads"]
+    hover = _table(
+        ("drones", "serial kernel", "parallel, 1 thread", f"parallel, {threads} threads",
+         f"{threads} threads / 1", "x real time (1 kHz, 1 thread)"),
+        [(f"{h['drones']:,}", _n(h["serial_drone_steps_per_s"]),
+          _n(h["one_thread_drone_steps_per_s"]), _n(h["all_threads_drone_steps_per_s"]),
+          _n(h["all_over_one_thread_ratio"], 2),
+          _n(h["one_thread_real_time_x"], 1 if h["one_thread_real_time_x"] >= 1 else 2))
+         for h in r["hover"]])
+    t = r["triangle_wind"]
+    rate = t["drone_steps_per_s"]
+    tri = _table(
+        ("`simulate(triangle_wind)`, one thread", "figure"),
+        [("drone-steps/s", _n(rate)),
+         ("three calm hovering drones, drone-steps/s",
+          _n(t["calm_three_drones_drone_steps_per_s"])),
+         ("triangle_wind / calm", _pct(rate / t["calm_three_drones_drone_steps_per_s"])),
+         ("time outside the compiled exchange loop", _pct(t["outside_compiled_loop_fraction"])),
+         ("the wind's share of the loop", _pct(t["wind_fraction_of_loop"])),
+         ("whole `swarm run scenarios/paper_step.toml --no-plots` process, s",
+          _n(r["swarm_run_paper_step_wall_s"], 2))])
+    goal = ENGINE_TARGET_DRONE_STEPS_PER_S
+    target = (f"Target: `simulate(triangle_wind)` at {_n(goal)} drone-steps/s or more on one "
+              f"thread: {_met(rate >= goal)} in this run.")
+    return "\n\n".join([_head("engine", r), "Hovering drones, drone-steps/s:", hover, tri,
+                        target])
+
+
+def env(r: dict) -> str:
+    rows = r["cases"]
+    table = _table(("form", "agents", "copies", "decisions/s", "agent-steps/s",
+                    "engine share"),
+                   [(c["form"], str(c["agents"]), str(c["copies"]), _n(c["decisions_per_s"]),
+                     _n(c["agent_steps_per_s"]), _pct(c["engine_fraction"])) for c in rows])
+    three = next(c["decisions_per_s"] for c in rows
+                 if c["form"] == "parallel" and c["agents"] == 3)
+    best = max((c for c in rows if c["form"] == "batched"),
+               key=lambda c: c["agent_steps_per_s"])
+    batched = best["agent_steps_per_s"]
+    target = (f"Targets: {_n(ENV_TARGET_DECISIONS_PER_S)} parallel decisions/s with three "
+              f"agents, {_met(three >= ENV_TARGET_DECISIONS_PER_S)} in this run; "
+              f"{_n(ENV_TARGET_BATCHED_AGENT_STEPS_PER_S)} batched agent-steps/s, "
+              f"{_met(batched >= ENV_TARGET_BATCHED_AGENT_STEPS_PER_S)} (the best batched "
+              f"case, {best['copies']} copies of {best['agents']} agents).")
+    return "\n\n".join([_head("env", r) + f" The best of three windows of "
+                        f"{r['seconds_per_case'] / 3:g} s a case.", table, target])
+
+
+def distributed(r: dict) -> str:
+    s = r["startup_s"]
+    rows = r["lockstep"]
+    table = _table(("drones", "topology", "ticks/s", "x real time", "in-process x real time",
+                    "bare barrier ticks/s", "drone CPU us/tick", "its loop's us/tick"),
+                   [(str(x["drones"]), x["topology"], _n(x["ticks_per_s"]),
+                     _n(x["real_time_x"], 1), _n(x["in_process_real_time_x"]),
+                     _n(x["bare_barrier_ticks_per_s"]), _n(x["drone_cpu_us_per_tick"]),
+                     _n(x["loop_cpu_us_per_tick"])) for x in rows])
+    mesh = {x["drones"]: x["real_time_x"] for x in rows if x["topology"] == "mesh"}
+    targets = "; ".join(f"{n} drones at least {t:g}x real time: {mesh[n]:.1f}x, "
+                        f"{_met(mesh[n] >= t)}"
+                        for n, t in DISTRIBUTED_TARGET_REAL_TIME_X.items() if n in mesh)
+    comm = rows[0]["comm_hz"] if rows else None
+    return "\n\n".join([
+        _head("distributed", r) + f" Each launch flies {r['seconds']:g} s at comm_hz "
+        f"{_n(comm)}.",
+        f"Warm launch of `triangle_wind`, spawn to first tick: "
+        f"{', '.join(f'{t:.2f}' for t in s)} s.",
+        table,
+        f"Targets (mesh, the topology `--topology auto` picks for a V): {targets}."])
+
+
+def web(r: dict) -> str:
+    m, reps = r["median"], r["repeats"]
+    kib = [x["launch_web"].get("client_bytes_per_s") for x in reps]
+    states = [x["launch_web"]["states_per_s"] for x in reps]
+    rows = [("`swarm launch --web`", f"{100 * m['launch_web_cpu_fraction_of_one_core']:.1f}")]
+    for key, label in (("launcher_alone_cpu_fraction_of_one_core", "the launcher alone"),
+                       ("view_cpu_fraction_of_one_core", "the view (the difference)"),
+                       ("bare_viser_cpu_fraction_of_one_core", "bare viser, same pose rate")):
+        if key in m:
+            rows.append((label, f"{100 * m[key]:.1f}"))
+    table = _table(("process", "CPU, % of one core (median)"), rows)
+    target = r["target_view_cpu_fraction_of_one_core"]
+    view = m.get("view_cpu_fraction_of_one_core")
+    verdict = ("" if view is None else f": {_met(view < target)} in this run")
+    traffic = (f"The view received {_span(states)} states/s"
+               + ("" if None in kib else f" and sent its client {_span(kib, 1024)} KiB/s")
+               + ".")
+    return "\n\n".join([
+        _head("web", r) + f" {r['repeat']} repeat{'s' * (r['repeat'] != 1)} of a "
+        f"{r['seconds']:g} s window, each process fresh;"
+        f" states at {r['comm_hz']:g} Hz from each of three drones, poses at "
+        f"{r['pose_hz']:g} Hz, {r['client']}.",
+        table, traffic, f"Target: the view under {100 * target:g} % of one core{verdict}."])
+
+
+def controllers(r: dict) -> str:
+    rows = [(f"`{k}`", f"{x['compiled']['best_us']:.3f} ({x['compiled']['median_us']:.3f})",
+             f"{x['interpreted']['best_us']:.1f} ({x['interpreted']['median_us']:.1f})",
+             f"{x['compiled_over_pd']:.2f}", f"{x['interpreted_over_pd']:.2f}",
+             f"{x['budget_1khz_pct_compiled']:.3f}")
+            for k, x in r["kinds"].items()]
+    table = _table(("kind", "compiled, us best (median)", "JIT off, us best (median)",
+                    "x PD compiled", "x PD JIT off", "% of 1 kHz, compiled"), rows)
+    lp = r["ladrc_over_pd"]
+    qp = (r["kinds"].get("mpc", {}).get("compiled", {}).get("qp") or {}).get("solve_us")
+    mpc = ("" if not qp else f" `mpc`'s QP (compiled): median {qp['median']:.0f} us a solve, "
+           f"p99 {qp['p99']:.0f}, over {qp['count']:,} solves.")
+    return "\n\n".join([
+        _head("controllers", r) + f" Compiled: {r['calls']:,} calls x {r['repeat']}; JIT "
+        f"off (`NUMBA_DISABLE_JIT=1`): {r['interpreted_calls']:,} calls x {r['repeat']}.",
+        table,
+        f"LADRC/PD per update: {lp['compiled']:.2f} compiled, {lp['interpreted']:.2f} with "
+        f"the JIT off; the paper's (15 % against 5 % of a Cortex-M4 at 1 kHz): "
+        f"{lp['paper']:.2f}.{mpc}"])
+
+
+RENDERERS: dict[str, Callable[[dict], str]] = {
+    "engine": engine, "env": env, "distributed": distributed, "web": web,
+    "controllers": controllers}
+
+
+def render(script: str, r: dict) -> str:
+    """The block of ``script``'s measured figures ``r`` (its ``--json`` object)."""
+    return RENDERERS[script](r)
+
+
+def generate() -> dict[str, str]:
+    return {block_name(s): render(s, measured(s)) for s in SCRIPTS}
+
+
+def main() -> None:
+    readme_blocks.main(__doc__, generate)
+
+
+if __name__ == "__main__":
+    main()

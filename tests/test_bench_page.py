@@ -1,0 +1,49 @@
+"""The benchmarks page (docs/benchmarks.md) shows what the bench scripts printed with
+``--json`` (kept in docs/bench/), rendered by docs/benchmarks.py, and no history. Runs no
+benchmark."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+from docs_scripts import readme_blocks
+
+gen = readme_blocks.load("benchmarks")
+PAGE = readme_blocks.ROOT / "docs" / "benchmarks.md"
+
+
+def strict(script: str) -> dict:
+    path = gen.MEASURED / f"{script}.json"
+    return json.loads(path.read_text(),  # strict JSON: no NaN or Infinity
+                      parse_constant=lambda c: pytest.fail(f"{path}: {c}"))
+
+
+@pytest.mark.parametrize("script", gen.SCRIPTS)
+def test_each_block_is_the_rendering_of_its_saved_json(script):
+    r = strict(script)
+    assert {"command", "machine", *gen.NEEDS[script]} <= r.keys()
+    assert set(gen.MACHINE) <= r["machine"].keys()
+    assert r["command"].startswith(f"python bench/{script}.py ")
+    assert r["command"].endswith(" --json")
+    assert readme_blocks.shown(gen.block_name(script)) == gen.render(script, r)
+
+
+def test_every_saved_json_is_one_the_page_shows():
+    assert {p.stem for p in gen.MEASURED.glob("*.json")} == set(gen.SCRIPTS)
+
+
+def test_the_machine_the_prose_names_is_the_one_that_measured():
+    cores = {strict(s)["machine"]["cores"] for s in gen.SCRIPTS}
+    prose = set(re.findall(r"\b(\d+)-core\b", PAGE.read_text()))
+    assert prose == {str(c) for c in cores}
+
+
+def test_the_page_has_no_history():
+    text = PAGE.read_text()
+    hashes = [w for w in re.findall(r"\b[0-9a-f]{7,40}\b", text)
+              if re.search(r"[0-9]", w) and re.search(r"[a-f]", w)]
+    assert not hashes
+    for words in ("session", "before this", "alternated with"):
+        assert words not in text.lower(), words

@@ -1,0 +1,279 @@
+"""The web view's served page in headless Chromium (``browser``; skipped when
+/usr/bin/chromium is absent): a replay, a live feed, ``swarm launch --web`` end to end,
+and formation_v0's ``render_mode="human"``.
+
+The live page uses ``swarm.transport.InProcessHub`` for its feed when that module is
+importable, else the minimal :class:`web_helpers.FakeBus`. Set
+``SWARM_UPDATE_SCREENSHOT=1`` to rewrite ``docs/live-view.png`` (it is also written when
+missing).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import web_helpers as wh
+
+from web.live import LiveSource
+from web.replay import ReplaySource
+from web.scene import DEAD_COLOR
+
+REPO = Path(__file__).resolve().parents[1]
+SCREENSHOT = REPO / "docs" / "live-view.png"
+
+pytestmark = pytest.mark.browser
+
+
+def _centroid(frame: Any) -> np.ndarray:
+    return frame.alive_positions.mean(axis=0)
+
+
+@pytest.fixture(scope="module")
+def browser() -> Any:
+    if not Path(wh.CHROMIUM).exists():
+        pytest.skip(f"{wh.CHROMIUM} is absent: the browser tests need Debian's chromium")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as pw:
+        b = wh.launch_browser(pw)
+        yield b
+        b.close()
+
+
+def _check_page(page: Any, url: str, n_drones: int, title: str = "Formation error [m]"
+                ) -> None:
+    """The checks shared by the replay and live pages."""
+    wh.open_view(page, url)
+    wh.poll(lambda: wh.colored_fraction(wh.scene_pixels(page)) > 0.002, page, 90,
+            what="coloured drone pixels in the three.js canvas")
+
+    def error_chart() -> dict[str, Any] | None:
+        charts = {c["title"]: c for c in wh.uplot_summary(page)}
+        c = charts.get(title)
+        labels = [f"d{i}" for i in range(n_drones)]
+        if c and c["labels"][1:1 + n_drones] == labels and len(charts) >= 3 and all(
+                n > 10 for n in c["finite"][1:]):
+            return c
+        return None
+
+    chart = wh.poll(error_chart, page, 60, what=f"a series per drone in {title!r}, with data")
+    assert chart["labels"][1 + n_drones:] == ["swarm RMS"]
+    first = wh.scene_pixels(page)
+
+    def moved() -> float:
+        diff = float(np.abs(wh.scene_pixels(page) - first).mean())
+        return diff if diff > 0.002 else 0.0
+
+    wh.poll(moved, page, 60, interval_ms=1500, what="the drones to move between screenshots")
+
+
+@pytest.mark.slow
+def test_replay_page_in_browser(browser: Any, tmp_path: Path) -> None:
+    from web.app import serve
+
+    view = serve(ReplaySource(wh.write_run_dir(tmp_path / "run")))
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    try:
+        _check_page(page, view.url, 3)
+        assert view.step_errors == 0
+    finally:
+        page.close()
+        view.close()
+
+
+def _assert_framed(client: Any, frame: Any) -> None:
+    """Every alive drone inside the client's vertical field of view, and the swarm not a
+    speck in it."""
+    look, pos = np.array(client.camera.look_at), np.array(client.camera.position)
+    axis = (look - pos) / np.linalg.norm(look - pos)
+    rays = frame.alive_positions - pos
+    angles = np.arccos(np.clip(rays @ axis / np.linalg.norm(rays, axis=1), -1, 1))
+    half = 0.5 * client.camera.fov
+    assert angles.max() < 0.9 * half, (angles, half)
+    assert angles.max() > 0.1 * half, (angles, half)
+
+
+@pytest.mark.slow
+def test_camera_follows_the_swarm_in_browser(browser: Any, swarm_run: Path) -> None:
+    """A replay of a run that moves > 10 m: the browser's camera looks at the swarm's
+    centroid at two times, framing it; a user's drag turns the view and following keeps
+    the new direction and distance."""
+    from web.app import serve
+
+    src = ReplaySource(swarm_run)
+    t1, t2 = 1.0, src.t_end - 0.5
+    assert np.linalg.norm(_centroid(src.frame(t2)) - _centroid(src.frame(t1))) > 10.0
+    view = serve(src, playing=False)
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    try:
+        wh.open_view(page, view.url)
+        client = wh.poll(lambda: next(iter(view.server.get_clients().values()), None), page,
+                         60, what="the browser to connect")
+
+        def camera() -> tuple[np.ndarray, np.ndarray]:  # as the browser last reported it
+            return np.array(client.camera.look_at), np.array(client.camera.position)
+
+        def settle_at(t: float) -> tuple[np.ndarray, np.ndarray]:
+            with view._lock:
+                view.clock.seek(t)
+            centre = _centroid(src.frame(t))
+
+            def on_swarm() -> Any:  # (a paused replay: the glide converges)
+                look, pos = camera()
+                return np.linalg.norm(look - centre) < 0.05 and (look, pos)
+
+            return wh.poll(on_swarm, page, 60, what=f"the camera on the centroid at t={t}")
+
+        look1, pos1 = settle_at(t1)
+        _assert_framed(client, src.frame(t1))
+        box = wh.scene_region(page)
+        x0, y0 = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        page.mouse.move(x0, y0)
+        page.mouse.down()
+        page.mouse.move(x0 + 160, y0 + 30, steps=10)
+        page.mouse.up()
+
+        last = [pos1 - look1]
+
+        def turned() -> Any:  # orbiting about the look-at, and come to rest (damping)
+            look, pos = camera()
+            back = pos - look
+            still = np.linalg.norm(back - last[0]) < 1e-3  # since the last poll
+            last[0] = back
+            return (np.linalg.norm(back - (pos1 - look1)) > 0.3 and still
+                    and np.linalg.norm(look - look1) < 0.05 and (look, pos))
+
+        look_d, pos_d = wh.poll(turned, page, 30, what="the drag to turn the camera")
+        look2, pos2 = settle_at(t2)
+        np.testing.assert_allclose(pos2 - look2, pos_d - look_d, atol=0.05)  # kept the user's
+        _assert_framed(client, src.frame(t2))
+        assert view.step_errors == 0
+    finally:
+        page.close()
+        view.close()
+
+
+def _live_feed() -> tuple[Any, Any, Any]:
+    """(viewer bus, publish(i, msg), kill(i)), over InProcessHub when it exists."""
+    try:
+        from swarm.transport import InProcessHub
+    except ImportError:
+        bus = wh.FakeBus("webtest")
+        return bus, lambda i, m: bus.publish_state(m), lambda i: bus.set_alive(i, False)
+    hub = InProcessHub()
+    viewer = hub.bus("webtest")
+    drones = [hub.bus("webtest") for _ in range(3)]
+    for i, b in enumerate(drones):
+        b.declare_alive(i)
+    return viewer, lambda i, m: drones[i].publish_state(m), lambda i: drones[i].close()
+
+
+@pytest.mark.slow
+def test_live_page_in_browser(browser: Any) -> None:
+    from web.app import serve
+
+    bus, publish, kill = _live_feed()
+    source = LiveSource(bus, controller="consensus_ladrc", wind_field=wh.SyntheticWind())
+    publisher = wh.Publisher(publish, run_id="webtest", rate=30.0, drop_every=15).start()
+    view = serve(source)
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    try:
+        # no scenario given: the live chart can only show, and says it shows, |p - r|
+        _check_page(page, view.url, 3,
+                    "Tracking error ‖p − r‖ [m] (no scenario: formation error unknown)")
+        assert source.stats().dropped > 0 and source.stats().late == 0
+        publisher.silenced.add(2)
+        kill(2)
+        wh.poll(lambda: wh.scene_node_props(page, "/swarm0/label_2").get("text")
+                == "d2 lost", page, 60, what="the lost drone's label in the client")
+        colors = wh.scene_node_props(page, "/swarm0/drones")["batched_colors"]
+        assert tuple(colors[6:9]) == DEAD_COLOR
+        assert "lost d2" in view.txt_drones.value
+        assert view.step_errors == 0
+    finally:
+        publisher.stop()
+        page.close()
+        view.close()
+
+
+
+@pytest.mark.slow
+def test_swarm_launch_web_end_to_end(browser: Any, tmp_path: Path) -> None:
+    """The real thing: ``swarm launch --web`` (three drone processes over Zenoh, paced to
+    real time), its printed URL opened in Chromium. Writes docs/live-view.png when it is
+    missing or SWARM_UPDATE_SCREENSHOT=1."""
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    scenario_mod = pytest.importorskip("swarm.scenario")
+    from dataclasses import replace
+
+    s = scenario_mod.load_scenario(REPO / "scenarios" / "triangle_wind.toml")
+    path = tmp_path / "tw.toml"
+    path.write_text(scenario_mod.scenario_to_toml(replace(s, duration_s=45.0)))
+    proc = subprocess.Popen([sys.executable, "-m", "swarm.cli", "launch", str(path), "--web",
+                             "--port", "0", "--out", str(tmp_path / "run"), "--no-plots"],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    try:
+        url = None
+        for line in proc.stdout:
+            m = re.search(r"live view of run \S+: (http://127\.0\.0\.1:\d+/?)", line)
+            if m:
+                url = m.group(1)
+                break
+        assert url, "swarm launch --web printed no URL"
+        _check_page(page, url, 3)
+        if os.environ.get("SWARM_UPDATE_SCREENSHOT") == "1" or not SCREENSHOT.exists():
+            page.wait_for_timeout(4000)
+            wh.save_screenshot(page, SCREENSHOT)
+    finally:
+        page.close()
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+
+
+@pytest.mark.slow
+def test_the_environments_human_mode_in_browser(browser: Any) -> None:
+    """formation_v0's ``render_mode="human"`` is this live view: a policy stepping it in
+    another thread shows three drones, moving, with the formation error charted."""
+    import threading
+
+    from swarm.env import formation_v0
+
+    env = formation_v0.parallel_env(render_mode="human")
+    env.reset(seed=5)
+    stop = threading.Event()
+    errors: list[BaseException] = []
+
+    def fly() -> None:
+        try:
+            while not stop.is_set():
+                if not env.agents:
+                    env.reset()
+                env.step({a: env.action_space(a).sample() * 0.2 for a in env.agents})
+        except BaseException as exc:  # (reported by the test's thread)
+            errors.append(exc)
+
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    runner = threading.Thread(target=fly, daemon=True)
+    runner.start()
+    try:
+        url = wh.poll(lambda: env.view_url, page, 60, what="the environment's view")
+        _check_page(page, url, 3)
+        assert env._viewer.view.step_errors == 0 and not errors
+    finally:
+        stop.set()
+        runner.join(timeout=30)
+        page.close()
+        env.close()
