@@ -47,3 +47,10 @@ def test_the_page_has_no_history():
     assert not hashes
     for words in ("session", "before this", "alternated with"):
         assert words not in text.lower(), words
+
+
+def test_what_the_controllers_page_says_of_the_ratio_is_the_measured_one():
+    """docs/controllers.md and docs/paper.md: compiled, LADRC/PD "comes out near 1, not
+    3" (here: within [0.7, 1.5], this host's noise on two figures of 0.2 us)."""
+    r = strict("controllers")["ladrc_over_pd"]
+    assert 0.7 <= r["compiled"] <= 1.5 and r["paper"] == 3.0
