@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm import metrics, rundir
+from swarm.dynamics import derivatives
 from swarm.report import formation_errors, formation_metrics, write_run
 from swarm.scenario import Scenario
 from swarm.sim import RunResult, simulate
@@ -30,17 +31,13 @@ PAPER = {"consensus_ladrc": {"max_formation_error_m": 0.2},
 
 
 def wind_push(result: RunResult) -> np.ndarray:
-    """Acceleration the air exerts on each drone, ``(T, N)`` [m/s^2]: linear drag on the
-    air-relative velocity of the paper's model plus the quadratic term."""
+    """Acceleration the air exerts on each drone, ``(T, N)`` [m/s^2]: the model's
+    translational derivative (:func:`swarm.dynamics.derivatives`, its one drag law) in the
+    logged air less in still air, at the logged states and rotor speeds."""
     s, lg = result.scenario, result.logs
-    v = s.vehicle
-    rel = lg.state[:, :, 3:6] - lg.wind
-    speed = np.linalg.norm(rel, axis=-1, keepdims=True)
-    k = np.array(v.drag[3:6]) / v.mass_kg
-    q = 0.5 * v.air_density_kg_m3 * v.quadratic_drag_area_m2 / v.mass_kg
-    calm = -(k * lg.state[:, :, 3:6] + q * np.linalg.norm(
-        lg.state[:, :, 3:6], axis=-1, keepdims=True) * lg.state[:, :, 3:6])
-    return np.linalg.norm(-(k * rel + q * speed * rel) - calm, axis=-1)
+    with_air = derivatives(lg.state, lg.rotor_speed, s.vehicle, wind=lg.wind)[..., 3:6]
+    still = derivatives(lg.state, lg.rotor_speed, s.vehicle)[..., 3:6]
+    return np.linalg.norm(with_air - still, axis=-1)
 
 
 def gust_arrivals(scenario: Scenario, positions: np.ndarray, t: np.ndarray) -> list[float]:

@@ -74,6 +74,10 @@ from swarm.control.ladrc import (
 from swarm.control.layout import (
     CMD_ATTITUDE,
     CMD_ROTORS,
+    G_B0_PHI,
+    G_B0_PSI,
+    G_B0_THETA,
+    G_B0_Z,
     G_CH,
     G_COMMAND,
     G_GFF,
@@ -87,9 +91,20 @@ from swarm.control.layout import (
     G_SLOT,
     G_TILT,
     G_TILTCOMP,
+    G_WC_Z,
     G_X,
     N_CSTATE,
     N_GAINS,
+    R_AX,
+    R_AY,
+    R_AZ,
+    R_VX,
+    R_VY,
+    R_VZ,
+    R_X,
+    R_Y,
+    R_YAW,
+    R_Z,
     S_ACC,
     S_CMD,
     S_POS_OBS,
@@ -102,6 +117,18 @@ from swarm.control.layout import (
     T_PSI,
     T_THETA,
     T_Z,
+    X_DPHI,
+    X_DPSI,
+    X_DTHETA,
+    X_PHI,
+    X_PSI,
+    X_THETA,
+    X_VX,
+    X_VY,
+    X_VZ,
+    X_X,
+    X_Y,
+    X_Z,
 )
 from swarm.control.mpc import MpcGains
 from swarm.control.pd import PdGains
@@ -356,14 +383,14 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
         c[S_MPC_WAIT] -= 1.0
         ax, ay = c[S_MPC_ACC], c[S_MPC_ACC + 1]
     else:
-        ax = kp * (ref[0] - x[0]) + kd * (ref[3] - x[3]) + ref[6]
-        ay = kp * (ref[1] - x[1]) + kd * (ref[4] - x[4]) + ref[7]
+        ax = kp * (ref[R_X] - x[X_X]) + kd * (ref[R_VX] - x[X_VX]) + ref[R_AX]
+        ay = kp * (ref[R_Y] - x[X_Y]) + kd * (ref[R_VY] - x[X_VY]) + ref[R_AY]
     pos_obs = g[G_POS_OBS] != 0.0
     dx = dy = 0.0
     if pos_obs:  # cancel the estimated horizontal total disturbance
         o = G_POS_OBS
-        correct_kernel(c, S_POS_OBS, x[0], g[o + 1], g[o + 2], g[o + 3])
-        correct_kernel(c, S_POS_OBS + 3, x[1], g[o + 1], g[o + 2], g[o + 3])
+        correct_kernel(c, S_POS_OBS, x[X_X], g[o + 1], g[o + 2], g[o + 3])
+        correct_kernel(c, S_POS_OBS + 3, x[X_Y], g[o + 1], g[o + 2], g[o + 3])
         dx, dy = c[S_POS_OBS + 2], c[S_POS_OBS + 5]
         ax -= dx
         ay -= dy
@@ -375,31 +402,31 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
     # The net acceleration commanded: what the tilt asks for, plus the disturbance it
     # expects to cancel (a neighbour's feed-forward; the vertical part is set below).
     c[S_ACC], c[S_ACC + 1] = ax + dx, ay + dy
-    sps, cps = math.sin(x[8]), math.cos(x[8])
+    sps, cps = math.sin(x[X_PSI]), math.cos(x[X_PSI])
     af = cps * ax + sps * ay
     al = sps * ax - cps * ay
     th_d = min(max(math.atan(af / grav), -tilt), tilt)
     ph_d = min(max(math.atan(al * math.cos(th_d) / grav), -tilt), tilt)
-    ps_d = ref[9]
+    ps_d = ref[R_YAW]
     if command == CMD_ATTITUDE:  # a policy's attitude targets, within the tilt limit
         th_d = min(max(c[S_CMD + 1], -tilt), tilt)
         ph_d = min(max(c[S_CMD + 2], -tilt), tilt)
         ps_d = c[S_CMD + 3]
-    tgt[T_Z], tgt[T_DZ], tgt[T_DDZ] = ref[2], ref[5], ref[8]
+    tgt[T_Z], tgt[T_DZ], tgt[T_DDZ] = ref[R_Z], ref[R_VZ], ref[R_AZ]
     tgt[T_THETA], tgt[T_PHI], tgt[T_PSI] = th_d, ph_d, ps_d
 
     m = p[P_MASS]
-    cc = math.cos(x[6]) * math.cos(x[7])
+    cc = math.cos(x[X_THETA]) * math.cos(x[X_PHI])
     ladrc = kind == K_LADRC or kind == K_MPC
-    b0z = g[G_CH + 1] * (cc if g[G_TILTCOMP] != 0.0 else 1.0)
+    b0z = g[G_B0_Z] * (cc if g[G_TILTCOMP] != 0.0 else 1.0)
     a_known_z = -grav if g[G_GFF] != 0.0 else 0.0
     if ladrc:
-        u1 = _ladrc_channel(c, g, 0, x[2], tgt[T_Z], ref[5], ref[8], a_known_z, b0z, d_out)
-        wz = g[G_CH]  # the law's own closed loop: the vertical acceleration it commands
-        c[S_ACC + 2] = wz * wz * (tgt[T_Z] - c[0]) + 2.0 * wz * (ref[5] - c[1]) + ref[8]
-        u2 = _ladrc_channel(c, g, 1, x[6], th_d, 0.0, 0.0, 0.0, g[G_CH + 6], d_out)
-        u3 = _ladrc_channel(c, g, 2, x[7], ph_d, 0.0, 0.0, 0.0, g[G_CH + 11], d_out)
-        u4 = _ladrc_channel(c, g, 3, x[8], ps_d, 0.0, 0.0, 0.0, g[G_CH + 16], d_out)
+        u1 = _ladrc_channel(c, g, 0, x[X_Z], tgt[T_Z], ref[R_VZ], ref[R_AZ], a_known_z, b0z, d_out)
+        wz = g[G_WC_Z]  # the law's own closed loop: the vertical acceleration it commands
+        c[S_ACC + 2] = wz * wz * (tgt[T_Z] - c[0]) + 2.0 * wz * (ref[R_VZ] - c[1]) + ref[R_AZ]
+        u2 = _ladrc_channel(c, g, 1, x[X_THETA], th_d, 0.0, 0.0, 0.0, g[G_B0_THETA], d_out)
+        u3 = _ladrc_channel(c, g, 2, x[X_PHI], ph_d, 0.0, 0.0, 0.0, g[G_B0_PHI], d_out)
+        u4 = _ladrc_channel(c, g, 3, x[X_PSI], ps_d, 0.0, 0.0, 0.0, g[G_B0_PSI], d_out)
     elif kind == K_PD:
         u1, u2, u3, u4 = _pd_inner(x, ref, tgt, c, g, p, dt, d_out)
     elif kind == K_ADAPTIVE:
@@ -415,7 +442,7 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
             d_out[ch] = math.nan
         _python_step(int(g[G_SLOT]), x, tgt, u_out)
         u1, u2, u3, u4 = u_out[0], u_out[1], u_out[2], u_out[3]
-        c[S_ACC + 2] = ref[8]
+        c[S_ACC + 2] = ref[R_AZ]
 
     if command == CMD_ATTITUDE:  # the policy's thrust (the altitude loop's is unused)
         u1 = c[S_CMD]
@@ -424,14 +451,14 @@ def cascade_kernel(x: np.ndarray, ref: np.ndarray, c: np.ndarray, g: np.ndarray,
     u_out[0], u_out[1], u_out[2], u_out[3] = ua1, ua2, ua3, ua4
     c[S_WSUM] = wsum
     if pos_obs:  # the horizontal acceleration the applied thrust gives at this attitude
-        sth, sph, cph = math.sin(x[6]), math.sin(x[7]), math.cos(x[7])
+        sth, sph, cph = math.sin(x[X_THETA]), math.sin(x[X_PHI]), math.cos(x[X_PHI])
         predict_kernel(c, S_POS_OBS, ua1 / m * (sth * cph * cps + sph * sps), 1.0, 0.0, dt)
         predict_kernel(c, S_POS_OBS + 3, ua1 / m * (sth * cph * sps - sph * cps), 1.0, 0.0, dt)
     if ladrc:
         predict_kernel(c, 0, ua1, b0z, a_known_z, dt)
-        predict_kernel(c, 3, ua2, g[G_CH + 5 + 1], 0.0, dt)
-        predict_kernel(c, 6, ua3, g[G_CH + 10 + 1], 0.0, dt)
-        predict_kernel(c, 9, ua4, g[G_CH + 15 + 1], 0.0, dt)
+        predict_kernel(c, 3, ua2, g[G_B0_THETA], 0.0, dt)
+        predict_kernel(c, 6, ua3, g[G_B0_PHI], 0.0, dt)
+        predict_kernel(c, 9, ua4, g[G_B0_PSI], 0.0, dt)
     elif kind == K_ADAPTIVE:
         adaptive_update(x, c, g, p, u_out, dt)
     elif kind == K_SCHEDULED:
@@ -486,12 +513,12 @@ def _pd_inner(x: np.ndarray, ref: np.ndarray, tgt: np.ndarray, c: np.ndarray, g:
     """The compensated PD inner loops (:mod:`swarm.control.pd`): ``u1 .. u4``."""
     grav, m = p[P_G], p[P_MASS]
     ix, iy, iz, ir, l_arm = p[P_IX], p[P_IY], p[P_IZ], p[P_IR], p[P_ARM]
-    cc = math.cos(x[6]) * math.cos(x[7])
+    cc = math.cos(x[X_THETA]) * math.cos(x[X_PHI])
     pkp, pkd, on_err = g[G_PD_KP], g[G_PD_KD], g[G_PD_ERR] != 0.0
-    dth, dph, dps, ws = x[9], x[10], x[11], c[S_WSUM]
-    e0, e1, e2, e3 = (tgt[T_Z] - x[2], tgt[T_THETA] - x[6], tgt[T_PHI] - x[7],
-                      tgt[T_PSI] - x[8])
-    a0 = pkp * e0 + _pd_rate(c, 0, e0, x[5], ref[5], pkd, on_err, dt) + ref[8]
+    dth, dph, dps, ws = x[X_DTHETA], x[X_DPHI], x[X_DPSI], c[S_WSUM]
+    e0, e1, e2, e3 = (tgt[T_Z] - x[X_Z], tgt[T_THETA] - x[X_THETA], tgt[T_PHI] - x[X_PHI],
+                      tgt[T_PSI] - x[X_PSI])
+    a0 = pkp * e0 + _pd_rate(c, 0, e0, x[X_VZ], ref[R_VZ], pkd, on_err, dt) + ref[R_AZ]
     c[S_ACC + 2] = a0
     a1 = pkp * e1 + _pd_rate(c, 1, e1, dth, 0.0, pkd, on_err, dt)
     a2 = pkp * e2 + _pd_rate(c, 2, e2, dph, 0.0, pkd, on_err, dt)
@@ -499,7 +526,7 @@ def _pd_inner(x: np.ndarray, ref: np.ndarray, tgt: np.ndarray, c: np.ndarray, g:
     for ch in range(4):
         d_out[ch] = math.nan
     # Cancel the known model terms (gravity, drag, coupling, gyroscopic).
-    u1 = m * (a0 + grav + p[P_K6] / m * x[5]) / max(cc, 0.1)
+    u1 = m * (a0 + grav + p[P_K6] / m * x[X_VZ]) / max(cc, 0.1)
     u2 = ix * (a1 - ((iy - iz) / ix * dph * dps + ir / ix * dph * ws
                      - l_arm * p[P_K1] / ix * dth))
     u3 = iy * (a2 - ((iz - ix) / iy * dth * dps - ir / iy * dth * ws

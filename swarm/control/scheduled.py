@@ -46,6 +46,10 @@ import numpy as np
 
 from swarm.control.ladrc import correct_kernel, law_kernel, predict_kernel
 from swarm.control.layout import (
+    G_B0_PHI,
+    G_B0_PSI,
+    G_B0_THETA,
+    G_B0_Z,
     G_CH,
     G_GFF,
     G_TILTCOMP,
@@ -232,7 +236,7 @@ def _channel(c: np.ndarray, g: np.ndarray, ch: int, mode: int, dt: float, y: flo
 def _altitude_terms(x: np.ndarray, g: np.ndarray, p: np.ndarray) -> tuple[float, float]:
     """``(b0 of u1, a_known)`` of the altitude channel, as the cascade's LADRC branch."""
     tilt = math.cos(x[6]) * math.cos(x[7]) if g[G_TILTCOMP] != 0.0 else 1.0
-    return g[G_CH + 1] * tilt, (-p[P_G] if g[G_GFF] != 0.0 else 0.0)
+    return g[G_B0_Z] * tilt, (-p[P_G] if g[G_GFF] != 0.0 else 0.0)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -250,11 +254,11 @@ def scheduled_inner(x: np.ndarray, ref: np.ndarray, tgt: np.ndarray, c: np.ndarr
     u1, wz = _channel(c, g, 0, mode, dt, x[2], tgt[T_Z], tgt[T_DZ], tgt[T_DDZ], a_known_z,
                       b0z, d_out)
     c[S_ACC + 2] = wz * wz * (tgt[T_Z] - c[0]) + 2.0 * wz * (tgt[T_DZ] - c[1]) + tgt[T_DDZ]
-    u2, _ = _channel(c, g, 1, mode, dt, x[6], tgt[T_THETA], 0.0, 0.0, 0.0, g[G_CH + 6],
+    u2, _ = _channel(c, g, 1, mode, dt, x[6], tgt[T_THETA], 0.0, 0.0, 0.0, g[G_B0_THETA],
                      d_out)
-    u3, _ = _channel(c, g, 2, mode, dt, x[7], tgt[T_PHI], 0.0, 0.0, 0.0, g[G_CH + 11],
+    u3, _ = _channel(c, g, 2, mode, dt, x[7], tgt[T_PHI], 0.0, 0.0, 0.0, g[G_B0_PHI],
                      d_out)
-    u4, _ = _channel(c, g, 3, mode, dt, x[8], tgt[T_PSI], 0.0, 0.0, 0.0, g[G_CH + 16],
+    u4, _ = _channel(c, g, 3, mode, dt, x[8], tgt[T_PSI], 0.0, 0.0, 0.0, g[G_B0_PSI],
                      d_out)
     return u1, u2, u3, u4
 
