@@ -25,7 +25,6 @@ import contextlib
 import json
 import multiprocessing
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -34,6 +33,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from machine import facts
 
 from agents.drone import batch_scheduling
 from swarm import consensus
@@ -129,16 +129,6 @@ def startup(runs: int = 3) -> list[float]:
     return out
 
 
-def machine() -> dict:
-    """What the figures were measured on."""
-    try:
-        load = os.getloadavg()[0]
-    except OSError:
-        load = None
-    return {"cores": os.cpu_count(), "platform": platform.platform(),
-            "python": platform.python_version(), "load_average_1min": load}
-
-
 @contextlib.contextmanager
 def stdout_to_stderr() -> Iterator[None]:
     """What this process and its children print meanwhile goes to stderr, so that stdout
@@ -204,7 +194,7 @@ def measure(seconds: float, say: Callable[[str], None]) -> dict:
         say(f"{n:>6} {topology:>8} {ticks / wall:>9.0f} {seconds / wall:>12.1f} "
             f"{inproc:>13.0f} {bare:>21.0f} {cpu * 1e6:>18.0f} {loop * 1e6:>13.0f}")
     return {"command": f"python bench/distributed.py --seconds {seconds:g} --json",
-            "machine": machine(), "seconds": seconds, "startup_s": times, "lockstep": rows}
+            "machine": facts(), "seconds": seconds, "startup_s": times, "lockstep": rows}
 
 
 if __name__ == "__main__":

@@ -20,8 +20,6 @@ machine's facts beside them; each key names its unit).
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import subprocess
 import sys
 import time
@@ -30,6 +28,7 @@ from pathlib import Path
 
 import numba
 import numpy as np
+from machine import facts
 
 import swarm.sim as sim
 from swarm.references import N_BASE, REF_TRAJECTORY, References
@@ -101,17 +100,6 @@ def formation_rate(s: Scenario, repeats: int = 3) -> tuple[float, float, float]:
     return rate, 1.0 - kernel / total, 1.0 - kernel_calm / kernel
 
 
-def machine() -> dict:
-    """What the figures were measured on."""
-    try:
-        load = os.getloadavg()[0]
-    except OSError:
-        load = None
-    return {"cores": os.cpu_count(), "platform": platform.platform(),
-            "python": platform.python_version(), "numba": numba.__version__,
-            "numba_threads": numba.get_num_threads(), "load_average_1min": load}
-
-
 def main(as_json: bool = False) -> dict:
     """Measure, print the table (or the JSON object), return the figures."""
     say = (lambda _line: None) if as_json else (lambda line: print(line, flush=True))
@@ -147,7 +135,7 @@ def main(as_json: bool = False) -> dict:
     run_s = time.perf_counter() - t0
     say(f"whole 'swarm run scenarios/paper_step.toml --no-plots' process: "
         f"{run_s:.2f} s (imports included)")
-    result = {"command": "python bench/engine.py --json", "machine": machine(),
+    result = {"command": "python bench/engine.py --json", "machine": facts(numba_threads=True),
               "hover": hover,
               "triangle_wind": {"drone_steps_per_s": rate,
                                 "calm_three_drones_drone_steps_per_s": plain3,

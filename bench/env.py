@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
+from machine import facts
 
 from swarm.env.formation_v0 import FormationParallelEnv
 from swarm.env.vector import FormationVectorEnv
@@ -94,19 +93,6 @@ def batched(n: int, copies: int, seconds: float) -> tuple[float, float]:
     return _best_rate(lambda: v.step(zero), _timed_engine(v.core), seconds)
 
 
-def machine() -> dict:
-    """What the figures were measured on."""
-    import numba
-
-    try:
-        load = os.getloadavg()[0]
-    except OSError:
-        load = None
-    return {"cores": os.cpu_count(), "platform": platform.platform(),
-            "python": platform.python_version(), "numba": numba.__version__,
-            "numba_threads": numba.get_num_threads(), "load_average_1min": load}
-
-
 def main(seconds: float = 3.0, as_json: bool = False) -> dict:
     """Measure every case, print the table (or the JSON object), return the figures."""
     say = (lambda _line: None) if as_json else (lambda line: print(line, flush=True))
@@ -126,7 +112,7 @@ def main(seconds: float = 3.0, as_json: bool = False) -> dict:
     for n, copies in ((3, 16), (3, 64), (3, 256), (12, 64), (100, 8)):
         row("batched", n, copies, *batched(n, copies, seconds))
     result = {"command": f"python bench/env.py --seconds {seconds:g} --json",
-              "machine": machine(), "seconds_per_case": seconds, "cases": cases}
+              "machine": facts(numba_threads=True), "seconds_per_case": seconds, "cases": cases}
     if as_json:
         print(dumps(result))
     return result

@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import signal
 import statistics
 import subprocess
@@ -47,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from machine import facts
 
 if not __package__:  # run as a script: bench/web.py would shadow the web package
     _here = Path(__file__).resolve().parent
@@ -301,16 +301,6 @@ def _figures(r: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def machine() -> dict[str, Any]:
-    """What the figures were measured on."""
-    try:
-        load: float | None = os.getloadavg()[0]
-    except OSError:
-        load = None
-    return {"cores": os.cpu_count(), "platform": platform.platform(),
-            "python": platform.python_version(), "load_average_1min": load}
-
-
 def main(seconds: float = 20.0, rate: float | None = None, pose_hz: float = 30.0,
          browser: bool = False, floor: bool = True, repeat: int = 1, client: bool = True,
          launcher: bool = True, as_json: bool = False) -> list[dict[str, Any]]:
@@ -379,7 +369,7 @@ def main(seconds: float = 20.0, rate: float | None = None, pose_hz: float = 30.0
                 *([] if floor else ["--no-floor"]), *([] if launcher else ["--no-launcher"]),
                 *([] if client else ["--no-client"])]
         result = {"command": f"python bench/web.py {' '.join(args)} --json",
-                  "machine": machine(), "seconds": seconds, "repeat": repeat,
+                  "machine": facts(), "seconds": seconds, "repeat": repeat,
                   "comm_hz": rate or 50.0, "pose_hz": pose_hz, "client": who,
                   "target_view_cpu_fraction_of_one_core": TARGET_CPU_FRACTION,
                   "median": medians,
