@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -40,13 +39,9 @@ def block_name(script: str) -> str:
     return f"bench-{script}"
 
 
-def _refuse(constant: str) -> None:
-    raise ValueError(f"not strict JSON: {constant}")
-
-
 def measured(script: str) -> dict:
     """``docs/bench/<script>.json``, read as strict JSON (NaN or Infinity refused)."""
-    return json.loads((MEASURED / f"{script}.json").read_text(), parse_constant=_refuse)
+    return readme_blocks.measured(MEASURED / f"{script}.json")
 
 
 def _n(v: float | None, digits: int = 0) -> str:

@@ -10,7 +10,6 @@ printed (kept in ``docs/fast_tier.json``).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import readme_blocks
@@ -26,7 +25,7 @@ def block(r: dict) -> str:
 
 
 def main() -> None:
-    readme_blocks.main(__doc__, lambda: {BLOCK: block(json.loads(MEASURED.read_text()))})
+    readme_blocks.main(__doc__, lambda: {BLOCK: block(readme_blocks.measured(MEASURED))})
 
 
 if __name__ == "__main__":

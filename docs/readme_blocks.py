@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import json
 import re
 import sys
 from collections.abc import Callable
@@ -67,6 +68,18 @@ def replace_in(text: str, name: str, body: str) -> str:
     if not pattern.search(text):
         raise ValueError(f"the page has no {begin} ... {end} block")
     return pattern.sub(lambda _: f"{begin}\n{body}\n{end}", text)
+
+
+def measured(path: Path) -> dict:
+    """A bench script's saved ``--json`` output, read as strict JSON.
+
+    Raises:
+        ValueError: it holds NaN or Infinity.
+    """
+    def refuse(constant: str) -> None:
+        raise ValueError(f"{path}: not strict JSON: {constant}")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
 
 
 def cell(v: float | None, digits: int = 3) -> str:

@@ -4,7 +4,6 @@ benchmark."""
 
 from __future__ import annotations
 
-import json
 import re
 
 import pytest
@@ -15,9 +14,7 @@ PAGE = readme_blocks.ROOT / "docs" / "benchmarks.md"
 
 
 def strict(script: str) -> dict:
-    path = gen.MEASURED / f"{script}.json"
-    return json.loads(path.read_text(),  # strict JSON: no NaN or Infinity
-                      parse_constant=lambda c: pytest.fail(f"{path}: {c}"))
+    return readme_blocks.measured(gen.MEASURED / f"{script}.json")  # no NaN or Infinity
 
 
 @pytest.mark.parametrize("script", gen.SCRIPTS)

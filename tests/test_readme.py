@@ -3,7 +3,6 @@ what they claim."""
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -234,16 +233,14 @@ def test_the_readme_env_table_is_the_generated_one():
 
 def test_the_readme_first_run_figures_are_the_measured_ones():
     gen = readme_blocks.load("first_run")
-    measured = json.loads(gen.MEASURED.read_text(),  # strict JSON: no NaN or Infinity
-                          parse_constant=lambda c: pytest.fail(f"{gen.MEASURED}: {c}"))
+    measured = readme_blocks.measured(gen.MEASURED)  # strict JSON: no NaN or Infinity
     assert readme_blocks.shown(gen.BLOCK) == gen.block(measured)
     assert all(measured[case]["status"] == "completed" for case in ("quiet", "busy", "warm"))
 
 
 def test_the_readme_fast_loop_figure_is_the_measured_one():
     gen = readme_blocks.load("fast_tier")
-    measured = json.loads(gen.MEASURED.read_text(),  # strict JSON: no NaN or Infinity
-                          parse_constant=lambda c: pytest.fail(f"{gen.MEASURED}: {c}"))
+    measured = readme_blocks.measured(gen.MEASURED)  # strict JSON: no NaN or Infinity
     assert readme_blocks.shown(gen.BLOCK) == gen.block(measured)
     assert measured["returncode"] == 0 and measured["failed"] == 0
     assert measured["wall_s"] < 180.0  # the issue's "under 3 minutes"
