@@ -14,7 +14,7 @@ tick-``k`` states its reference reads and steps its plant ``comm_every`` physics
   each talker, ignoring those older than the scenario's staleness bound.
 
 The protocol's pieces (the inbox, whom a state goes to, the pacing constants) are plain
-code in ``swarm.lockstep``; the drone runs them on any ``swarm.transport.Bus``: a Zenoh
+code in ``swarm.link.lockstep``; the drone runs them on any ``swarm.link.transport.Bus``: a Zenoh
 session of its own (a process per drone) or an in-process bus shared with other drones
 on threads (:func:`main`'s ``bus``), where tests fly the same protocol with no socket.
 
@@ -39,11 +39,18 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm import consensus, rundir, steering, warmup
-from swarm.agent_flags import DroneExit, add_agent_arguments
+from swarm import setpoints
+from swarm.analysis import rundir
+from swarm.analysis.rundir import EventLog
 from swarm.control import kinds
-from swarm.lockstep import KEEP_SENT, RESEND_S, StateInbox, recipients, wait_turn
-from swarm.messages import (
+from swarm.engine import warmup
+from swarm.engine.sim import DroneSet
+from swarm.formation import consensus, steering
+from swarm.formation.references import References, as_told
+from swarm.formation.steering import Steering, SteerStats, check
+from swarm.link.agent_flags import DroneExit, add_agent_arguments
+from swarm.link.lockstep import KEEP_SENT, RESEND_S, StateInbox, recipients, wait_turn
+from swarm.link.messages import (
     Command,
     ControlMessage,
     Flags,
@@ -52,12 +59,16 @@ from swarm.messages import (
     own_state,
     validate_run_id,
 )
-from swarm.references import References, as_told
-from swarm.rundir import EventLog
+from swarm.link.transport import (
+    MONITOR_HZ,
+    Bus,
+    Endpoints,
+    IdInUseError,
+    endpoints_from_args,
+    logs_key,
+)
 from swarm.scenario import Scenario, load_scenario
-from swarm.sim import DroneSet
-from swarm.steering import Setpoint, Steering, SteerStats, check, steerable_ids
-from swarm.transport import MONITOR_HZ, Bus, Endpoints, IdInUseError, endpoints_from_args, logs_key
+from swarm.setpoints import Setpoint
 
 EXIT_OK, EXIT_ID_IN_USE, EXIT_STALLED, EXIT_NO_START, EXIT_BAD_INPUT, EXIT_CRASHED = (
     DroneExit.OK, DroneExit.ID_IN_USE, DroneExit.STALLED, DroneExit.NO_START,
@@ -104,7 +115,7 @@ class Drone:
         # A follower is not told the leader's detours (nor flies them as a successor).
         # A steerable drone takes setpoints: replayed from a file, or live (on_steer).
         self.pilot = (Steering(scenario, [sp for sp in replayed if sp.drone_id == opts.drone_id])
-                      if opts.drone_id in steerable_ids(scenario) else None)
+                      if opts.drone_id in scenario.steerable_ids else None)
         self.refs = References(as_told(scenario, self.index), opts.coupling,
                                steering=self.pilot)
         self.setpoints: queue.SimpleQueue[SteerMessage] = queue.SimpleQueue()
@@ -220,7 +231,7 @@ class Drone:
         if msg.drone_id == self.opts.drone_id and self.pilot is not None:
             self.setpoints.put(msg)
         elif (self.index == self.s.leader_index
-              and msg.drone_id not in steerable_ids(self.s)):
+              and msg.drone_id not in self.s.steerable_ids):
             check(self.s, msg.drone_id, msg.kind, msg.value, self.refusals)
 
     def take_setpoints(self, tick: int) -> None:
@@ -524,7 +535,7 @@ def main(opts: DroneOptions, bus: Bus | None = None) -> int:
         return EXIT_BAD_INPUT
     try:
         replayed = (steering.recorded(scenario) if opts.steer is None
-                    else steering.read(opts.steer, scenario))
+                    else setpoints.read(opts.steer, scenario.steerable_ids))
     except ValueError as exc:
         print(f"drone {opts.drone_id}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -535,7 +546,7 @@ def main(opts: DroneOptions, bus: Bus | None = None) -> int:
     warmup.ensure(["drone"], scenario, opts.coupling, opts.kind, out=sys.stdout)
     if bus is not None:
         return fly(opts, scenario, bus, replayed)
-    from swarm.transport import ZenohBus  # (zenoh loads only for a drone on the network)
+    from swarm.link.transport import ZenohBus  # (zenoh loads only for a drone on the network)
 
     with ZenohBus(opts.run_id, opts.endpoints) as zenoh_bus:
         return fly(opts, scenario, zenoh_bus, replayed)
@@ -585,7 +596,7 @@ def serve_logs(bus: Bus, folder: Path, key: str, timeout_s: float) -> bool:
 
 
 def options_from_args(ns: argparse.Namespace) -> DroneOptions:
-    """The :class:`DroneOptions` of the flags of :func:`swarm.agent_flags.add_agent_arguments`
+    """The :class:`DroneOptions` of the flags of :func:`swarm.link.agent_flags.add_agent_arguments`
     (``swarm agent`` and ``python -m agents.drone``).
 
     Raises:

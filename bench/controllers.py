@@ -8,7 +8,7 @@ position loop, the kind's inner loops, allocation to rotor speeds) for one drone
 hovers at its reference (state and reference both at (0, 0, 5) m, yaw 0, at rest; the
 plant is not stepped, so every call sees the same measurement and takes the same
 branches: a best case for the CPU's caches and branch prediction). The gains and the
-controller state come from a :class:`swarm.sim.DroneSet` of ``scenarios/paper_step.toml``
+controller state come from a :class:`swarm.engine.sim.DroneSet` of ``scenarios/paper_step.toml``
 with its drone moved to the hover point and ``controller.kind`` replaced.
 
 How:
@@ -46,8 +46,9 @@ from pathlib import Path
 
 import numba
 
-from swarm.control import kinds, timing
-from swarm.rundir import dumps
+from swarm.analysis import timing
+from swarm.analysis.rundir import dumps
+from swarm.control import kinds
 from swarm.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -60,7 +61,7 @@ NOISE = 0.4  # the run-to-run spread of these figures on a shared machine (fract
 
 
 def measure(kind: str, calls: int, repeat: int) -> dict:
-    """Per-update wall time of ``kind`` [us] (:func:`swarm.control.timing.measure` on a
+    """Per-update wall time of ``kind`` [us] (:func:`swarm.analysis.timing.measure` on a
     drone of ``paper_step.toml`` hovering at its reference): best and median of ``repeat``
     loops of ``calls``; for ``mpc`` also its QP solve times."""
     return timing.measure(load_scenario(ROOT / "scenarios" / "paper_step.toml"), kind,

@@ -36,14 +36,14 @@ import numpy as np
 from machine import facts
 
 from agents.drone import batch_scheduling
-from swarm import consensus
-from swarm.launch import Coordinator, LaunchOptions, launch
-from swarm.lockstep import KEEP_SENT, RESEND_S, StateInbox, recipients, wait_turn
-from swarm.messages import StateMessage
-from swarm.rundir import dumps
+from swarm.analysis.rundir import dumps
+from swarm.engine.sim import simulate
+from swarm.formation import consensus
+from swarm.link.launch import Coordinator, LaunchOptions, launch
+from swarm.link.lockstep import KEEP_SENT, RESEND_S, StateInbox, recipients, wait_turn
+from swarm.link.messages import StateMessage
+from swarm.link.transport import Endpoints, ZenohBus, free_tcp_endpoint
 from swarm.scenario import DroneSpec, Formation, load_scenario, scenario_to_toml
-from swarm.sim import simulate
-from swarm.transport import Endpoints, ZenohBus, free_tcp_endpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.analysis.report import formation_errors
 from swarm.control.layout import S_POS_OBS
-from swarm.references import References
-from swarm.report import formation_errors
+from swarm.engine.sim import DroneSet, fly
+from swarm.formation.references import References
 from swarm.scenario import Scenario, load_scenario
-from swarm.sim import DroneSet, fly
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -7,7 +7,7 @@ figure is the model and the controllers; each the best of three runs, the three 
 interleaved): the serial kernel (what a drone set with a Python controller runs), and
 the parallel one on one thread and on all of numba's (``NUMBA_NUM_THREADS``), whatever
 the drone count (``DroneSet.threads`` takes all threads from
-``swarm.sim.PARALLEL_MIN_DRONES`` drones, one below). Then
+``swarm.engine.sim.PARALLEL_MIN_DRONES`` drones, one below). Then
 ``simulate(triangle_wind)`` (three drones, turbulence and gusts, an exchange every 20
 ticks, on one thread) beside the plain three-drone figure on one thread, with the share
 of its time spent outside the compiled exchange loop and the wind's share of that loop,
@@ -30,13 +30,13 @@ import numba
 import numpy as np
 from machine import facts
 
-import swarm.sim as sim
-from swarm.references import N_BASE, REF_TRAJECTORY, References
-from swarm.rundir import dumps
+import swarm.engine.sim as sim
+from swarm.analysis.rundir import dumps
+from swarm.engine.sim import DroneSet, fly, simulate
+from swarm.engine.warmup import warm_drone
+from swarm.formation.references import N_BASE, REF_TRAJECTORY, References
+from swarm.formation.trajectory import N_TRAJ
 from swarm.scenario import DroneSpec, Formation, Scenario, load_scenario
-from swarm.sim import DroneSet, fly, simulate
-from swarm.trajectory import N_TRAJ
-from swarm.warmup import warm_drone
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -62,14 +62,14 @@ def drone_steps_per_second(n: int, steps: int, threads: int) -> float:
 
 def formation_rate(s: Scenario, repeats: int = 3) -> tuple[float, float, float]:
     """``simulate(s)``'s best drone-steps/s over ``repeats`` runs; the share of
-    :func:`swarm.sim.fly`'s time outside the compiled exchange loop
-    (:func:`swarm.engine.fly_kernel`: the trajectory rows, the calls); the share of that
+    :func:`swarm.engine.sim.fly`'s time outside the compiled exchange loop
+    (:func:`swarm.engine.loops.fly_kernel`: the trajectory rows, the calls); the share of that
     loop's time the wind takes (the same run without wind, timed the same way)."""
     warm_drone(s)
     simulate(replace(s, duration_s=0.1))
 
     def timed(sc: Scenario) -> tuple[float, float]:
-        inner = sim.fly_kernel  # (the name swarm.sim's fly calls)
+        inner = sim.fly_kernel  # (the name swarm.engine.sim's fly calls)
         spent = [0.0]
 
         def kernel(*args: object) -> tuple[int, int]:

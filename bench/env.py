@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 from machine import facts
 
+from swarm.analysis.rundir import dumps
 from swarm.env.formation_v0 import FormationParallelEnv
 from swarm.env.vector import FormationVectorEnv
-from swarm.rundir import dumps
 from swarm.scenario import DroneSpec, Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

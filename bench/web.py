@@ -1,7 +1,7 @@
 """Benchmark: CPU share of the web view's server while it streams a live swarm.
 
 The real path, as ``swarm launch scenarios/triangle_wind.toml --web`` runs it: a child
-process runs :func:`swarm.launch.launch` in real time with the ``--web`` callback
+process runs :func:`swarm.link.launch.launch` in real time with the ``--web`` callback
 (:func:`web.app.live_on_bus`), so three ``agents.drone`` processes fly the scenario and
 publish their states over Zenoh on loopback, and the launcher's own bus delivers them
 (3 x ``comm_hz``, 50 Hz by default) to the live view, which decodes them and streams the
@@ -131,7 +131,7 @@ def child_launch(with_view: bool, warmup_s: float, seconds: float, rate: float |
     """``swarm launch triangle_wind --web`` (or without the view), in real time; print
     the view's port, then the CPU figures once the drones have flown ``warmup_s``; then
     stop the run as Ctrl-C would."""
-    from swarm.launch import LaunchOptions, launch
+    from swarm.link.launch import LaunchOptions, launch
     from web.app import live_on_bus
     from web.scene import ViewConfig
 

@@ -6,10 +6,10 @@ table, generated.
 
 ``leader_detour`` flown with its one detour made harder and harder: the same 3 m
 sidestep, going out and back over ramps from 4 s down to 1.2 s, so that the leader's
-peak acceleration off the plan (``10 / sqrt(3) * offset / ramp^2``, swarm/detour.py)
+peak acceleration off the plan (``10 / sqrt(3) * offset / ramp^2``, swarm/formation/detour.py)
 goes from about 1 to 12 m/s^2. Per ramp, the RMS formation error of consensus-LADRC,
 consensus PD and decentralised PD (``swarm compare``'s figures, from
-``swarm.compare.compare``). ``tests/test_readme.py`` recomputes the table and checks
+``swarm.analysis.compare.compare``). ``tests/test_readme.py`` recomputes the table and checks
 what the README says of it. The figure is ``docs/leader_accel.png``.
 """
 
@@ -22,7 +22,7 @@ from pathlib import Path
 import readme_blocks
 from readme_blocks import cell
 
-from swarm.compare import compare
+from swarm.analysis.compare import compare
 from swarm.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -35,7 +35,7 @@ FIGURE = ROOT / "docs" / "leader_accel.png"
 
 
 def peak_accel(offset_m: float, ramp_s: float) -> float:
-    """The smoothstep detour's largest acceleration [m/s^2] (swarm/detour.py)."""
+    """The smoothstep detour's largest acceleration [m/s^2] (swarm/formation/detour.py)."""
     return 10.0 / math.sqrt(3.0) * offset_m / (ramp_s * ramp_s)
 
 

@@ -7,7 +7,7 @@ generated.
 ``leader_pushed`` flown with the push on its leader scaled from 1 to 4 times the paper's
 ``d(t)``. Per scale, how far the leader goes off the plan (its max tracking error under
 consensus-LADRC) and each controller's RMS formation error (``swarm compare``'s
-figures, from ``swarm.compare.compare``). While ``d`` asks for less than the tilt limit
+figures, from ``swarm.analysis.compare.compare``). While ``d`` asks for less than the tilt limit
 allows (about 5.7 m/s^2), the leader's own LADRC takes the push back within decimetres,
 and consensus-LADRC's error is more than half of decentralised LADRC's; past it, the
 leader is carried metres off the plan, only consensus goes with it, and its error is
@@ -23,8 +23,8 @@ from pathlib import Path
 import readme_blocks
 from readme_blocks import cell
 
-from swarm.compare import compare
-from swarm.paper import disturbance_peak
+from swarm.analysis.compare import compare
+from swarm.analysis.paper import disturbance_peak
 from swarm.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent

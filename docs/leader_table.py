@@ -19,7 +19,7 @@ from pathlib import Path
 import readme_blocks
 from readme_blocks import cell
 
-from swarm.compare import compare
+from swarm.analysis.compare import compare
 from swarm.scenario import Leader, Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent

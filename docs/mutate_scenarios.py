@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm import sim
+from swarm.engine import sim
 from swarm.scenario import Scenario, ScenarioError, parse_scenario
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -5,8 +5,8 @@
 
 ``swarm paper --json`` and ``swarm margins --json`` (its ``paper_roll`` block) on the
 paper's scenario are read back (strict JSON: a figure that does not exist is null) and
-laid out by the commands' own text tables, ``swarm.paper.table`` and
-``swarm.margins.table``, each between its markers in README.md
+laid out by the commands' own text tables, ``swarm.analysis.paper.table`` and
+``swarm.analysis.margins.roll.table``, each between its markers in README.md
 (``<!-- paper-table: begin -->`` ... ``<!-- paper-table: end -->``, likewise
 ``margins-table``). ``tests/test_published.py`` checks that README.md holds these
 blocks, to the printed digits, and that the figures its prose quotes are these.
@@ -21,8 +21,10 @@ from pathlib import Path
 
 import readme_blocks
 
-from swarm import cli, margins, paper
-from swarm.margins_inner import inner_table
+from swarm import cli
+from swarm.analysis import paper
+from swarm.analysis.margins import roll as margins
+from swarm.analysis.margins.inner import inner_table
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "scenarios" / "paper_step.toml"

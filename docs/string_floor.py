@@ -8,7 +8,7 @@ follower can fly: ``pva`` and ``pv`` (``formation.law``), decentralised LADRC an
 coupling at all), and, as an experiment, a *relay*: each follower tracks its talkers'
 estimate of the leader's deviation from its slot instead of their own deviation, so that
 no drone's disturbance reaches the drones behind it (built here with
-:func:`swarm.sim.fly`'s ``adjust`` hook; not a law the product offers). In the wind, a
+:func:`swarm.engine.sim.fly`'s ``adjust`` hook; not a law the product offers). In the wind, a
 follower that hears the leader itself at every tick (a star graph exchanging at
 ``1 / dt_s``: the most a follower can know of the leader), its errors grouped by the
 chain's hops. In calm air ``pva`` also runs with its states exchanged at 250 Hz and
@@ -34,13 +34,13 @@ from pathlib import Path
 import numpy as np
 import readme_blocks
 
-from swarm import consensus
-from swarm.consensus import hops
-from swarm.references import REF_CONSENSUS, References
-from swarm.report import formation_metrics, string_stability
+from swarm.analysis.report import formation_metrics, string_stability
+from swarm.engine.sim import DroneSet, RunResult, fly, simulate
+from swarm.formation import consensus
+from swarm.formation.consensus import hops
+from swarm.formation.references import REF_CONSENSUS, References
+from swarm.formation.slots import slots_kernel
 from swarm.scenario import Scenario, load_scenario
-from swarm.sim import DroneSet, RunResult, fly, simulate
-from swarm.slots import slots_kernel
 
 ROOT = Path(__file__).resolve().parent.parent
 BLOCK = "string-floor"  # its name in README.md (readme_blocks)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import readme_blocks
 
-from swarm.compare_kinds import PAPER, compare_kinds, measure
+from swarm.analysis.compare_kinds import PAPER, compare_kinds, measure
 from swarm.control.kinds import BUILTIN
 from swarm.scenario import load_scenario
 

@@ -10,18 +10,18 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from swarm.agent_flags import add_agent_arguments
-from swarm.consensus import COUPLINGS
-from swarm.control.cascade import CONTROLLERS
-from swarm.envelope import DivergenceError
+from swarm.control import kinds
+from swarm.formation.consensus import COUPLINGS
+from swarm.link.agent_flags import add_agent_arguments
+from swarm.link.transport import add_endpoint_arguments
+from swarm.model.envelope import DivergenceError
 from swarm.scenario import FORMATION_LAWS, Scenario, ScenarioError, load_scenario
-from swarm.transport import add_endpoint_arguments
 
 
 def load(path: str, law: str | None = None, coupling: str = "consensus") -> Scenario:
     """The scenario at ``path``, its formation law replaced by ``law`` if given; a
     CliError if ``coupling`` cannot fly it."""
-    from swarm.references import DECENTRALISED_NEEDS_A_PLAN
+    from swarm.formation.references import DECENTRALISED_NEEDS_A_PLAN
 
     s = load_scenario(path)
     if coupling == "decentralised" and s.formation.plan == "leader":
@@ -36,18 +36,20 @@ def run_main(scenario_path: str, controller: str | None, coupling: str, out: str
              plots: bool, law: str | None = None, steer: str | None = None) -> Path:
     """``swarm run``: the in-process engine; writes and returns the run directory.
     ``steer``: a ``steering.jsonl`` to replay (a launch's, say)."""
-    from swarm import rundir, steering, warmup
-    from swarm.report import run_metrics, write_run
-    from swarm.sim import simulate
+    from swarm import setpoints
+    from swarm.analysis import rundir
+    from swarm.analysis.report import run_metrics, write_run
+    from swarm.engine import warmup
+    from swarm.engine.sim import simulate
 
     scenario = load(scenario_path, law, coupling)
     try:
-        setpoints = [] if steer is None else steering.read(steer, scenario)
+        replayed = [] if steer is None else setpoints.read(steer, scenario.steerable_ids)
     except ValueError as exc:
         raise CliError(f"--steer: {exc}") from None
     warmup.ensure(["engine"], scenario, coupling, controller)  # (not timed: once per install)
     t0 = time.perf_counter()
-    result = simulate(scenario, kind=controller, coupling=coupling, steering=setpoints)
+    result = simulate(scenario, kind=controller, coupling=coupling, steering=replayed)
     wall = time.perf_counter() - t0
     path = Path(out) if out else rundir.default_run_dir(scenario.name)
     result.events = [{"t": 0.0, "kind": "start", "detail": "in-process engine"},
@@ -57,7 +59,7 @@ def run_main(scenario_path: str, controller: str | None, coupling: str, out: str
     write_run(result, path, plots=plots, wall_s=wall,
               steering=None if pilot is None else pilot.stats.as_dict())
     if pilot is not None:
-        steering.write(path / "steering.jsonl", pilot.applied)
+        setpoints.write(path / "steering.jsonl", pilot.applied)
     if result.crashes:
         raise DivergenceError(f"{result.crash_line()}; its data so far is in {path}")
     m = run_metrics(result)["swarm"]
@@ -74,8 +76,8 @@ def run_main(scenario_path: str, controller: str | None, coupling: str, out: str
 
 def paper_main(scenario_path: str, as_json: bool) -> dict:
     """``swarm paper``: the paper's Table 2 beside ours, for every disturbance reading."""
-    from swarm import rundir
-    from swarm.paper import reproduce, table
+    from swarm.analysis import rundir
+    from swarm.analysis.paper import reproduce, table
 
     result = reproduce(load_scenario(scenario_path))
     print(rundir.dumps(result) if as_json else table(result))
@@ -86,14 +88,15 @@ def compare_main(scenario_path: str, out: str | None, plots: bool, as_json: bool
                  law: str | None = None, controllers: str | None = None) -> dict:
     """``swarm compare``: consensus-LADRC against decentralised PD on the same wind (the
     2 x 2 design), or with ``controllers`` the kinds named there (the paper's Table 5)."""
-    from swarm import rundir, warmup
+    from swarm.analysis import rundir
+    from swarm.engine import warmup
 
     scenario = load(scenario_path, law, "decentralised" if controllers is None else "consensus")
     warmup.ensure(["engine"], scenario)
     path = Path(out) if out else rundir.default_run_dir(scenario.name, tag="compare")
     if controllers is not None:
-        from swarm.compare_kinds import compare_kinds
-        from swarm.compare_kinds import table as kinds_table
+        from swarm.analysis.compare_kinds import compare_kinds
+        from swarm.analysis.compare_kinds import table as kinds_table
 
         names = [k.strip() for k in controllers.split(",") if k.strip()]
         for k in names:
@@ -101,7 +104,7 @@ def compare_main(scenario_path: str, out: str | None, plots: bool, as_json: bool
         report = compare_kinds(scenario, names, path, plots=plots)
         text, crashed = kinds_table(report), [k for k in names if report[k]["crashes"]]
     else:
-        from swarm.compare import CONTROLLERS, compare, table
+        from swarm.analysis.compare import CONTROLLERS, compare, table
 
         report = compare(scenario, path, plots=plots)
         text, crashed = table(report), [n for n in CONTROLLERS if report[n]["crashes"]]
@@ -118,8 +121,6 @@ def compare_main(scenario_path: str, out: str | None, plots: bool, as_json: bool
 
 def _check_kind(kind: str, flag: str) -> None:
     """A CliError naming ``flag`` unless ``kind`` is a controller kind."""
-    from swarm.control import kinds
-
     try:
         kinds.code(kind)
     except ValueError as exc:
@@ -128,8 +129,6 @@ def _check_kind(kind: str, flag: str) -> None:
 
 def _load_controller_modules(modules: list[str]) -> None:
     """Import the modules that register controllers (``--controller-module``)."""
-    from swarm.control import kinds
-
     try:
         kinds.load_modules(modules)
     except ValueError as exc:
@@ -138,8 +137,8 @@ def _load_controller_modules(modules: list[str]) -> None:
 
 def launch_main(args: argparse.Namespace) -> Path:
     """``swarm launch``: one process per drone over Zenoh; writes the run directory."""
-    from swarm.launch import LaunchError, LaunchOptions, launch
-    from swarm.transport import endpoints_from_args
+    from swarm.link.launch import LaunchError, LaunchOptions, launch
+    from swarm.link.transport import endpoints_from_args
 
     local = (tuple(int(x) for x in args.local.split(",") if x.strip())
              if args.local else None)
@@ -179,7 +178,7 @@ def _metres(v: float | None) -> str:
 
 
 def _print_launch_summary(path: Path) -> str:
-    from swarm.rundir import read_run
+    from swarm.analysis.rundir import read_run
 
     run = read_run(path)
     m, man = run.metrics["swarm"], run.manifest
@@ -225,12 +224,13 @@ def margins_main(scenario_path: str, motor_tau_s: float | None, as_json: bool,
                  delay_ms: float | None = None, motor_tau_ms: float = 20.0,
                  out: str | None = None, plots: bool = True) -> dict:
     """``swarm margins``: gain, phase and disk margins and the sensitivity peaks of every
-    inner loop at hover, continuous and at the sample rate (:mod:`swarm.margins_inner`),
-    then the paper's roll block (:func:`swarm.margins.roll_margins`, in ``paper_roll``).
+    inner loop at hover, continuous and at the sample rate
+    (:mod:`swarm.analysis.margins.inner`), then the paper's roll block
+    (:func:`swarm.analysis.margins.roll.roll_margins`, in ``paper_roll``).
     ``motor_tau_s`` (``--motor-tau S``, the older flag) overrides ``motor_tau_ms``."""
-    from swarm import rundir
-    from swarm.margins import roll_margins, table
-    from swarm.margins_inner import inner_loops, inner_margins, inner_table
+    from swarm.analysis import rundir
+    from swarm.analysis.margins.inner import inner_loops, inner_margins, inner_table
+    from swarm.analysis.margins.roll import roll_margins, table
 
     s = load_scenario(scenario_path)
     tau = motor_tau_ms * 1e-3 if motor_tau_s is None else motor_tau_s
@@ -246,7 +246,7 @@ def margins_main(scenario_path: str, motor_tau_s: float | None, as_json: bool,
                                      s.controller.pd.kd, s.dt_s, tau)
     path = None
     if plots:
-        from swarm.margins_plots import write_plots
+        from swarm.analysis.margins.plots import write_plots
 
         path = Path(out) if out else rundir.default_run_dir("margins")
         write_plots(inner_loops(s.controller, s.vehicle, s.dt_s, res["delay_s"], tau), path)
@@ -274,11 +274,11 @@ def tune_main(scenario_path: str, channel: str, wo: str, wc: str, trials: int, s
     heat maps, ``tune.json`` and the trial into a run directory, prints the table."""
     from typing import cast
 
-    from swarm import rundir
-    from swarm.tune import ExecutorError, default_workers, parse_grid, trial_scenario, tune
-    from swarm.tune.executors import Executor
-    from swarm.tune.report import table, write
-    from swarm.tune.trials import Channel
+    from swarm.analysis import rundir
+    from swarm.analysis.tune import ExecutorError, default_workers, parse_grid, trial_scenario, tune
+    from swarm.analysis.tune.executors import Executor
+    from swarm.analysis.tune.report import table, write
+    from swarm.analysis.tune.trials import Channel
 
     try:
         grid_o, grid_c = parse_grid(wo, "--wo"), parse_grid(wc, "--wc")
@@ -306,7 +306,7 @@ def check_main(scenario_path: str, as_json: bool) -> Scenario:
     explicit (what a run would keep), then ``SCENARIO: ok (N drones, D s, ...)``."""
     import dataclasses
 
-    from swarm import rundir
+    from swarm.analysis import rundir
     from swarm.scenario import scenario_to_toml, summary
 
     s = load_scenario(scenario_path)  # a bad file raises ScenarioError: exit 2
@@ -321,8 +321,8 @@ def check_main(scenario_path: str, as_json: bool) -> Scenario:
 
 def steer_main(args: argparse.Namespace) -> int:
     """``swarm steer``: the keyboard in a terminal steers a launch's drone."""
-    from swarm.steer import terminal
-    from swarm.transport import endpoints_from_args
+    from swarm.link.steer import terminal
+    from swarm.link.transport import endpoints_from_args
 
     if not args.step > 0:
         raise CliError(f"--step: must be > 0, got {args.step:g}")
@@ -355,21 +355,24 @@ def scenarios_main() -> dict[str, str]:
 
 def warmup_main(scenario_path: str, parts: str) -> float:
     """``swarm warmup``: compile (or load) the kernels of ``parts`` for a scenario now."""
-    from swarm import warmup
+    from swarm.engine import warmup
+    from swarm.env import formation_v0
 
     names = [p.strip() for p in parts.split(",") if p.strip()]
-    bad = [p for p in names if p not in warmup.PARTS]
-    if bad or not names:
-        raise CliError(f"--parts: expected some of {','.join(warmup.PARTS)}, got {parts!r}")
     s = load_scenario(scenario_path)
-    took = warmup.ensure([p for p in warmup.PARTS if p in names], s)
+    known = {**warmup.steps(s), "env": warmup.Step("the PettingZoo environment",
+                                                   formation_v0.warm)}
+    bad = [p for p in names if p not in known]
+    if bad or not names:
+        raise CliError(f"--parts: expected some of {','.join(known)}, got {parts!r}")
+    took = warmup.compile_once({p: step for p, step in known.items() if p in names})
     print(f"{', '.join(names)}: ready in {took:.1f} s (cache {warmup.cache_folder()})")
     return took
 
 
 def gather_main(run_dir: str, folders: list[str], plots: bool) -> list[int]:
     """``swarm gather``: merge drones' logs copied from other machines into a run."""
-    from swarm.launch import gather
+    from swarm.link.launch import gather
 
     try:
         merged = gather(Path(run_dir), [Path(f) for f in folders], plots=plots)
@@ -393,7 +396,7 @@ def replay_main(run_dir: str, host: str, port: int) -> None:
 
 def web_main(args: argparse.Namespace) -> None:
     """``swarm web``: the live view of a launch, here or elsewhere."""
-    from swarm.transport import ZenohBus, endpoints_from_args
+    from swarm.link.transport import ZenohBus, endpoints_from_args
     from web.app import live_main
 
     scenario = load_scenario(args.scenario) if args.scenario else None
@@ -409,7 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a scenario in-process and write a run directory")
     r.add_argument("scenario")
     r.add_argument("--controller", default=None,
-                   help=f"controller kind: {', '.join(CONTROLLERS)} or a registered one "
+                   help=f"controller kind: {', '.join(kinds.BUILTIN)} or a registered one "
                         "(default: the scenario's)")
     _module_flag(r)
     r.add_argument("--coupling", choices=COUPLINGS,

@@ -23,7 +23,7 @@ from decimal import Decimal
 from typing import Any
 
 MAX_DRONE_ID = 0xFFFF
-"""The largest drone id: ids travel as 16 bits (:mod:`swarm.messages`)."""
+"""The largest drone id: ids travel as 16 bits (:mod:`swarm.link.messages`)."""
 
 RANGE, UNIT, DOC, CHOICES = "range", "unit", "doc", "choices"
 

@@ -25,11 +25,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from swarm.control.cascade import ControllerConfig
-from swarm.dynamics import Vehicle
-from swarm.envelope import Envelope
+from swarm import setpoints
+from swarm.control.config import ControllerConfig
+from swarm.model.dynamics import Vehicle
+from swarm.model.envelope import Envelope
+from swarm.model.wind import WindConfig
 from swarm.ranges import MAX_DRONE_ID, check_ranges, fmt, spec
-from swarm.wind import WindConfig
 
 TRAJECTORIES = ("hover", "waypoints", "circle", "lemniscate")
 LEADER_LOSS_POLICIES = ("successor", "hold")
@@ -197,7 +198,7 @@ class Plant:
 class Detour:
     """A leg off the plan that only the leader flies: out by ``offset_m`` over ``ramp_s``
     from ``start_s``, and back over the last ``ramp_s`` of ``duration_s``, its position,
-    velocity and acceleration continuous (``swarm/detour.py`` states the law). Detours
+    velocity and acceleration continuous (``swarm/formation/detour.py`` states the law). Detours
     that overlap add up."""
 
     start_s: float = spec(lo=0.0, hi=TIME_S, unit="s",  # [s]
@@ -223,7 +224,7 @@ class Detour:
 @dataclass(frozen=True)
 class Leader:
     """What the leader alone is told: detours off the plan, and how a pilot may steer it
-    (:mod:`swarm.steering`). The followers never are (under consensus they follow the
+    (:mod:`swarm.formation.steering`). The followers never are (under consensus they follow the
     leader where it is), nor is a successor (it was a follower): after the leader is
     lost nobody flies the detours."""
 
@@ -426,6 +427,12 @@ class Scenario:
         return tuple(d.id for d in self.drones)
 
     @property
+    def steerable_ids(self) -> tuple[int, ...]:
+        """The drones that accept setpoints: the leader, and ``leader.steerable``."""
+        leader = self.formation.leader
+        return (leader, *[i for i in self.leader.steerable if i != leader])
+
+    @property
     def leader_index(self) -> int:
         return self.drone_ids.index(self.formation.leader)
 
@@ -524,10 +531,8 @@ def parse_scenario(text: str, source: str = "<string>", folder: Path | None = No
         return scenario
     # Its recorded steering, found and checked now (a run must not fail later on it).
     log = ((folder or Path.cwd()) / scenario.leader.steering).resolve()
-    from swarm import steering  # (it imports this module)
-
     try:
-        steering.read(log, scenario)
+        setpoints.read(log, scenario.steerable_ids)
     except ValueError as exc:
         raise ScenarioError(f"{source}: leader.steering: {exc}") from None
     return dataclasses.replace(scenario,

@@ -85,8 +85,8 @@ def swarm_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def swarm_compare(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A compare directory written by ``swarm.compare.compare`` (the 2 x 2 design)."""
-    from swarm.compare import compare
+    """A compare directory written by ``swarm.analysis.compare.compare`` (the 2 x 2 design)."""
+    from swarm.analysis.compare import compare
 
     tmp = tmp_path_factory.mktemp("swarm_compare")
     compare(load_scenario(_small_scenario(tmp, 3.0)), tmp / "cmp", plots=False)

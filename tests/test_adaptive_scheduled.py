@@ -12,12 +12,13 @@ import pytest
 
 from swarm.control import adaptive, layout, scheduled
 from swarm.control.adaptive import AdaptiveGains, adaptive_inner, adaptive_update
-from swarm.control.cascade import ControllerConfig, cascade_kernel, initial_controller_state
+from swarm.control.cascade import cascade_kernel
+from swarm.control.config import ControllerConfig, initial_controller_state
 from swarm.control.kinds import K_LADRC
 from swarm.control.ladrc import LadrcGains, observer_gains
 from swarm.control.layout import TARGET
 from swarm.control.scheduled import ScheduleGains, scheduled_inner, scheduled_update
-from swarm.dynamics import P_MASS, Vehicle, allocate_kernel, mix_kernel, rk4_kernel
+from swarm.model.dynamics import P_MASS, Vehicle, allocate_kernel, mix_kernel, rk4_kernel
 
 DT = 1e-3
 VEHICLE = Vehicle()

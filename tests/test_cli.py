@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.rundir import read_run
+from swarm.analysis.rundir import read_run
 
 ROOT = Path(__file__).resolve().parent.parent
 

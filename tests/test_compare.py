@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.compare import settle_after
+from swarm.analysis.compare import settle_after
+from swarm.engine.sim import simulate
 from swarm.scenario import load_scenario, scenario_to_toml
-from swarm.sim import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -52,7 +52,7 @@ def test_settle_after_measures_the_return_to_the_pre_event_level():
 
 
 def test_a_batch_of_scenarios_equals_each_run_alone():
-    from swarm.sim import simulate_batch
+    from swarm.engine.sim import simulate_batch
 
     s = replace(load_scenario(ROOT / "scenarios" / "triangle_wind.toml"), duration_s=4.0)
     batch = [replace(s, seed=k) for k in (1, 2, 3)]

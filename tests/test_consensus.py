@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarm.consensus import (
+from swarm.formation.consensus import (
     Graph,
     GraphError,
     build_graph,
@@ -184,8 +184,8 @@ def test_losing_the_leader_hands_the_pinning_to_the_successor():
 def test_talkers_listeners_neighbours_and_the_topology():
     from dataclasses import replace
 
-    from swarm.consensus import build_graph, listeners, neighbours, talkers
-    from swarm.launch import choose_topology
+    from swarm.formation.consensus import build_graph, listeners, neighbours, talkers
+    from swarm.link.launch import choose_topology
     from swarm.scenario import load_scenario
 
     v7 = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "v7_lemniscate.toml")

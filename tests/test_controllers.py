@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from swarm.control import kinds
+from swarm.engine.sim import simulate
 from swarm.scenario import ScenarioError, parse_scenario, scenario_to_toml
-from swarm.sim import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 USER = ROOT / "docs" / "user_controller.py"
@@ -126,14 +126,14 @@ def test_every_built_in_kind_holds_hover_and_flies_the_papers_step(kind: str) ->
 
 def _mpc(**kw):
     from swarm.control.mpc import Mpc, MpcGains
-    from swarm.dynamics import Vehicle
+    from swarm.model.dynamics import Vehicle
 
     return Mpc(MpcGains(**kw), 30.0, Vehicle())
 
 
 def test_mpc_commands_never_leave_the_acceleration_limit() -> None:
     from swarm.control.mpc import OCTAGON, acceleration_limit
-    from swarm.dynamics import Vehicle
+    from swarm.model.dynamics import Vehicle
 
     mpc = _mpc()
     a_max = acceleration_limit(30.0, Vehicle()) * np.cos(np.pi / OCTAGON)
@@ -188,7 +188,7 @@ def test_mpc_rate_must_divide_the_physics_rate() -> None:
 def test_chattering_is_the_power_share_above_the_stated_frequency() -> None:
     """Two sines of amplitudes 1 and 2 on the torques, one under and one over
     CHATTER_HZ, each on a whole number of periods: the share above is 4 / (1 + 4)."""
-    from swarm.compare_kinds import CHATTER_HZ, chattering
+    from swarm.analysis.compare_kinds import CHATTER_HZ, chattering
 
     t = np.arange(2000) / 200.0  # 10 s at 200 Hz
     slow, fast = np.sin(2 * np.pi * 2.0 * t), 2 * np.sin(2 * np.pi * (CHATTER_HZ + 5) * t)
@@ -205,9 +205,9 @@ def test_a_policys_command_bypasses_the_cascade(command: str) -> None:
     is (its LADRC attitude loops keep it level); CMD_ROTORS: the hover rotor speed does,
     with no controller at all, and a speed beyond the limit is clipped and flagged."""
     from swarm.control.layout import CMD_ATTITUDE, CMD_ROTORS, G_COMMAND, S_CMD
-    from swarm.references import N_BASE, REF_HOLD
-    from swarm.sim import DroneSet
-    from swarm.trajectory import N_TRAJ
+    from swarm.engine.sim import DroneSet
+    from swarm.formation.references import N_BASE, REF_HOLD
+    from swarm.formation.trajectory import N_TRAJ
 
     s = parse_scenario(HOVER.format(kind="ladrc"))
     v = s.vehicle

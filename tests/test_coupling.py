@@ -1,11 +1,11 @@
-"""RK4 of swarm.dynamics against an independent DOP853 integration, on an ASYMMETRIC
+"""RK4 of swarm.model.dynamics against an independent DOP853 integration, on an ASYMMETRIC
 vehicle, so that the gyroscopic and inertia-coupling terms are exercised.
 
 The paper's vehicle has Ix = Iy = Iz, so the ``(Iy - Iz)``-style coupling terms vanish
 in every other test, and the ``Ir`` gyroscopic term is tiny. Here Ix, Iy, Iz all differ,
 Ir is large, and four rotors follow sinusoids of different frequencies around hover, so
 the signed sum ``omega_sum = -w1 + w2 - w3 + w4`` changes sign and the angles reach
-tens of degrees. The paper's equations (the module docstring of swarm.dynamics) are
+tens of degrees. The paper's equations (the module docstring of swarm.model.dynamics) are
 written out again below, without importing the model's derivative, and integrated with
 scipy's DOP853 at 1e-12 tolerances over each held-input step; the simulator's own RK4
 at its 1 kHz step must stay within 1e-6 of that over 5 s, all 12 state components.
@@ -22,7 +22,7 @@ from functools import cache
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from swarm.dynamics import Vehicle, rk4_step
+from swarm.model.dynamics import Vehicle, rk4_step
 
 ASYMMETRIC = Vehicle(
     inertia_kg_m2=(1.0e-3, 1.6e-3, 2.5e-3),

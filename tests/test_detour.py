@@ -16,11 +16,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm import detour
-from swarm.logs import Logs
-from swarm.references import B_DEVIATION, REF_CONSENSUS, REF_TRAJECTORY, References, as_told
+from swarm.engine.logs import Logs
+from swarm.engine.sim import DroneSet, _compiled_exchange, fly, simulate
+from swarm.formation import detour
+from swarm.formation.references import (
+    B_DEVIATION,
+    REF_CONSENSUS,
+    REF_TRAJECTORY,
+    References,
+    as_told,
+)
 from swarm.scenario import Detour, Leader, Scenario, load_scenario
-from swarm.sim import DroneSet, _compiled_exchange, fly, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 # Out 1 m to the side (and 0.3 m up) over 1 s from t = 0.5 s, back by 2.9 s.

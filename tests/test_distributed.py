@@ -20,18 +20,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.messages import (
+from swarm import setpoints
+from swarm.analysis.rundir import read_run
+from swarm.engine.sim import simulate
+from swarm.link.messages import (
     SCHEMA_VERSION,
-    SetpointKind,
     StateMessage,
     SteerMessage,
     encode_state,
     encode_steer,
 )
-from swarm.rundir import read_run
+from swarm.link.transport import MONITOR_HZ, Endpoints, ZenohBus, state_key, steer_key
 from swarm.scenario import load_scenario, scenario_path, scenario_to_toml, shipped_scenarios
-from swarm.sim import simulate
-from swarm.transport import MONITOR_HZ, Endpoints, ZenohBus, state_key, steer_key
+from swarm.setpoints import Setpoint, SetpointKind
 
 ROOT = Path(__file__).resolve().parent.parent
 pytestmark = [pytest.mark.slow, pytest.mark.network]  # processes over Zenoh
@@ -191,7 +192,7 @@ def test_killed_follower_is_dropped_and_the_others_fly_on(tmp_path, topology):
 
 def test_a_crashed_drone_says_so_and_the_others_drop_it_and_fly_on(tmp_path):
     # Drone 2 starts below the ground: it leaves its flight envelope on its first step.
-    from swarm.envelope import Envelope
+    from swarm.model.envelope import Envelope
 
     s = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
     drones = (*s.drones[:2], replace(s.drones[2], initial_position_m=(4.7, -0.75, -1.0)))
@@ -269,6 +270,33 @@ def test_a_hung_drone_stalls_the_run_which_ends_cleanly_with_the_data(tmp_path):
     assert "stall" in text
     assert run.manifest["status"] == "stalled"
     assert np.isfinite(run.arrays["state"][:200, 1, 0]).all()
+
+
+def test_a_stall_after_every_drone_was_lost_names_the_processes_still_running(tmp_path):
+    """The watcher's last resort: no drone alive to blame (all declared lost, as a host
+    under load can make them), yet processes still running. It names those, kills them
+    and ends the run as stalled (it once raised an IndexError here)."""
+    from swarm.analysis.rundir import EventLog
+    from swarm.link.launch import LaunchOptions, Recorder, _watch
+    from swarm.link.transport import InProcessHub
+
+    path = scenario_file(tmp_path, 1.0)
+    s = load_scenario(path)
+    procs = {i: subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+             for i in s.drone_ids}
+    try:
+        opts = LaunchOptions(scenario=path, stall_timeout_s=0.2)
+        events = EventLog(tmp_path / "events.jsonl")
+        status = _watch(opts, s, InProcessHub().bus("r"), "r", Recorder(), procs,
+                        {i: 0.0 for i in s.drone_ids}, events)
+        assert status == "stalled"
+        (stall,) = [e for e in events.events if e["kind"] == "stall"]
+        assert stall["drone_id"] == s.drone_ids[0]
+        for p in procs.values():
+            assert p.wait(timeout=10) != 0  # killed
+    finally:
+        for p in procs.values():
+            p.kill()
 
 
 def test_malformed_and_foreign_messages_are_counted_and_dropped(tmp_path):
@@ -451,8 +479,8 @@ def test_a_launch_steered_live_equals_its_replay_and_refuses_what_it_must(tmp_pa
     Python API, among a flood of setpoints it must refuse, clamp or supersede, and
     garbage; the launch ends normally, counts them, and equals ``swarm run --steer`` of
     its log (and so does a launch replaying that log)."""
-    from swarm import steering
-    from swarm.steer import Pilot
+    from swarm.formation import steering
+    from swarm.link.steer import Pilot
 
     s = load_scenario(ROOT / "scenarios" / "leader_steered.toml")
     recorded = steering.recorded(s)
@@ -486,7 +514,7 @@ def test_a_launch_steered_live_equals_its_replay_and_refuses_what_it_must(tmp_pa
     third = len(range(1, 10_000, 3))  # each refused kind: every third of the flood
     assert leader["unknown_drone"] == third and leader["not_steerable"] == third
     assert run.manifest["drones"]["0"]["bus"]["malformed"] >= 10
-    log = steering.read(tmp_path / "run" / "steering.jsonl", s)
+    log = setpoints.read(tmp_path / "run" / "steering.jsonl", s.steerable_ids)
     assert {sp.drone_id for sp in log} == {0, 1}
     # the recorded ones took effect at their ticks (or a live one of the same tick did)
     assert {sp.tick for sp in recorded} <= {sp.tick for sp in log if sp.drone_id == 0}
@@ -506,7 +534,6 @@ def test_a_launch_steered_live_equals_its_replay_and_refuses_what_it_must(tmp_pa
 
 @pytest.mark.skipif(shutil.which("tmux") is None, reason="needs tmux to type into a terminal")
 def test_swarm_steer_flies_the_leader_from_the_keyboard(tmp_path):
-    from swarm import steering
 
     s = replace(load_scenario(ROOT / "scenarios" / "triangle_wind.toml"), duration_s=300.0)
     path = tmp_path / "scenario.toml"
@@ -533,25 +560,23 @@ def test_swarm_steer_flies_the_leader_from_the_keyboard(tmp_path):
         subprocess.run(["tmux", "kill-session", "-t", name], capture_output=True)
         launch.proc.send_signal(signal.SIGINT)  # (the rest of the run is not needed)
         launch.proc.communicate(timeout=60)
-    applied = steering.read(tmp_path / "run" / "steering.jsonl")
+    applied = setpoints.read(tmp_path / "run" / "steering.jsonl")
     assert [sp.value for sp in applied][-1] == (1.0, 0.5, 0.0)
     assert applied[-1].drone_id == s.formation.leader  # (found by its LEADER flag)
 
 
 @pytest.mark.parametrize("name", ["triangle_wind", "v5_corners"])  # (world, path frame)
 def test_followers_not_told_the_plan_launch_as_they_run(tmp_path, name):
-    from swarm import steering
-    from swarm.steering import Setpoint
 
     s = load_scenario(ROOT / "scenarios" / f"{name}.toml")
     s = replace(s, duration_s=12.0, formation=replace(s.formation, plan="leader"))
     path = tmp_path / "scenario.toml"
     path.write_text(scenario_to_toml(s))
     log = tmp_path / "steer.jsonl"
-    steering.write(log, [Setpoint(200, 0, SetpointKind.VELOCITY, (0.0, 1.5, 0.0)),
+    setpoints.write(log, [Setpoint(200, 0, SetpointKind.VELOCITY, (0.0, 1.5, 0.0)),
                          Setpoint(400, 0, SetpointKind.POSITION, (2.0, 4.0, 6.0))])
     Launch(path, tmp_path / "run", "--steer", str(log)).finish()
     run = read_run(tmp_path / "run")
-    ref = simulate(s, steering=steering.read(log))
+    ref = simulate(s, steering=setpoints.read(log))
     assert np.max(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
-    assert steering.read(tmp_path / "run" / "steering.jsonl") == steering.read(log)
+    assert setpoints.read(tmp_path / "run" / "steering.jsonl") == setpoints.read(log)

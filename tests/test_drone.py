@@ -15,10 +15,10 @@ from pathlib import Path
 import pytest
 
 from agents.drone import Drone, DroneOptions
-from swarm.lockstep import KEEP_SENT, PACE_TICKS, SLACK_TICKS, StateInbox
-from swarm.messages import Flags
+from swarm.link.lockstep import KEEP_SENT, PACE_TICKS, SLACK_TICKS, StateInbox
+from swarm.link.messages import Flags
+from swarm.link.transport import Endpoints, ZenohBus, free_tcp_endpoint
 from swarm.scenario import load_scenario, scenario_to_toml
-from swarm.transport import Endpoints, ZenohBus, free_tcp_endpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = "drone-test"

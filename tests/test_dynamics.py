@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarm.dynamics import Vehicle, allocate, derivatives, mix, rk4_step
+from swarm.model.dynamics import Vehicle, allocate, derivatives, mix, rk4_step
 
 V = Vehicle()
 P = V.packed

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from swarm.control import kinds
-from swarm.references import References
+from swarm.engine.sim import PARALLEL_MIN_DRONES, DroneSet, _compiled_exchange, fly
+from swarm.formation.references import References
 from swarm.scenario import DroneSpec, Formation, load_scenario
-from swarm.sim import PARALLEL_MIN_DRONES, DroneSet, _compiled_exchange, fly
 
 ROOT = Path(__file__).resolve().parent.parent
 # Every compiled kind (mpc and registered kinds are Python: the serial kernel's).

@@ -23,11 +23,11 @@ from pettingzoo.test import (
     state_test,
 )
 
+from swarm.engine.sim import simulate
 from swarm.env import formation_v0
 from swarm.env.core import decision_ticks
+from swarm.model.wind import GustConfig, WindField
 from swarm.scenario import load_scenario
-from swarm.sim import simulate
-from swarm.wind import GustConfig, WindField
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIANGLE = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")

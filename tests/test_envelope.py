@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.envelope import BREACHES, Envelope, breach_kernel
+from swarm.engine.sim import simulate, simulate_batch
+from swarm.model.envelope import BREACHES, Envelope, breach_kernel
 from swarm.scenario import load_scenario, scenario_to_toml
-from swarm.sim import simulate, simulate_batch
 
 ROOT = Path(__file__).resolve().parent.parent
 

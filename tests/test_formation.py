@@ -10,18 +10,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm import rundir
-from swarm.report import (
+from swarm.analysis import rundir
+from swarm.analysis.report import (
     formation_errors,
     formation_metrics,
     leaders,
     spacing_errors,
     string_stability,
 )
+from swarm.engine.sim import RunResult, simulate
+from swarm.formation.slots import slots_kernel, world_offsets
+from swarm.formation.trajectory import T_HEADING, evaluate
 from swarm.scenario import Trajectory, load_scenario
-from swarm.sim import RunResult, simulate
-from swarm.slots import slots_kernel, world_offsets
-from swarm.trajectory import T_HEADING, evaluate
 
 ROOT = Path(__file__).resolve().parent.parent
 

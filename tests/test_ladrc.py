@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from swarm import metrics
+from swarm.analysis import metrics
 from swarm.control.ladrc import LadrcGains, initial_state, step
 
 DT = 1e-3

@@ -9,13 +9,13 @@ states, or against a property the formula implies, so that such a change fails a
 
 - the outer loop's attitude targets (:func:`swarm.control.cascade.cascade_kernel`): the
   tilt limit is symmetric and is the configured one, in every direction, at any yaw;
-- the references over a chunk (:func:`swarm.references.reference_kernel`): the pva
+- the references over a chunk (:func:`swarm.formation.references.reference_kernel`): the pva
   deviation is extrapolated at constant acceleration, and every mode's position, velocity
   and acceleration rows are each other's derivatives;
-- the pva consensus law (:func:`swarm.references.pva_rows_kernel`): weights ``1 / d_i``
+- the pva consensus law (:func:`swarm.formation.references.pva_rows_kernel`): weights ``1 / d_i``
   over the talkers, a leader on its slot tells its slot, a silent talker's deviation is
   held, not extrapolated;
-- the allocation (:func:`swarm.dynamics.allocate`): yaw is delivered exactly when it
+- the allocation (:func:`swarm.model.dynamics.allocate`): yaw is delivered exactly when it
   fits and otherwise scaled to the most that fits;
 - the env's reward (:func:`swarm.env.kernels.reward_kernel`): ``formation_v0``'s formula.
 """
@@ -31,12 +31,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarm import consensus
 from swarm.control.cascade import cascade_kernel
 from swarm.control.layout import N_REF, S_ACC, T_PHI, T_THETA, TARGET
-from swarm.dynamics import Vehicle, allocate, mix
 from swarm.env.kernels import reward_kernel
-from swarm.references import (
+from swarm.formation import consensus
+from swarm.formation.references import (
     N_BASE,
     REF_CONSENSUS,
     REF_CONSENSUS_PV,
@@ -46,9 +45,10 @@ from swarm.references import (
     pva_rows_kernel,
     reference_kernel,
 )
+from swarm.formation.slots import slots_kernel
+from swarm.formation.trajectory import N_TRAJ, T_HEADING
+from swarm.model.dynamics import Vehicle, allocate, mix
 from swarm.scenario import load_scenario
-from swarm.slots import slots_kernel
-from swarm.trajectory import N_TRAJ, T_HEADING
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = load_scenario(ROOT / "scenarios" / "paper_step.toml")

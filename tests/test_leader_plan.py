@@ -8,16 +8,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm import cli, consensus
+from swarm import cli
+from swarm.analysis.metrics import formation_error
 from swarm.control.layout import N_REF
-from swarm.messages import SetpointKind
-from swarm.metrics import formation_error
-from swarm.references import N_BASE, REF_FREE, REF_FREE_TURNING, References, reference_kernel
+from swarm.engine.sim import simulate
+from swarm.formation import consensus
+from swarm.formation.references import (
+    N_BASE,
+    REF_FREE,
+    REF_FREE_TURNING,
+    References,
+    reference_kernel,
+)
+from swarm.formation.slots import slots_kernel, world_offsets
+from swarm.formation.trajectory import T_HEADING
 from swarm.scenario import Formation, ScenarioError, load_scenario, parse_scenario
-from swarm.sim import simulate
-from swarm.slots import slots_kernel, world_offsets
-from swarm.steering import Setpoint
-from swarm.trajectory import T_HEADING
+from swarm.setpoints import Setpoint, SetpointKind
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -9,7 +9,7 @@ A lost drone is one whose bus dies mid-run, as a killed process's session does. 
 at a chosen tick: it never sends its tick-``K`` state, and its token goes only once every
 drone that reads it has sent its own tick-``K`` state (so each of them waits for the lost
 one's and sees the loss on tick ``K``, whatever the threads' timing). The engine's
-reference for that is :func:`engine_with_losses`: ``swarm.sim``'s own pieces, stepped
+reference for that is :func:`engine_with_losses`: ``swarm.engine.sim``'s own pieces, stepped
 as ``simulate`` steps them, with the drone dropped from the graph on tick ``K``.
 """
 
@@ -28,16 +28,15 @@ import pytest
 
 import agents.drone
 from agents.drone import EXIT_ID_IN_USE, EXIT_OK, DroneOptions, main
-from swarm import consensus
 from swarm.control import kinds
-from swarm.launch import Coordinator, fetch_logs
-from swarm.lockstep import StateInbox
-from swarm.logs import Logs
-from swarm.messages import Command, ControlMessage, Flags, StateMessage, encode_state
-from swarm.references import References
-from swarm.scenario import Detour, Leader, Scenario, load_scenario, scenario_to_toml
-from swarm.sim import DroneSet, simulate
-from swarm.transport import (
+from swarm.engine.logs import Logs
+from swarm.engine.sim import DroneSet, simulate
+from swarm.formation import consensus
+from swarm.formation.references import References
+from swarm.link.launch import Coordinator, fetch_logs
+from swarm.link.lockstep import StateInbox
+from swarm.link.messages import Command, ControlMessage, Flags, StateMessage, encode_state
+from swarm.link.transport import (
     Bus,
     IdInUseError,
     InProcessBus,
@@ -46,7 +45,8 @@ from swarm.transport import (
     state_key,
     tick_key,
 )
-from swarm.transport.keys import key_matches
+from swarm.link.transport.keys import key_matches
+from swarm.scenario import Detour, Leader, Scenario, load_scenario, scenario_to_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = "memory"
@@ -169,7 +169,7 @@ class Fleet:
 
 def engine_with_losses(s: Scenario, losses: dict[int, int]) -> np.ndarray:
     """The in-process engine's ``(rows, N, 12)`` states when drone ``losses[tick]`` is
-    lost on communication tick ``tick``: ``simulate``'s loop (``swarm.sim``), the drone
+    lost on communication tick ``tick``: ``simulate``'s loop (``swarm.engine.sim``), the drone
     dropped from the graph (``References.lose``) and no longer stepped from then on."""
     drones, refs = DroneSet([s]), References(s)
     step, total, chunk = 0, s.steps, refs.chunk
@@ -190,7 +190,7 @@ def engine_with_losses(s: Scenario, losses: dict[int, int]) -> np.ndarray:
 
 
 def test_the_in_process_bus_has_every_method_of_the_bus_as_zenoh_has_it() -> None:
-    from swarm.transport.zenoh_bus import ZenohBus  # (the class only: no session)
+    from swarm.link.transport.zenoh_bus import ZenohBus  # (the class only: no session)
 
     names = [n for n, v in vars(Bus).items() if not n.startswith("_") and callable(v)]
     names += ["stats", "zid"]

@@ -1,12 +1,13 @@
-"""The one schema of the logged arrays (swarm.logs): what the engine, the launcher and the
+"""The one schema of the logged arrays (swarm.engine.logs): what the engine, the launcher and the
 run directory share."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from swarm import logs, rundir
-from swarm.logs import Logs
+from swarm.analysis import rundir
+from swarm.engine import logs
+from swarm.engine.logs import Logs
 
 
 def test_empty_logs_have_each_arrays_shape_and_fill() -> None:

@@ -11,13 +11,18 @@ import control as ct
 import numpy as np
 import pytest
 
-from swarm import cli, rundir
-from swarm.control.ladrc import LadrcGains
-from swarm.dynamics import Vehicle
-from swarm.margins import ladrc_controller, loop_figures, ms_lower_bound_db, roll_margins, table
-from swarm.margins_inner import CASES, MODELS, inner_loops, inner_margins, inner_table, response
-from swarm.margins_inner import loop_figures as figures
-from swarm.margins_model import (
+from swarm import cli
+from swarm.analysis import rundir
+from swarm.analysis.margins.inner import (
+    CASES,
+    MODELS,
+    inner_loops,
+    inner_margins,
+    inner_table,
+    response,
+)
+from swarm.analysis.margins.inner import loop_figures as figures
+from swarm.analysis.margins.model import (
     CHANNELS,
     LINEAR_KINDS,
     SAME_AS,
@@ -31,6 +36,15 @@ from swarm.margins_model import (
     simulated_step,
     zoh_with_delay,
 )
+from swarm.analysis.margins.roll import (
+    ladrc_controller,
+    loop_figures,
+    ms_lower_bound_db,
+    roll_margins,
+    table,
+)
+from swarm.control.ladrc import LadrcGains
+from swarm.model.dynamics import Vehicle
 from swarm.scenario import load_scenario
 
 SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_step.toml"

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarm.messages import (
+from swarm.link.messages import (
     MAGIC,
     SCHEMA_VERSION,
     Command,
@@ -272,7 +272,7 @@ def test_validate_run_id() -> None:
 
 
 def test_tick_message_round_trips_and_rejects_inconsistent_contents():
-    from swarm.messages import decode_tick, encode_tick
+    from swarm.link.messages import decode_tick, encode_tick
 
     states = [StateMessage(run_id="r1", drone_id=i, tick=7, t=0.14, state=np.arange(12.0) + i,
                            disturbance=np.full(4, np.nan), reference=np.zeros(3),
@@ -290,7 +290,7 @@ def test_tick_message_round_trips_and_rejects_inconsistent_contents():
 @given(states.map(encode_state), st.data())
 def test_peek_accepts_exactly_what_decode_accepts(data: bytes, draw: st.DataObject) -> None:
     """A relay that only peeks forwards nothing a drone would refuse to decode."""
-    from swarm.messages import peek_state
+    from swarm.link.messages import peek_state
 
     i = draw.draw(st.integers(0, len(data) - 1))
     corrupted = data[:i] + bytes([draw.draw(st.integers(0, 255))]) + data[i + 1:]
@@ -307,7 +307,7 @@ def test_peek_accepts_exactly_what_decode_accepts(data: bytes, draw: st.DataObje
 
 
 def test_split_tick_checks_every_inner_state_without_decoding_it():
-    from swarm.messages import _TICK_HEAD, decode_tick, join_tick, split_tick
+    from swarm.link.messages import _TICK_HEAD, decode_tick, join_tick, split_tick
 
     states = [make_state(drone_id=i, flags=i) for i in range(3)]
     raw = join_tick("run-1", 7, [encode_state(m) for m in states])
@@ -335,7 +335,7 @@ def test_split_tick_checks_every_inner_state_without_decoding_it():
 
 
 def test_own_state_equals_the_checked_constructor_and_copies():
-    from swarm.messages import own_state
+    from swarm.link.messages import own_state
 
     msg = make_state()
     arrays = [np.array(getattr(msg, f)) for f in ("state", "disturbance", "reference",

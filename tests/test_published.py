@@ -16,10 +16,10 @@ import scipy.signal
 from docs_scripts import readme_blocks
 from scipy.optimize import brentq
 
-from swarm.margins import ms_lower_bound_db, roll_loops
-from swarm.paper import HEADLINE, step_settling_time, table
+from swarm.analysis.margins.roll import ms_lower_bound_db, roll_loops
+from swarm.analysis.paper import HEADLINE, step_settling_time, table
+from swarm.model.wind import paper_signal
 from swarm.scenario import load_scenario
-from swarm.wind import paper_signal
 
 ROOT = Path(__file__).resolve().parent.parent
 SECTIONS = {"paper": "## The paper's Table 2 against ours",

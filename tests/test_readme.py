@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from docs_scripts import readme_blocks
 
-from swarm.compare_kinds import RECOVERY_BANDS_M
+from swarm.analysis.compare_kinds import RECOVERY_BANDS_M
 
 ROOT = Path(__file__).resolve().parent.parent
 # A generated table's figure may differ from the README's by one unit in its last printed

@@ -16,7 +16,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from swarm import cli
-from swarm.dynamics import Vehicle
+from swarm.model.dynamics import Vehicle
+from swarm.model.wind import GustConfig, WindConfig
 from swarm.ranges import RANGE, UNIT, check_ranges, fmt, spec
 from swarm.scenario import (
     MAX_DRONE_STEPS,
@@ -31,7 +32,6 @@ from swarm.scenario import (
     load_scenario,
     parse_scenario,
 )
-from swarm.wind import GustConfig, WindConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))

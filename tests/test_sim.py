@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from swarm.engine.sim import simulate, simulate_batch
 from swarm.scenario import Detour, Leader, load_scenario
-from swarm.sim import simulate, simulate_batch
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -64,7 +64,7 @@ def test_saturation_is_counted(paper):
 def test_one_drones_reference_row_equals_its_row_of_all(policy, law, frame, detours):
     """What a drone process computes for itself is what the in-process engine does (the
     leader on its detour too, while it flies)."""
-    from swarm.references import References
+    from swarm.formation.references import References
     from swarm.scenario import Formation
 
     s = load_scenario(ROOT / "scenarios" / "v7_lemniscate.toml")

@@ -22,9 +22,10 @@ import pytest
 
 from swarm.control import backstepping as bs
 from swarm.control import cascade, kinds, layout, smc
-from swarm.control.cascade import ControllerConfig, cascade_kernel, initial_controller_state
+from swarm.control.cascade import cascade_kernel
+from swarm.control.config import ControllerConfig, initial_controller_state
 from swarm.control.layout import T_THETA, T_Z, TARGET
-from swarm.dynamics import P_IX, Vehicle, allocate_kernel, mix_kernel, rk4_kernel
+from swarm.model.dynamics import P_IX, Vehicle, allocate_kernel, mix_kernel, rk4_kernel
 from swarm.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -194,7 +195,7 @@ def test_inner_kernel_writes_what_the_cascade_reads(kind):
 
 def test_the_harness_flies_the_engines_loop():
     """fly() with the PD inner loops reproduces simulate() for the PD kind exactly."""
-    from swarm.sim import simulate
+    from swarm.engine.sim import simulate
 
     s = load_scenario(ROOT / "scenarios" / "paper_step.toml")
     s = replace(s, duration_s=1.0, disturbance=replace(s.disturbance, enabled=False))
@@ -368,7 +369,7 @@ def paper():
     pytest.param(n, marks=pytest.mark.skipif(not _wired(n), reason=f"{n!r} is not wired"))
     for n in ("smc", "backstepping")])
 def test_simulate_holds_hover(paper, name):
-    from swarm.sim import simulate
+    from swarm.engine.sim import simulate
 
     s = replace(paper, duration_s=5.0,
                 drones=(replace(paper.drones[0], initial_position_m=(0.0, 0.0, 5.0)),),
@@ -382,7 +383,7 @@ def test_simulate_holds_hover(paper, name):
     pytest.param(n, marks=pytest.mark.skipif(not _wired(n), reason=f"{n!r} is not wired"))
     for n in ("smc", "backstepping")])
 def test_simulate_reaches_the_paper_step(paper, name):
-    from swarm.sim import simulate
+    from swarm.engine.sim import simulate
 
     run = simulate(replace(paper, duration_s=STEP_AT_S + DT), kind=name)
     assert not run.crashes
@@ -394,7 +395,7 @@ def test_simulate_reaches_the_paper_step(paper, name):
     for n in ("smc", "backstepping")])
 def test_simulate_equals_the_harness(paper, name):
     """Once wired, the engine flies what fly() flies (the default gains)."""
-    from swarm.sim import simulate
+    from swarm.engine.sim import simulate
 
     kind = SMC if name == "smc" else BS
     run = simulate(replace(paper, duration_s=1.0), kind=name)

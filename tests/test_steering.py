@@ -11,18 +11,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarm import cli, steering
-from swarm.messages import (
+from swarm import cli, setpoints
+from swarm.engine.sim import simulate
+from swarm.formation.references import REF_FREE, reference_kernel
+from swarm.formation.steering import Steering, SteerStats, acceleration, check
+from swarm.link.messages import (
     MessageError,
-    SetpointKind,
     SteerMessage,
     decode_steer,
     encode_steer,
 )
-from swarm.references import REF_FREE, reference_kernel
 from swarm.scenario import Leader, load_scenario
-from swarm.sim import simulate
-from swarm.steering import Setpoint, Steering, SteerStats, acceleration, check
+from swarm.setpoints import Setpoint, SetpointKind
 
 ROOT = Path(__file__).resolve().parent.parent
 V, P = SetpointKind.VELOCITY, SetpointKind.POSITION
@@ -134,10 +134,10 @@ def test_a_steering_file_s_errors_name_the_line_and_the_key(tmp_path):
                         ("[1, 2]", r":1: expected an object")):
         f.write_text(text)
         with pytest.raises(ValueError, match=match):
-            steering.read(f, s)
+            setpoints.read(f, s.steerable_ids)
     sps = [Setpoint(4, 0, V, (1.0, 0.0, 0.0)), Setpoint(2, 0, P, (0.0, 3.0, 5.0))]
-    steering.write(f, sps)
-    assert steering.read(f, s) == sorted(sps)
+    setpoints.write(f, sps)
+    assert setpoints.read(f, s.steerable_ids) == sorted(sps)
 
 
 def test_the_followers_go_where_the_steered_leader_goes():
@@ -158,8 +158,8 @@ def test_a_replayed_log_flies_the_same_run_bit_for_bit(tmp_path):
            Setpoint(120, 0, P, (3.0, 3.0, 5.0)), Setpoint(130, 2, V, (0.0, 0.0, 0.0))]
     first = simulate(s, steering=sps)
     assert first.steering.stats.not_steerable == 1 and first.steering.stats.superseded == 1
-    steering.write(tmp_path / "steering.jsonl", first.steering.applied)
-    again = simulate(s, steering=steering.read(tmp_path / "steering.jsonl", s))
+    setpoints.write(tmp_path / "steering.jsonl", first.steering.applied)
+    again = simulate(s, steering=setpoints.read(tmp_path / "steering.jsonl", s.steerable_ids))
     assert np.array_equal(first.logs.state, again.logs.state, equal_nan=True)
     assert not np.array_equal(first.logs.state, simulate(s).logs.state, equal_nan=True)
 
@@ -171,11 +171,11 @@ def test_swarm_run_steer_writes_the_log_and_refuses_a_bad_file(tmp_path, capsys)
 
     path.write_text(scenario_to_toml(s))
     log = tmp_path / "in.jsonl"
-    steering.write(log, [Setpoint(10, 0, V, (0.5, 0.0, 0.0))])
+    setpoints.write(log, [Setpoint(10, 0, V, (0.5, 0.0, 0.0))])
     out = tmp_path / "run"
     assert cli.main(["run", str(path), "--steer", str(log), "--out", str(out),
                      "--no-plots"]) == 0
-    assert steering.read(out / "steering.jsonl") == steering.read(log)
+    assert setpoints.read(out / "steering.jsonl") == setpoints.read(log)
     man = json.loads((out / "manifest.json").read_text())
     assert man["steering"]["accepted"] == 1
     log.write_text("not json\n")
@@ -192,7 +192,7 @@ def test_the_leader_table_keys_are_checked():
 
 
 def test_the_terminal_s_keys_change_the_velocity_setpoint():
-    from swarm.steer import after_key, screen
+    from swarm.link.steer import after_key, screen
 
     v = (0.0, 0.0, 0.0)
     for key in ("w", "KEY_UP", "a", "r", "x"):  # (x means nothing)
@@ -208,7 +208,7 @@ def test_the_terminal_s_keys_change_the_velocity_setpoint():
 
 @pytest.mark.network  # swarm steer opens a Zenoh session
 def test_swarm_steer_refuses_a_run_nobody_flies(capsys):
-    from swarm.transport import free_tcp_endpoint
+    from swarm.link.transport import free_tcp_endpoint
 
     hub = free_tcp_endpoint()  # (nothing listens there)
     assert cli.main(["steer", "no-such-run", "--connect", hub, "--wait", "0.3"]) == 2
@@ -219,7 +219,7 @@ def test_swarm_steer_refuses_a_run_nobody_flies(capsys):
 def test_the_view_s_target_sends_where_it_is_dragged_to_the_leader():
     import viser
 
-    from swarm.transport import InProcessHub
+    from swarm.link.transport import InProcessHub
     from web.steer_target import SteerTarget
 
     s = short()
@@ -230,7 +230,7 @@ def test_the_view_s_target_sends_where_it_is_dragged_to_the_leader():
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
         target = SteerTarget(server, view_bus, "run-1", s, min_interval_s=60.0)
-        from swarm import trajectory
+        from swarm.formation import trajectory
 
         first = trajectory.evaluate(s.trajectory, np.zeros(1))[0, 0:3]  # the leader's
         np.testing.assert_allclose(target.handle.position, first)
@@ -256,10 +256,10 @@ def test_a_scenario_s_recorded_steering_is_found_beside_it_and_checked(tmp_path,
     path.write_text(text)
     with pytest.raises(ScenarioError, match=r"s\.toml: leader\.steering: .*mine\.jsonl: cannot "):
         load_scenario(path)
-    steering.write(tmp_path / "elsewhere" / "mine.jsonl", [Setpoint(10, 0, V, (0.5, 0, 0))])
+    setpoints.write(tmp_path / "elsewhere" / "mine.jsonl", [Setpoint(10, 0, V, (0.5, 0, 0))])
     got = load_scenario(path)  # (from another folder: found beside the scenario)
     assert got.leader.steering == str(tmp_path / "elsewhere" / "mine.jsonl")
-    assert simulate(got).steering.applied == steering.read(got.leader.steering)
+    assert simulate(got).steering.applied == setpoints.read(got.leader.steering)
     (tmp_path / "elsewhere" / "mine.jsonl").write_text('{"tick": 1}\n')
     with pytest.raises(ScenarioError, match=r"leader\.steering: .*mine\.jsonl:1: drone_id"):
         load_scenario(path)

@@ -3,7 +3,7 @@
 The checks differentiate the rows by central differences on a fine grid; a waypoint
 path must moreover be flyable (continuous velocity, bounded acceleration), start and
 end at rest, and pass close to its waypoints. The leader's detours off the plan
-(:mod:`swarm.detour`) are held to the same checks, and to their closed form.
+(:mod:`swarm.formation.detour`) are held to the same checks, and to their closed form.
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from swarm import detour
+from swarm.formation import detour
+from swarm.formation.trajectory import N_TRAJ, T_HEADING, evaluate, waypoint_blends
 from swarm.scenario import Detour, ScenarioError, Trajectory, parse_scenario
-from swarm.trajectory import N_TRAJ, T_HEADING, evaluate, waypoint_blends
 
 DT_S = 1e-3  # grid step of the finite differences [s]
 # A central difference errs by f''' dt^2 / 6 (~1e-7 of the peak here); 1e-3 of the

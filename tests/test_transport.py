@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.lockstep import StateInbox
-from swarm.messages import ControlMessage, Flags, StateMessage, decode_state, encode_state
-from swarm.transport import (
+from swarm.link.lockstep import StateInbox
+from swarm.link.messages import ControlMessage, Flags, StateMessage, decode_state, encode_state
+from swarm.link.transport import (
     Bus,
     Endpoints,
     IdInUseError,
@@ -391,7 +391,7 @@ def test_sigkilled_process_is_seen_gone(zbus: Callable[..., ZenohBus], hub_endpo
     child = textwrap.dedent(
         f"""
         import time
-        from swarm.transport import Endpoints, ZenohBus
+        from swarm.link.transport import Endpoints, ZenohBus
         bus = ZenohBus("run-a", Endpoints(connect=({hub_endpoint!r},)))
         bus.declare_alive(7)
         print("ready", flush=True)
@@ -423,7 +423,7 @@ def test_process_that_forgets_close_still_exits(hub_endpoint: str) -> None:
     # ZenohBus this child would hang at interpreter exit.
     child = textwrap.dedent(
         f"""
-        from swarm.transport import Endpoints, ZenohBus
+        from swarm.link.transport import Endpoints, ZenohBus
         bus = ZenohBus("run-a", Endpoints(listen=({hub_endpoint!r},)))
         bus.subscribe_states(print)
         bus.watch_alive(print)

@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from swarm.analysis.rundir import dumps
+from swarm.analysis.tune import Errors, parse_grid, trial_scenario, tune
+from swarm.analysis.tune.sweep import evaluate
+from swarm.analysis.tune.trials import metrics_of, with_trial
 from swarm.cli import main
-from swarm.rundir import dumps
+from swarm.engine.sim import simulate_batch
 from swarm.scenario import load_scenario
-from swarm.sim import simulate_batch
-from swarm.tune import Errors, parse_grid, trial_scenario, tune
-from swarm.tune.sweep import evaluate
-from swarm.tune.trials import metrics_of, with_trial
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "scenarios" / "paper_step.toml"
@@ -122,7 +122,7 @@ def test_the_nominal_roll_trial_settles_to_its_step(base):
 
 
 def test_unknown_executor_and_missing_scheduler(base):
-    from swarm.tune import ExecutorError
+    from swarm.analysis.tune import ExecutorError
 
     with pytest.raises(ExecutorError, match=r"--scheduler"):
         pytest.importorskip("dask.distributed")

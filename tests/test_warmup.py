@@ -1,4 +1,4 @@
-"""The kernels are loaded before anything waits on them (swarm.warmup)."""
+"""The kernels are loaded before anything waits on them (swarm.engine.warmup)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm import warmup
+from swarm.engine import warmup
 from swarm.scenario import DroneSpec, Formation, load_scenario, scenario_to_toml
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -25,7 +25,7 @@ def test_ensure_says_it_compiles_only_the_first_time(tmp_path, monkeypatch):
     warmup.ensure(["drone"], s, out=second)
     lines = first.getvalue().splitlines()
     assert lines[0].startswith("swarm: compiling the flight kernels, once per install")
-    assert lines[1].startswith(f"  {warmup.PART_NAMES['drone']} ... ")
+    assert lines[1].startswith(f"  {warmup.steps(s)['drone'].label} ... ")
     assert lines[2].startswith("  compiled in ")
     assert second.getvalue() == ""
     assert warmup.is_warm("drone") and not warmup.is_warm("engine")
@@ -53,12 +53,12 @@ PROBE = textwrap.dedent("""
     from dataclasses import replace
     import numpy as np
     from numba.core import dispatcher
-    from swarm import warmup
-    from swarm.references import References
+    from swarm.engine import warmup
+    from swarm.formation.references import References
     from swarm.scenario import load_scenario
-    from swarm.messages import SetpointKind
-    from swarm.sim import DroneSet
-    from swarm.steering import Setpoint, Steering
+    from swarm.engine.sim import DroneSet
+    from swarm.formation.steering import Steering
+    from swarm.setpoints import Setpoint, SetpointKind
 
     s, coupling, kind = load_scenario(sys.argv[1]), sys.argv[2], sys.argv[3]
     kind = None if kind == "-" else kind

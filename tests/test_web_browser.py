@@ -2,7 +2,7 @@
 /usr/bin/chromium is absent): a replay, a live feed, ``swarm launch --web`` end to end,
 and formation_v0's ``render_mode="human"``.
 
-The live page uses ``swarm.transport.InProcessHub`` for its feed when that module is
+The live page uses ``swarm.link.transport.InProcessHub`` for its feed when that module is
 importable, else the minimal :class:`web_helpers.FakeBus`. Set
 ``SWARM_UPDATE_SCREENSHOT=1`` to rewrite ``docs/live-view.png`` (it is also written when
 missing).
@@ -159,7 +159,7 @@ def test_camera_follows_the_swarm_in_browser(browser: Any, swarm_run: Path) -> N
 def _live_feed() -> tuple[Any, Any, Any]:
     """(viewer bus, publish(i, msg), kill(i)), over InProcessHub when it exists."""
     try:
-        from swarm.transport import InProcessHub
+        from swarm.link.transport import InProcessHub
     except ImportError:
         bus = wh.FakeBus("webtest")
         return bus, lambda i, m: bus.publish_state(m), lambda i: bus.set_alive(i, False)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import web_helpers as wh
 
-from swarm.metrics import error_norm
+from swarm.analysis.metrics import error_norm
 from web.geometry import (
     LABEL_HEIGHT,
     LABEL_LIFT,
@@ -69,8 +69,8 @@ def test_tracking_error_and_rms_closed_form() -> None:
 
 def test_formation_errors_at_agrees_with_swarm_report() -> None:
     """The live view's formation error (leader given, drones in any order and subset)
-    is swarm.report's, in the path frame, before and after a leader handover."""
-    report = pytest.importorskip("swarm.report")
+    is swarm.analysis.report's, in the path frame, before and after a leader handover."""
+    report = pytest.importorskip("swarm.analysis.report")
     scenario = wh.synthetic_scenario(duration=20.0)
     t = np.linspace(0.0, 10.0, 41)
     truth = wh.formation_at(t)

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import web_helpers as wh
 
-from swarm.messages import Flags
-from swarm.metrics import error_norm
+from swarm.analysis.metrics import error_norm
+from swarm.link.messages import Flags
 from web.live import LiveSource
 from web.model import FORMATION, TRACKING, swarm_rms
 from web.view import SwarmView
@@ -63,8 +63,8 @@ def test_live_liveliness_and_crash_grey_out() -> None:
 
 def test_live_formation_error_with_a_scenario() -> None:
     """With the scenario, the live source measures each drone against its slot about
-    the flagged leader, as swarm.report does; without, it says it cannot."""
-    report = pytest.importorskip("swarm.report")
+    the flagged leader, as swarm.analysis.report does; without, it says it cannot."""
+    report = pytest.importorskip("swarm.analysis.report")
     scenario = wh.synthetic_scenario()
     bus = wh.FakeBus()
     src = LiveSource(bus, scenario=scenario, history_dt=0.02)

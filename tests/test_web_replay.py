@@ -56,14 +56,14 @@ def test_replay_yaw_interpolates_the_short_way(tmp_path: Path) -> None:
 
 
 def test_replay_history_window_and_errors(run_dir: Path) -> None:
-    report = pytest.importorskip("swarm.report")
+    report = pytest.importorskip("swarm.analysis.report")
     src = ReplaySource(run_dir)
     assert src.formation_note is None  # the synthetic run has its scenario.toml
     h = src.history(10.0, 4.0, max_points=50)
     assert len(h.t) <= 50 and h.t[-1] == pytest.approx(10.0) and h.t[0] >= 6.0 - 1e-9
     assert h.tracking.shape == (len(h.t), 3) and h.positions.shape == (len(h.t), 3, 3)
     np.testing.assert_allclose(h.tracking_rms, swarm_rms(h.tracking))  # all alive before 12 s
-    # formation error: swarm.report's; its RMS over the followers (the leader's is zero)
+    # formation error: swarm.analysis.report's; its RMS over the followers (the leader's is zero)
     k = np.searchsorted(src.t, h.t)
     scenario = wh.synthetic_scenario()
     np.testing.assert_allclose(h.formation, report.formation_errors(
@@ -126,7 +126,7 @@ def test_replay_rejects_malformed_runs(tmp_path: Path, key: str, bad: Any, match
 
 
 def test_replay_names_the_file_that_is_malformed(run_dir: Path) -> None:
-    """The run is read by swarm.rundir.read_run; what it cannot read is a RunFormatError
+    """The run is read by swarm.analysis.rundir.read_run; what it cannot read is a RunFormatError
     that names the file (and the line) and says what is wrong."""
     from web import sources
 

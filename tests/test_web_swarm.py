@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import web_helpers as wh
 
-from swarm.messages import Flags
+from swarm.link.messages import Flags
 from web.live import LiveSource
 from web.replay import ReplaySource
 from web.view import SwarmView
@@ -57,8 +57,8 @@ CHAIN_AND_PIN = [(0, 1), (0, 3), (1, 2), (2, 3)]  # (0, 3): drone 3 is pinned to
 
 
 def test_controller_labels_follow_the_names_swarm_gives() -> None:
-    from swarm.compare import CONTROLLERS
-    from swarm.sim import controller_name
+    from swarm.analysis.compare import CONTROLLERS
+    from swarm.engine.sim import controller_name
     from web.names import long_label, short_label, split_controller
 
     for name, (kind, coupling) in CONTROLLERS.items():
@@ -72,11 +72,11 @@ def test_controller_labels_follow_the_names_swarm_gives() -> None:
 
 @pytest.mark.network  # a viser server
 def test_a_decentralised_run_is_labelled_decentralised(tmp_path: Path, server: Any) -> None:
-    """A run of ``simulate(..., coupling="decentralised")`` written by swarm.report is
+    """A run of ``simulate(..., coupling="decentralised")`` written by swarm.analysis.report is
     shown as decentralised: the panel, and the compare legends, from its manifest."""
-    from swarm.report import write_run
+    from swarm.analysis.report import write_run
+    from swarm.engine.sim import simulate
     from swarm.scenario import parse_scenario
-    from swarm.sim import simulate
 
     scenario = parse_scenario(wh.SMALL_PATH_SCENARIO.format(duration=1.0))
     out = write_run(simulate(scenario, coupling="decentralised"), tmp_path / "dec",
@@ -85,13 +85,13 @@ def test_a_decentralised_run_is_labelled_decentralised(tmp_path: Path, server: A
     assert src.controller == "decentralised_ladrc"
     view = SwarmView(server, src, playing=False)
     assert view.txt_ctrl.value == "decentralised_ladrc"
-    assert src.edges == [(0, 1), (0, 2)]  # the manifest's graph (swarm.report.graph_edges)
+    assert src.edges == [(0, 1), (0, 2)]  # the manifest's graph (swarm.analysis.report.graph_edges)
 
 
 @pytest.mark.network  # live_on_bus serves the view
 def test_a_decentralised_launch_is_labelled_decentralised() -> None:
     """``swarm launch --coupling decentralised --web``: the live view names the
-    controller as the run's manifest will (swarm.sim.controller_name), not consensus."""
+    controller as the run's manifest will (swarm.engine.sim.controller_name), not consensus."""
     from swarm.scenario import load_scenario
     from web.app import live_on_bus, scenario_settings
 
@@ -109,10 +109,10 @@ def test_a_decentralised_launch_is_labelled_decentralised() -> None:
 
 
 def test_edges_include_the_pinning_to_the_leader(tmp_path: Path) -> None:
-    """The drawn graph is swarm.report.graph_edges (adjacency and pinning), for a live
+    """The drawn graph is swarm.analysis.report.graph_edges (adjacency and pinning), for a live
     source given the scenario and for a replay whose manifest names no edges; not the
     scenario's edge list alone, nor a complete graph."""
-    from swarm.report import graph_edges
+    from swarm.analysis.report import graph_edges
     from swarm.scenario import scenario_to_toml
     from web.app import live_source, scenario_settings
 
@@ -140,7 +140,7 @@ def test_slots_account_for_the_leader_offset() -> None:
     """Each drone's slot is the plan plus its offset from the leader's (turned with the
     path): the planned path puts the leader on the plan itself, and drones placed on
     their slots about the leader have no formation error."""
-    from swarm.trajectory import evaluate
+    from swarm.formation.trajectory import evaluate
     from web.app import planned_path
 
     scenario = _offset_leader_scenario()

@@ -136,11 +136,11 @@ def test_view_camera_target_glides_to_the_centroid(run_dir: Path, server: Any) -
 @pytest.mark.slow  # swarm_run is a `swarm run` subprocess
 def test_replay_of_a_swarm_run_charts_its_formation_error(swarm_run: Path,
                                                           server: Any) -> None:
-    """The default chart of a ``swarm run`` replay is swarm.report's formation error (path
+    """The default chart of a ``swarm run`` replay is swarm.analysis.report's formation error (path
     frame), its RMS the one metrics.json reports; the other choice is |p - r|."""
     from dataclasses import replace
 
-    report = pytest.importorskip("swarm.report")
+    report = pytest.importorskip("swarm.analysis.report")
     from swarm.scenario import load_scenario
 
     scenario = load_scenario(swarm_run / "scenario.toml")
@@ -246,9 +246,9 @@ def test_compare_mode_loading(tmp_path: Path, server: Any) -> None:
 
 
 def test_compare_of_swarm_compare_shows_all_four(swarm_compare: Path, server: Any) -> None:
-    """``swarm.compare.compare`` writes one run per controller of the 2 x 2 design; the
+    """``swarm.analysis.compare.compare`` writes one run per controller of the 2 x 2 design; the
     replay shows each, labelled, with one RMS curve per controller."""
-    from swarm.compare import CONTROLLERS
+    from swarm.analysis.compare import CONTROLLERS
 
     src = load_source(swarm_compare)
     assert isinstance(src, CompareSource)

@@ -20,7 +20,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import integrate, signal
 
-from swarm.wind import (
+from swarm.model.wind import (
     DEFAULT_GUST_FRONT_SPEED_MPS,
     GUST_COLUMNS,
     MODE_COLUMNS,
@@ -37,8 +37,8 @@ from swarm.wind import (
     paper_signal_kernel,
     wind_kernel,
 )
-from swarm.wind.gusts import gusts_for
-from swarm.wind.kernel import SOURCE_ALL, velocity_batch
+from swarm.model.wind.gusts import gusts_for
+from swarm.model.wind.kernel import SOURCE_ALL, velocity_batch
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -333,7 +333,7 @@ def _digest(field: WindField) -> str:
 @pytest.mark.slow  # a Python subprocess
 def test_another_process_builds_the_bit_identical_field() -> None:
     code = (
-        "from swarm.wind import GustConfig, WindConfig, WindField\n"
+        "from swarm.model.wind import GustConfig, WindConfig, WindField\n"
         "import hashlib\n"
         "cfg = WindConfig(mean_speed_mps=5.0, direction_deg=30.0, turbulence='dryden',"
         " w20_mps=7.7, gusts=(GustConfig(start_s=1.0),))\n"

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.references import References
+from swarm.engine.sim import DroneSet, simulate
+from swarm.formation.references import References
+from swarm.model.wind import WindField
 from swarm.scenario import load_scenario
-from swarm.sim import DroneSet, simulate
-from swarm.wind import WindField
 
 # Not a shipped scenario: four drones on a circle in severe turbulence, a sheared mean
 # wind from an odd direction and a gust front, with quadratic drag so that the wind

@@ -174,7 +174,7 @@ COMPARE_NOISE = {"consensus_ladrc": 0.04, "decentralised_pd": 0.25,
 
 def write_compare_dir(path: Path, duration: float = 20.0) -> Path:
     """A compare run directory of the 2 x 2 design: the same flight four times, with
-    :data:`COMPARE_NOISE`, in ``swarm.compare.CONTROLLERS`` order."""
+    :data:`COMPARE_NOISE`, in ``swarm.analysis.compare.CONTROLLERS`` order."""
     for k, (name, noise) in enumerate(COMPARE_NOISE.items()):
         write_run_dir(path / name, controller=name, noise=noise, seed=k, duration=duration)
     (path / "compare.json").write_text(json.dumps(
@@ -217,7 +217,7 @@ id = 2
 initial_position_m = [-1.2, -1.0, 2.0]
 offset_m = [-1.2, -1.0, 0.0]
 """
-"""A small scenario for ``swarm run`` / ``swarm.compare.compare`` (format with
+"""A small scenario for ``swarm run`` / ``swarm.analysis.compare.compare`` (format with
 ``duration``)."""
 
 
@@ -238,7 +238,7 @@ class SyntheticWind:
 
 @dataclass(frozen=True)
 class FakeStateMessage:
-    """The fields of ``swarm.messages.StateMessage`` the view reads, unvalidated (so a
+    """The fields of ``swarm.link.messages.StateMessage`` the view reads, unvalidated (so a
     test can hand the view a malformed one)."""
 
     run_id: str
@@ -282,8 +282,8 @@ class FakeBus:
 
 def make_message(run_id: str, drone_id: int, tick: int, t: float, sample: dict[str, np.ndarray],
                  i: int, leader: bool) -> Any:
-    """A ``swarm.messages.StateMessage`` of drone ``i`` of a synthetic sample."""
-    from swarm.messages import StateMessage
+    """A ``swarm.link.messages.StateMessage`` of drone ``i`` of a synthetic sample."""
+    from swarm.link.messages import StateMessage
 
     return StateMessage(run_id=run_id, drone_id=drone_id, tick=tick, t=t,
                         state=sample["state"][0, i], disturbance=np.zeros(4),

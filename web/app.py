@@ -3,7 +3,7 @@ bus (``swarm replay``, ``swarm web``, ``swarm launch --web``), and configure a l
 source from a scenario.
 
 The parts: :mod:`web.model` (frames, history, events, the source interface),
-:mod:`web.replay` (run and compare directories, on ``swarm.rundir.read_run``),
+:mod:`web.replay` (run and compare directories, on ``swarm.analysis.rundir.read_run``),
 :mod:`web.live` (a bus), :mod:`web.clock` (replay time), :mod:`web.geometry` (meshes
 and layout), :mod:`web.scene` (one swarm's nodes), :mod:`web.camera`, :mod:`web.charts`
 and :mod:`web.view` (the viser scene and panel).
@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 import viser
 
-from swarm import report as swarm_report
+from swarm.analysis import report as swarm_report
+from swarm.engine.sim import controller_name
 from swarm.scenario import Scenario
-from swarm.sim import controller_name
 from web.geometry import drawn_edges
 from web.live import LiveSource
 from web.model import Source
@@ -96,10 +96,10 @@ def scenario_settings(scenario: Any, *, kind: str | None = None,
                       coupling: str = "consensus") -> dict[str, Any]:
     """What the live view takes from a ``swarm.scenario.Scenario`` and the launch's
     controller: ``drone_ids``; ``edges`` (the formation graph to draw, each link once:
-    for a real ``Scenario`` :func:`swarm.report.graph_edges`, pinning to the leader
+    for a real ``Scenario`` :func:`swarm.analysis.report.graph_edges`, pinning to the leader
     included; else its ``formation.edges``); ``leader``; ``controller``
-    (``swarm.sim.controller_name`` of the kind and coupling, as a run directory's
-    manifest names it); ``name``; ``wind_field`` (``swarm.wind.WindField`` of the
+    (``swarm.engine.sim.controller_name`` of the kind and coupling, as a run directory's
+    manifest names it); ``name``; ``wind_field`` (``swarm.model.wind.WindField`` of the
     scenario's wind and seed, when that module imports) and ``scenario`` itself (a real
     ``Scenario`` only: the formation error needs its offsets, frame and path).
 
@@ -132,7 +132,7 @@ def scenario_settings(scenario: Any, *, kind: str | None = None,
     if getattr(scenario, "name", None):
         out["name"] = str(scenario.name)
     try:
-        from swarm.wind import WindField
+        from swarm.model.wind import WindField
 
         out["wind_field"] = WindField(scenario.wind, scenario.seed)
     except (ImportError, AttributeError, TypeError, ValueError):
@@ -159,16 +159,16 @@ def planned_path(scenario: Any, samples: int = 400) -> np.ndarray | None:
     ``samples`` times, ``(samples * N, 3)`` [m] (None without a ``Scenario``).
 
     A slot is the plan plus the drone's offset *from the leader's*, ``p(t) + o_i - o_L``,
-    with the offsets as they stand in the world (:func:`swarm.slots.world_offsets`:
+    with the offsets as they stand in the world (:func:`swarm.formation.slots.world_offsets`:
     turned with the path when ``formation.frame = "path"``), as the engine's
-    ``References`` and :func:`swarm.report.formation_errors` place them: the leader flies
+    ``References`` and :func:`swarm.analysis.report.formation_errors` place them: the leader flies
     the plan itself. Kept on the live source as ``frame_points``; the camera frames the
     swarm as it is, not this.
     """
     if not isinstance(scenario, Scenario):
         return None
-    from swarm.slots import world_offsets
-    from swarm.trajectory import evaluate
+    from swarm.formation.slots import world_offsets
+    from swarm.formation.trajectory import evaluate
 
     t = np.linspace(0.0, scenario.duration_s, samples)
     path = evaluate(scenario.trajectory, t)[:, 0:3]
@@ -218,7 +218,7 @@ def live_main(bus: Any, host: str = "127.0.0.1", port: int = 8080, *,
 
     Args:
         bus: has ``subscribe_states(callback)`` and ``watch_alive(callback)``
-            (``swarm.transport.ZenohBus`` or ``InProcessHub().bus(run_id)``).
+            (``swarm.link.transport.ZenohBus`` or ``InProcessHub().bus(run_id)``).
         host: the address to bind.
         port: the TCP port (0: any free one).
         scenario: the run's ``Scenario``, if known: drone ids, formation edges, leader,

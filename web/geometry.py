@@ -53,7 +53,7 @@ def default_edges(drone_ids: Sequence[int] | np.ndarray, positions: np.ndarray |
                   ) -> list[tuple[int, int]]:
     """Lines to draw between drones when no formation graph is known: neither a manifest
     with edges nor a scenario (whose graph, pinning included, is
-    :func:`swarm.report.graph_edges`). A guess for the eye, not the formation's graph.
+    :func:`swarm.analysis.report.graph_edges`). A guess for the eye, not the formation's graph.
 
     A complete graph for N <= 4; otherwise a nearest-neighbour chain: start at the first
     drone and repeatedly link the nearest drone not yet in the chain.

@@ -1,13 +1,13 @@
 """The live source: the drones on a bus, as the view reads them.
 
 :class:`LiveSource` listens to a bus (anything with ``subscribe_states(callback)`` and
-``watch_alive(callback)``: ``swarm.transport.ZenohBus``, an in-process bus), keeps the
+``watch_alive(callback)``: ``swarm.link.transport.ZenohBus``, an in-process bus), keeps the
 newest message per drone and a rolling history, and counts late, duplicate and dropped
-messages. Status bits are those of the wire format (``swarm.messages.Flags``); the
-formation error is :func:`swarm.report.formation_errors` with the leader the messages
+messages. Status bits are those of the wire format (``swarm.link.messages.Flags``); the
+formation error is :func:`swarm.analysis.report.formation_errors` with the leader the messages
 flag.
 
-Why a tracker of its own, beside ``swarm.lockstep.StateInbox`` (a drone's lock-step
+Why a tracker of its own, beside ``swarm.link.lockstep.StateInbox`` (a drone's lock-step
 buffer, read on one thread, that files states by tick and keeps no counters of gaps) and
 the launcher's ``Recorder`` (the newest tick per drone, for stall and loss detection):
 the view needs what neither keeps (late, duplicate and dropped counts in units of each
@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from swarm import report as swarm_report
-from swarm.messages import Flags
+from swarm.analysis import report as swarm_report
+from swarm.link.messages import Flags
 from swarm.scenario import Scenario
 from web.geometry import default_edges, drawn_edges
 from web.model import Event, Frame, History, SourceStats, WindField, follower_rms, swarm_rms
@@ -40,7 +40,7 @@ __all__ = ["LiveSource", "formation_errors_at"]
 def formation_errors_at(scenario: Scenario, t: np.ndarray, positions: np.ndarray,
                         drone_ids: Sequence[int], leader: np.ndarray) -> np.ndarray:
     """Formation error of some of a scenario's drones, by the definition of
-    :func:`swarm.report.formation_errors`, with the leader given at each sample (a live
+    :func:`swarm.analysis.report.formation_errors`, with the leader given at each sample (a live
     view reads it from the messages' ``LEADER`` flag instead of inferring it).
 
     Args:
@@ -162,7 +162,7 @@ class LiveSource:
             ``stats`` (attribute or method, dict or dataclass) is shown when present.
         drone_ids: the drones to show (None: every drone heard from).
         edges: formation edges (None: the scenario's graph, pinning to the leader
-            included, :func:`swarm.report.graph_edges`; without a scenario a guess,
+            included, :func:`swarm.analysis.report.graph_edges`; without a scenario a guess,
             :func:`web.geometry.default_edges`).
         controller: a name for the panel.
         wind_field: the shared wind field, to show wind arrows (None: no wind shown).

@@ -12,11 +12,12 @@ live in ``swarm``; the sources import them rather than restating them):
 * formation error (the default): the distance of drone i from its slot relative to the
   *current* leader's *actual* position, ``|p_i - (p_L + o_i - o_L)|`` with ``o`` the
   scenario's offsets as they stand in the world (turning with the path when
-  ``formation.frame = "path"``, :func:`swarm.slots.world_offsets`); zero for the leader,
-  NaN for a drone not alive or while there is no leader (:func:`swarm.report.formation_errors`).
+  ``formation.frame = "path"``, :func:`swarm.formation.slots.world_offsets`); zero for the
+  leader, NaN for a drone not alive or while there is no leader
+  (:func:`swarm.analysis.report.formation_errors`).
   Its swarm RMS is over the alive followers, as in ``compare.json``. It needs the
   scenario: a run directory's ``scenario.toml``, or the scenario given to the live source.
-* tracking error: ``|p_i - r_i|`` (:func:`swarm.metrics.error_norm`), each drone against
+* tracking error: ``|p_i - r_i|`` (:func:`swarm.analysis.metrics.error_norm`), each drone against
   its own position reference; its swarm RMS is over the alive drones.
 """
 
@@ -28,7 +29,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from swarm.metrics import error_norm
+from swarm.analysis.metrics import error_norm
 from web.geometry import quat_wxyz_from_euler
 
 __all__ = [
@@ -51,7 +52,7 @@ TRACKING = "tracking"
 def swarm_rms(errors: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
     """Swarm RMS error at each time, over the drones counted then: the charts' RMS curve.
 
-    ``swarm.metrics.swarm_rms`` is the unmasked form (every drone, NaN propagating); a
+    ``swarm.analysis.metrics.swarm_rms`` is the unmasked form (every drone, NaN propagating); a
     chart needs to leave out the dead, the leader and the unknown sample by sample.
 
     Args:
@@ -240,7 +241,7 @@ class SourceStats:
 
 
 class WindField(Protocol):
-    """The shared wind field (``swarm.wind``): air velocity at positions."""
+    """The shared wind field (``swarm.model.wind``): air velocity at positions."""
 
     def velocity(self, t: float, positions: np.ndarray) -> np.ndarray:
         """(M, 3) air velocity [m/s] at (M, 3) positions [m] at time t [s]."""

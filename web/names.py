@@ -1,20 +1,21 @@
 """Controller names as the panel, legends and layer titles show them.
 
-A run's controller is named by ``swarm.sim.controller_name(kind, coupling, n_drones)``:
+A run's controller is named by ``swarm.engine.sim.controller_name(kind, coupling, n_drones)``:
 ``<coupling>_<kind>`` for a formation (``consensus_ladrc``, ``decentralised_pd``, the
-names of ``swarm.compare.CONTROLLERS``), the bare kind for one drone. A replay reads it
+names of ``swarm.analysis.compare.CONTROLLERS``), the bare kind for one drone. A replay reads it
 from the run's ``manifest.json``; a live view is told the kind and coupling of the
 launch (:func:`web.app.scenario_settings`).
 """
 
 from __future__ import annotations
 
-from swarm.compare import CONTROLLERS
-from swarm.consensus import COUPLINGS
+from swarm.analysis.compare import CONTROLLERS
+from swarm.formation.consensus import COUPLINGS
 
 __all__ = ["long_label", "short_label", "split_controller"]
 
-_SHORT = {"consensus": "cons", "decentralised": "dec"}  # one per swarm.consensus.COUPLINGS
+# one per swarm.formation.consensus.COUPLINGS
+_SHORT = {"consensus": "cons", "decentralised": "dec"}
 
 
 def split_controller(controller: str) -> tuple[str, str | None]:

@@ -1,13 +1,13 @@
 """Replays: a run directory, or the runs of a compare run directory, answering for any
 simulation time (the view owns the playback clock, :mod:`web.clock`).
 
-A run directory is read by :func:`swarm.rundir.read_run`, the one reader of the layout
+A run directory is read by :func:`swarm.analysis.rundir.read_run`, the one reader of the layout
 (manifest, metrics, events, the arrays of ``trajectory.npz``); this module checks what
 the view needs of it (the arrays' shapes) and turns every way a directory can be
 malformed into :class:`RunFormatError`, naming the file and what is wrong. The run's
 ``scenario.toml`` (:func:`swarm.scenario.load_scenario`) gives the formation error
-(:func:`swarm.report.formation_errors`) and, when the manifest names no edges, the
-formation graph to draw (:func:`swarm.report.graph_edges`, pinning included).
+(:func:`swarm.analysis.report.formation_errors`) and, when the manifest names no edges, the
+formation graph to draw (:func:`swarm.analysis.report.graph_edges`, pinning included).
 """
 
 from __future__ import annotations
@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from swarm import report as swarm_report
-from swarm.compare import CONTROLLERS
-from swarm.logs import WIDTHS
-from swarm.metrics import error_norm
-from swarm.rundir import RunData, read_run
+from swarm.analysis import report as swarm_report
+from swarm.analysis.compare import CONTROLLERS
+from swarm.analysis.metrics import error_norm
+from swarm.analysis.rundir import RunData, read_run
+from swarm.engine.logs import WIDTHS
 from swarm.scenario import Scenario, load_scenario
 from web.geometry import default_edges, drawn_edges
 from web.model import Event, Frame, History, SourceStats, WindField, follower_rms, swarm_rms
@@ -49,7 +49,7 @@ class RunFormatError(ValueError):
 
 
 def read_run_dir(run_dir: str | Path) -> RunData:
-    """:func:`swarm.rundir.read_run`, with every failure as a :class:`RunFormatError`
+    """:func:`swarm.analysis.rundir.read_run`, with every failure as a :class:`RunFormatError`
     that names the file (and the line of ``events.jsonl``) and what is wrong."""
     path = Path(run_dir)
     for name in ("trajectory.npz", "manifest.json"):
@@ -80,7 +80,7 @@ def _json_culprit(path: Path, exc: json.JSONDecodeError) -> str:
 
 
 def events_from_rows(rows: list[Any]) -> list[Event]:
-    """Events from the rows of ``events.jsonl`` (:func:`swarm.rundir.read_events`), sorted
+    """Events from the rows of ``events.jsonl`` (:func:`swarm.analysis.rundir.read_events`), sorted
     by time. A row that is not an object with a ``kind`` is skipped; a null ``t`` is
     estimated from ``wall``, relative to the first row that has both (else the start)."""
     parsed = []
@@ -133,7 +133,7 @@ class ReplaySource:
     States, references, rotor speeds, winds and formation errors are interpolated
     linearly between logged samples (angles along the short way round); ``alive`` is held
     from the previous sample and also cleared by ``drone_lost`` events. The formation
-    error is computed once, with :func:`swarm.report.formation_errors`, from the run's
+    error is computed once, with :func:`swarm.analysis.report.formation_errors`, from the run's
     ``scenario.toml`` (without one it is unknown: see :attr:`formation_note`).
 
     Args:
@@ -193,7 +193,7 @@ class ReplaySource:
             leader = self.scenario.formation.leader
         self._leader0 = int(leader) if leader is not None else int(self._ids[0])
         # The formation graph: the manifest's (directed pairs), else the scenario's with
-        # its pinning (what swarm.report writes into manifests), else a guess for the eye.
+        # its pinning (what swarm.analysis.report writes into manifests), else a guess for the eye.
         raw_edges = run.manifest.get("edges")
         if raw_edges:
             self._edges = drawn_edges(raw_edges)
@@ -345,7 +345,7 @@ def is_compare_dir(path: str | Path) -> bool:
 
 class CompareSource:
     """The runs of a compare run directory (``swarm compare --out DIR``), on one clock:
-    one per controller of ``swarm.compare.CONTROLLERS`` whose sub-directory exists, in
+    one per controller of ``swarm.analysis.compare.CONTROLLERS`` whose sub-directory exists, in
     that order.
 
     Args:

@@ -1,6 +1,6 @@
 """The live view's steering target: a gizmo (viser's transform controls) that a person
 drags; where it is, the leader is sent, as position setpoints of the steering stream
-(:mod:`swarm.steering` checks and limits them in the drone, and logs each one applied).
+(:mod:`swarm.formation.steering` checks and limits them in the drone, and logs each one applied).
 
 While it is dragged it sends at most one setpoint every ``min_interval_s``, and always
 one where the drag ends.
@@ -15,9 +15,10 @@ from typing import Any
 import numpy as np
 import viser
 
-from swarm import trajectory
-from swarm.messages import SetpointKind, SteerMessage
+from swarm.formation import trajectory
+from swarm.link.messages import SteerMessage
 from swarm.scenario import Scenario
+from swarm.setpoints import SetpointKind
 
 
 class SteerTarget:

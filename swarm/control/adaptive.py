@@ -80,7 +80,7 @@ from swarm.control.layout import (
     T_THETA,
     T_Z,
 )
-from swarm.dynamics import P_G, Vehicle
+from swarm.model.dynamics import P_G, Vehicle
 from swarm.ranges import check_ranges, spec
 
 # This kind's gains, g[G_X:G_X + 8].

@@ -56,7 +56,7 @@ from swarm.control.layout import (
     T_Z,
 )
 from swarm.control.smc import known_terms_kernel
-from swarm.dynamics import Vehicle
+from swarm.model.dynamics import Vehicle
 from swarm.ranges import check_ranges, spec
 
 # Gains from G_X (swarm.control.layout): three channel groups (altitude; pitch and

@@ -24,32 +24,22 @@ Inner loops, per drone, one of:
 - **Compensated PD** (:mod:`swarm.control.pd`): ``u = I (kp e + kd e' - known terms)``
   for the angles and ``u1 = m (kp e + kd e' + g + K6 z'/m) / (cos(theta) cos(phi))``.
 
-Then attitude-first allocation to rotor speeds (:func:`swarm.dynamics.allocate_kernel`).
+Then attitude-first allocation to rotor speeds (:func:`swarm.model.dynamics.allocate_kernel`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
 
 import numba
 import numpy as np
 
-from swarm.control import kinds
 from swarm.control.adaptive import (
-    AdaptiveGains,
     adaptive_inner,
     adaptive_update,
-    init_adaptive,
-    pack_adaptive,
 )
 from swarm.control.backstepping import (
-    BacksteppingGains,
     backstepping_inner,
-    init_backstepping,
-    pack_backstepping,
 )
 from swarm.control.kinds import (
     K_ADAPTIVE,
@@ -65,10 +55,8 @@ from swarm.control.kinds import (
     python_step,
 )
 from swarm.control.ladrc import (
-    LadrcGains,
     correct_kernel,
     law_kernel,
-    observer_gains,
     predict_kernel,
 )
 from swarm.control.layout import (
@@ -92,9 +80,6 @@ from swarm.control.layout import (
     G_TILT,
     G_TILTCOMP,
     G_WC_Z,
-    G_X,
-    N_CSTATE,
-    N_GAINS,
     R_AX,
     R_AY,
     R_AZ,
@@ -110,7 +95,6 @@ from swarm.control.layout import (
     S_POS_OBS,
     S_PREV_ERR,
     S_WSUM,
-    S_X,
     T_DDZ,
     T_DZ,
     T_PHI,
@@ -130,17 +114,13 @@ from swarm.control.layout import (
     X_Y,
     X_Z,
 )
-from swarm.control.mpc import MpcGains
-from swarm.control.pd import PdGains
+from swarm.control.mpc import G_MPC_EVERY, S_MPC_ACC, S_MPC_WAIT
 from swarm.control.scheduled import (
-    ScheduleGains,
-    init_scheduled,
-    pack_scheduled,
     scheduled_inner,
     scheduled_update,
 )
-from swarm.control.smc import SmcGains, init_smc, pack_smc, smc_inner
-from swarm.dynamics import (
+from swarm.control.smc import smc_inner
+from swarm.model.dynamics import (
     P_ARM,
     P_G,
     P_IR,
@@ -153,179 +133,9 @@ from swarm.dynamics import (
     P_K6,
     P_MASS,
     P_WMAX,
-    Vehicle,
     allocate_kernel,
     mix_kernel,
 )
-from swarm.ranges import check_ranges, spec
-
-CONTROLLERS = kinds.BUILTIN  # the built-in kinds (a user's register too: kinds.names())
-# the kinds with observers, which can use the position observer
-LESO_KINDS = ("ladrc", "adaptive_ladrc", "scheduled_ladrc", "mpc")
-# The mpc kind's own slots: samples between solves; its state: samples left until the
-# next solve, and the command it holds (2) [m/s^2].
-G_MPC_EVERY = G_X
-S_MPC_WAIT, S_MPC_ACC = S_X, S_X + 1
-OBSERVER_MIN_RAD_S = 0.01  # the slowest LESO bandwidth a scenario may set [rad/s]
-
-
-
-@dataclass(frozen=True)
-class PositionGains:
-    """Outer PD position loop (the paper: kp = kd = 5 on x and y)."""
-
-    kp: float = spec(5.0, lo=1e-3, hi=1e3, unit="1/s^2",  # [1/s^2]
-                     doc="proportional gain on position")
-    kd: float = spec(5.0, lo=1e-3, hi=1e3, unit="1/s",  # [1/s]
-                     doc="derivative gain on position")
-    tilt_max_deg: float = spec(30.0, lo=1.0, hi=89.0, unit="deg",  # [deg]
-                               doc="limit on the commanded pitch and roll")
-    # Not in the paper: a LESO on x and y that estimates the horizontal total disturbance
-    # (wind, drag, d(t)) and cancels it in the outer loop; 0 = off (the paper's PD).
-    # Used by the LADRC controller only (the PD baseline has no observer).
-    observer_omega_o: float = spec(0.0, lo=0.0, hi=500.0, unit="rad/s",  # [rad/s]
-                                   doc="bandwidth of a LESO on x and y that cancels the "
-                                       "horizontal disturbance (not in the paper; 0: "
-                                       "off; LADRC only)")
-
-    def __post_init__(self) -> None:
-        if not self.kp > 0:
-            raise ValueError(f"kp: must be > 0, got {self.kp}")
-        if not self.kd > 0:
-            raise ValueError(f"kd: must be > 0, got {self.kd}")
-        if not 0 < self.tilt_max_deg < 90:
-            raise ValueError(f"tilt_max_deg: must be in (0, 90), got {self.tilt_max_deg}")
-        if self.observer_omega_o < 0:
-            raise ValueError(f"observer_omega_o: must be >= 0, got {self.observer_omega_o}")
-        check_ranges(self)
-        if 0 < self.observer_omega_o < OBSERVER_MIN_RAD_S:  # (slower is no observer at all)
-            raise ValueError(f"observer_omega_o: {self.observer_omega_o:g} is neither 0 (off) "
-                             f"nor in [{OBSERVER_MIN_RAD_S:g}, 500] rad/s")
-
-
-@dataclass(frozen=True)
-class LadrcSet:
-    """LADRC gains per inner channel (the paper's values by default)."""
-
-    z: LadrcGains = field(default_factory=lambda: LadrcGains(2.99, 10.0))
-    theta: LadrcGains = field(default_factory=lambda: LadrcGains(30.0, 90.0))
-    phi: LadrcGains = field(default_factory=lambda: LadrcGains(30.0, 90.0))
-    psi: LadrcGains = field(default_factory=lambda: LadrcGains(15.0, 45.0))
-    gravity_feedforward: bool = True  # -g as a known term (else the LESO estimates it)
-    tilt_compensation: bool = True  # altitude b0 = cos(theta) cos(phi) / m (else 1/m)
-
-    def channels(self) -> tuple[LadrcGains, LadrcGains, LadrcGains, LadrcGains]:
-        """The four channels in input order (u1 altitude, u2 pitch, u3 roll, u4 yaw)."""
-        return (self.z, self.theta, self.phi, self.psi)
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Everything one drone's flight controller needs."""
-
-    kind: str = spec("ladrc", doc="the flight controller: one of "
-                     f"{', '.join(kinds.BUILTIN)}, or a kind a user registered "
-                     "(swarm.control.kinds.register; its table: [controller.<kind>])")
-    position: PositionGains = field(default_factory=PositionGains)
-    ladrc: LadrcSet = field(default_factory=LadrcSet)
-    pd: PdGains = field(default_factory=PdGains)
-    adaptive_ladrc: AdaptiveGains = field(default_factory=AdaptiveGains)  # + [controller.ladrc]
-    scheduled_ladrc: ScheduleGains = field(default_factory=ScheduleGains)  # + [controller.ladrc]
-    smc: SmcGains = field(default_factory=SmcGains)
-    backstepping: BacksteppingGains = field(default_factory=BacksteppingGains)
-    mpc: MpcGains = field(default_factory=MpcGains)  # + [controller.ladrc] inner loops
-    # The [controller.<kind>] tables of registered kinds: (kind, its params) pairs.
-    custom: tuple[tuple[str, Any], ...] = field(default=(), metadata={"tables": True})
-
-    def __post_init__(self) -> None:
-        kinds.code(self.kind)  # (a ValueError naming the kinds there are)
-
-    @staticmethod
-    def extra_tables() -> dict[str, type]:
-        """The tables a scenario's [controller] may hold besides its fields: each
-        registered kind's parameters."""
-        return {k.name: k.params for k in kinds.registered().values() if k.params is not None}
-
-    def params_of(self, kind: str) -> Any:
-        """The parameters of registered ``kind``: its table, else its defaults (None if
-        it has no parameters)."""
-        for name, params in self.custom:
-            if name == kind:
-                return params
-        cls = kinds.registered()[kind].params
-        return None if cls is None else cls()
-
-    def packed(self, vehicle: Vehicle, dt: float) -> np.ndarray:
-        """Gains as the ``(N_GAINS,)`` vector the kernel reads, nominal ``b0`` resolved."""
-        g = np.zeros(N_GAINS)
-        g[G_KIND] = kinds.code(self.kind)
-        g[G_POS_KP], g[G_POS_KD] = self.position.kp, self.position.kd
-        g[G_TILT] = math.radians(self.position.tilt_max_deg)
-        ix, iy, iz = vehicle.inertia_kg_m2
-        nominal = (1.0 / vehicle.mass_kg, 1.0 / ix, 1.0 / iy, 1.0 / iz)
-        for c, (ch, b0) in enumerate(zip(self.ladrc.channels(), nominal, strict=True)):
-            g[G_CH + 5 * c : G_CH + 5 * c + 5] = (
-                ch.omega_c, b0 if ch.b0 is None else ch.b0, *ch.observer_gains(dt))
-        g[G_GFF] = float(self.ladrc.gravity_feedforward)
-        g[G_TILTCOMP] = float(self.ladrc.tilt_compensation)
-        g[G_PD_KP], g[G_PD_KD] = self.pd.kp, self.pd.kd
-        g[G_PD_ERR] = float(self.pd.derivative == "error")
-        wo = self.position.observer_omega_o
-        if wo > 0 and self.kind in LESO_KINDS:
-            g[G_POS_OBS] = 1.0
-            g[G_POS_OBS + 1 : G_POS_OBS + 4] = observer_gains(wo, dt)
-        if self.kind in _OWN_TABLES:  # (after the LADRC channels: a variant reads them)
-            _OWN_TABLES[self.kind][0](getattr(self, self.kind), vehicle, dt, g)
-        return g
-
-    def check_rate(self, dt: float) -> None:
-        """Raise ``ValueError("controller.<key>: ...")`` if this kind cannot run at
-        sample time ``dt`` [s]."""
-        if self.kind == "mpc":
-            try:
-                self.mpc.samples_per_solve(dt)
-            except ValueError as exc:
-                raise ValueError(f"controller.mpc.{exc}") from None
-
-    def initial_state(self, x0: np.ndarray, g: np.ndarray) -> np.ndarray:
-        """Controller states ``(M, N_CSTATE)`` of drones at rest at ``x0 (M, 12)`` flying
-        this config with packed gains ``g (M, N_GAINS)``."""
-        c = initial_controller_state(x0)
-        if self.kind in _OWN_TABLES:
-            _OWN_TABLES[self.kind][1](x0, g, c)
-        return c
-
-
-def _pack_mpc(gains: MpcGains, vehicle: Vehicle, dt: float, g: np.ndarray) -> None:
-    g[..., G_MPC_EVERY] = gains.samples_per_solve(dt)
-
-
-def _init_mpc(x0: np.ndarray, g: np.ndarray, c: np.ndarray) -> None:
-    c[..., S_MPC_WAIT] = 0.0  # solve at the first sample
-    c[..., S_MPC_ACC:S_MPC_ACC + 2] = 0.0
-
-
-# A built-in kind with a table of its own: how it packs its gains and starts its state.
-_OWN_TABLES: dict[str, tuple[Callable[..., None], Callable[..., None]]] = {
-    "adaptive_ladrc": (pack_adaptive, init_adaptive),
-    "scheduled_ladrc": (pack_scheduled, init_scheduled),
-    "smc": (pack_smc, init_smc),
-    "backstepping": (pack_backstepping, init_backstepping),
-    "mpc": (_pack_mpc, _init_mpc),
-}
-
-
-def initial_controller_state(x0: np.ndarray) -> np.ndarray:
-    """Controller states ``(..., N_CSTATE)`` for drones starting at rest at ``x0 (..., 12)``:
-    each observer at its first measurement, no previous error (NaN)."""
-    x0 = np.asarray(x0, dtype=np.float64)
-    c = np.zeros((*x0.shape[:-1], N_CSTATE))
-    for ch, col in enumerate((2, 6, 7, 8)):  # z, theta, phi, psi
-        c[..., 3 * ch] = x0[..., col]
-    c[..., S_PREV_ERR : S_PREV_ERR + 4] = np.nan
-    c[..., S_POS_OBS] = x0[..., 0]
-    c[..., S_POS_OBS + 3] = x0[..., 1]
-    return c
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -7,7 +7,7 @@ the position observer); a kind with parameters or state of its own lays them out
 free regions from ``G_X`` and ``S_X`` (in its own module, by names relative to these).
 """
 
-# The drone's state as the kernels read it (swarm.dynamics' layout).
+# The drone's state as the kernels read it (swarm.model.dynamics' layout).
 X_X, X_Y, X_Z, X_VX, X_VY, X_VZ = range(6)  # position [m], velocity [m/s], world frame
 X_THETA, X_PHI, X_PSI, X_DTHETA, X_DPHI, X_DPSI = range(6, 12)  # angles [rad], rates
 

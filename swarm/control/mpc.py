@@ -34,8 +34,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.dynamics import Vehicle
+from swarm.control.layout import G_X, S_X
+from swarm.model.dynamics import Vehicle
 from swarm.ranges import check_ranges, spec
+
+# The kind's own slots: samples between solves; its state: samples left until the next
+# solve, and the command it holds (2) [m/s^2].
+G_MPC_EVERY = G_X
+S_MPC_WAIT, S_MPC_ACC = S_X, S_X + 1
 
 OCTAGON = 8  # the sides of the polygon inscribed in the acceleration limit
 
@@ -159,3 +165,14 @@ class Mpc:
         return {"solve_us": {"median": float(np.median(s)), "p99": float(np.quantile(s, 0.99)),
                              "max": float(s.max()), "count": int(s.size)},
                 "failures": self.failures}
+
+
+def pack_mpc(gains: MpcGains, vehicle: Vehicle, dt: float, g: np.ndarray) -> None:
+    """Write the kind's own gains into ``g``: the samples between solves."""
+    g[..., G_MPC_EVERY] = gains.samples_per_solve(dt)
+
+
+def init_mpc(x0: np.ndarray, g: np.ndarray, c: np.ndarray) -> None:
+    """Start the kind's own state: solve at the first sample, no command held."""
+    c[..., S_MPC_WAIT] = 0.0
+    c[..., S_MPC_ACC:S_MPC_ACC + 2] = 0.0

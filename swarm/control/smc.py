@@ -1,7 +1,7 @@
 """Sliding mode control with a boundary layer on the four inner channels.
 
 Each inner channel (altitude, pitch, roll, yaw) is second order in the paper's model
-(:mod:`swarm.dynamics`)::
+(:mod:`swarm.model.dynamics`)::
 
     y'' = F(x) + b u + d
 
@@ -74,7 +74,7 @@ from swarm.control.layout import (
     T_THETA,
     T_Z,
 )
-from swarm.dynamics import (
+from swarm.model.dynamics import (
     P_ARM,
     P_G,
     P_IR,

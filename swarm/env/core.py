@@ -1,5 +1,5 @@
 """The batched core of the formation environments: ``B`` copies of one scenario (each its
-own wind draw) stepped as one :class:`swarm.sim.DroneSet`, with every per-agent quantity
+own wind draw) stepped as one :class:`swarm.engine.sim.DroneSet`, with every per-agent quantity
 an array over ``(B, N)``, and the per-decision arithmetic (errors, distances,
 termination, reward, observations) compiled in :mod:`swarm.env.kernels`, so that a
 decision costs a handful of calls whatever the number of agents and copies.
@@ -10,8 +10,8 @@ observation, the action, the state and the reward are documented in
 
 One decision is ``every = physics rate / decision_hz`` ticks. The references are
 recomputed every ``comm_every`` ticks from the exchanged states exactly as
-:func:`swarm.sim.fly` does (the same :func:`swarm.references.pva_rows_kernel`, the
-same :func:`swarm.references.reference_kernel` modes), so a zero correction flies
+:func:`swarm.engine.sim.fly` does (the same :func:`swarm.formation.references.pva_rows_kernel`, the
+same :func:`swarm.formation.references.reference_kernel` modes), so a zero correction flies
 ``swarm run`` to round-off. A decision shorter than an exchange period advances a slice
 of the exchange's plan with its extrapolation re-based at the slice's start
 (``D + D' tau + D'' tau^2 / 2`` evaluated there): the same reference, up to round-off.
@@ -27,9 +27,10 @@ from typing import Literal
 import numpy as np
 from gymnasium import spaces
 
-from swarm import consensus
 from swarm.control.layout import CMD_ATTITUDE, CMD_REFERENCE, CMD_ROTORS, G_COMMAND, S_CMD
 from swarm.control.layout import S_POS_OBS as _S_POS_OBS
+from swarm.engine.logs import Logs
+from swarm.engine.sim import DroneSet
 from swarm.env.kernels import (
     R_ALIVE,
     R_CRASH,
@@ -40,9 +41,8 @@ from swarm.env.kernels import (
     reward_kernel,
     terminate_kernel,
 )
-from swarm.envelope import BREACHES
-from swarm.logs import Logs
-from swarm.references import (
+from swarm.formation import consensus
+from swarm.formation.references import (
     N_BASE,
     REF_CONSENSUS,
     REF_CONSENSUS_PV,
@@ -50,11 +50,11 @@ from swarm.references import (
     References,
     pva_rows_kernel,
 )
+from swarm.formation.slots import slots_kernel
+from swarm.model.envelope import BREACHES
+from swarm.model.wind import WindField
+from swarm.model.wind.kernel import SOURCE_ALL, velocity_batch
 from swarm.scenario import Scenario
-from swarm.sim import DroneSet
-from swarm.slots import slots_kernel
-from swarm.wind import WindField
-from swarm.wind.kernel import SOURCE_ALL, velocity_batch
 
 ActionMode = Literal["reference", "attitude", "rotor"]
 ACTION_MODES: tuple[ActionMode, ...] = ("reference", "attitude", "rotor")

@@ -28,9 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from swarm.analysis.rundir import dumps
 from swarm.env.kernels import R_COLLISION
 from swarm.env.vector import FormationVectorEnv
-from swarm.rundir import dumps
 
 
 @dataclass(frozen=True)

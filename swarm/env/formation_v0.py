@@ -54,7 +54,7 @@ its ``rate_max_rad_s``:
 ====  ==========================================  =========  =======================
 
 The formation error of a follower is its distance vector from its slot relative to the
-current leader's actual position (as :func:`swarm.report.formation_errors` measures it);
+current leader's actual position (as :func:`swarm.analysis.report.formation_errors` measures it);
 the leader's is its error from its own slot on the plan (so that it, too, has something
 to track). Neighbours are the agent's talkers and listeners in the scenario's graph, up
 to ``k_neighbours`` (default ``min(6, N - 1)``), or, with ``comm_radius_m``, any live
@@ -266,3 +266,12 @@ def env(**options: Any) -> Any:
     """The AEC form: out-of-bounds actions clipped, the call order enforced."""
     e = wrappers.ClipOutOfBoundsWrapper(raw_env(**options))
     return wrappers.OrderEnforcingWrapper(e)
+
+
+def warm() -> None:
+    """Load (compiling if need be) what the environment calls: a reset and one step of its
+    default scenario (``swarm warmup --parts env``)."""
+    e = parallel_env(max_cycles=2)
+    e.reset(seed=0)
+    e.step({a: e.action_space(a).sample() * 0 for a in e.agents})
+    e.close()

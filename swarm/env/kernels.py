@@ -12,7 +12,7 @@ import math
 import numba
 import numpy as np
 
-from swarm.references import REF_CONSENSUS, REF_TRAJECTORY
+from swarm.formation.references import REF_CONSENSUS, REF_TRAJECTORY
 
 OWN_WIDTH = 17  # the agent's own part of an observation (formation_v0's layout)
 NEIGHBOUR_WIDTH = 7  # per neighbour: relative position, relative velocity, mask

@@ -1,8 +1,8 @@
 """``render_mode="human"``: the project's viser web view (:mod:`web`) of an environment's
 first copy, live, in the browser.
 
-Each decision publishes every drone's state as a :class:`~swarm.messages.StateMessage`
-on an in-process bus (:mod:`swarm.transport.memory`: no socket of its own), which a
+Each decision publishes every drone's state as a :class:`~swarm.link.messages.StateMessage`
+on an in-process bus (:mod:`swarm.link.transport.memory`: no socket of its own), which a
 :class:`web.live.LiveSource` reads exactly as it reads a launch's Zenoh bus: so the view
 charts the formation error as the run directory defines it, with the tracking error as a
 second series. A terminated agent's message carries the ``CRASHED`` flag, the current
@@ -24,9 +24,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from swarm.messages import Flags, StateMessage
+from swarm.link.messages import Flags, StateMessage
+from swarm.link.transport.memory import InProcessHub
 from swarm.scenario import Scenario
-from swarm.transport.memory import InProcessHub
 
 RUN_ID = "formation_v0"
 _BEHIND_S = 0.25  # further behind the simulation than this: stop trying to catch up [s]

@@ -1,0 +1,176 @@
+"""Run directories: what every run leaves on disk, and how to read it back.
+
+Layout of ``runs/<time>-<scenario>/`` (documented in the README)::
+
+    scenario.toml     the scenario as run, every value explicit
+    manifest.json     seed, controller, drone ids, leader, edges, versions, command, host
+    trajectory.npz    t (T,), the logged arrays of :class:`swarm.engine.logs.Logs` (T, N, ...),
+                      alive (T, N), drone_ids (N,)
+    metrics.json      the run's metrics
+    events.jsonl      one JSON object per line: t, wall, kind, drone_id, detail
+    plots/*.png       report plots
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import math
+import os
+import platform
+import socket
+import sys
+import time
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from swarm.engine import logs
+from swarm.scenario import Scenario, scenario_to_toml
+
+ARRAYS = ("t", *logs.NAMES, "alive", "drone_ids")  # trajectory.npz
+
+
+def default_run_dir(scenario_name: str, root: str | Path = "runs", tag: str = "") -> Path:
+    """``runs/<YYYYmmdd-HHMMSS>-<scenario>[-tag]``, made unique if it exists."""
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path(root) / f"{stamp}-{scenario_name}{'-' + tag if tag else ''}"
+    path, k = base, 1
+    while path.exists():
+        k += 1
+        path = Path(f"{base}-{k}")
+    return path
+
+
+def versions() -> dict[str, str]:
+    """Versions of this package and the libraries that shape its numbers."""
+    out = {"python": platform.python_version()}
+    for name in ("ladrc-swarm", "numpy", "scipy", "numba", "eclipse-zenoh", "viser",
+                 "pettingzoo", "matplotlib"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def manifest(scenario: Scenario, controller: str, engine: str, edges: list[list[int]],
+             **extra: object) -> dict:
+    """The manifest of a run: enough to say exactly what ran, where and how."""
+    return {
+        "scenario": scenario.name,
+        "controller": controller,
+        "engine": engine,
+        "seed": scenario.seed,
+        "drone_ids": list(scenario.drone_ids),
+        "leader": scenario.formation.leader,
+        "edges": edges,
+        "dt_s": scenario.dt_s,
+        "log_hz": scenario.log_hz,
+        "comm_hz": scenario.comm_hz,
+        "disturbance_reading": scenario.disturbance.reading
+        if scenario.disturbance.enabled else None,
+        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
+        "time": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "versions": versions(),
+        **extra,
+    }
+
+
+class EventLog:
+    """Append-only ``events.jsonl``, flushed per event so a crash keeps what was said."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._f = path.open("a", encoding="utf-8")
+        self.events: list[dict] = []
+
+    def add(self, kind: str, t: float | None = None, drone_id: int | None = None,
+            detail: str = "", **extra: object) -> dict:
+        ev = {"t": t, "wall": time.time(), "kind": kind, "drone_id": drone_id,
+              "detail": detail, **extra}
+        self._f.write(dumps(ev, indent=None) + "\n")
+        self._f.flush()
+        self.events.append(ev)
+        return ev
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def write_trajectory(path: Path, **arrays: np.ndarray) -> None:
+    """Write ``trajectory.npz`` atomically (a temp file then a rename)."""
+    missing = [k for k in ARRAYS if k not in arrays]
+    if missing:
+        raise ValueError(f"trajectory arrays missing: {missing}")
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]
+    tmp.replace(path)
+
+
+def write_json(path: Path, obj: object) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(dumps(obj) + "\n")
+    tmp.replace(path)
+
+
+def dumps(obj: object, indent: int | None = 2) -> str:
+    """Strict JSON (RFC 8259): numpy values as plain numbers, and a non-finite float
+    (NaN, infinity: "no value") as ``null``, never as ``NaN`` or ``Infinity``."""
+    return json.dumps(_strict(obj), indent=indent, allow_nan=False)
+
+
+def _strict(o: object) -> object:
+    if isinstance(o, dict):
+        return {k: _strict(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_strict(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _strict(o.tolist())
+    if isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    if o is None or isinstance(o, str | int | float | bool):
+        return o
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def write_scenario(path: Path, scenario: Scenario) -> None:
+    path.write_text(scenario_to_toml(scenario))
+
+
+@dataclass
+class RunData:
+    """A run directory read back."""
+
+    path: Path
+    manifest: dict
+    metrics: dict
+    events: list[dict]
+    arrays: dict[str, np.ndarray]
+
+
+def read_run(path: str | Path) -> RunData:
+    """Read a run directory (the web view's replay and the tests use this)."""
+    path = Path(path)
+    if not (path / "trajectory.npz").exists():
+        raise FileNotFoundError(f"{path}: not a run directory (no trajectory.npz)")
+    with np.load(path / "trajectory.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    man = json.loads((path / "manifest.json").read_text())
+    met_path = path / "metrics.json"
+    met = json.loads(met_path.read_text()) if met_path.exists() else {}
+    return RunData(path, man, met, read_events(path / "events.jsonl"), arrays)
+
+
+def read_events(path: Path) -> list[dict]:
+    """The events of an ``events.jsonl`` (none if there is no file)."""
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
