@@ -46,6 +46,7 @@ from swarm.control import kinds
 from swarm.engine import warmup
 from swarm.engine.sim import DroneSet
 from swarm.formation import consensus, steering
+from swarm.formation.consensus import Coupling
 from swarm.formation.references import References, as_told
 from swarm.formation.steering import Steering, SteerStats, check
 from swarm.link.agent_flags import DroneExit, add_agent_arguments
@@ -85,7 +86,7 @@ class DroneOptions:
     out: Path  # the run directory; this drone writes under out/drones/<id>/
     endpoints: Endpoints = field(default_factory=Endpoints)
     realtime: bool = False
-    coupling: str = "consensus"
+    coupling: Coupling = "consensus"
     kind: str | None = None  # inner loops; None = the scenario's
     stall_timeout_s: float = 10.0  # give up waiting for neighbours after this [s]
     star: bool = False  # take neighbours' states from the launcher's combined tick messages

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from swarm import scenario as scn
-from swarm.ranges import CHOICES, DOC, RANGE, UNIT, fmt, range_text
+from swarm.ranges import DOC, RANGE, UNIT, choices_of, fmt, range_text
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "docs" / "scenarios.md"
@@ -54,7 +54,8 @@ def _type_text(tp: Any) -> str:
         else:
             text = "[" + ", ".join(_type_text(a) for a in args) + "]"
     else:
-        text = {float: "float", int: "int", str: "string", bool: "bool"}.get(tp, str(tp))
+        text = ("string" if typing.get_origin(tp) is typing.Literal else
+                {float: "float", int: "int", str: "string", bool: "bool"}.get(tp, str(tp)))
     return f"{text}, optional" if optional else text
 
 
@@ -139,8 +140,8 @@ def _walk(cls: type, prefix: str, header: str, instance: Any, tables: list[Table
             comment = comment[:m.start()].strip() if m else comment
         if RANGE in f.metadata:
             rng = range_text(*f.metadata[RANGE], "")
-        elif CHOICES in f.metadata:
-            rng = " | ".join(f'"{c}"' for c in f.metadata[CHOICES])
+        elif f.name in choices_of(cls):
+            rng = " | ".join(f'"{c}"' for c in choices_of(cls)[f.name])
         else:
             rng = "—"
         doc = f.metadata.get(DOC) or comment or above

@@ -7,18 +7,19 @@ import argparse
 import contextlib
 import sys
 import time
+import typing
 from dataclasses import replace
 from pathlib import Path
 
 from swarm.control import kinds
-from swarm.formation.consensus import COUPLINGS
+from swarm.formation.consensus import COUPLINGS, Coupling
 from swarm.link.agent_flags import add_agent_arguments
 from swarm.link.transport import add_endpoint_arguments
 from swarm.model.envelope import DivergenceError
-from swarm.scenario import FORMATION_LAWS, Scenario, ScenarioError, load_scenario
+from swarm.scenario import FORMATION_LAWS, FormationLaw, Scenario, ScenarioError, load_scenario
 
 
-def load(path: str, law: str | None = None, coupling: str = "consensus") -> Scenario:
+def load(path: str, law: str | None = None, coupling: Coupling = "consensus") -> Scenario:
     """The scenario at ``path``, its formation law replaced by ``law`` if given; a
     CliError if ``coupling`` cannot fly it."""
     from swarm.formation.references import DECENTRALISED_NEEDS_A_PLAN
@@ -27,12 +28,14 @@ def load(path: str, law: str | None = None, coupling: str = "consensus") -> Scen
     if coupling == "decentralised" and s.formation.plan == "leader":
         raise CliError(f"{path}: {DECENTRALISED_NEEDS_A_PLAN}")
     try:
-        return s if law is None else replace(s, formation=replace(s.formation, law=law))
+        # (checked there: a ValueError naming the choices)
+        new = replace(s.formation, law=typing.cast(FormationLaw, law)) if law else None
+        return s if new is None else replace(s, formation=new)
     except ValueError as exc:
         raise CliError(f"--law: {exc}") from None
 
 
-def run_main(scenario_path: str, controller: str | None, coupling: str, out: str | None,
+def run_main(scenario_path: str, controller: str | None, coupling: Coupling, out: str | None,
              plots: bool, law: str | None = None, steer: str | None = None) -> Path:
     """``swarm run``: the in-process engine; writes and returns the run directory.
     ``steer``: a ``steering.jsonl`` to replay (a launch's, say)."""

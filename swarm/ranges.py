@@ -5,6 +5,12 @@ closed range ``[lo, hi]`` a real small-quadrotor scenario can have::
 
     mass_kg: float = spec(0.2, lo=0.01, hi=50.0, unit="kg", doc="m, the whole vehicle")
 
+A field with a few choices is annotated with a ``Literal`` (its choices, stated once,
+:func:`choices_of`)::
+
+    Shear = Literal["none", "power", "log"]
+    shear: Shear = spec("none", doc="mean-wind profile with altitude")
+
 :func:`check_ranges` (called from the dataclasses' ``__post_init__``) refuses a value
 outside with a message that starts with the field name, so the scenario loader can put
 the file and the key path in front of it::
@@ -19,18 +25,25 @@ quadrotor has (an arm of 1e9 m, a drag of 1e300) from flying the engine into NaN
 from __future__ import annotations
 
 import dataclasses
+import numbers
+import typing
 from decimal import Decimal
 from typing import Any
 
 MAX_DRONE_ID = 0xFFFF
 """The largest drone id: ids travel as 16 bits (:mod:`swarm.link.messages`)."""
 
-RANGE, UNIT, DOC, CHOICES = "range", "unit", "doc", "choices"
+
+def names_drone(drones: tuple[int, ...], drone_id: int) -> bool:
+    """Whether a key's list of ``drones`` (a gust's, a push's, a plant's) takes in drone
+    ``drone_id``: an empty list names every drone."""
+    return not drones or drone_id in drones
+
+RANGE, UNIT, DOC = "range", "unit", "doc"
 
 
 def spec(default: Any = dataclasses.MISSING, *, doc: str, unit: str = "",
          lo: float | None = None, hi: float | None = None,
-         choices: tuple[str, ...] | None = None,
          default_factory: Any = dataclasses.MISSING, **metadata: Any) -> Any:
     """A dataclass field with its documentation and, given ``lo`` and ``hi``, its range.
 
@@ -42,8 +55,6 @@ def spec(default: Any = dataclasses.MISSING, *, doc: str, unit: str = "",
         raise TypeError("spec: give both lo and hi, or neither")
     if lo is not None:
         meta[RANGE] = (lo, hi)
-    if choices is not None:
-        meta[CHOICES] = choices
     if default_factory is not dataclasses.MISSING:
         return dataclasses.field(default_factory=default_factory, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -80,18 +91,35 @@ def _check(name: str, value: Any, lo: float, hi: float, unit: str) -> None:
         for i, v in enumerate(value):
             _check(f"{name}[{i}]", v, lo, hi, unit)
         return
-    # `not lo <= v <= hi` also refuses NaN.
-    if not lo <= value <= hi:
-        raise ValueError(f"{name}: {fmt(value)} is outside {range_text(lo, hi, unit)}")
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name}: expected a number, got {value!r}")
+    x = typing.cast(float, value)
+    # `not lo <= x <= hi` also refuses NaN.
+    if not lo <= x <= hi:
+        raise ValueError(f"{name}: {fmt(x)} is outside {range_text(lo, hi, unit)}")
+
+
+def choices_of(cls: type) -> dict[str, tuple[Any, ...]]:
+    """The choices of each field of dataclass ``cls`` annotated with a ``Literal`` (or an
+    alias of one), by field name."""
+    if cls not in _CHOICES:  # (once a class: every __post_init__ asks)
+        hints = typing.get_type_hints(cls)
+        _CHOICES[cls] = {f.name: typing.get_args(hints[f.name]) for f in dataclasses.fields(cls)
+                         if typing.get_origin(hints[f.name]) is typing.Literal}
+    return _CHOICES[cls]
+
+
+_CHOICES: dict[type, dict[str, tuple[Any, ...]]] = {}
 
 
 def check_ranges(obj: Any) -> None:
     """Raise ``ValueError("<field>: <value> is outside [lo, hi] unit")`` for the first
-    field of dataclass instance ``obj`` whose value leaves its :func:`spec` range, or
-    ``ValueError("<field>: expected one of 'a', 'b', got 'c'")`` for one not among its
-    choices."""
+    field of dataclass instance ``obj`` whose value leaves its :func:`spec` range (or is
+    not a number), or ``ValueError("<field>: expected one of 'a', 'b', got 'c'")`` for one
+    not among its ``Literal``'s choices."""
+    options = choices_of(type(obj))
     for f in dataclasses.fields(obj):
-        choices = f.metadata.get(CHOICES)
+        choices = options.get(f.name)
         if choices is not None and getattr(obj, f.name) not in choices:
             listed = ", ".join(repr(c) for c in choices)
             raise ValueError(f"{f.name}: expected one of {listed}, got "

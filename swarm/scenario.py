@@ -23,22 +23,27 @@ import typing
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from swarm import setpoints
 from swarm.control.config import ControllerConfig
 from swarm.model.dynamics import Vehicle
 from swarm.model.envelope import Envelope
 from swarm.model.wind import WindConfig
-from swarm.ranges import MAX_DRONE_ID, check_ranges, fmt, spec
+from swarm.ranges import MAX_DRONE_ID, check_ranges, fmt, names_drone, spec
 
-TRAJECTORIES = ("hover", "waypoints", "circle", "lemniscate")
-LEADER_LOSS_POLICIES = ("successor", "hold")
-FORMATION_LAWS = ("pva", "pv")
+TrajectoryKind = Literal["hover", "waypoints", "circle", "lemniscate"]
+LeaderLoss = Literal["successor", "hold"]
+FormationLaw = Literal["pva", "pv"]
+TRAJECTORIES: tuple[TrajectoryKind, ...] = typing.get_args(TrajectoryKind)
+LEADER_LOSS_POLICIES: tuple[LeaderLoss, ...] = typing.get_args(LeaderLoss)
+FORMATION_LAWS: tuple[FormationLaw, ...] = typing.get_args(FormationLaw)
 """``pva``: neighbours' positions, velocities and accelerations (consensus tracking);
 ``pv``: positions and velocities only (the law before schema 2)."""
-FORMATION_FRAMES = ("world", "path")
-FORMATION_PLANS = ("shared", "leader")
+FormationFrame = Literal["world", "path"]
+FormationPlan = Literal["shared", "leader"]
+FORMATION_FRAMES: tuple[FormationFrame, ...] = typing.get_args(FormationFrame)
+FORMATION_PLANS: tuple[FormationPlan, ...] = typing.get_args(FormationPlan)
 """Offsets fixed in the world, or turning with the path's heading."""
 
 # Shared ranges (see swarm.ranges): a small quadrotor's world is 100 km across and its
@@ -86,8 +91,7 @@ class DroneSpec:
 class Trajectory:
     """The leader's path (a single drone's reference)."""
 
-    kind: str = spec("hover", choices=TRAJECTORIES,  # "hover" | "waypoints" | ...
-                     doc="the path's shape")
+    kind: TrajectoryKind = spec("hover", doc="the path's shape")
     position_m: tuple[float, float, float] = spec(  # [m]
         (0.0, 0.0, 5.0), lo=-POSITION_M, hi=POSITION_M, unit="m",
         doc="hover point, or the centre of a circle or lemniscate")
@@ -136,11 +140,10 @@ class Disturbance:
 
     enabled: bool = spec(False, doc="inject d(t) at all")
     start_s: float = spec(5.0, lo=0.0, hi=TIME_S, unit="s", doc="switched on at")  # [s]
-    axis: str = spec("x", choices=("x", "y", "z"), doc="the channel d enters")
-    unit: str = spec("acceleration", choices=("acceleration", "force"),
-                     doc="d in m/s^2, or d in N (divided by the mass)")
-    time: str = spec("absolute", choices=("absolute", "shifted"),
-                     doc="d(t), or d(t - start_s)")
+    axis: Literal["x", "y", "z"] = spec("x", doc="the channel d enters")
+    unit: Literal["acceleration", "force"] = spec(
+        "acceleration", doc="d in m/s^2, or d in N (divided by the mass)")
+    time: Literal["absolute", "shifted"] = spec("absolute", doc="d(t), or d(t - start_s)")
     # d peaks at about 2.7: 100 times that is 27 g, past any quadrotor's thrust.
     scale: float = spec(1.0, lo=-100.0, hi=100.0, doc="multiplies d")  # [-]
     drones: tuple[int, ...] = spec((), lo=0, hi=MAX_ID,
@@ -151,7 +154,7 @@ class Disturbance:
 
     def covers(self, drone_id: int) -> bool:
         """Whether d(t) enters drone ``drone_id`` (when enabled)."""
-        return not self.drones or drone_id in self.drones
+        return names_drone(self.drones, drone_id)
 
     @property
     def reading(self) -> str:
@@ -182,7 +185,7 @@ class Plant:
 
     def covers(self, drone_id: int) -> bool:
         """Whether drone ``drone_id`` flies this true vehicle (else the model's)."""
-        return not self.drones or drone_id in self.drones
+        return names_drone(self.drones, drone_id)
 
     def vehicles(self, model: Vehicle) -> tuple[Vehicle, Vehicle]:
         """The true vehicle before and after the payload."""
@@ -257,19 +260,18 @@ class Formation:
     edges: tuple[tuple[int, int], ...] = spec(
         (), lo=0, hi=MAX_ID, doc="[listener, talker] drone ids: the listener hears the talker")
     pinned: tuple[int, ...] = spec((), lo=0, hi=MAX_ID, doc="followers that hear the leader")
-    leader_loss: str = spec("successor", choices=LEADER_LOSS_POLICIES,
-                            doc="when the leader is lost: a successor leads, or all hold")
+    leader_loss: LeaderLoss = spec("successor", doc="when the leader is lost: a successor "
+                                                   "leads, or all hold")
     successor: int = spec(-1, lo=-1, hi=MAX_ID,
                           doc="takes over when the leader is lost; -1 = lowest alive id")
     staleness_s: float = spec(0.5, lo=1e-3, hi=3600.0, unit="s",  # [s]
                               doc="real-time mode: older neighbour states are ignored")
-    law: str = spec("pva", choices=FORMATION_LAWS,
-                    doc="what of the neighbours' states a reference uses")
-    plan: str = spec("shared", choices=FORMATION_PLANS,
+    law: FormationLaw = spec("pva", doc="what of the neighbours' states a reference uses")
+    plan: FormationPlan = spec("shared",
                      doc="every drone knows the plan, or only the leader does (the followers "
                          "fly on what they hear)")
-    frame: str = spec("world", choices=FORMATION_FRAMES,
-                      doc="offsets fixed in the world, or turning with the heading")
+    frame: FormationFrame = spec("world", doc="offsets fixed in the world, or turning with "
+                                              "the heading")
 
     def __post_init__(self) -> None:
         for e in self.edges:
@@ -310,9 +312,6 @@ class Scenario:
     plant: Plant = field(default_factory=Plant)  # the true vehicle, if not the model
 
     def __post_init__(self) -> None:
-        for name in ("duration_s", "dt_s", "log_hz", "comm_hz"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
         check_ranges(self)
         if not self.drones:
             raise ValueError("drone: a scenario needs at least one [[drone]]")
@@ -644,8 +643,8 @@ def _convert(tp: Any, value: Any, path: str, source: str) -> Any:
             raise ScenarioError(f"{source}: {path}: expected true or false, "
                                 f"got {_describe(value)}")
         return value
-    if tp is str:
-        if not isinstance(value, str):
+    if tp is str or typing.get_origin(tp) is typing.Literal:  # (a Literal: its choices are
+        if not isinstance(value, str):  # checked by check_ranges, naming them)
             raise ScenarioError(f"{source}: {path}: expected a string, got {_describe(value)}")
         return value
     raise TypeError(f"scenario loader: unsupported field type {tp!r} at {path}")

@@ -62,7 +62,7 @@ def test_errors_name_file_and_key():
 
 
 @pytest.mark.parametrize(("extra", "match"), [
-    ("[vehicle]\nmass_kg = -0.2\n", r"vehicle\.mass_kg: must be > 0"),
+    ("[vehicle]\nmass_kg = -0.2\n", r"vehicle\.mass_kg: -0.2 is outside \[0.01, 50\] kg"),
     ("[vehicle]\nmass_kg = \"heavy\"\n", r"vehicle\.mass_kg: expected a number, got str"),
     ("[controller]\nkind = \"lqr\"\n", r"controller\.kind: expected one of"),
     ("[controller.ladrc.theta]\nomega_c = 30.0\n", r"controller\.ladrc\.theta\.omega_o: "

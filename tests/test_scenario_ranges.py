@@ -143,9 +143,13 @@ def test_python_construction_is_held_to_the_same_ranges():
         Vehicle(arm_m=1e9)
     with pytest.raises(ValueError, match=r"^gusts\[0\]\.half_length_m: 1e6 is outside"):
         WindConfig(gusts=({"start_s": 0.0, "half_length_m": 1e6},))
-    # The old sign checks keep their messages (they run first).
-    with pytest.raises(ValueError, match=r"^mass_kg: must be > 0"):
+    # A sign is a range's lower bound: one check, one message.
+    with pytest.raises(ValueError, match=r"^mass_kg: 0 is outside \[0\.01, 50\] kg$"):
         Vehicle(mass_kg=0.0)
+    with pytest.raises(ValueError, match=r"^mass_kg: expected a number, got 'heavy'$"):
+        Vehicle(mass_kg="heavy")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"^shear: expected one of 'none', 'power', 'log', "):
+        WindConfig(shear="cubic")  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize(("old", "new", "message"), [

@@ -148,14 +148,14 @@ def test_backstepping_pack_puts_each_group_in_its_slots():
 
 
 @pytest.mark.parametrize(("cls", "field", "value", "match"), [
-    (smc.SmcGains, "lambda_tilt", 0.0, r"^lambda_tilt: must be > 0"),
-    (smc.SmcGains, "k_z", -1.0, r"^k_z: must be > 0"),
-    (smc.SmcGains, "layer_psi", 0.0, r"^layer_psi: must be > 0"),
-    (smc.SmcGains, "eta_z", -0.1, r"^eta_z: must be >= 0"),
+    (smc.SmcGains, "lambda_tilt", 0.0, r"^lambda_tilt: \S+ is outside \["),
+    (smc.SmcGains, "k_z", -1.0, r"^k_z: \S+ is outside \["),
+    (smc.SmcGains, "layer_psi", 0.0, r"^layer_psi: \S+ is outside \["),
+    (smc.SmcGains, "eta_z", -0.1, r"^eta_z: \S+ is outside \["),
     (smc.SmcGains, "k_tilt", 1e9, r"^k_tilt: .*outside"),
-    (smc.SmcGains, "eta_psi", math.nan, r"^eta_psi: must be >= 0"),
-    (bs.BacksteppingGains, "c1_z", 0.0, r"^c1_z: must be > 0"),
-    (bs.BacksteppingGains, "c2_psi", -3.0, r"^c2_psi: must be > 0"),
+    (smc.SmcGains, "eta_psi", math.nan, r"^eta_psi: \S+ is outside \["),
+    (bs.BacksteppingGains, "c1_z", 0.0, r"^c1_z: \S+ is outside \["),
+    (bs.BacksteppingGains, "c2_psi", -3.0, r"^c2_psi: \S+ is outside \["),
     (bs.BacksteppingGains, "c1_tilt", 1e6, r"^c1_tilt: .*outside"),
 ])
 def test_bad_gains_are_refused_by_name(cls, field, value, match):

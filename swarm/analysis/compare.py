@@ -14,11 +14,12 @@ import numpy as np
 from swarm.analysis import metrics, rundir
 from swarm.analysis.report import formation_errors, formation_metrics, write_run
 from swarm.engine.sim import RunResult, simulate
+from swarm.formation.consensus import Coupling
 from swarm.model.dynamics import derivatives
 from swarm.scenario import Scenario
 
 # (kind, coupling) for each controller compared; the first two are the headline.
-CONTROLLERS = {
+CONTROLLERS: dict[str, tuple[str, Coupling]] = {
     "consensus_ladrc": ("ladrc", "consensus"),
     "decentralised_pd": ("pd", "decentralised"),
     "decentralised_ladrc": ("ladrc", "decentralised"),

@@ -79,6 +79,10 @@ from swarm.control.layout import (
     T_PSI,
     T_THETA,
     T_Z,
+    X_PHI,
+    X_PSI,
+    X_THETA,
+    X_Z,
 )
 from swarm.model.dynamics import P_G, Vehicle
 from swarm.ranges import check_ranges, spec
@@ -162,7 +166,7 @@ def _channel(c: np.ndarray, g: np.ndarray, ch: int, y: float, r: float, rd: floa
 @numba.njit(cache=True, error_model="numpy")
 def _altitude_terms(x: np.ndarray, g: np.ndarray, p: np.ndarray) -> tuple[float, float]:
     """``(tilt, a_known)``: ``v = tilt u1``, and the altitude's known acceleration."""
-    tilt = math.cos(x[6]) * math.cos(x[7]) if g[G_TILTCOMP] != 0.0 else 1.0
+    tilt = math.cos(x[X_THETA]) * math.cos(x[X_PHI]) if g[G_TILTCOMP] != 0.0 else 1.0
     return tilt, (-p[P_G] if g[G_GFF] != 0.0 else 0.0)
 
 
@@ -178,13 +182,13 @@ def adaptive_inner(x: np.ndarray, ref: np.ndarray, tgt: np.ndarray, c: np.ndarra
     u4 [N m])``.
     """
     tilt, a_known_z = _altitude_terms(x, g, p)
-    u1 = _channel(c, g, 0, x[2], tgt[T_Z], tgt[T_DZ], tgt[T_DDZ], a_known_z,
+    u1 = _channel(c, g, 0, x[X_Z], tgt[T_Z], tgt[T_DZ], tgt[T_DDZ], a_known_z,
                   c[S_B0] * tilt, d_out)
     wz = g[G_CH]  # the law's own closed loop: the vertical acceleration it commands
     c[S_ACC + 2] = wz * wz * (tgt[T_Z] - c[0]) + 2.0 * wz * (tgt[T_DZ] - c[1]) + tgt[T_DDZ]
-    u2 = _channel(c, g, 1, x[6], tgt[T_THETA], 0.0, 0.0, 0.0, c[S_B0 + 1], d_out)
-    u3 = _channel(c, g, 2, x[7], tgt[T_PHI], 0.0, 0.0, 0.0, c[S_B0 + 2], d_out)
-    u4 = _channel(c, g, 3, x[8], tgt[T_PSI], 0.0, 0.0, 0.0, c[S_B0 + 3], d_out)
+    u2 = _channel(c, g, 1, x[X_THETA], tgt[T_THETA], 0.0, 0.0, 0.0, c[S_B0 + 1], d_out)
+    u3 = _channel(c, g, 2, x[X_PHI], tgt[T_PHI], 0.0, 0.0, 0.0, c[S_B0 + 2], d_out)
+    u4 = _channel(c, g, 3, x[X_PSI], tgt[T_PSI], 0.0, 0.0, 0.0, c[S_B0 + 3], d_out)
     return u1, u2, u3, u4
 
 

@@ -36,7 +36,7 @@ closed-loop pole reaches ``1/dt``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -54,6 +54,14 @@ from swarm.control.layout import (
     T_PSI,
     T_THETA,
     T_Z,
+    X_DPHI,
+    X_DPSI,
+    X_DTHETA,
+    X_PHI,
+    X_PSI,
+    X_THETA,
+    X_VZ,
+    X_Z,
 )
 from swarm.control.smc import known_terms_kernel
 from swarm.model.dynamics import Vehicle
@@ -98,11 +106,7 @@ class BacksteppingGains:
                          doc="yaw: rate error gain")
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not v > 0:
-                raise ValueError(f"{f.name}: must be > 0, got {v}")
-        check_ranges(self)
+        check_ranges(self)  # (every gain's range starts above 0)
 
     def groups(self) -> tuple[tuple[str, tuple[float, float]], ...]:
         """``(suffix, (c1, c2))`` per group, in slot order."""
@@ -172,13 +176,13 @@ def backstepping_inner(x: np.ndarray, ref: np.ndarray, tgt: np.ndarray, c: np.nd
         ``(u1 [N], u2, u3, u4 [N m])``.
     """
     f0, f1, f2, f3, b0, b1, b2, b3 = known_terms_kernel(x, c[S_WSUM], p)
-    u1, e0, v0, a0 = backstepping_law_kernel(tgt[T_Z] - x[2], tgt[T_DZ] - x[5], tgt[T_DDZ],
+    u1, e0, v0, a0 = backstepping_law_kernel(tgt[T_Z] - x[X_Z], tgt[T_DZ] - x[X_VZ], tgt[T_DDZ],
                                              f0, b0, g, G_BS_Z)
-    u2, e1, v1, _ = backstepping_law_kernel(tgt[T_THETA] - x[6], -x[9], 0.0, f1, b1, g,
+    u2, e1, v1, _ = backstepping_law_kernel(tgt[T_THETA] - x[X_THETA], -x[X_DTHETA], 0.0, f1, b1, g,
                                             G_BS_TILT)
-    u3, e2, v2, _ = backstepping_law_kernel(tgt[T_PHI] - x[7], -x[10], 0.0, f2, b2, g,
+    u3, e2, v2, _ = backstepping_law_kernel(tgt[T_PHI] - x[X_PHI], -x[X_DPHI], 0.0, f2, b2, g,
                                             G_BS_TILT)
-    u4, e3, v3, _ = backstepping_law_kernel(tgt[T_PSI] - x[8], -x[11], 0.0, f3, b3, g,
+    u4, e3, v3, _ = backstepping_law_kernel(tgt[T_PSI] - x[X_PSI], -x[X_DPSI], 0.0, f3, b3, g,
                                             G_BS_PSI)
     c[S_ACC + 2] = a0
     c[S_BS_Z1], c[S_BS_Z1 + 1], c[S_BS_Z1 + 2], c[S_BS_Z1 + 3] = e0, e1, e2, e3

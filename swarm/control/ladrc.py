@@ -45,13 +45,9 @@ class LadrcGains:
                             doc="input gain estimate; unset: nominal from the vehicle")
 
     def __post_init__(self) -> None:
-        if not self.omega_c > 0:
-            raise ValueError(f"omega_c: must be > 0, got {self.omega_c}")
-        if not self.omega_o > 0:
-            raise ValueError(f"omega_o: must be > 0, got {self.omega_o}")
+        check_ranges(self)
         if self.b0 is not None and self.b0 == 0:
             raise ValueError("b0: must be non-zero")
-        check_ranges(self)
         if self.omega_c >= self.omega_o:
             warnings.warn(f"omega_c: {self.omega_c} >= omega_o {self.omega_o}: the observer "
                           "should be faster than the controller (typically 3x)", stacklevel=2)

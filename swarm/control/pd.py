@@ -18,11 +18,14 @@ error form; ``swarm paper`` reports the measurement form too.
 
 from __future__ import annotations
 
+import typing
 from dataclasses import dataclass
+from typing import Literal
 
 from swarm.ranges import check_ranges, spec
 
-DERIVATIVE_MODES = ("measurement", "error")
+DerivativeMode = Literal["measurement", "error"]
+DERIVATIVE_MODES: tuple[DerivativeMode, ...] = typing.get_args(DerivativeMode)
 
 
 @dataclass(frozen=True)
@@ -33,12 +36,8 @@ class PdGains:
                      doc="proportional gain")
     kd: float = spec(15.0, lo=1e-3, hi=1e4, unit="1/s",  # [1/s]
                      doc="derivative gain")
-    derivative: str = spec("error", choices=DERIVATIVE_MODES,
+    derivative: DerivativeMode = spec("error",
                            doc="where the derivative acts: on the error or the measurement")
 
     def __post_init__(self) -> None:
-        if not self.kp > 0:
-            raise ValueError(f"kp: must be > 0, got {self.kp}")
-        if not self.kd > 0:
-            raise ValueError(f"kd: must be > 0, got {self.kd}")
         check_ranges(self)  # (the choice of derivative too)

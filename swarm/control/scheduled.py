@@ -54,6 +54,9 @@ from swarm.control.layout import (
     G_GFF,
     G_TILTCOMP,
     G_X,
+    R_VX,
+    R_VY,
+    R_VZ,
     S_ACC,
     S_X,
     T_DDZ,
@@ -62,6 +65,10 @@ from swarm.control.layout import (
     T_PSI,
     T_THETA,
     T_Z,
+    X_PHI,
+    X_PSI,
+    X_THETA,
+    X_Z,
 )
 from swarm.model.dynamics import P_G, Vehicle
 from swarm.ranges import check_ranges, spec
@@ -194,7 +201,7 @@ def _raw_mode(speed: float, g: np.ndarray) -> int:
 def mode_kernel(ref: np.ndarray, c: np.ndarray, g: np.ndarray) -> int:
     """The mode for reference ``ref (N_REF,)`` from the last one in ``c``, with the
     hysteresis; written to ``c[S_MODE]``."""
-    speed = math.sqrt(ref[3] * ref[3] + ref[4] * ref[4] + ref[5] * ref[5])
+    speed = math.sqrt(ref[R_VX] * ref[R_VX] + ref[R_VY] * ref[R_VY] + ref[R_VZ] * ref[R_VZ])
     mode = int(c[S_MODE])
     up, down = _raw_mode(speed, g), _raw_mode(speed + g[H_HYST], g)
     if up > mode:
@@ -235,7 +242,7 @@ def _channel(c: np.ndarray, g: np.ndarray, ch: int, mode: int, dt: float, y: flo
 @numba.njit(cache=True, error_model="numpy")
 def _altitude_terms(x: np.ndarray, g: np.ndarray, p: np.ndarray) -> tuple[float, float]:
     """``(b0 of u1, a_known)`` of the altitude channel, as the cascade's LADRC branch."""
-    tilt = math.cos(x[6]) * math.cos(x[7]) if g[G_TILTCOMP] != 0.0 else 1.0
+    tilt = math.cos(x[X_THETA]) * math.cos(x[X_PHI]) if g[G_TILTCOMP] != 0.0 else 1.0
     return g[G_B0_Z] * tilt, (-p[P_G] if g[G_GFF] != 0.0 else 0.0)
 
 
@@ -251,14 +258,14 @@ def scheduled_inner(x: np.ndarray, ref: np.ndarray, tgt: np.ndarray, c: np.ndarr
     """
     mode = mode_kernel(ref, c, g)
     b0z, a_known_z = _altitude_terms(x, g, p)
-    u1, wz = _channel(c, g, 0, mode, dt, x[2], tgt[T_Z], tgt[T_DZ], tgt[T_DDZ], a_known_z,
+    u1, wz = _channel(c, g, 0, mode, dt, x[X_Z], tgt[T_Z], tgt[T_DZ], tgt[T_DDZ], a_known_z,
                       b0z, d_out)
     c[S_ACC + 2] = wz * wz * (tgt[T_Z] - c[0]) + 2.0 * wz * (tgt[T_DZ] - c[1]) + tgt[T_DDZ]
-    u2, _ = _channel(c, g, 1, mode, dt, x[6], tgt[T_THETA], 0.0, 0.0, 0.0, g[G_B0_THETA],
+    u2, _ = _channel(c, g, 1, mode, dt, x[X_THETA], tgt[T_THETA], 0.0, 0.0, 0.0, g[G_B0_THETA],
                      d_out)
-    u3, _ = _channel(c, g, 2, mode, dt, x[7], tgt[T_PHI], 0.0, 0.0, 0.0, g[G_B0_PHI],
+    u3, _ = _channel(c, g, 2, mode, dt, x[X_PHI], tgt[T_PHI], 0.0, 0.0, 0.0, g[G_B0_PHI],
                      d_out)
-    u4, _ = _channel(c, g, 3, mode, dt, x[8], tgt[T_PSI], 0.0, 0.0, 0.0, g[G_B0_PSI],
+    u4, _ = _channel(c, g, 3, mode, dt, x[X_PSI], tgt[T_PSI], 0.0, 0.0, 0.0, g[G_B0_PSI],
                      d_out)
     return u1, u2, u3, u4
 

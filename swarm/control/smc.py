@@ -55,7 +55,7 @@ alternates in sign (chatters) once that factor is negative.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -73,6 +73,14 @@ from swarm.control.layout import (
     T_PSI,
     T_THETA,
     T_Z,
+    X_DPHI,
+    X_DPSI,
+    X_DTHETA,
+    X_PHI,
+    X_PSI,
+    X_THETA,
+    X_VZ,
+    X_Z,
 )
 from swarm.model.dynamics import (
     P_ARM,
@@ -144,14 +152,7 @@ class SmcGains:
                           doc="yaw proportional reaching gain")
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            positive = not f.name.startswith("eta_")
-            if positive and not v > 0:
-                raise ValueError(f"{f.name}: must be > 0, got {v}")
-            if not positive and not v >= 0:
-                raise ValueError(f"{f.name}: must be >= 0, got {v}")
-        check_ranges(self)
+        check_ranges(self)  # (every range starts above 0, the eta_ reaching gains' at 0)
 
     def groups(self) -> tuple[tuple[str, tuple[float, float, float, float]], ...]:
         """``(suffix, (lambda, k, phi_b, eta))`` per group, in slot order."""
@@ -196,9 +197,9 @@ def known_terms_kernel(x: np.ndarray, wsum: float, p: np.ndarray
     [m/s^2] or [rad/s^2], ``b`` in [1/kg] or [1/(kg m^2)])."""
     m, l_arm = p[P_MASS], p[P_ARM]
     ix, iy, iz, ir = p[P_IX], p[P_IY], p[P_IZ], p[P_IR]
-    dth, dph, dps = x[9], x[10], x[11]
-    cc = max(math.cos(x[6]) * math.cos(x[7]), 0.1)
-    return (-p[P_G] - p[P_K6] / m * x[5],
+    dth, dph, dps = x[X_DTHETA], x[X_DPHI], x[X_DPSI]
+    cc = max(math.cos(x[X_THETA]) * math.cos(x[X_PHI]), 0.1)
+    return (-p[P_G] - p[P_K6] / m * x[X_VZ],
             (iy - iz) / ix * dph * dps + ir / ix * dph * wsum - l_arm * p[P_K1] / ix * dth,
             (iz - ix) / iy * dth * dps - ir / iy * dth * wsum - l_arm * p[P_K2] / iy * dph,
             (ix - iy) / iz * dph * dth - l_arm * p[P_K3] / iz * dps,
@@ -235,11 +236,12 @@ def smc_inner(x: np.ndarray, ref: np.ndarray, tgt: np.ndarray, c: np.ndarray, g:
         ``(u1 [N], u2, u3, u4 [N m])``.
     """
     f0, f1, f2, f3, b0, b1, b2, b3 = known_terms_kernel(x, c[S_WSUM], p)
-    u1, s0, a0 = sliding_law_kernel(tgt[T_Z] - x[2], tgt[T_DZ] - x[5], tgt[T_DDZ], f0, b0,
+    u1, s0, a0 = sliding_law_kernel(tgt[T_Z] - x[X_Z], tgt[T_DZ] - x[X_VZ], tgt[T_DDZ], f0, b0,
                                     g, G_SMC_Z)
-    u2, s1, _ = sliding_law_kernel(tgt[T_THETA] - x[6], -x[9], 0.0, f1, b1, g, G_SMC_TILT)
-    u3, s2, _ = sliding_law_kernel(tgt[T_PHI] - x[7], -x[10], 0.0, f2, b2, g, G_SMC_TILT)
-    u4, s3, _ = sliding_law_kernel(tgt[T_PSI] - x[8], -x[11], 0.0, f3, b3, g, G_SMC_PSI)
+    u2, s1, _ = sliding_law_kernel(tgt[T_THETA] - x[X_THETA], -x[X_DTHETA], 0.0, f1, b1, g,
+                                   G_SMC_TILT)
+    u3, s2, _ = sliding_law_kernel(tgt[T_PHI] - x[X_PHI], -x[X_DPHI], 0.0, f2, b2, g, G_SMC_TILT)
+    u4, s3, _ = sliding_law_kernel(tgt[T_PSI] - x[X_PSI], -x[X_DPSI], 0.0, f3, b3, g, G_SMC_PSI)
     c[S_ACC + 2] = a0
     c[S_SMC_S], c[S_SMC_S + 1], c[S_SMC_S + 2], c[S_SMC_S + 3] = s0, s1, s2, s3
     for ch in range(4):

@@ -34,6 +34,7 @@ from swarm.engine.loops import (
     fly_kernel,
 )
 from swarm.formation import consensus
+from swarm.formation.consensus import Coupling
 from swarm.formation.references import N_BASE, References
 from swarm.formation.steering import Steering, recorded
 from swarm.model.dynamics import N_STATE
@@ -280,7 +281,7 @@ def controller_name(kind: str, coupling: str, n_drones: int) -> str:
 
 
 def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
-                   coupling: str = "consensus",
+                   coupling: Coupling = "consensus",
                    steering: Sequence[Sequence[Setpoint]] | None = None) -> list[RunResult]:
     """Run a batch of structurally identical scenarios together (Monte Carlo).
 
@@ -428,7 +429,7 @@ def _fly_compiled(drones: DroneSet, refs: Sequence[References], packed: tuple) -
     on_threads(max(1, drones.threads(outer)), outer, run)
 
 
-def simulate(scenario: Scenario, kind: str | None = None, coupling: str = "consensus",
+def simulate(scenario: Scenario, kind: str | None = None, coupling: Coupling = "consensus",
              steering: Sequence[Setpoint] = ()) -> RunResult:
     """Run one scenario in-process; see :func:`simulate_batch`. ``steering``: setpoints
     to apply at their ticks (a run's ``steering.jsonl``, :func:`swarm.setpoints.read`;

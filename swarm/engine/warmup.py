@@ -35,6 +35,7 @@ from typing import NamedTuple, TextIO
 import numpy as np
 
 from swarm.engine.sim import DroneSet, simulate
+from swarm.formation.consensus import Coupling
 from swarm.formation.references import References
 from swarm.formation.steering import Steering
 from swarm.scenario import Scenario
@@ -62,7 +63,7 @@ def is_warm(part: str) -> bool:
     return _marker(part).exists()
 
 
-def warm_drone(scenario: Scenario, coupling: str = "consensus",
+def warm_drone(scenario: Scenario, coupling: Coupling = "consensus",
                kind: str | None = None) -> None:
     """Load (compiling if need be) what a drone process of ``scenario`` calls: its plant
     and flight controller (``kind``, default the scenario's), and its references as the
@@ -82,7 +83,7 @@ def warm_drone(scenario: Scenario, coupling: str = "consensus",
         one.advance(traj[None], mode, base)
 
 
-def warm_engine(scenario: Scenario, coupling: str = "consensus",
+def warm_engine(scenario: Scenario, coupling: Coupling = "consensus",
                 kind: str | None = None) -> None:
     """Load what ``swarm run`` calls: the in-process engine flies ``scenario`` for its
     shortest valid time (one log period and one exchange period, whichever is longer)."""
@@ -90,7 +91,7 @@ def warm_engine(scenario: Scenario, coupling: str = "consensus",
     simulate(replace(scenario, duration_s=ticks * scenario.dt_s), kind=kind, coupling=coupling)
 
 
-def steps(scenario: Scenario, coupling: str = "consensus",
+def steps(scenario: Scenario, coupling: Coupling = "consensus",
           kind: str | None = None) -> dict[str, Step]:
     """The engine's parts for ``scenario``: ``drone`` (what a drone process flies) and
     ``engine`` (what ``swarm run`` flies)."""
@@ -101,7 +102,7 @@ def steps(scenario: Scenario, coupling: str = "consensus",
     }
 
 
-def ensure(parts: Sequence[str], scenario: Scenario, coupling: str = "consensus",
+def ensure(parts: Sequence[str], scenario: Scenario, coupling: Coupling = "consensus",
            kind: str | None = None, out: TextIO | None = None) -> float:
     """Load the engine's ``parts`` (of :func:`steps`) for ``scenario``; see
     :func:`compile_once`."""

@@ -34,14 +34,17 @@ numbers.
 from __future__ import annotations
 
 import functools
+import typing
 from dataclasses import dataclass
+from typing import Literal
 
 import numba
 import numpy as np
 
 from swarm.scenario import Formation, Scenario, unreachable_followers
 
-COUPLINGS = ("consensus", "decentralised")
+Coupling = Literal["consensus", "decentralised"]
+COUPLINGS: tuple[Coupling, ...] = typing.get_args(Coupling)
 """How followers get their references: from consensus over the graph, or each its own
 slot on the plan (decentralised)."""
 

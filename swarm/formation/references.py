@@ -40,7 +40,7 @@ import numpy as np
 
 from swarm.control.layout import N_REF
 from swarm.formation import consensus, detour, trajectory
-from swarm.formation.consensus import COUPLINGS
+from swarm.formation.consensus import COUPLINGS, Coupling
 from swarm.formation.slots import slot_kernel, slots_kernel, turned_kernel, unturned
 from swarm.formation.steering import Steering
 from swarm.formation.trajectory import T_HEADING
@@ -197,7 +197,7 @@ class References:
     """
 
     scenario: Scenario
-    coupling: str = "consensus"
+    coupling: Coupling = "consensus"
     graph: consensus.Graph = field(init=False)
     hold: np.ndarray | None = None  # (N, 3) everyone holds these positions (policy "hold")
     lost: set[int] = field(default_factory=set)  # indices of drones lost

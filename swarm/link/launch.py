@@ -39,6 +39,7 @@ from swarm.engine import warmup
 from swarm.engine.logs import Logs
 from swarm.engine.sim import RunResult, controller_name
 from swarm.formation import consensus
+from swarm.formation.consensus import Coupling
 from swarm.formation.references import DECENTRALISED_NEEDS_A_PLAN
 from swarm.link.agent_flags import DroneExit
 from swarm.link.messages import Command, ControlMessage, Flags, StateHead, StateMessage
@@ -129,7 +130,7 @@ class LaunchOptions:
     out: Path | None = None
     realtime: bool = False
     endpoints: Endpoints = field(default_factory=Endpoints)
-    coupling: str = "consensus"
+    coupling: Coupling = "consensus"
     kind: str | None = None
     local_ids: tuple[int, ...] | None = None  # drones to start here (default: all)
     topology: str = "auto"  # "mesh" | "star" | "auto" (see choose_topology)

@@ -86,18 +86,8 @@ class Vehicle:
                                     doc="rho, for the quadratic drag (Mars' 0.02 fits)")
 
     def __post_init__(self) -> None:
-        for name in ("mass_kg", "arm_m", "thrust_coeff", "yaw_coeff",
-                     "rotor_speed_max_rad_s", "air_density_kg_m3"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
-        if min(self.inertia_kg_m2) <= 0:
-            raise ValueError(f"inertia_kg_m2: must be > 0, got {self.inertia_kg_m2}")
-        for name in ("rotor_inertia_kg_m2", "quadratic_drag_area_m2", "gravity_mps2"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
-        if min(self.drag) < 0:
-            raise ValueError(f"drag: must be >= 0, got {self.drag}")
-        # Ranges before the cross-field check: an arm of 1e9 m is named as such.
+        # Ranges (every lower bound is >= 0) before the cross-field check: an arm of
+        # 1e9 m is named as such.
         check_ranges(self)
         if self.max_thrust_n <= self.hover_thrust_n:
             raise ValueError(

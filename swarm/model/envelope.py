@@ -51,11 +51,6 @@ class Envelope:
 
     def __post_init__(self) -> None:
         check_ranges(self)
-        if not 0 < self.tilt_max_deg <= 180:
-            raise ValueError(f"tilt_max_deg: must be in (0, 180], got {self.tilt_max_deg}")
-        for name in ("speed_max_mps", "distance_max_m", "rate_max_rad_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
 
     @property
     def packed(self) -> np.ndarray:

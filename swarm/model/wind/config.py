@@ -1,12 +1,10 @@
 """The wind's configuration, the scenario's ``[wind]`` table: what the field is made of.
 
-The choices of ``shear``, ``turbulence`` and ``standard`` are the tuples of the modules
-that implement them (:data:`~swarm.model.wind.shear.SHEAR_MODELS`,
-:data:`~swarm.model.wind.spectra.TURBULENCE_MODELS`,
-:data:`~swarm.model.wind.spectra.DRYDEN_STANDARDS`):
-each is named once, in ``spec(choices=...)``, which ``swarm check`` and the scenario
-documentation read and :func:`swarm.ranges.check_ranges` enforces, and the same tuple is
-checked first here so that a direct ``WindConfig(shear="cubic")`` is told the choices.
+The choices of ``shear``, ``turbulence`` and ``standard`` are the ``Literal`` types of
+the modules that implement them (:data:`~swarm.model.wind.shear.Shear`,
+:data:`~swarm.model.wind.spectra.Turbulence`,
+:data:`~swarm.model.wind.spectra.DrydenStandard`): each is named once, and ``swarm
+check``, the scenario documentation and :func:`swarm.ranges.check_ranges` read it.
 """
 
 from __future__ import annotations
@@ -15,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.model.wind._checks import check_finite, fail
+from swarm.model.wind._checks import fail
 from swarm.model.wind.gusts import GustConfig
-from swarm.model.wind.shear import SHEAR_MODELS
-from swarm.model.wind.spectra import DRYDEN_STANDARDS, TURBULENCE_MODELS
+from swarm.model.wind.shear import Shear
+from swarm.model.wind.spectra import DrydenStandard, Turbulence
 from swarm.ranges import check_ranges, spec
 
 
@@ -31,18 +29,16 @@ class WindConfig:
                                  doc="mean wind at ref_height_m")
     direction_deg: float = spec(0.0, lo=-360.0, hi=360.0, unit="deg",  # [deg]
                                 doc="direction the wind blows TOWARD, from +x toward +y")
-    shear: str = spec("none", choices=SHEAR_MODELS,
-                      doc="mean-wind profile with altitude")
+    shear: Shear = spec("none", doc="mean-wind profile with altitude")
     ref_height_m: float = spec(6.096, lo=0.1, hi=1e4, unit="m",  # [m]
                                doc="height where the mean speed is mean_speed_mps (20 ft)")
     shear_exponent: float = spec(1 / 7, lo=0.0, hi=1.0,  # power-law alpha [-]
                                  doc="power-law alpha")
     roughness_m: float = spec(0.046, lo=1e-5, hi=10.0, unit="m",  # z0 [m]
                               doc="log-profile z0 (open water 2e-4, city centre 2)")
-    turbulence: str = spec("none", choices=TURBULENCE_MODELS,
-                           doc="turbulence model")
-    standard: str = spec("MIL-F-8785C", choices=DRYDEN_STANDARDS,
-                         doc="which Dryden standard the length scales follow")
+    turbulence: Turbulence = spec("none", doc="turbulence model")
+    standard: DrydenStandard = spec("MIL-F-8785C",
+                                    doc="which Dryden standard the length scales follow")
     w20_mps: float = spec(0.0, lo=0.0, hi=50.0, unit="m/s",  # [m/s]
                           doc="wind speed at 20 ft setting the intensities, 0 = none "
                               "(severe: 15)")
@@ -64,39 +60,14 @@ class WindConfig:
         (), doc="discrete 1-cosine gusts")
 
     def __post_init__(self) -> None:
-        if check_finite("mean_speed_mps", self.mean_speed_mps) < 0:
-            fail("mean_speed_mps", f"must be >= 0 [m/s], got {self.mean_speed_mps!r}")
-        check_finite("direction_deg", self.direction_deg)
-        if check_finite("ref_height_m", self.ref_height_m) <= 0:
-            fail("ref_height_m", f"must be > 0 [m], got {self.ref_height_m!r}")
-        if check_finite("shear_exponent", self.shear_exponent) < 0:
-            fail("shear_exponent", f"must be >= 0, got {self.shear_exponent!r}")
-        if check_finite("roughness_m", self.roughness_m) <= 0:
-            fail("roughness_m", f"must be > 0 [m], got {self.roughness_m!r}")
+        if isinstance(self.n_modes, bool) or not isinstance(self.n_modes, int | np.integer):
+            fail("n_modes", f"expected an integer, got {self.n_modes!r}")
+        check_ranges(self)  # every number (finite, in its range) and every choice
         if self.shear == "log" and self.roughness_m >= self.ref_height_m:
             fail(
                 "roughness_m",
                 f"must be below ref_height_m ({self.ref_height_m!r} m) for the log profile, "
                 f"got {self.roughness_m!r}",
-            )
-        # (its choices: check_ranges below, from the fields' spec)
-        if check_finite("w20_mps", self.w20_mps) < 0:
-            fail("w20_mps", f"must be >= 0 [m/s], got {self.w20_mps!r}")
-        if check_finite("turbulence_altitude_m", self.turbulence_altitude_m) <= 0:
-            fail("turbulence_altitude_m", f"must be > 0 [m], got {self.turbulence_altitude_m!r}")
-        if isinstance(self.n_modes, bool) or not isinstance(self.n_modes, int | np.integer):
-            fail("n_modes", f"expected an integer, got {self.n_modes!r}")
-        if self.n_modes < 1:
-            fail("n_modes", f"must be >= 1, got {self.n_modes!r}")
-        if check_finite("sample_hz", self.sample_hz) <= 0:
-            fail("sample_hz", f"must be > 0 [Hz], got {self.sample_hz!r}")
-        if (
-            self.advection_speed_mps is not None
-            and check_finite("advection_speed_mps", self.advection_speed_mps) < 0
-        ):
-            fail(
-                "advection_speed_mps",
-                f"must be >= 0 [m/s] or None, got {self.advection_speed_mps!r}",
             )
         if isinstance(self.gusts, str | bytes) or not hasattr(self.gusts, "__iter__"):
             fail("gusts", f"expected a sequence of GustConfig, got {self.gusts!r}")
@@ -113,7 +84,6 @@ class WindConfig:
                 fail(f"gusts[{i}]", f"expected a GustConfig, got {gust!r}")
             gusts.append(gust)
         object.__setattr__(self, "gusts", tuple(gusts))
-        check_ranges(self)
 
     @property
     def blows(self) -> bool:

@@ -31,7 +31,7 @@ from swarm.model.wind.kernel import (
     G_TWO_D,
     GUST_COLUMNS,
 )
-from swarm.ranges import MAX_DRONE_ID, check_ranges, spec
+from swarm.ranges import MAX_DRONE_ID, check_ranges, names_drone, spec
 
 DEFAULT_GUST_FRONT_SPEED_MPS = 5.0  # gust front speed when unset and the mean wind is 0 [m/s]
 
@@ -78,7 +78,7 @@ class GustConfig:
 
     def covers(self, drone_id: int) -> bool:
         """Whether the gust hits drone ``drone_id``."""
-        return not self.drones or drone_id in self.drones
+        return names_drone(self.drones, drone_id)
 
     @property
     def unit_direction(self) -> tuple[float, float, float]:

@@ -18,9 +18,11 @@ turbulence is advected at.
 from __future__ import annotations
 
 import math
-from typing import Protocol
+import typing
+from typing import Literal, Protocol
 
-SHEAR_MODELS = ("none", "power", "log")  # the choices of WindConfig.shear
+Shear = Literal["none", "power", "log"]  # WindConfig.shear
+SHEAR_MODELS: tuple[Shear, ...] = typing.get_args(Shear)
 POWER_LAW_MIN_ALTITUDE_M = 0.1  # altitude clamp for the power-law profile [m]
 
 

@@ -31,7 +31,9 @@ that enter the spectra above are :attr:`DrydenParameters.spectral_lengths_m`.
 
 from __future__ import annotations
 
+import typing
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -41,8 +43,10 @@ FT_M = 0.3048  # one foot [m]
 DRYDEN_MIN_ALTITUDE_FT = 10.0  # below this the low-altitude formulas degenerate [ft]
 DRYDEN_MAX_ALTITUDE_FT = 1000.0  # top of the low-altitude model [ft]
 
-TURBULENCE_MODELS = ("none", "dryden")  # the choices of WindConfig.turbulence
-DRYDEN_STANDARDS = ("MIL-F-8785C", "MIL-HDBK-1797")  # the choices of WindConfig.standard
+Turbulence = Literal["none", "dryden"]  # WindConfig.turbulence
+DrydenStandard = Literal["MIL-F-8785C", "MIL-HDBK-1797"]  # WindConfig.standard
+TURBULENCE_MODELS: tuple[Turbulence, ...] = typing.get_args(Turbulence)
+DRYDEN_STANDARDS: tuple[DrydenStandard, ...] = typing.get_args(DrydenStandard)
 
 
 @dataclass(frozen=True)
