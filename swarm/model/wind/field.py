@@ -41,10 +41,11 @@ from swarm.model.wind.kernel import (
     SOURCE_GUSTS,
     SOURCE_MEAN,
     SOURCE_TURBULENCE,
+    mean_speed_kernel,
     velocity_batch,
 )
 from swarm.model.wind.modes import draw_modes, turbulence_covariance
-from swarm.model.wind.shear import SHEAR_MODELS, inverse_log_ratio, mean_speed_at, min_altitude_m
+from swarm.model.wind.shear import SHEAR_MODELS, inverse_log_ratio, min_altitude_m
 from swarm.model.wind.spectra import DrydenParameters, dryden_parameters
 
 # params[P_SHEAR] of each of WindConfig's shear choices (swarm.model.wind.shear.SHEAR_MODELS).
@@ -81,19 +82,6 @@ class WindField:
         e3 = np.array([0.0, 0.0, 1.0])
         self._axes = np.stack([e1, e2, e3])  # rows: along, across, vertical
 
-        if config.advection_speed_mps is not None:
-            adv_speed = float(config.advection_speed_mps)
-        else:
-            adv_speed = mean_speed_at(config, config.turbulence_altitude_m)
-        self._advection = _readonly(adv_speed * e1)
-
-        self.dryden: DrydenParameters | None = None
-        if config.turbulence == "dryden":
-            self.dryden = dryden_parameters(
-                config.turbulence_altitude_m, config.w20_mps, config.standard
-            )
-        modes = draw_modes(self.dryden, config.n_modes, self.seed, self._axes)
-
         params = np.empty(N_PARAMS)
         params[P_E1X] = e1[0]
         params[P_E1Y] = e1[1]
@@ -104,6 +92,19 @@ class WindField:
         params[P_Z0] = config.roughness_m
         params[P_H_MIN] = min_altitude_m(config)
         params[P_INV_LOG_REF] = inverse_log_ratio(config)
+        if config.advection_speed_mps is not None:
+            adv_speed = float(config.advection_speed_mps)
+        else:  # (the kernel's own profile, at the turbulence's altitude)
+            adv_speed = float(mean_speed_kernel(config.turbulence_altitude_m, params))
+        self._advection = _readonly(adv_speed * e1)
+
+        self.dryden: DrydenParameters | None = None
+        if config.turbulence == "dryden":
+            self.dryden = dryden_parameters(
+                config.turbulence_altitude_m, config.w20_mps, config.standard
+            )
+        modes = draw_modes(self.dryden, config.n_modes, self.seed, self._axes)
+
         params[P_ADV_X] = self._advection[0]
         params[P_ADV_Y] = self._advection[1]
         params[P_LAYOUT] = PACK_LAYOUT_VERSION

@@ -117,10 +117,10 @@ def fast_cos(x: float) -> float:
 
 
 @numba.njit(cache=True, fastmath=False)
-def _mean_kernel(pz: float, params: np.ndarray) -> tuple[float, float, float]:
+def mean_speed_kernel(pz: float, params: np.ndarray) -> float:
+    """The mean wind's speed ``U(h)`` at altitude ``pz`` [m] (:mod:`swarm.model.wind.shear`
+    states the profiles): the one formula, for the drones and for the advection."""
     speed = params[P_SPEED]
-    if speed == 0.0:
-        return 0.0, 0.0, 0.0
     shear = params[P_SHEAR]
     if shear == SHEAR_POWER:
         h = max(pz, params[P_H_MIN])
@@ -128,6 +128,14 @@ def _mean_kernel(pz: float, params: np.ndarray) -> tuple[float, float, float]:
     elif shear == SHEAR_LOG:
         h = max(pz, params[P_H_MIN])
         speed = speed * math.log(h / params[P_Z0]) * params[P_INV_LOG_REF]
+    return speed
+
+
+@numba.njit(cache=True, fastmath=False)
+def _mean_kernel(pz: float, params: np.ndarray) -> tuple[float, float, float]:
+    if params[P_SPEED] == 0.0:
+        return 0.0, 0.0, 0.0
+    speed = mean_speed_kernel(pz, params)
     return speed * params[P_E1X], speed * params[P_E1Y], 0.0
 
 

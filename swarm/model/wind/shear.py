@@ -9,10 +9,10 @@ on the ground is finite:
 * ``log`` (MIL-F-8785C): ``U(h) = u_ref ln(max(h, z0) / z0) / ln(h_ref / z0)``, which is
   zero at and below the roughness height ``z0``.
 
-``u_ref`` is ``mean_speed_mps``, the speed at ``h_ref = ref_height_m``. The field's
-kernel (:func:`swarm.model.wind.kernel.wind_kernel`) evaluates the same profile from the
-packed parameters; :func:`mean_speed_at` is its Python twin for the one altitude the
-turbulence is advected at.
+``u_ref`` is ``mean_speed_mps``, the speed at ``h_ref = ref_height_m``. One kernel
+evaluates it, from the packed parameters (:func:`swarm.model.wind.kernel.mean_speed_kernel`),
+at each drone and at the altitude the turbulence is advected at; this module says which
+profiles there are and the constants it packs.
 """
 
 from __future__ import annotations
@@ -48,19 +48,6 @@ def min_altitude_m(config: WindConfig) -> float:
     if config.shear == "log":
         return config.roughness_m
     return 0.0
-
-
-def mean_speed_at(config: WindConfig, altitude_m: float) -> float:
-    """Mean wind speed at one altitude (same formula as the kernel) [m/s]."""
-    h = float(altitude_m)
-    if config.shear == "power":
-        h = max(h, POWER_LAW_MIN_ALTITUDE_M)
-        return config.mean_speed_mps * (h / config.ref_height_m) ** config.shear_exponent
-    if config.shear == "log":
-        h = max(h, config.roughness_m)
-        z0 = config.roughness_m
-        return config.mean_speed_mps * math.log(h / z0) / math.log(config.ref_height_m / z0)
-    return config.mean_speed_mps
 
 
 def inverse_log_ratio(config: WindConfig) -> float:
