@@ -56,7 +56,8 @@ def run(s: Scenario, gain: float) -> tuple[float, float]:
 
     fly(drones, [refs], share if gain else None)
     lg, lead = drones.logs, s.leader_index
-    fe = np.delete(formation_errors(s, lg.t, lg.state[:, :, 0:3]), lead, axis=1)
+    column = np.full(lg.t.shape[0], lead)  # (no drone is lost here)
+    fe = np.delete(formation_errors(s, lg.t, lg.state[:, :, 0:3], column), lead, axis=1)
     keep = lg.t >= s.trajectory.start_s
     return float(np.sqrt(np.mean(fe[keep] ** 2))), float(fe[keep].max())
 

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from swarm import setpoints
+from swarm.analysis import rundir
 from swarm.analysis.rundir import read_run
 from swarm.engine.sim import simulate
 from swarm.link.messages import (
@@ -236,6 +237,14 @@ def test_killed_leader_hands_over_to_the_successor(tmp_path, edges):
         seen = [e for e in run.events if e["kind"] == "drone_lost" and e["drone_id"] == 0
                 and e.get("source") == ch.get("source")]
         assert seen and abs(seen[0]["t"] - ch["t"]) < 1.0 / 50 + 1e-9
+    # The run records the leader: drone 0, then drone 1 from the first drone's switch on.
+    t, lead = run.arrays["t"], run.arrays["leader_id"]
+    switch = min(ch["t"] for ch in changes)
+    assert (lead[t < switch - 1e-9] == 0).all() and (lead[t >= switch - 1e-9] == 1).all()
+    s = load_scenario(tmp_path / "run" / "scenario.toml")
+    np.testing.assert_array_equal(rundir.leaders_of(run, s), lead)  # (ids = indices here)
+    older = replace(run, arrays={k: v for k, v in run.arrays.items() if k != "leader_id"})
+    np.testing.assert_array_equal(rundir.leaders_of(older, s), lead)  # from its events
     x = run.arrays["state"]
     assert np.isfinite(x[-1, 1:]).all()
     # Drone 2 keeps its slot relative to the new leader (offsets relative to each other).

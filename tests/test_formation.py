@@ -14,7 +14,6 @@ from swarm.analysis import rundir
 from swarm.analysis.report import (
     formation_errors,
     formation_metrics,
-    leaders,
     spacing_errors,
     string_stability,
 )
@@ -76,7 +75,7 @@ def test_a_path_frame_v_turning_on_a_circle_holds_its_shape():
     # once it has turned: the metric sees it.
     r = simulate(_on_slots(replace(s, formation=replace(s.formation, frame="world"))))
     assert not r.crashes
-    e = formation_errors(s, r.logs.t, r.logs.state[:, :, 0:3])
+    e = formation_errors(s, r.logs.t, r.logs.state[:, :, 0:3], r.leader)
     assert np.nanmax(e[r.logs.t > 20.0]) > 1.0
 
 
@@ -99,16 +98,22 @@ def _v7_with_losses(policy: str) -> tuple[RunResult, np.ndarray]:
     for i, t_kill in ((s.leader_index, 12.0), (s.drone_ids.index(4), 20.0)):
         alive[t >= t_kill, i] = False
         r.logs.state[t >= t_kill, i] = np.nan
+    # What the drones of a launch record at the leader's loss (a drone each, a tick apart).
+    lost = s.formation.leader
+    said = ([{"kind": "leader_change", "t": 12.0 + k * 0.02, "drone_id": s.formation.successor,
+              "replaces": lost} for k in range(3)] if policy == "successor"
+            else [{"kind": "hold", "t": 12.0, "drone_id": lost}])
+    r.leader = rundir.leader_column(s, t, said)
     return r, alive
 
 
 def test_formation_errors_after_losses_are_taken_against_the_successor():
     r, alive = _v7_with_losses("successor")
     s, t, pos = r.scenario, r.logs.t, r.logs.state[:, :, 0:3]
-    lead = leaders(s, alive)
+    lead = r.leader
     succ = s.drone_ids.index(s.formation.successor)
     assert (lead[t < 12.0] == s.leader_index).all() and (lead[t >= 12.0] == succ).all()
-    e = formation_errors(s, t, pos, alive)
+    e = formation_errors(s, t, pos, lead, alive)
     off = world_offsets(s, t)
     k, i = np.flatnonzero(t >= 25.0)[0], s.drone_ids.index(2)
     expected = np.linalg.norm(pos[k, i] - pos[k, succ] - (off[k, i] - off[k, succ]))
@@ -124,11 +129,32 @@ def test_formation_errors_after_losses_are_taken_against_the_successor():
     json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON constant {c}"))
 
 
+def test_the_leader_column_takes_each_recorded_change_once_at_its_earliest():
+    s = load_scenario(ROOT / "scenarios" / "v7_lemniscate.toml")
+    t = np.arange(0.0, 10.0, 0.01)
+    ids = list(s.drone_ids)
+    first, second = s.formation.successor, next(i for i in ids if i not in
+                                                  (s.formation.leader, s.formation.successor))
+    said = [  # (three drones report the first change, a tick apart, out of order)
+        {"kind": "leader_change", "t": 3.02, "drone_id": first, "replaces": s.formation.leader},
+        {"kind": "leader_change", "t": 3.00, "drone_id": first, "replaces": s.formation.leader},
+        {"kind": "drone_lost", "t": 2.5, "drone_id": 5},
+        {"kind": "leader_change", "t": 6.0, "drone_id": second, "replaces": first},
+        {"kind": "leader_change", "t": 3.04, "drone_id": first, "replaces": s.formation.leader},
+        {"kind": "hold", "t": 8.0, "drone_id": second},
+    ]
+    lead = rundir.leader_column(s, t, said)
+    want = np.select([t < 3.0 - 1e-9, t < 6.0 - 1e-9, t < 8.0 - 1e-9],
+                     [s.leader_index, ids.index(first), ids.index(second)], -1)
+    np.testing.assert_array_equal(lead, want)
+    assert (rundir.leader_column(s, t, []) == s.leader_index).all()  # (no change)
+
+
 def test_without_a_successor_there_is_no_formation_error_only_none():
     r, alive = _v7_with_losses("hold")
-    lead = leaders(r.scenario, alive)
-    assert (lead[r.logs.t >= 12.0] == -1).all()
-    e = formation_errors(r.scenario, r.logs.t, r.logs.state[:, :, 0:3], alive)
+    lead = r.leader
+    assert (lead[r.logs.t >= 12.0] == -1).all() and (lead[r.logs.t < 12.0] >= 0).all()
+    e = formation_errors(r.scenario, r.logs.t, r.logs.state[:, :, 0:3], lead, alive)
     assert np.isnan(e[r.logs.t >= 12.0]).all()
     m = formation_metrics(r, window_start_s=12.0, alive=alive)
     assert m["swarm"]["rms_formation_error_m"] is None

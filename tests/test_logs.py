@@ -39,4 +39,4 @@ def test_logs_on_disk_read_back_and_reassembled(tmp_path) -> None:
 
 def test_run_directory_stores_every_logged_array() -> None:
     assert set(logs.NAMES) <= set(rundir.ARRAYS)
-    assert set(rundir.ARRAYS) - set(logs.NAMES) == {"t", "alive", "drone_ids"}
+    assert set(rundir.ARRAYS) - set(logs.NAMES) == {"t", "alive", "drone_ids", "leader_id"}

@@ -77,8 +77,8 @@ def test_formation_errors_at_agrees_with_swarm_report() -> None:
     pos = truth["state"][:, :, 0:3]
     alive = np.ones((len(t), 3), bool)
     alive[25:, 0] = False  # the leader is lost: its successor (the lowest id) leads
-    expect = report.formation_errors(scenario, t, pos, alive)
     leader = np.where(np.arange(len(t)) < 25, 0, 1)
+    expect = report.formation_errors(scenario, t, pos, leader, alive)
     got = formation_errors_at(scenario, t, pos[:, ::-1], [2, 1, 0], leader)[:, ::-1]
     ok = alive
     np.testing.assert_allclose(got[ok], expect[ok], atol=1e-12)

@@ -75,13 +75,13 @@ def test_live_formation_error_with_a_scenario() -> None:
         for i in range(3):
             bus.publish_state(wh.make_message("unit", i, k, t, sample, i, i == 0))
     f = src.frame()
-    expect = report.formation_errors(scenario, np.array([f.t]), f.positions[None])[0]
+    expect = report.formation_errors(scenario, np.array([f.t]), f.positions[None], [0])[0]
     np.testing.assert_allclose(f.formation, expect, atol=1e-9)
     assert f.formation[0] == 0.0 and f.formation[1] > 0.05
     h = src.history(None, window=2.0, max_points=40)
     truth = wh.formation_at(h.t)["state"][:, :, 0:3]
-    np.testing.assert_allclose(h.formation, report.formation_errors(scenario, h.t, truth),
-                               atol=0.02)
+    np.testing.assert_allclose(h.formation, report.formation_errors(
+        scenario, h.t, truth, np.zeros(len(h.t), int)), atol=0.02)
     np.testing.assert_allclose(h.formation_rms, np.sqrt((h.formation[:, 1:] ** 2).mean(axis=1)))
     assert src.formation_note is None
     assert plain.frame().formation is None and "no scenario" in plain.formation_note

@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 import web_helpers as wh
 
+from swarm.analysis import rundir
+from swarm.analysis.rundir import read_run
 from web.clock import PlaybackClock
 from web.model import FORMATION, TRACKING, swarm_rms
 from web.replay import ReplaySource, RunFormatError, load_source
@@ -66,8 +68,9 @@ def test_replay_history_window_and_errors(run_dir: Path) -> None:
     # formation error: swarm.analysis.report's; its RMS over the followers (the leader's is zero)
     k = np.searchsorted(src.t, h.t)
     scenario = wh.synthetic_scenario()
+    lead = rundir.leader_column(scenario, src.t, read_run(run_dir).events)  # (no change)
     np.testing.assert_allclose(h.formation, report.formation_errors(
-        scenario, src.t, src.state[:, :, 0:3], src.alive)[k])
+        scenario, src.t, src.state[:, :, 0:3], lead, src.alive)[k])
     np.testing.assert_allclose(h.formation[:, 0], 0.0)
     np.testing.assert_allclose(h.formation_rms, np.sqrt((h.formation[:, 1:] ** 2).mean(axis=1)))
     assert h.errors(FORMATION)[1] is h.formation_rms and h.errors(TRACKING)[0] is h.tracking

@@ -148,10 +148,11 @@ def test_replay_of_a_swarm_run_charts_its_formation_error(swarm_run: Path,
     with np.load(swarm_run / "trajectory.npz") as npz:
         t, state, ref, alive = npz["t"], npz["state"], npz["reference"], npz["alive"]
     pos = state[:, :, 0:3]
-    expect = report.formation_errors(scenario, t, pos, alive)
+    lead = np.full(len(t), scenario.leader_index)  # (swarm run: the leader never changes)
+    expect = report.formation_errors(scenario, t, pos, lead, alive)
     # the slots turn at the corner: a world-frame reading would be another measure
     world = replace(scenario, formation=replace(scenario.formation, frame="world"))
-    assert np.nanmax(np.abs(report.formation_errors(world, t, pos, alive) - expect)) > 0.5
+    assert np.nanmax(np.abs(report.formation_errors(world, t, pos, lead, alive) - expect)) > 0.5
 
     src = load_source(swarm_run)
     assert isinstance(src, ReplaySource) and src.formation_note is None

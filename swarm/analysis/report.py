@@ -10,7 +10,6 @@ import numpy as np
 from swarm.analysis import metrics, rundir
 from swarm.engine.sim import RunResult
 from swarm.formation.consensus import build_graph, hops, talker_means
-from swarm.formation.references import References
 from swarm.formation.slots import world_offsets
 from swarm.scenario import Scenario
 
@@ -59,32 +58,15 @@ def alive_mask(state: np.ndarray) -> np.ndarray:
     return np.isfinite(state[:, :, 0])
 
 
-def leaders(scenario: Scenario, alive: np.ndarray) -> np.ndarray:
-    """The formation's leader (a drone index) at each sample ``(T,)``, -1 while there is
-    none (the leader lost under ``leader_loss = "hold"``): the scenario's leader, then,
-    as drones are lost (``alive (T, N)``), its successor by the rule the drones apply."""
-    lead = np.full(alive.shape[0], scenario.leader_index)
-    gone = [(int(np.flatnonzero(~col)[0]), i) for i, col in enumerate(alive.T) if not col.all()]
-    refs = References(scenario)
-    for k, i in sorted(gone):
-        if refs.hold is not None or i in refs.lost:
-            continue
-        was = refs.graph.leader
-        new = refs.lose(i)
-        if i == was:
-            lead[k:] = -1 if new is None else new
-    return lead
-
-
 def formation_errors(scenario: Scenario, t: np.ndarray, positions: np.ndarray,
-                     alive: np.ndarray | None = None, leader: np.ndarray | None = None,
-                     ) -> np.ndarray:
+                     leader: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
     """How far each drone is from its slot relative to the current leader's actual
     position ``(T, N)`` [m]: zero for the leader, NaN for a drone not alive and at
     samples with no leader. ``positions (T, N, 3)``; ``leader (T,)`` the leader's index
-    at each sample, -1 for none (default: :func:`leaders`; a live view knows it)."""
+    at each sample, -1 for none (what the run recorded, :attr:`RunResult.leader`; a live
+    view, what the messages say)."""
     alive = np.isfinite(positions[:, :, 0]) if alive is None else np.asarray(alive, bool)
-    lead = leaders(scenario, alive) if leader is None else np.asarray(leader, np.int64)
+    lead = np.asarray(leader, np.int64)
     err = metrics.formation_error(positions, world_offsets(scenario, t), np.maximum(lead, 0))
     err[np.arange(t.size), np.maximum(lead, 0)] = 0.0  # (not round-off)
     err[~alive | (lead < 0)[:, None]] = np.nan
@@ -169,8 +151,8 @@ def formation_metrics(result: RunResult, window_start_s: float | None = None,
     keep = t >= start
     pos = lg.state[:, :, 0:3]
     alive = alive_mask(lg.state) if alive is None else alive
-    lead = leaders(s, alive)
-    form = formation_errors(s, t, pos, alive, lead)
+    lead = result.leader
+    form = formation_errors(s, t, pos, lead, alive)
     spacing = spacing_errors(s, t, pos, alive)
     form[np.arange(t.size), np.maximum(lead, 0)] = np.nan  # a leader has no formation error
     track = metrics.error_norm(pos, lg.reference)
@@ -233,8 +215,10 @@ def write_run(result: RunResult, out: Path, plots: bool = True, engine: str = "i
         s, result.controller, engine, graph_edges(s), **manifest_extra))
     if alive is None:
         alive = ~np.isnan(lg.state[:, :, 0])
+    ids = np.array(s.drone_ids)
     rundir.write_trajectory(out / "trajectory.npz", t=lg.t, **lg.arrays(), alive=alive,
-                            drone_ids=np.array(s.drone_ids))
+                            drone_ids=ids,
+                            leader_id=np.where(result.leader >= 0, ids[result.leader], -1))
     rundir.write_json(out / "metrics.json", run_metrics(result))
     log = rundir.EventLog(out / "events.jsonl")
     for ev in events if events is not None else result.events:

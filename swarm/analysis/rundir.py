@@ -1,11 +1,12 @@
 """Run directories: what every run leaves on disk, and how to read it back.
 
-Layout of ``runs/<time>-<scenario>/`` (documented in the README)::
+Layout of ``runs/<time>-<scenario>/`` (documented on the site's getting-started page)::
 
     scenario.toml     the scenario as run, every value explicit
     manifest.json     seed, controller, drone ids, leader, edges, versions, command, host
     trajectory.npz    t (T,), the logged arrays of :class:`swarm.engine.logs.Logs` (T, N, ...),
-                      alive (T, N), drone_ids (N,)
+                      alive (T, N), drone_ids (N,), leader_id (T,) the formation's
+                      leader at each sample (-1: none, every drone holding)
     metrics.json      the run's metrics
     events.jsonl      one JSON object per line: t, wall, kind, drone_id, detail
     plots/*.png       report plots
@@ -30,7 +31,7 @@ import numpy as np
 from swarm.engine import logs
 from swarm.scenario import Scenario, scenario_to_toml
 
-ARRAYS = ("t", *logs.NAMES, "alive", "drone_ids")  # trajectory.npz
+ARRAYS = ("t", *logs.NAMES, "alive", "drone_ids", "leader_id")  # trajectory.npz
 
 
 def default_run_dir(scenario_name: str, root: str | Path = "runs", tag: str = "") -> Path:
@@ -167,6 +168,41 @@ def read_run(path: str | Path) -> RunData:
     met_path = path / "metrics.json"
     met = json.loads(met_path.read_text()) if met_path.exists() else {}
     return RunData(path, man, met, read_events(path / "events.jsonl"), arrays)
+
+
+LEADER_EVENTS = ("leader_change", "hold")
+"""The events a drone writes when the formation's leader changes: a successor takes over
+(``drone_id`` the new leader), or every drone holds (no leader)."""
+
+
+def leader_column(scenario: Scenario, t: np.ndarray, events: list[dict]) -> np.ndarray:
+    """The formation's leader at each logged sample ``t (T,)`` [s], a drone index in the
+    scenario's order (-1: none, the formation holds): the scenario's leader, then each
+    change the drones recorded (:data:`LEADER_EVENTS`) from the sample at its time on.
+    Every drone records the changes it applies; each change counts once, at the
+    earliest time any drone applied it."""
+    ids = list(scenario.drone_ids)
+    first: dict[tuple, dict] = {}
+    for ev in events:  # (a malformed line, or one with no simulated time, says nothing)
+        if isinstance(ev, dict) and ev.get("kind") in LEADER_EVENTS and ev.get("t") is not None:
+            key = (ev["kind"], ev.get("drone_id"), ev.get("replaces"))
+            if key not in first or ev["t"] < first[key]["t"]:
+                first[key] = ev
+    lead = np.full(len(t), scenario.leader_index, dtype=np.int64)
+    for ev in sorted(first.values(), key=lambda e: e["t"]):
+        new = ids.index(ev["drone_id"]) if ev["kind"] == "leader_change" else -1
+        lead[np.searchsorted(t, ev["t"] - 1e-9):] = new
+    return lead
+
+
+def leaders_of(run: RunData, scenario: Scenario) -> np.ndarray:
+    """The leader column ``(T,)`` of a run read back, as drone indices in ``scenario``'s
+    order (-1: none). A run written before runs recorded it: from its events."""
+    if "leader_id" not in run.arrays:
+        return leader_column(scenario, run.arrays["t"], run.events)
+    ids = list(scenario.drone_ids)
+    return np.array([ids.index(int(i)) if i >= 0 else -1 for i in run.arrays["leader_id"]],
+                    dtype=np.int64)
 
 
 def read_events(path: Path) -> list[dict]:

@@ -265,6 +265,15 @@ class RunResult:
     # drone that has one.
     controller_stats: list[dict] = field(default_factory=list)
     steering: Steering | None = None  # the setpoints applied, and their counts
+    # The formation's leader at each logged sample (T,), a drone index (-1: none, all
+    # hold). The in-process engine never changes it (a crash ends its run); a launch's
+    # follows the changes its drones recorded (swarm.analysis.rundir.leader_column).
+    leader: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    def __post_init__(self) -> None:
+        if self.leader.size == 0:
+            self.leader = np.full(self.logs.t.shape[0], self.scenario.leader_index,
+                                  dtype=np.int64)
 
     def crash_line(self) -> str | None:
         """One line naming the first crash, or None."""

@@ -488,7 +488,10 @@ def _assemble(s: Scenario, out: Path, controller: str,
         for event in sorted(events, key=lambda e: e.get("wall", 0.0)):
             log.add(**event)
         log.close()
-    return RunResult(s, controller, whole, sat)
+    # The leader the drones flew with: the changes they recorded (the run's events, now
+    # with theirs merged in).
+    lead = rundir.leader_column(s, whole.t, rundir.read_events(out / "events.jsonl"))
+    return RunResult(s, controller, whole, sat, leader=lead)
 
 
 def gather(run_dir: Path, folders: Iterable[Path], plots: bool = True) -> list[int]:
