@@ -4,8 +4,8 @@ how many tests it runs (the README prints it, from ``--json``: ``docs/fast_tier.
     python bench/fast_tier.py            # one line
     python bench/fast_tier.py --json     # strict JSON (docs/fast_tier.json)
 
-The tier is every test that starts no process, no network session and no browser (the
-``slow`` marker, see pyproject.toml); CI runs them all.
+The tier is every test that starts no process, no network session, no browser and no
+long run (the ``slow`` marker, see pyproject.toml); CI runs them all.
 """
 
 from __future__ import annotations

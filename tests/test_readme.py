@@ -26,6 +26,11 @@ def _rows(table: str, labels: int) -> dict[tuple[str, ...], list[str]]:
     return out
 
 
+# The tables that fly every shipped formation, the chain and Table 5's kinds anew (20 to
+# 30 s each here) are long runs: CI checks them, the fast loop leaves them out.
+LONG_RUNS = pytest.mark.slow
+
+
 @pytest.fixture(scope="module")
 def generated():
     gen = readme_blocks.load("formation_table")
@@ -49,11 +54,13 @@ def _assert_the_readme_shows(name: str, table: str, labels: int = 2) -> None:
             assert abs(float(got) - float(shown)) <= TOL * 10.0**-digits, (key, got, shown)
 
 
+@LONG_RUNS
 def test_the_readme_formation_table_is_the_generated_one(generated):
     gen, _, table = generated
     _assert_the_readme_shows(gen.BLOCK, table)
 
 
+@LONG_RUNS
 def test_consensus_ladrc_beats_decentralised_pd_on_every_formation(generated):
     _, reps, _ = generated
     for name, by_law in reps.items():
@@ -62,6 +69,7 @@ def test_consensus_ladrc_beats_decentralised_pd_on_every_formation(generated):
         assert ours["max_formation_error_m"] < theirs["max_formation_error_m"], name
 
 
+@LONG_RUNS
 def test_a_twelve_row_v_holds_together_under_pva_and_not_under_pv(generated):
     _, reps, _ = generated
     v24 = reps["v24_lemniscate"]
@@ -70,6 +78,7 @@ def test_a_twelve_row_v_holds_together_under_pva_and_not_under_pv(generated):
     assert v24["pv"]["consensus_ladrc"]["max_formation_error_m"] > 1.0
 
 
+@LONG_RUNS
 def test_what_the_readme_says_of_the_two_by_two_design_holds(generated):
     _, reps, _ = generated
     for name, by_law in reps.items():
@@ -86,6 +95,7 @@ def test_what_the_readme_says_of_the_two_by_two_design_holds(generated):
         assert max(rep[c]["saturation_after_start_s"] for c in others) < 0.1, name
 
 
+@LONG_RUNS
 def test_along_the_chain_pva_errors_grow_slowly_and_pv_ones_fast(generated):
     _, reps, _ = generated
     for law, low, high in (("pva", 0.0, 3.0), ("pv", 10.0, float("inf"))):
@@ -102,12 +112,14 @@ def floor():
             gen.seeds_table(seeds))
 
 
+@LONG_RUNS
 def test_the_readme_string_floor_tables_are_the_generated_ones(floor):
     gen, _, table, _, seeds = floor
     _assert_the_readme_shows(gen.BLOCK, table)
     _assert_the_readme_shows(gen.SEEDS_BLOCK, seeds, labels=1)
 
 
+@LONG_RUNS
 def test_what_the_readme_says_of_the_string_floor_holds(floor):
     gen, rows, _, seeds, _ = floor
     wind, calm = "the scenario's", "calm"
@@ -148,6 +160,7 @@ def _cells(table: str) -> dict[str, list[str]]:
     return out
 
 
+@LONG_RUNS
 def test_the_readme_controller_tables_are_the_generated_ones(table5):
     gen, _, blocks = table5
     assert readme_blocks.shown(gen.USER_BLOCK) == blocks[gen.USER_BLOCK]
@@ -167,6 +180,7 @@ def test_the_readme_controller_tables_are_the_generated_ones(table5):
                 assert abs(float(got) - float(seen)) <= 1.1 * 10 ** -digits, (name, key)
 
 
+@LONG_RUNS
 def test_what_the_readme_says_of_the_controllers_holds(table5):
     _, reps, _ = table5
     step, tri, load = reps["paper_step"], reps["triangle_wind"], reps["payload_hover"]
