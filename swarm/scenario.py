@@ -272,6 +272,11 @@ class Formation:
                          "fly on what they hear)")
     frame: FormationFrame = spec("world", doc="offsets fixed in the world, or turning with "
                                               "the heading")
+    # The paper's vehicle is 0.4 m between opposite rotor hubs: half a metre apart, the
+    # propellers of two such drones all but touch.
+    min_separation_m: float = spec(0.5, lo=0.01, hi=100.0, unit="m",  # [m]
+                                   doc="two drones closer than this are too close: the "
+                                       "run reports how long any pair was")
 
     def __post_init__(self) -> None:
         for e in self.edges:

@@ -275,6 +275,17 @@ def test_termination_on_a_collision() -> None:
     assert list(term) == ["drone_0"]
 
 
+def test_infos_say_how_close_the_nearest_other_drone_is() -> None:
+    e = formation_v0.parallel_env(scenario=SHORT)
+    e.reset(seed=0)
+    for _ in range(3):
+        *_, info = e.step({a: np.zeros(3, np.float32) for a in e.agents})
+    pos = e.core.x[0, :, 0:3]
+    for i, a in enumerate(SHORT_AGENTS):
+        others = [np.linalg.norm(pos[i] - pos[j]) for j in range(3) if j != i]
+        assert info[a]["closest_m"] == pytest.approx(min(others), rel=1e-12)
+
+
 def test_a_terminated_agent_earns_nothing_in_the_batch() -> None:
     """The batched form keeps a terminated agent's rows: its reward and shared part are
     0 from the decision after it ended (the live ones share only among themselves)."""

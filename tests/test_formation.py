@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.analysis import rundir
+from swarm.analysis import metrics, rundir
 from swarm.analysis.report import (
     formation_errors,
     formation_metrics,
@@ -159,6 +159,46 @@ def test_without_a_successor_there_is_no_formation_error_only_none():
     m = formation_metrics(r, window_start_s=12.0, alive=alive)
     assert m["swarm"]["rms_formation_error_m"] is None
     assert m["swarm"]["rms_tracking_error_m"] is not None
+
+
+def test_separation_is_the_closest_two_drones_came_and_how_long_too_close():
+    """Drone 1 flies straight at drone 0 (2 m away, 1 m/s, 1.5 s), drone 2 stays 10 m
+    off: closest 0.5 m at the end; closer than 1 m for the last 0.5 s."""
+    t = np.arange(151) * 0.01
+    pos = np.zeros((t.size, 3, 3))
+    pos[:, 1, 0] = 2.0 - t
+    pos[:, 2, 0] = 10.0
+    alive = np.ones((t.size, 3), dtype=bool)
+    sep = metrics.separation(t, pos, alive, 1.0)
+    assert sep["min_m"] == pytest.approx(0.5) and sep["pair"] == (0, 1)
+    assert sep["t_s"] == pytest.approx(1.5)
+    assert sep["time_below_s"] == pytest.approx(0.5)  # (t > 1 s: 50 samples of 10 ms)
+    assert sep["per_pair_m"][1, 2] == pytest.approx(8.0) and np.isnan(sep["per_pair_m"][0, 0])
+    np.testing.assert_allclose(sep["per_drone_m"], [0.5, 0.5, 8.0])
+    # Only while both are alive: drone 1 lost after 1.2 s comes no closer than 0.8 m.
+    alive[t > 1.2 + 1e-9, 1] = False
+    sep = metrics.separation(t, pos, alive, 1.0)
+    assert sep["min_m"] == pytest.approx(0.8) and sep["time_below_s"] == pytest.approx(0.2)
+    assert metrics.separation(t, pos[:, :1], alive[:, :1], 1.0)["min_m"] is None
+
+
+def test_metrics_json_reports_the_separation_of_every_pair():
+    s = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
+    r = simulate(replace(s, duration_s=8.0))
+    m = formation_metrics(r)
+    pos = r.logs.state[:, :, 0:3]
+    ids = s.drone_ids
+    brute = {f"{ids[i]}-{ids[j]}": float(np.linalg.norm(pos[:, i] - pos[:, j], axis=1).min())
+             for i in range(3) for j in range(i + 1, 3)}
+    assert m["swarm"]["separation_by_pair_m"] == pytest.approx(brute, rel=1e-12)
+    assert m["swarm"]["min_separation_m"] == pytest.approx(min(brute.values()), rel=1e-12)
+    assert m["swarm"]["separation_threshold_m"] == s.formation.min_separation_m
+    # (a 1.5 m triangle: nobody comes near the 0.5 m default)
+    assert m["swarm"]["time_below_separation_s"] == 0.0
+    for d in ids:
+        assert m["drones"][str(d)]["min_separation_m"] == pytest.approx(
+            min(v for k, v in brute.items() if str(d) in k.split("-")), rel=1e-12)
+    json.loads(rundir.dumps(m), parse_constant=lambda c: pytest.fail(f"non-strict {c}"))
 
 
 def test_string_gain_is_the_largest_growth_between_successive_hop_levels():

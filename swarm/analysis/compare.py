@@ -150,7 +150,7 @@ def table(report: dict) -> str:
              f"{'controller':22} {'RMS form. [m]':>13} {'max form. [m]':>13} "
              f"{'paper max':>9} {'RMS track [m]':>13} {'max track [m]':>13} "
              f"{'effort [rad/s]':>14} {'sat. [s]':>8} {'string gain':>11} "
-             f"{'spacing gain':>12}  settle after gusts [s]"]
+             f"{'spacing gain':>12} {'min sep. [m]':>12}  settle after gusts [s]"]
     for name in CONTROLLERS:
         r = report[name]
         claim = report["paper"].get(name, {}).get("max_formation_error_m")
@@ -160,7 +160,7 @@ def table(report: dict) -> str:
             f"{_f(r['rms_tracking_error_m']):>13} {_f(r['max_tracking_error_m']):>13} "
             f"{_f(r['control_effort_rad_s']):>14} "
             f"{r['saturation_time_s']:>8.3f} {_f(r['string_gain']):>11} "
-            f"{_f(r['spacing_gain']):>12}  "
+            f"{_f(r['spacing_gain']):>12} {_f(r['min_separation_m']):>12}  "
             + ", ".join(_f(x) for x in r["settle_after_gust_s"]))
     for name in CONTROLLERS:
         for c in report[name]["crashes"]:
@@ -180,4 +180,7 @@ def table(report: dict) -> str:
     lines.append("string gain: the largest ratio of the worst max formation error between "
                  "successive hop levels (<= 1: errors do not grow down the graph); spacing "
                  "gain: the same of the spacing errors (from the slot the talkers give)")
+    lines.append("min sep.: the closest any two drones came over the whole run, take-off "
+                 "included (metrics.json: which pair, when, and the time any pair was closer "
+                 "than formation.min_separation_m)")
     return "\n".join(lines)

@@ -93,3 +93,45 @@ def formation_error(positions: np.ndarray, offsets: np.ndarray, leader: np.ndarr
 def swarm_rms(err: np.ndarray) -> np.ndarray:
     """``(T, N) -> (T,)``: root mean square over drones at each instant."""
     return np.sqrt(np.mean(np.square(err), axis=1))
+
+
+def pair_distances(positions: np.ndarray) -> np.ndarray:
+    """Distances between every two drones at each sample ``(T, N, N)`` [m], from
+    ``positions (T, N, 3)``; NaN where either position is."""
+    d = positions[:, :, None, :] - positions[:, None, :, :]
+    return np.sqrt(np.einsum("tijk,tijk->tij", d, d))
+
+
+def separation(t: np.ndarray, positions: np.ndarray, alive: np.ndarray,
+               min_separation_m: float) -> dict:
+    """How close the drones came to each other over the whole run (take-off included).
+
+    Args:
+        t: sample times ``(T,)`` [s], evenly spaced; positions: ``(T, N, 3)`` [m].
+        alive: ``(T, N)``: a pair counts at a sample only where both drones are alive.
+        min_separation_m: closer than this, a pair is too close.
+
+    Returns:
+        ``min_m`` (the closest any two came, None with fewer than two drones), ``pair``
+        (their indices) and ``t_s`` (when), ``time_below_s`` (the time any pair was
+        closer than ``min_separation_m``, samples times the sample period),
+        ``per_pair_m`` (``(N, N)``, NaN on the diagonal and for a pair never alive
+        together) and ``per_drone_m`` (``(N,)``, the closest any other came to each).
+    """
+    n = positions.shape[1]
+    dist = pair_distances(positions)
+    both = alive[:, :, None] & alive[:, None, :] & ~np.eye(n, dtype=bool)[None]
+    dist = np.where(both & np.isfinite(dist), dist, np.inf)
+    per_pair = dist.min(axis=0)
+    per_drone = per_pair.min(axis=1) if n > 1 else np.full(n, np.inf)
+    out: dict = {"min_m": None, "pair": None, "t_s": None, "time_below_s": 0.0,
+                 "per_pair_m": np.where(np.isfinite(per_pair), per_pair, np.nan),
+                 "per_drone_m": np.where(np.isfinite(per_drone), per_drone, np.nan)}
+    if n < 2 or not np.isfinite(per_pair).any():
+        return out
+    k, i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+    dt = float(t[1] - t[0]) if t.size > 1 else 0.0
+    below = (dist < min_separation_m).any(axis=(1, 2))
+    out.update(min_m=float(dist[k, i, j]), pair=(int(min(i, j)), int(max(i, j))),
+               t_s=float(t[k]), time_below_s=float(below.sum() * dt))
+    return out

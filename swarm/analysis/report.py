@@ -144,7 +144,8 @@ def formation_metrics(result: RunResult, window_start_s: float | None = None,
                       alive: np.ndarray | None = None) -> dict:
     """Formation and tracking errors, control effort and rotor saturation per drone and
     for the swarm, over the drones alive at each sample (formation errors against the
-    current leader); a figure with no sample is None."""
+    current leader), and how close the drones came to each other (over the whole run:
+    :func:`swarm.analysis.metrics.separation`); a figure with no sample is None."""
     s, lg = result.scenario, result.logs
     t = lg.t
     start = s.trajectory.start_s if window_start_s is None else window_start_s
@@ -159,6 +160,7 @@ def formation_metrics(result: RunResult, window_start_s: float | None = None,
     effort = np.sqrt(np.mean((lg.rotor_speed - s.vehicle.hover_rotor_speed_rad_s) ** 2,
                              axis=-1))
     hop = hops(build_graph(s))
+    sep = metrics.separation(t, pos, alive, s.formation.min_separation_m)
     # Time with a rotor limit binding in the window, from the logged samples (the
     # take-off's climb saturates by design; afterwards it should not).
     late_sat = (lg.saturation[keep] != 0) & alive[keep]
@@ -177,6 +179,7 @@ def formation_metrics(result: RunResult, window_start_s: float | None = None,
             "control_effort_rad_s": _finite_stats(effort[keep, i])[0],
             "saturation_time_s": float(result.saturated_steps[i] * s.dt_s),
             "saturation_after_start_s": float(late_sat[:, i].sum() * dt_log),
+            "min_separation_m": _finite(sep["per_drone_m"][i]),
         }
     f_rms, f_max = _finite_stats(form[keep])
     t_rms, t_max = _finite_stats(track[keep])
@@ -191,8 +194,26 @@ def formation_metrics(result: RunResult, window_start_s: float | None = None,
                            {i: per[str(d.id)]["max_spacing_error_m"]
                             for i, d in enumerate(s.drones)}),
         "window_s": [start, s.duration_s],
+        **_separation(s, sep),
     }
     return {"swarm": swarm, "drones": per}
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def _separation(s: Scenario, sep: dict) -> dict:
+    """The swarm's separation figures (over the whole run) for metrics.json, by drone id."""
+    ids = s.drone_ids
+    pairs = {f"{ids[i]}-{ids[j]}": _finite(sep["per_pair_m"][i, j])
+             for i in range(len(ids)) for j in range(i + 1, len(ids))}
+    return {"min_separation_m": sep["min_m"],
+            "min_separation_pair": None if sep["pair"] is None else [ids[k] for k in sep["pair"]],
+            "min_separation_t_s": sep["t_s"],
+            "time_below_separation_s": sep["time_below_s"],
+            "separation_threshold_m": s.formation.min_separation_m,
+            "separation_by_pair_m": pairs}
 
 
 def run_metrics(result: RunResult) -> dict:

@@ -308,7 +308,8 @@ class FormationCore:
         """One decision for every copy: ``actions (B, N, A)`` (rows of agents no longer
         alive are ignored). Returns ``obs (B, N, D)``, ``reward (B, N)``,
         ``terminated (B, N)`` (this decision), ``truncated`` (bool, all copies) and the
-        reward's parts ``(B, N)``."""
+        reward's parts and ``closest_m`` ``(B, N)`` (the distance to the nearest other live
+        drone [m], inf with none)."""
         a = np.clip(np.asarray(actions, dtype=np.float64), self._act_lo, self._act_hi)
         a = np.where(self.alive[..., None], a, self._neutral)
         self._action = a
@@ -334,8 +335,10 @@ class FormationCore:
         new = self._terminate()
         parts = self._reward(before, new)
         obs = self._observe()
+        closest = np.where(np.eye(self.N, dtype=bool), np.inf, self.dist).min(axis=2)
         return {"obs": obs, "terminated": new,
-                "truncated": np.array(self.cycles >= self.max_cycles), **parts}
+                "truncated": np.array(self.cycles >= self.max_cycles), **parts,
+                "closest_m": closest}
 
     # ------------------------------------------------------------------- references
     def _command(self, a: np.ndarray) -> None:

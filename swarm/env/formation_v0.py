@@ -76,7 +76,8 @@ Reward of agent ``i``, each decision::
 
 with ``a_neutral`` the action that asks for nothing (no correction; hover thrust and
 level; the hover rotor speed). ``infos[agent]`` holds each part: ``formation_error_m``,
-``separation_penalty``, ``effort``, ``reward_own``, ``reward_shared``, and
+``separation_penalty``, ``effort``, ``reward_own``, ``reward_shared``, ``closest_m`` (the
+distance to the nearest other live drone after the decision [m], inf with none) and
 ``terminated_by``.
 
 Termination (the agent never comes back; its drone is halted and leaves the graph, whose
@@ -196,7 +197,8 @@ class FormationParallelEnv(ParallelEnv):
         obs, trunc = out["obs"][0], bool(out["truncated"])
         rew, term = out["reward"][0].tolist(), out["terminated"][0].tolist()
         parts = {k: out[k][0].tolist() for k in ("formation_error_m", "separation_penalty",
-                                                  "effort", "reward_own", "reward_shared")}
+                                                  "effort", "reward_own", "reward_shared",
+                                                  "closest_m")}
         observations = {g: obs[i] for g, i in zip(live, idx, strict=True)}
         rewards = {g: rew[i] for g, i in zip(live, idx, strict=True)}
         terminations = {g: term[i] for g, i in zip(live, idx, strict=True)}
