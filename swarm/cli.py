@@ -28,9 +28,10 @@ def load(path: str, law: str | None = None, coupling: Coupling = "consensus") ->
     if coupling == "decentralised" and s.formation.plan == "leader":
         raise CliError(f"{path}: {DECENTRALISED_NEEDS_A_PLAN}")
     try:
-        # (checked there: a ValueError naming the choices)
-        new = replace(s.formation, law=typing.cast(FormationLaw, law)) if law else None
-        return s if new is None else replace(s, formation=new)
+        if law is None:
+            return s
+        # (Formation checks the choice: a ValueError naming them)
+        return replace(s, formation=replace(s.formation, law=typing.cast(FormationLaw, law)))
     except ValueError as exc:
         raise CliError(f"--law: {exc}") from None
 

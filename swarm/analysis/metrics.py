@@ -95,13 +95,6 @@ def swarm_rms(err: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(np.square(err), axis=1))
 
 
-def pair_distances(positions: np.ndarray) -> np.ndarray:
-    """Distances between every two drones at each sample ``(T, N, N)`` [m], from
-    ``positions (T, N, 3)``; NaN where either position is."""
-    d = positions[:, :, None, :] - positions[:, None, :, :]
-    return np.sqrt(np.einsum("tijk,tijk->tij", d, d))
-
-
 def separation(t: np.ndarray, positions: np.ndarray, alive: np.ndarray,
                min_separation_m: float) -> dict:
     """How close the drones came to each other over the whole run (take-off included).
@@ -119,19 +112,24 @@ def separation(t: np.ndarray, positions: np.ndarray, alive: np.ndarray,
         together) and ``per_drone_m`` (``(N,)``, the closest any other came to each).
     """
     n = positions.shape[1]
-    dist = pair_distances(positions)
-    both = alive[:, :, None] & alive[:, None, :] & ~np.eye(n, dtype=bool)[None]
-    dist = np.where(both & np.isfinite(dist), dist, np.inf)
-    per_pair = dist.min(axis=0)
-    per_drone = per_pair.min(axis=1) if n > 1 else np.full(n, np.inf)
+    per_pair = np.full((n, n), np.inf)
+    below = np.zeros(t.shape, dtype=bool)
+    best = (np.inf, -1, -1, -1)  # (distance, sample, i, j)
+    for i in range(n - 1):  # (one drone against the rest at a time: memory O(T N))
+        d = np.linalg.norm(positions[:, i + 1:] - positions[:, i:i + 1], axis=-1)
+        d = np.where(alive[:, i:i + 1] & alive[:, i + 1:] & np.isfinite(d), d, np.inf)
+        per_pair[i, i + 1:] = per_pair[i + 1:, i] = d.min(axis=0)
+        below |= (d < min_separation_m).any(axis=1)
+        k, j = np.unravel_index(int(np.argmin(d)), d.shape)
+        if d[k, j] < best[0]:
+            best = (float(d[k, j]), int(k), i, i + 1 + int(j))
+    finite = np.isfinite(per_pair)
+    per_drone = np.where(finite.any(axis=1), per_pair.min(axis=1, initial=np.inf), np.nan)
     out: dict = {"min_m": None, "pair": None, "t_s": None, "time_below_s": 0.0,
-                 "per_pair_m": np.where(np.isfinite(per_pair), per_pair, np.nan),
-                 "per_drone_m": np.where(np.isfinite(per_drone), per_drone, np.nan)}
-    if n < 2 or not np.isfinite(per_pair).any():
+                 "per_pair_m": np.where(finite, per_pair, np.nan), "per_drone_m": per_drone}
+    if best[1] < 0:  # (fewer than two drones, or no two ever alive together)
         return out
-    k, i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
     dt = float(t[1] - t[0]) if t.size > 1 else 0.0
-    below = (dist < min_separation_m).any(axis=(1, 2))
-    out.update(min_m=float(dist[k, i, j]), pair=(int(min(i, j)), int(max(i, j))),
-               t_s=float(t[k]), time_below_s=float(below.sum() * dt))
+    out.update(min_m=best[0], pair=(best[2], best[3]), t_s=float(t[best[1]]),
+               time_below_s=float(below.sum() * dt))
     return out
