@@ -47,6 +47,13 @@ def scenario_file(tmp: Path, seconds: float, **changes) -> Path:
     return path
 
 
+def _interruptible() -> None:
+    """Ctrl-C as a terminal delivers it: a test run started as a shell's background job
+    (``python -m pytest &``) inherits SIGINT ignored, and Python then never raises
+    KeyboardInterrupt, so the tests that press Ctrl-C would wait out the whole flight."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class Launch:
     """A ``swarm launch`` subprocess, with what it printed."""
 
@@ -55,7 +62,7 @@ class Launch:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "swarm.cli", "launch", str(scenario), "--out", str(out),
              "--no-plots", *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True)
+            text=True, preexec_fn=_interruptible)
         seen = []  # (a cold cache's compile lines come first)
         while not (m := re.search(r"run (\S+): \d+ drone processes, hub (\S+),",
                                   line := self.proc.stdout.readline())) and line:
