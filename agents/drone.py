@@ -123,18 +123,19 @@ class Drone:
         self.refusals = SteerStats()  # setpoints for drones that are not steerable
         self.steer_delay = Spread()  # real time: sent to taken [s]
         self._steer_logged = 0
+        self._slots_logged = 0  # the slot assignments logged as events
         (self.folder / "steering.jsonl").unlink(missing_ok=True)
         self._talk: set[int] = set()  # whose states the reference reads
         self._listen: set[int] = set()  # who reads this drone's state
         self._graph: object = None  # the graph those were computed for
         self.lost: set[int] = set()
+        self.everyone_else = tuple(i for i in self.ids if i != opts.drone_id)
         self.talkers()
         # Read on this thread, straight from the bus (no callback thread between); in a mesh
         # only the states addressed to this drone (its neighbours' and everyone's last).
         feed = (bus.tick_feed(keep=self.wants) if opts.star
                 else bus.state_feed(for_id=opts.drone_id))
         self.inbox = StateInbox(feed=feed)
-        self.everyone_else = tuple(i for i in self.ids if i != opts.drone_id)
         self.controls: queue.SimpleQueue[ControlMessage] = queue.SimpleQueue()
         self.lost_q: queue.SimpleQueue[int] = queue.SimpleQueue()
         (self.folder / "events.jsonl").unlink(missing_ok=True)
@@ -289,6 +290,23 @@ class Drone:
                     self.events.add("hold", t=t, drone_id=lost,
                                     detail="leader lost: every drone holds position")
 
+    def lose_scheduled(self) -> bool:
+        """The scenario's ``[[loss]]`` due at this tick, as the in-process engine takes
+        them: the others leave the graph now; if this drone is lost, its last state goes
+        out (a normal end, not a fault) and it stops. Whether it stopped."""
+        for j in self.refs.due_losses(self.set.step):
+            t = self.set.step * self.s.dt_s
+            if j == self.index:
+                self.events.add("drone_lost", t=t, drone_id=self.opts.drone_id,
+                                detail="[[loss]] in the scenario: this drone stops")
+                self.send(self.message(self.set.step // self.s.comm_every, Flags.STOPPING))
+                return True
+            self.lost.add(self.ids[j])
+            self.refs.lose(j, self.set.step)
+            for ev in self.refs.losses[-1].events(self.s, "[[loss]] in the scenario"):
+                self.events.add(**ev)
+        return False
+
     def handle_controls(self) -> None:
         while not self.controls.empty():
             c = self.controls.get()
@@ -314,9 +332,11 @@ class Drone:
     # ------------------------------------------------------------------ the loop
     def _roles(self) -> None:
         g = self.refs.graph
-        if self._graph is not g:  # the graph changes only when a drone is lost
+        if self._graph is not g:  # the graph changes when a drone is lost, or at a change
             self._talk = {self.ids[j] for j in consensus.talkers(g, self.index)}
             self._listen = {self.ids[j] for j in consensus.listeners(g, self.index)}
+            if self.refs.barrier is not None:  # the safety filter hears whoever is near:
+                self._talk = self._listen = set(self.everyone_else)  # so, everyone
             self._graph = g
 
     def talkers(self) -> set[int]:
@@ -400,6 +420,8 @@ class Drone:
         tick, total, code = 0, s.steps, EXIT_OK
         saturated = 0  # Flags.SATURATED if a rotor limit bound in the last period
         while True:
+            if self.lose_scheduled():
+                break  # this drone's [[loss]]: taken away (its logs end here)
             crashed = self.set.crash_step[0] >= 0
             done = self.set.step >= total or crashed
             flags = saturated | (Flags.STOPPING if done else 0) | (
@@ -434,6 +456,10 @@ class Drone:
             self.take_setpoints(tick)
             traj, mode, base = self.refs.row(self.index, self.set.step, n, kin, heard,
                                              headings)
+            if len(self.refs.shapes.assigned) > self._slots_logged:  # (a change, a loss)
+                for ev in self.refs.slot_events(self._slots_logged):
+                    self.events.add(**ev)
+                self._slots_logged = len(self.refs.shapes.assigned)
             self.log_setpoints()
             sat0 = self.set.sat_steps[0]
             self.set.advance(traj[None], mode, base)
@@ -465,6 +491,8 @@ class Drone:
                    "steering": {**(self.pilot.stats.as_dict() if self.pilot else {}),
                                 **{k: v for k, v in self.refusals.as_dict().items() if v},
                                 "delay_s": self.steer_delay.summary()},
+                   **({} if self.refs.barrier is None else
+                      {"safety": self.refs.guarded.as_dict(self.ids, [self.index])["drones"]}),
                    **self.cpu_since_start()}
         (self.folder / "done.json").write_text(rundir.dumps(summary))
         self.events.add("stop", t=self.set.step * self.s.dt_s, drone_id=self.opts.drone_id,

@@ -15,6 +15,7 @@ an installed wheel) can be named instead of a path: :func:`scenario_path` resolv
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import re
 import tomllib
@@ -45,6 +46,12 @@ FormationPlan = Literal["shared", "leader"]
 FORMATION_FRAMES: tuple[FormationFrame, ...] = typing.get_args(FormationFrame)
 FORMATION_PLANS: tuple[FormationPlan, ...] = typing.get_args(FormationPlan)
 """Offsets fixed in the world, or turning with the path's heading."""
+SlotAssignment = Literal["keep", "nearest"]
+"""At a shape change or a loss: each drone keeps the slot listed for it, or the slots are
+re-assigned for the least total distance flown (:mod:`swarm.formation.shapes`)."""
+Safety = Literal["none", "cbf"]
+"""No filter between drones, or the control-barrier-function filter
+(:mod:`swarm.formation.safety`)."""
 
 # Shared ranges (see swarm.ranges): a small quadrotor's world is 100 km across and its
 # runs last days at most.
@@ -249,6 +256,59 @@ class Leader:
 
 
 @dataclass(frozen=True)
+class ShapeChange:
+    """The formation changes shape in flight: from the first exchange at or after ``t_s``
+    every slot blends to its new offset over ``duration_s`` (C2: the quintic smoothstep
+    of the detours, :mod:`swarm.formation.shapes`), and a new graph, if given, holds, for
+    every drone at the same tick."""
+
+    t_s: float = spec(lo=0.0, hi=TIME_S, unit="s",  # [s]
+                      doc="the blend starts at the first exchange at or after this")
+    duration_s: float = spec(lo=0.0, hi=TIME_S, unit="s",  # [s]
+                             doc="how long each slot takes to its new place; > 0")
+    offsets_m: tuple[tuple[float, float, float], ...] = spec(  # [m]
+        lo=-OFFSET_M, hi=OFFSET_M, unit="m", toml="offsets",
+        doc="the new offsets, one per [[drone]] in their order (the frame of "
+            "formation.frame)")
+    edges: tuple[tuple[int, int], ...] | None = spec(
+        None, lo=0, hi=MAX_ID, doc="a new graph's [listener, talker] ids; left out: the "
+                                   "graph stays")
+    pinned: tuple[int, ...] | None = spec(None, lo=0, hi=MAX_ID,
+                                          doc="the new graph's pinned followers (with edges)")
+
+    def __post_init__(self) -> None:
+        if not self.duration_s > 0:
+            raise ValueError(f"duration_s: must be > 0, got {fmt(self.duration_s)}")
+        check_ranges(self)
+        for k, o in enumerate(self.offsets_m):
+            _vec3(f"offsets[{k}]", o)
+        if self.pinned is not None and self.edges is None:
+            raise ValueError("pinned: a new graph needs its edges too")
+        for e in self.edges or ():
+            if len(e) != 2:
+                raise ValueError(f"edges: each edge is [listener, talker], got {list(e)}")
+
+    def formation(self, f: Formation) -> Formation:
+        """``f`` with this change's graph (its own if the change gives none)."""
+        if self.edges is None:
+            return f
+        return dataclasses.replace(f, edges=self.edges, pinned=self.pinned or (), changes=())
+
+
+@dataclass(frozen=True)
+class Loss:
+    """A drone lost on purpose (a scripted fault): at the first exchange at or after
+    ``t_s`` it stops and is taken away (its logs end there), and every other drone drops
+    it from the graph at that exchange, in-process and in a launch alike."""
+
+    t_s: float = spec(lo=0.0, hi=TIME_S, unit="s", doc="when it is lost")  # [s]
+    drone: int = spec(lo=0, hi=MAX_ID, doc="the drone id lost")
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
+
+
+@dataclass(frozen=True)
 class Formation:
     """Leader-following formation: the graph, and what to do when drones are lost.
 
@@ -276,7 +336,25 @@ class Formation:
     # propellers of two such drones all but touch.
     min_separation_m: float = spec(0.5, lo=0.01, hi=100.0, unit="m",  # [m]
                                    doc="two drones closer than this are too close: the "
-                                       "run reports how long any pair was")
+                                       "run reports how long any pair was, and the "
+                                       "safety filter keeps them apart")
+    changes: tuple[ShapeChange, ...] = spec(
+        (), toml="change", doc="shape changes in flight, one [[formation.change]] each, in "
+                               "time order")
+    assign: SlotAssignment = spec("keep", doc="at a change or a loss: each drone keeps its "
+                                              "listed slot, or the nearest slots are taken")
+    regroup_s: float = spec(4.0, lo=1e-3, hi=TIME_S, unit="s",  # [s]
+                            doc="assign = \"nearest\": how long the blend to the new slots "
+                                "takes after a loss")
+    safety: Safety = spec("none", doc="keep drones apart with a control-barrier-function "
+                                      "filter, or not")
+    safety_radius_m: float = spec(3.0, lo=0.02, hi=1000.0, unit="m",  # [m]
+                                  doc="safety: the filter holds off every drone heard "
+                                      "within this; > min_separation_m")
+    # Twice the separation's closing speed per metre of margin: 2 rad/s brakes a drone
+    # closing at 1 m/s within about a metre (a few times slower than the position loop).
+    safety_rate_per_s: float = spec(2.0, lo=0.01, hi=100.0, unit="1/s",  # [1/s]
+                                    doc="safety: the barrier's rate (how early it brakes)")
 
     def __post_init__(self) -> None:
         for e in self.edges:
@@ -288,6 +366,17 @@ class Formation:
         if self.plan == "leader" and self.law != "pva":
             raise ValueError(f"plan: 'leader' flies the pva law (its followers need the "
                              f"talkers' accelerations), got law {self.law!r}")
+        if self.safety == "cbf" and not self.safety_radius_m > self.min_separation_m:
+            raise ValueError(f"safety_radius_m: {fmt(self.safety_radius_m)} m must be more "
+                             f"than min_separation_m ({fmt(self.min_separation_m)} m)")
+        for k, (a, b) in enumerate(itertools.pairwise(self.changes)):
+            if b.t_s < a.t_s:
+                raise ValueError(f"change[{k + 1}].t_s: {fmt(b.t_s)} s is before the change "
+                                 f"before it ({fmt(a.t_s)} s): list them in time order")
+        if self.changes and self.plan == "leader" and self.frame == "path":
+            raise ValueError("change: shape changes in the path frame need formation.plan = "
+                             "'shared' (a follower told no plan has no heading to turn the "
+                             "blend by)")
 
 
 @dataclass(frozen=True)
@@ -315,6 +404,8 @@ class Scenario:
     formation: Formation = field(default_factory=Formation)
     envelope: Envelope = field(default_factory=Envelope)  # when a drone has crashed
     plant: Plant = field(default_factory=Plant)  # the true vehicle, if not the model
+    losses: tuple[Loss, ...] = spec((), toml="loss",
+                                    doc="drones lost on purpose, one [[loss]] each")
 
     def __post_init__(self) -> None:
         check_ranges(self)
@@ -371,6 +462,40 @@ class Scenario:
         if lost:
             raise ValueError(f"formation.edges: followers {lost} cannot reach the leader "
                              f"{f.leader} (add edges or pin them)")
+        self._check_changes(ids)
+        for k, loss in enumerate(self.losses):
+            if loss.drone not in ids:
+                raise ValueError(f"loss[{k}].drone: {loss.drone} is not a drone id {ids}")
+            if [q.drone for q in self.losses].index(loss.drone) != k:
+                raise ValueError(f"loss[{k}].drone: drone {loss.drone} is lost twice")
+            if loss.t_s >= self.duration_s:
+                raise ValueError(f"loss[{k}].t_s: {fmt(loss.t_s)} s is not within the run "
+                                 f"({fmt(self.duration_s)} s)")
+
+    def _check_changes(self, ids: list[int]) -> None:
+        """Each shape change gives an offset per drone, and a graph in which every
+        follower reaches the leader."""
+        f = self.formation
+        for c, change in enumerate(f.changes):
+            where = f"formation.change[{c}]"
+            if len(change.offsets_m) != len(ids):
+                raise ValueError(f"{where}.offsets: expected {len(ids)} offsets (one per "
+                                 f"[[drone]], in their order), got {len(change.offsets_m)}")
+            if change.edges is None:
+                continue
+            for k, (a, b) in enumerate(change.edges):
+                for who in (a, b):
+                    if who not in ids:
+                        raise ValueError(f"{where}.edges[{k}]: {who} is not a drone id {ids}")
+                if a == f.leader:
+                    raise ValueError(f"{where}.edges[{k}]: the leader {a} listens to nobody")
+            for k, who in enumerate(change.pinned or ()):
+                if who not in ids or who == f.leader:
+                    raise ValueError(f"{where}.pinned[{k}]: {who} is not a follower id")
+            lost = unreachable_followers(change.formation(f), ids)
+            if lost:
+                raise ValueError(f"{where}.edges: followers {lost} cannot reach the leader "
+                                 f"{f.leader} (add edges or pin them)")
 
     def _check_size(self) -> None:
         """At least one logged sample and one exchange, and a run that fits memory."""

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from swarm import cli, setpoints
 from swarm.engine.sim import simulate
-from swarm.formation.references import REF_FREE, reference_kernel
+from swarm.formation.references import N_BASE, REF_FREE, reference_kernel
 from swarm.formation.steering import Steering, SteerStats, acceleration, check
 from swarm.link.messages import (
     MessageError,
@@ -71,7 +71,7 @@ def test_a_position_setpoint_is_reached_within_the_limits_and_held(target, speed
 
 
 def test_the_free_reference_is_a_constant_acceleration_arc():
-    base = np.zeros(12)
+    base = np.zeros(N_BASE)
     base[0:10] = [1.0, 2.0, 3.0, 0.5, -0.5, 0.1, 0.2, 0.3, -0.4, 0.7]
     traj = np.full((20, 16), 9.0)  # (nothing of the plan is read)
     r, scratch = np.empty(10), np.empty(9)

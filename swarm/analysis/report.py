@@ -220,6 +220,8 @@ def run_metrics(result: RunResult) -> dict:
     """Everything ``metrics.json`` holds for a run."""
     s, lg = result.scenario, result.logs
     out = {"controller": result.controller, **formation_metrics(result)}
+    if result.safety is not None:
+        out["safety"] = result.safety
     if len(s.drones) == 1:
         out["step"] = step_metrics(s, lg.t, lg.state[:, 0], lg.reference[:, 0])
     return out

@@ -184,7 +184,7 @@ def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_
                rotor, wparams, wmodes, wgusts, env, halted, crash_step, crash_why, step0, dt,
                log_every, log_x, log_ref, log_w, log_wind, log_d, log_u, log_sat,
                sat_steps, chunk, rel, start, lists_start, talker, weight, followers,
-               n_followers, held, lead, detour):
+               n_followers, held, lead, detour, radius):
     """:func:`fly`'s exchange loop compiled, for ``B`` copies of ``N`` drones (rows
     ``b * N + i``) under the ``pva`` law or decentralised: every ``chunk`` ticks of
     ``traj (B, n, N_TRAJ)`` each copy's references from the states its drones exchange
@@ -193,8 +193,10 @@ def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_
     its talker lists padded, ``followers[b, :n_followers[b]]``, ``held (N, 9)``
     (updated), ``lead[b]`` the drone on a detour (-1: none) and ``detour[b, q] (9,)`` its
     deviation over chunk ``q`` (:meth:`References.detour_at` the chunk's first tick).
-    Returns ``(ticks done, drones crashed)``: it stops after a chunk in which a drone
-    crashed, so that the caller can halt its copy."""
+    Returns ``(ticks done, drones crashed, near)``: it stops after a chunk in which a
+    drone crashed, so that the caller can halt its copy, and before a chunk at whose
+    first tick two drones of a copy ``b`` are closer than ``radius[b]`` (``near`` 1; 0:
+    no safety filter), so that the caller's filter can take that chunk."""
     n_copies, n = rel.shape[0], rel.shape[1]
     kin = np.empty((n_copies, n, 9))
     modes = mode.reshape((n_copies, n))
@@ -203,6 +205,9 @@ def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_
     while done < traj.shape[1]:
         k = min(chunk, traj.shape[1] - done)
         exchanged_kernel(x, c, kin.reshape((n_copies * n, 9)))
+        for b in range(n_copies):
+            if radius[b] > 0.0 and _any_closer(kin[b], halted[b * n:(b + 1) * n], radius[b]):
+                return done, 0, 1
         for b in range(n_copies):
             pva_rows_kernel(kin[b:b + 1], traj[b, done], rel[b], start[b], lists_start[b],
                             talker[b], weight[b], followers[b, :n_followers[b]],
@@ -219,5 +224,22 @@ def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_
             log_sat, sat_steps)
         done += k
         if crashed > 0:
-            return done, crashed
-    return done, 0
+            return done, crashed, 0
+    return done, 0, 0
+
+
+@numba.njit(cache=True)
+def _any_closer(kin, halted, radius):
+    """Whether two of the drones ``kin (N, 9)`` not ``halted`` are closer than
+    ``radius`` [m]."""
+    r2 = radius * radius
+    for i in range(kin.shape[0]):
+        if halted[i]:
+            continue
+        for j in range(i + 1, kin.shape[0]):
+            if halted[j]:
+                continue
+            dx, dy, dz = kin[i, 0] - kin[j, 0], kin[i, 1] - kin[j, 1], kin[i, 2] - kin[j, 2]
+            if dx * dx + dy * dy + dz * dz < r2:
+                return True
+    return False

@@ -269,6 +269,9 @@ class RunResult:
     # hold). The in-process engine never changes it (a crash ends its run); a launch's
     # follows the changes its drones recorded (swarm.analysis.rundir.leader_column).
     leader: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    # What the safety filter did (swarm.formation.references.GuardLog.as_dict); None
+    # without one.
+    safety: dict | None = None
 
     def __post_init__(self) -> None:
         if self.leader.size == 0:
@@ -307,8 +310,8 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
     setpoints = steering or [recorded(s) for s in scenarios]
     pilots = [Steering(s, sp) if sp else None
               for s, sp in zip(scenarios, setpoints, strict=True)]
-    fly(drones, [References(s, coupling, steering=p)
-                 for s, p in zip(scenarios, pilots, strict=True)])
+    refs = [References(s, coupling, steering=p) for s, p in zip(scenarios, pilots, strict=True)]
+    fly(drones, refs)
     n_of = [len(s.drones) for s in scenarios]
     starts = np.cumsum([0, *n_of])
     out = []
@@ -320,9 +323,15 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
                    if starts[b] <= c["row"] < starts[b + 1]]
         stats = [lp.stats() for r, lp in drones.python_loops.items()
                  if starts[b] <= r < starts[b + 1] and hasattr(lp, "stats")]
+        r = refs[b]
+        events = sorted([*(ev for q in r.losses for ev in q.events(s, "[[loss]] in the scenario")),
+                         *r.slot_events()], key=lambda e: e["t"])
         out.append(RunResult(s, controller_name(ctrls[b].kind, coupling, n_of[b]), sub,
-                             drones.sat_steps[sl].copy(), crashes=crashes,
-                             controller_stats=stats, steering=pilots[b]))
+                             drones.sat_steps[sl].copy(), events=events, crashes=crashes,
+                             controller_stats=stats, steering=pilots[b],
+                             leader=r.leaders(sub.t),
+                             safety=None if r.barrier is None
+                             else r.guarded.as_dict(s.drone_ids)))
     return out
 
 
@@ -338,30 +347,37 @@ def fly(drones: DroneSet, refs: Sequence[References],
     if adjust is None and (packed := _compiled_exchange(drones, refs)) is not None:
         _fly_compiled(drones, refs, packed)
         return
-    starts = np.cumsum([0, *[len(r.scenario.drones) for r in refs]])
-    total = drones.scenarios[0].steps
     chunk = min(r.chunk for r in refs)
+    while drones.step < drones.scenarios[0].steps and not drones.halted.all():
+        fly_chunk(drones, refs, chunk, adjust)
+
+
+def fly_chunk(drones: DroneSet, refs: Sequence[References], chunk: int,
+              adjust: Callable[[int, np.ndarray, np.ndarray], None] | None = None) -> None:
+    """One chunk of :func:`fly`'s Python loop (at most ``chunk`` ticks): the scenario's
+    losses due now, the references from the states exchanged, the drones advanced over
+    it; a crash halts its scenario's drones."""
+    starts = np.cumsum([0, *[len(r.scenario.drones) for r in refs]])
     step = drones.step
-    while step < total:
-        n = min(chunk, total - step)
-        kin = drones.exchanged()
-        if len(refs) == 1:  # (the same rows as below, without the copies)
-            traj, mode, base = refs[0].rows(step, n, kin)
-            traj = traj[None]
-        else:
-            plans = [r.rows(step, n, kin[starts[b]:starts[b + 1]])
-                     for b, r in enumerate(refs)]
-            traj = np.stack([q[0] for q in plans])
-            mode = np.concatenate([q[1] for q in plans])
-            base = np.concatenate([q[2] for q in plans])
-        if adjust is not None:
-            adjust(step, mode, base)
-        step += n
-        if not drones.advance(traj, mode, base):
-            continue  # (no crash, so no one newly halted: skip the checks)
+    n = min(chunk, drones.scenarios[0].steps - step)
+    for b, r in enumerate(refs):
+        for i in r.due_losses(step):  # (taken away: its logs end here)
+            drones.halted[starts[b] + i] = True
+            r.lose(i, step)
+    kin = drones.exchanged()
+    if len(refs) == 1:  # (the same rows as below, without the copies)
+        traj, mode, base = refs[0].rows(step, n, kin)
+        traj = traj[None]
+    else:
+        plans = [r.rows(step, n, kin[starts[b]:starts[b + 1]])
+                 for b, r in enumerate(refs)]
+        traj = np.stack([q[0] for q in plans])
+        mode = np.concatenate([q[1] for q in plans])
+        base = np.concatenate([q[2] for q in plans])
+    if adjust is not None:
+        adjust(step, mode, base)
+    if drones.advance(traj, mode, base):  # (no crash: no one newly halted)
         _halt_crashed(drones, starts)
-        if drones.halted.all():
-            break
 
 
 def _halt_crashed(drones: DroneSet, starts: np.ndarray) -> None:
@@ -386,6 +402,7 @@ def _compiled_exchange(drones: DroneSet, refs: Sequence[References]) -> tuple | 
     sizes = {len(r.scenario.drones) for r in refs}
     if (drones.python_loops or len(sizes) != 1 or len({r.chunk for r in refs}) != 1
             or any(r.hold is not None or r.lost or r.steering is not None or r.plan != "shared"
+                   or r.scenario.formation.changes or r.scenario.losses
                    or (r.coupling == "consensus" and r.law != "pva") for r in refs)):
         return None
     n = sizes.pop()
@@ -415,6 +432,9 @@ def _fly_compiled(drones: DroneSet, refs: Sequence[References], packed: tuple) -
     # same one all along.
     lead = np.array([-1 if (i := r.detour_flier) is None else i for r in refs],
                     dtype=np.int64)
+    # Per copy, the safety filter's radius (0: no filter): the kernel hands a chunk in
+    # which two drones are that close to the Python loop, which filters their commands.
+    radius = np.array([0.0 if r.barrier is None else r.barrier.radius_m for r in refs])
 
     def run() -> None:
         while drones.step < total and not drones.halted.all():
@@ -425,14 +445,19 @@ def _fly_compiled(drones: DroneSet, refs: Sequence[References], packed: tuple) -
             base = np.empty((len(drones.rows), N_BASE))
             firsts = step + chunk * np.arange(-(-n // chunk))  # each chunk's first tick
             detour = np.stack([r.detour_at(firsts) for r in refs])
-            args = (*drones.kernel_args(traj, mode, base), chunk, *packed, lead, detour)
-            done, crashed = fly_kernel(*args)
+            args = (*drones.kernel_args(traj, mode, base), chunk, *packed, lead, detour, radius)
+            done, crashed, near = fly_kernel(*args)
             drones.step += done
             for b, r in enumerate(refs):
                 r._held[:] = held[b]
-                r._step = step + (done - 1) // chunk * chunk
+                if done:
+                    r._step = step + (done - 1) // chunk * chunk
             if crashed:
                 _halt_crashed(drones, np.arange(len(refs) + 1) * len(refs[0].scenario.drones))
+            elif near:  # drones within a safety radius: this chunk's filter is Python's
+                fly_chunk(drones, refs, chunk)
+                for b, r in enumerate(refs):
+                    held[b] = r._held
 
     outer = numba.get_num_threads()
     on_threads(max(1, drones.threads(outer)), outer, run)

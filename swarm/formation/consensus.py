@@ -122,20 +122,58 @@ def neighbours(graph: Graph, index: int) -> set[int]:
 def build_graph(scenario: Scenario) -> Graph:
     """The scenario's formation graph over drone indices."""
     ids = scenario.drone_ids
-    n = len(ids)
+    f = scenario.formation
+    # The scenario has checked that every follower reaches the leader.
+    return graph_of(scenario, [(ids.index(a), ids.index(b)) for a, b in f.edges],
+                    [ids.index(i) for i in f.pinned], scenario.leader_index)
+
+
+def graph_of(scenario: Scenario, edges: list[tuple[int, int]], pinned: list[int],
+             leader: int) -> Graph:
+    """The graph over ``scenario``'s drone indices with these ``edges`` ``(listener,
+    talker)`` and ``pinned`` followers (indices), led by ``leader``: an edge to the
+    leader pins its listener."""
+    n = len(scenario.drones)
     a = np.zeros((n, n))
     g = np.zeros(n)
-    for listener, talker in scenario.formation.edges:
-        i, j = ids.index(listener), ids.index(talker)
-        if j == scenario.leader_index:
+    for i, j in edges:
+        if j == leader:
             g[i] = 1.0
-        else:
+        elif i != leader:
             a[i, j] = 1.0
-    for who in scenario.formation.pinned:
-        g[ids.index(who)] = 1.0
+    for i in pinned:
+        if i != leader:
+            g[i] = 1.0
     offsets = np.array([d.offset_m for d in scenario.drones], dtype=np.float64)
-    # The scenario has checked that every follower reaches the leader.
-    return Graph(ids, scenario.leader_index, a, g, offsets)
+    return Graph(scenario.drone_ids, leader, a, g, offsets)
+
+
+def slot_graph(scenario: Scenario, f: Formation, slot_of: dict[int, int], leader: int) -> Graph:
+    """The graph of formation ``f``'s edges read between *slots* (``[listener, talker]``
+    ids as the slots listed for those drones), over the drones that fly them now:
+    ``slot_of`` maps each drone (index) still flying to its slot. An edge to an empty
+    slot goes, and a follower left with no path to the ``leader`` (index) hears it
+    directly (is pinned): what ``formation.assign = "nearest"`` flies."""
+    ids = scenario.drone_ids
+    who = {k: i for i, k in slot_of.items()}
+    edges = [(who[ids.index(a)], who[ids.index(b)]) for a, b in f.edges
+             if ids.index(a) in who and ids.index(b) in who]
+    pinned = [who[ids.index(p)] for p in f.pinned if ids.index(p) in who]
+    g = graph_of(scenario, edges, pinned, leader)
+    heard_by: dict[int, set[int]] = {i: set() for i in slot_of}
+    for i, j in edges:
+        if j in heard_by:
+            heard_by[j].add(i)
+    heard_by[leader] |= {i for i in slot_of if g.pinning[i]}
+    reached, frontier = {leader}, [leader]
+    while frontier:
+        for i in heard_by[frontier.pop()] - reached:
+            reached.add(i)
+            frontier.append(i)
+    for i in slot_of:
+        if i not in reached:
+            g.pinning[i] = 1.0
+    return g
 
 
 def laplacian(adjacency: np.ndarray) -> np.ndarray:

@@ -39,12 +39,13 @@ import numba
 import numpy as np
 
 from swarm.control.layout import N_REF
-from swarm.formation import consensus, detour, trajectory
+from swarm.formation import consensus, detour, safety, trajectory
 from swarm.formation.consensus import COUPLINGS, Coupling
+from swarm.formation.shapes import Slots, scheduled_losses, successor, turned_deviation
 from swarm.formation.slots import slot_kernel, slots_kernel, turned_kernel, unturned
 from swarm.formation.steering import Steering
 from swarm.formation.trajectory import T_HEADING
-from swarm.scenario import Leader, Scenario
+from swarm.scenario import Formation, Leader, Scenario
 
 # How a drone's reference derives from the trajectory rows over a chunk (``mode``), and
 # what ``base (N_BASE,)`` holds for it:
@@ -57,8 +58,9 @@ REF_FREE = 4  # a point of its own, not on the plan (steering): base[0:3] its po
 # base[3:6] its velocity, base[6:9] its acceleration, held over the chunk, base[9] its yaw
 REF_FREE_TURNING = 5  # its offset base[12:15] from a point (base[0:9] as REF_FREE's), in a
 # frame at heading base[10] turning at base[11] (held over the chunk); base[9] its yaw
-N_BASE = 15
 B_DEVIATION = 3  # REF_CONSENSUS: base[3:12] the deviation D, D', D'' (a detour's d, d', d'')
+B_SAFETY = 15  # every mode: base[15:18] an acceleration the safety filter adds [m/s^2]
+N_BASE = 18
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -105,7 +107,9 @@ def reference_kernel(traj, mode, base, j, dt, r, slot):
             r[k] = base[k]
             r[3 + k] = 0.0
             r[6 + k] = 0.0
-
+    for k in range(3):  # (zero unless the safety filter changed the command)
+        if base[B_SAFETY + k] != 0.0:
+            r[6 + k] += base[B_SAFETY + k]
 
 
 @numba.njit(cache=True)
@@ -226,7 +230,23 @@ class References:
         if self.law == "pv":  # until a follower first hears someone, it holds its start
             self._held[:, 0:3], self._held[:, 3:6] = self._start, 0.0
         # Offsets from the first leader's: a successor keeps the formation where it was.
-        self._rel = self.graph.offsets - self.graph.offsets[self.scenario.leader_index]
+        # They move at shape changes and re-assignments (swarm.formation.shapes): _rel is
+        # the slots' base at the last update, _blend each drone's deviation from it then
+        # (world frame, [B, B', B''], zeros but while a blend is under way).
+        self.shapes = Slots(self.scenario)
+        self._rel = self.shapes.target
+        self._blend = np.zeros((n, 9))
+        self._blending = False
+        self._gone: list[tuple[int, int | None]] = []  # (lost index, its successor), in order
+        self._losses = scheduled_losses(self.scenario)
+        self._edges = self.scenario.formation  # whose edges the graph has (a change's)
+        self.nearest = self.scenario.formation.assign == "nearest"
+        f = self.scenario.formation
+        self.barrier = (safety.Barrier(f.min_separation_m, f.safety_radius_m,
+                                       f.safety_rate_per_s, self._accel_limit())
+                        if f.safety == "cbf" else None)
+        self.guarded = GuardLog(n)
+        self.losses: list[Lost] = []  # the drones lost, in order
         self._step = 0  # the tick of the last update
         self._detours = self.scenario.leader.detours
         ids = self.scenario.drone_ids
@@ -238,7 +258,9 @@ class References:
         leader flies a detour (its row is updated as often as a drone process updates it:
         see the module docstring), else up to 1000 (every row is a plan's slot)."""
         followers = len(self.scenario.drones) > 1 and self.coupling == "consensus"
-        if followers or self._detours or self.steering is not None:
+        s = self.scenario
+        if (followers or self._detours or self.steering is not None or s.formation.changes
+                or s.losses or self.barrier is not None):
             return self.scenario.comm_every
         return min(self.scenario.steps, 1000)
 
@@ -279,9 +301,115 @@ class References:
             ``(traj (n, N_TRAJ), mode (N,), base (N, N_BASE))`` as :meth:`DroneSet.advance`
             takes.
         """
-        traj, mode, base = self._plan_rows(step0, n, exchanged, heard)
+        self._reshape(step0)
+        told = exchanged - self._blend if self._blending else exchanged
+        traj, mode, base = self._plan_rows(step0, n, told, heard)
+        everyone = [(i, i) for i in range(len(self.scenario.drones))]
+        self._add_blend(everyone, mode, base)
         self._steer([(i, i) for i in self._steerable], step0, traj, mode, base)
+        self._guard(everyone, traj, mode, base, exchanged, heard)
         return traj, mode, base
+
+    def _reshape(self, step0: int) -> None:
+        """The formation's shape at tick ``step0``: the changes that begin now (their
+        graph at once), and where the blends under way stand
+        (:class:`swarm.formation.shapes.Slots`)."""
+        if self.hold is not None:
+            return
+        for c in self.shapes.due_changes(step0):
+            self.shapes.change(c, step0, self._alive(), self.graph.leader)
+            change = self.scenario.formation.changes[c]
+            self._edges = change.formation(self._edges)
+            if self.nearest:
+                self.graph = self._slot_graph(self.graph.leader)
+            elif change.edges is not None:
+                self.graph = self._graph_of(self._edges)
+        base, e = self.shapes.at(step0)
+        self._rel = base
+        self._blending = bool(e.any())
+        if not self._blending:
+            self._blend = np.zeros_like(self._blend)
+            return
+        row = self.trajectory_rows(step0, 1)[0]
+        self._blend = turned_deviation(e, row[T_HEADING], row[T_HEADING + 1],
+                                       row[T_HEADING + 2])
+
+    def _alive(self) -> list[int]:
+        return [i for i in range(len(self.scenario.drones)) if i not in self.lost]
+
+    def _graph_of(self, f: Formation) -> consensus.Graph:
+        """The graph of ``f``'s edges (a shape change's), less the drones lost so far (a
+        leader lost handed over to its successor, as it was)."""
+        g = consensus.build_graph(replace(self.scenario, formation=f))
+        for index, succ in self._gone:
+            g = g.without(index, successor=succ)
+        return g
+
+    def _slot_graph(self, leader: int) -> consensus.Graph:
+        """``assign = "nearest"``: the current edges read between the slots the drones
+        left fly (:func:`swarm.formation.consensus.slot_graph`)."""
+        slot_of = {i: int(self.shapes.slot_of[i]) for i in self._alive()}
+        return consensus.slot_graph(self.scenario, self._edges, slot_of, leader)
+
+    def _add_blend(self, rows: Sequence[tuple[int, int]], mode: np.ndarray,
+                   base: np.ndarray) -> None:
+        """Add each drone's blend deviation (:meth:`_reshape`) to its row, for the
+        ``(row, drone index)`` pairs ``rows``: on the plan's slot it becomes a
+        deviation (:data:`REF_CONSENSUS`), else it moves the row's point; a drone told to
+        hold does not blend."""
+        if not self._blending:
+            return
+        for r, i in rows:
+            b = self._blend[i]
+            if mode[r] == REF_TRAJECTORY:
+                mode[r] = REF_CONSENSUS
+                base[r, B_DEVIATION:B_DEVIATION + 9] = b
+            elif mode[r] == REF_CONSENSUS:
+                base[r, B_DEVIATION:B_DEVIATION + 9] += b
+            elif mode[r] in (REF_CONSENSUS_PV, REF_FREE):
+                base[r, 0:9] += b
+
+    def _accel_limit(self) -> float:
+        """The most the safety filter commands on an axis [m/s^2]: the outer loop's
+        horizontal limit ``g tan(tilt_max)``."""
+        tilt = np.radians(self.scenario.controller.position.tilt_max_deg)
+        return float(self.scenario.vehicle.gravity_mps2 * np.tan(tilt))
+
+    def _guard(self, rows: Sequence[tuple[int, int]], traj: np.ndarray, mode: np.ndarray,
+               base: np.ndarray, exchanged: np.ndarray, heard: np.ndarray | None) -> None:
+        """The safety filter (:mod:`swarm.formation.safety`), for the ``(row, drone
+        index)`` pairs ``rows``: each drone's command at the chunk's first tick (the
+        outer loop's law ``kp (r - p) + kd (r' - v) + r''`` on its row, on all three
+        axes) filtered against every other drone it hears within the radius, from the
+        states exchanged; the change rides on the row as an acceleration
+        (:data:`B_SAFETY`) over the chunk. Lost drones are heard by nobody."""
+        if self.barrier is None or self.hold is not None:
+            return
+        heard_ok = np.isfinite(exchanged[:, 0])
+        if heard is not None:
+            heard_ok &= heard
+        for i in self.lost:
+            heard_ok[i] = False
+        ref, scratch = np.empty(N_REF), np.empty(9)
+        pos = self.scenario.controller.position
+        span = traj.shape[0] * self.scenario.dt_s
+        for r, i in rows:
+            if i in self.lost or not heard_ok[i]:
+                continue
+            near = heard_ok.copy()
+            near[i] = False
+            d = exchanged[:, 0:3] - exchanged[i, 0:3]  # (squared as the engine's check is)
+            near &= d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2] < (
+                self.barrier.radius_m * self.barrier.radius_m)
+            if not near.any():
+                continue  # (the common case: nobody within the radius)
+            reference_kernel(traj, mode[r], base[r], 0, self.scenario.dt_s, ref, scratch)
+            own = exchanged[i]
+            a_nom = ref[6:9] + pos.kp * (ref[0:3] - own[0:3]) + pos.kd * (ref[3:6] - own[3:6])
+            got = safety.safe_acceleration(self.barrier, own, exchanged[near], a_nom)
+            self.guarded.add(i, got, a_nom, span)
+            if got.status != safety.UNCHANGED:
+                base[r, B_SAFETY:B_SAFETY + 3] = got.acceleration - a_nom
 
     def frame_heading(self, index: int, step: int) -> np.ndarray:
         """The heading [rad] and rate [rad/s] of the formation's frame as drone ``index``
@@ -360,9 +488,13 @@ class References:
         :func:`consensus.weighted_sum`). ``headings (N, 2)``: the frame headings its
         talkers' messages carry (:meth:`frame_heading`; read where :attr:`turns`). Only
         drone ``index``'s held reference is updated."""
-        traj, mode, base = self._plan_row(index, step0, n, exchanged, heard, headings)
+        self._reshape(step0)
+        told = exchanged - self._blend if self._blending else exchanged
+        traj, mode, base = self._plan_row(index, step0, n, told, heard, headings)
+        self._add_blend([(0, index)], mode, base)
         if index in self._steerable:
             self._steer([(0, index)], step0, traj, mode, base)
+        self._guard([(0, index)], traj, mode, base, exchanged, heard)
         return traj, mode, base
 
     def _steer(self, rows: Sequence[tuple[int, int]], step0: int, traj: np.ndarray,
@@ -557,7 +689,7 @@ class References:
                     out[i] += self._held[i, 0:3]
                 else:
                     out[i] = self._start[i]
-        return out
+        return out + self._blend[:, 0:3]
 
     def _evaluate(self, t: np.ndarray) -> np.ndarray:
         rows = trajectory.evaluate(self.scenario.trajectory, t)
@@ -565,26 +697,133 @@ class References:
             rows[:, T_HEADING:T_HEADING + 3] = 0.0
         return rows
 
-    def lose(self, index: int) -> int | None:
-        """Drop drone ``index`` from the graph; returns the new leader's index if the
-        leader was lost and the policy names a successor, else None."""
+    def lose(self, index: int, step: int | None = None) -> int | None:
+        """Drop drone ``index`` from the graph at tick ``step`` (default: the last
+        update's); returns the new leader's index if the leader was lost and the policy
+        names a successor, else None. Under ``formation.assign = "nearest"`` the drones
+        left take the slots anew from that tick."""
+        step = self._step if step is None else step
         self.lost.add(index)
-        if index != self.graph.leader:
-            self.graph = self.graph.without(index)
-            return None
-        succ = self._successor(index)
-        # (plan "leader": nobody else knows a plan to lead on, so everyone holds)
-        if self.scenario.formation.leader_loss == "hold" or succ is None or self.plan == "leader":
-            self.hold = self._last_references()
-            self.hold[index] = np.nan
-            return None
-        self.graph = self.graph.without(index, successor=succ)
+        succ: int | None = None
+        if index == self.graph.leader:
+            succ = successor(self.scenario, self.lost - {index}, index, self.graph.n)
+            # (plan "leader": nobody else knows a plan to lead on, so everyone holds)
+            if (self.scenario.formation.leader_loss == "hold" or succ is None
+                    or self.plan == "leader"):
+                self.hold = self._last_references()
+                self.hold[index] = np.nan
+                self.losses.append(Lost(step, index, None, True))
+                return None
+        self.losses.append(Lost(step, index, succ, False))
+        self._gone.append((index, succ))
+        if self.nearest:
+            lead = self.graph.leader if succ is None else succ
+            self.shapes.regroup(step, self._alive(), lead)
+            self.graph = self._slot_graph(lead)
+        else:
+            self.graph = self.graph.without(index, successor=succ)
         return succ
 
-    def _successor(self, lost: int) -> int | None:
-        """The scenario's successor if it is still there, else the lowest index left."""
-        named = self.scenario.formation.successor
-        left = [i for i in range(self.graph.n) if i not in self.lost and i != lost]
-        if named != -1 and self.scenario.drone_ids.index(named) in left:
-            return self.scenario.drone_ids.index(named)
-        return min(left) if left else None
+    def slot_events(self, since: int = 0) -> list[dict]:
+        """The slot assignments made (from the ``since``-th on) as a run's events: kind
+        ``slots``, the time, and the slot each drone flies (by id; its index among the
+        slots its shape lists)."""
+        ids = self.scenario.drone_ids
+        return [{"kind": "slots", "t": t, "detail": "slots assigned",
+                 "slots": {str(ids[i]): int(k) for i, k in enumerate(slot_of)
+                           if i not in self.lost}}
+                for t, slot_of in self.shapes.assigned[since:]]
+
+    def leaders(self, t: np.ndarray) -> np.ndarray:
+        """The leader (an index; -1: none, all hold) at times ``t (T,)`` [s], through the
+        losses so far."""
+        lead = np.full(np.asarray(t).size, self.scenario.leader_index, dtype=np.int64)
+        for q in self.losses:
+            if q.hold or q.successor is not None:
+                at = np.searchsorted(t, q.step * self.scenario.dt_s - 1e-9)
+                lead[at:] = -1 if q.successor is None else q.successor
+        return lead
+
+    def due_losses(self, step: int) -> list[int]:
+        """The drones (indices) that the scenario's ``[[loss]]`` takes at or before tick
+        ``step`` and that are not lost yet: the engines lose them before the chunk from
+        ``step``."""
+        return [i for at, i in self._losses if at <= step and i not in self.lost]
+
+
+@dataclass(frozen=True)
+class Lost:
+    """A drone lost: at tick ``step``, drone index ``index``; the leader's successor if it
+    led and one took over (else None), and whether everyone holds from then on."""
+
+    step: int
+    index: int
+    successor: int | None
+    hold: bool
+
+    def events(self, scenario: Scenario, detail: str) -> list[dict]:
+        """As a run's events (:data:`swarm.analysis.rundir.LEADER_EVENTS` among them)."""
+        ids, t = scenario.drone_ids, self.step * scenario.dt_s
+        out = [{"kind": "drone_lost", "t": t, "drone_id": ids[self.index], "detail": detail}]
+        if self.successor is not None:
+            out.append({"kind": "leader_change", "t": t, "drone_id": ids[self.successor],
+                        "detail": f"drone {ids[self.successor]} takes over from "
+                                  f"{ids[self.index]}", "replaces": ids[self.index]})
+        elif self.hold:
+            out.append({"kind": "hold", "t": t, "drone_id": ids[self.index],
+                        "detail": "leader lost: every drone holds position"})
+        return out
+
+
+@dataclass
+class GuardLog:
+    """What the safety filter did to each drone's commands (``N`` drones): how often a
+    drone heard another within the radius (``checked``), how often the filter changed
+    its command (``changed``) and for how long in all [s], the largest change [m/s^2],
+    and how often the constraints could not all hold (``fallbacks``, the least-violating
+    command flown)."""
+
+    n: int
+    checked: np.ndarray = field(init=False)
+    changed: np.ndarray = field(init=False)
+    changed_s: np.ndarray = field(init=False)
+    largest_mps2: np.ndarray = field(init=False)
+    fallbacks: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.checked, self.changed, self.fallbacks = (np.zeros(self.n, dtype=np.int64)
+                                                      for _ in range(3))
+        self.changed_s, self.largest_mps2 = np.zeros(self.n), np.zeros(self.n)
+
+    def add(self, i: int, got: safety.Filtered, a_nom: np.ndarray, span_s: float) -> None:
+        """Drone ``i``'s filter gave ``got`` for the command ``a_nom``, flown ``span_s``."""
+        self.checked[i] += 1
+        if got.status == safety.UNCHANGED:
+            return
+        self.changed[i] += 1
+        self.changed_s[i] += span_s
+        change = float(np.linalg.norm(got.acceleration - a_nom))
+        self.largest_mps2[i] = max(self.largest_mps2[i], change)
+        self.fallbacks[i] += got.status == safety.FALLBACK
+
+    def as_dict(self, ids: Sequence[int], which: Sequence[int] | None = None) -> dict:
+        """JSON-ready: the swarm's totals, and per drone id (of the indices ``which``,
+        default all; :func:`guard_totals`)."""
+        which = range(self.n) if which is None else which
+        return guard_totals({str(ids[i]): {
+            "checked": int(self.checked[i]), "changed": int(self.changed[i]),
+            "changed_s": float(self.changed_s[i]),
+            "largest_change_mps2": float(self.largest_mps2[i]),
+            "fallbacks": int(self.fallbacks[i])} for i in which})
+
+
+def guard_totals(per: dict[str, dict]) -> dict:
+    """What the safety filter did to the whole swarm, from each drone's figures (by drone
+    id, as :meth:`GuardLog.as_dict` gives them; a launch gathers them from its drones):
+    the counts and times summed, the largest change the largest."""
+    return {"changed": sum(p["changed"] for p in per.values()),
+            "changed_s": sum(p["changed_s"] for p in per.values()),
+            "largest_change_mps2": max((p["largest_change_mps2"] for p in per.values()),
+                                       default=0.0),
+            "fallbacks": sum(p["fallbacks"] for p in per.values()),
+            "checked": sum(p["checked"] for p in per.values()), "drones": per}

@@ -21,6 +21,7 @@ import math
 import numba
 import numpy as np
 
+from swarm.formation.shapes import planned_offsets
 from swarm.formation.trajectory import T_HEADING, evaluate
 from swarm.scenario import Scenario
 
@@ -74,18 +75,27 @@ def slots_kernel(row: np.ndarray, offsets: np.ndarray, out: np.ndarray) -> None:
         slot_kernel(row, offsets[k], out[k])
 
 
-def world_offsets(scenario: Scenario, t: np.ndarray) -> np.ndarray:
-    """Each drone's scenario offset as it stands in the world at times ``t (T,)``:
-    ``(T, N, 3)`` [m] (fixed in the world frame, turned by the heading in the path
-    frame). A drone's slot relative to the leader's is the difference of two rows."""
-    offsets = np.array([d.offset_m for d in scenario.drones], dtype=np.float64)
+def world_offsets(scenario: Scenario, t: np.ndarray,
+                  losses: list[tuple[int, int]] | None = None) -> np.ndarray:
+    """Each drone's offset from the plan's point as it stands in the world at times ``t
+    (T,)``: ``(T, N, 3)`` [m] (fixed in the world frame, turned by the heading in the
+    path frame), through the scenario's shape changes and re-assignments after the
+    ``losses`` ``(tick, drone index)`` (default: its ``[[loss]]``;
+    :func:`swarm.formation.shapes.planned_offsets`). A drone's slot relative to the
+    leader's is the difference of two rows."""
     t = np.asarray(t, dtype=np.float64)
-    if scenario.formation.frame == "world":
-        return np.broadcast_to(offsets, (t.size, *offsets.shape))
+    f = scenario.formation
+    if f.changes or (f.assign == "nearest" and (scenario.losses or losses)):
+        offsets = planned_offsets(scenario, t, losses)
+    else:
+        fixed = np.array([d.offset_m for d in scenario.drones], dtype=np.float64)
+        offsets = np.broadcast_to(fixed, (t.size, *fixed.shape))
+    if f.frame == "world":
+        return offsets
     h = evaluate(scenario.trajectory, t)[:, T_HEADING]
     ch, sh = np.cos(h)[:, None], np.sin(h)[:, None]
-    out = np.empty((t.size, *offsets.shape))
-    out[..., 0] = ch * offsets[:, 0] - sh * offsets[:, 1]
-    out[..., 1] = sh * offsets[:, 0] + ch * offsets[:, 1]
-    out[..., 2] = offsets[:, 2]
+    out = np.empty(offsets.shape)
+    out[..., 0] = ch * offsets[..., 0] - sh * offsets[..., 1]
+    out[..., 1] = sh * offsets[..., 0] + ch * offsets[..., 1]
+    out[..., 2] = offsets[..., 2]
     return out

@@ -40,7 +40,8 @@ from swarm.engine.logs import Logs
 from swarm.engine.sim import RunResult, controller_name
 from swarm.formation import consensus
 from swarm.formation.consensus import Coupling
-from swarm.formation.references import DECENTRALISED_NEEDS_A_PLAN
+from swarm.formation.references import DECENTRALISED_NEEDS_A_PLAN, guard_totals
+from swarm.formation.shapes import scheduled_losses
 from swarm.link.agent_flags import DroneExit
 from swarm.link.messages import Command, ControlMessage, Flags, StateHead, StateMessage
 from swarm.link.transport import Bus, Endpoints, ZenohBus, free_tcp_endpoint, logs_key
@@ -89,8 +90,12 @@ class Coordinator:
     It relays the payloads as they came, checked but not decoded. Runs on the
     transport's threads: feed it with ``bus.subscribe_state_payloads(coordinator.put)``."""
 
-    def __init__(self, bus: Bus, expected: set[int]) -> None:
+    def __init__(self, bus: Bus, expected: set[int],
+                 leaves: dict[int, int] | None = None) -> None:
         self.bus, self.expected = bus, set(expected)
+        # The tick from which a drone is no longer expected: a scenario's [[loss]] takes
+        # it then (its last state, a normal end, says nothing to the hub).
+        self.leaves = dict(leaves or {})
         self.pending: dict[int, dict[int, bytes]] = {}
         self.done: dict[int, list[bytes]] = {}  # the last few ticks, for resends
         self.lock = threading.Lock()
@@ -114,7 +119,8 @@ class Coordinator:
         while self.pending:
             tick = min(self.pending)
             have = self.pending[tick]
-            if not self.expected <= have.keys():
+            expected = {i for i in self.expected if self.leaves.get(i, tick + 1) > tick}
+            if not expected <= have.keys():
                 return
             payloads = [have[i] for i in sorted(have)]
             self.bus.publish_tick(tick, payloads)
@@ -160,6 +166,8 @@ def choose_topology(s: Scenario, topology: str = "auto") -> str:
         return topology
     g = consensus.build_graph(s)
     k = sum(len(consensus.neighbours(g, i)) for i in range(g.n)) / g.n
+    if s.formation.safety != "none":  # (each drone then hears every other)
+        k = g.n - 1
     return "star" if k > STAR_ABOVE_NEIGHBOURS else "mesh"
 
 
@@ -234,7 +242,10 @@ def launch(opts: LaunchOptions) -> Path:
                 if coordinator is not None:
                     coordinator.drop(drone_id)
 
-        coordinator = Coordinator(bus, set(ids)) if star and not opts.realtime else None
+        leaves = {scenario.drone_ids[i]: step // scenario.comm_every
+                  for step, i in scheduled_losses(scenario)}
+        coordinator = (Coordinator(bus, set(ids), leaves) if star and not opts.realtime
+                       else None)
         if coordinator is None:
             bus.subscribe_monitor(rec.put)
         else:  # every state comes here anyway: the drones send no monitor copies
@@ -491,7 +502,20 @@ def _assemble(s: Scenario, out: Path, controller: str,
     # The leader the drones flew with: the changes they recorded (the run's events, now
     # with theirs merged in).
     lead = rundir.leader_column(s, whole.t, rundir.read_events(out / "events.jsonl"))
-    return RunResult(s, controller, whole, sat, leader=lead)
+    return RunResult(s, controller, whole, sat, leader=lead, safety=_guarded(s, out))
+
+
+def _guarded(s: Scenario, out: Path) -> dict | None:
+    """What the safety filter did, from the drones' summaries (a drone without one
+    counts nothing); None without a filter."""
+    if s.formation.safety == "none":
+        return None
+    per: dict[str, dict] = {}
+    for d in s.drones:
+        done = out / "drones" / str(d.id) / "done.json"
+        if done.exists():
+            per.update(json.loads(done.read_text()).get("safety", {}))
+    return guard_totals(per)
 
 
 def gather(run_dir: Path, folders: Iterable[Path], plots: bool = True) -> list[int]:

@@ -1,0 +1,245 @@
+"""Formation shape changes, slot assignment and scripted losses (issue 26), in-process.
+
+Closed forms and properties: the blended slots against central differences (C2), the
+assignment against a brute-force search, the engine's references against the analysis'
+planned offsets, and the loader's errors. The launches (every drone agreeing, launch ==
+run) are in tests/test_distributed.py.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from swarm.analysis.report import formation_errors
+from swarm.engine.sim import simulate
+from swarm.formation import shapes
+from swarm.formation.references import References
+from swarm.formation.slots import slot_kernel, world_offsets
+from swarm.formation.trajectory import T_HEADING, evaluate
+from swarm.scenario import (
+    Loss,
+    ScenarioError,
+    ShapeChange,
+    load_scenario,
+    parse_scenario,
+    scenario_to_toml,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+SWAP = ROOT / "scenarios" / "reconfigure_swap.toml"
+LOST = ROOT / "scenarios" / "replace_lost.toml"
+
+
+# ------------------------------------------------------------------------ assignment
+
+
+def brute_force(current: np.ndarray, slots: np.ndarray) -> float:
+    """The least total distance over every injective choice of slots."""
+    return min(sum(np.linalg.norm(slots[k] - current[f]) for f, k in enumerate(pick))
+               for pick in itertools.permutations(range(len(slots)), len(current)))
+
+
+points = st.lists(st.tuples(*[st.floats(-10, 10, allow_nan=False)] * 3), min_size=1,
+                  max_size=6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(points, points)
+def test_nearest_slots_are_the_least_total_distance(a, b):
+    current, slots = (np.array(a), np.array(b)) if len(a) <= len(b) else (np.array(b),
+                                                                          np.array(a))
+    took = shapes.nearest(current, slots)
+    assert len(set(took.tolist())) == len(current)  # one drone a slot
+    cost = sum(np.linalg.norm(slots[k] - current[f]) for f, k in enumerate(took))
+    assert cost <= brute_force(current, slots) + 1e-9
+
+
+def test_after_a_loss_the_leader_keeps_the_lead_and_the_rest_close_ranks():
+    s = load_scenario(LOST)
+    refs = References(s)
+    lost = s.drone_ids.index(s.losses[0].drone)
+    refs.lose(lost, 600)
+    slot_of = refs.shapes.slot_of
+    alive = [i for i in range(len(s.drones)) if i != lost]
+    assert slot_of[s.leader_index] == s.leader_index
+    # the first len(alive) slots, one drone each, with the least distance flown
+    assert sorted(slot_of[alive].tolist()) == list(range(len(alive)))
+    offsets = np.array([d.offset_m for d in s.drones])
+    followers = [i for i in alive if i != s.leader_index]
+    flown = sum(np.linalg.norm(offsets[slot_of[i]] - offsets[i]) for i in followers)
+    free = [k for k in range(len(alive)) if k != s.leader_index]
+    assert flown <= brute_force(offsets[followers], offsets[free]) + 1e-9
+    # a drone that moved up listens to whom its new slot listens
+    mover = next(i for i in followers if slot_of[i] == lost)
+    assert refs.graph.pinning[mover] == 1.0  # (the lost slot heard the leader)
+
+
+def test_keep_leaves_the_lost_drone_s_slot_empty():
+    s = load_scenario(LOST)
+    s = replace(s, formation=replace(s.formation, assign="keep"))
+    refs = References(s)
+    refs.lose(1, 600)
+    np.testing.assert_array_equal(refs.shapes.slot_of, np.arange(len(s.drones)))
+    assert not refs.shapes.blends
+
+
+# ------------------------------------------------------------------------ the blends
+
+
+def _blended_slots(s, t: np.ndarray, losses) -> np.ndarray:
+    """The world-frame slot kinematics ``(T, N, 9)`` the module docstring states, exact
+    at every time: the plan's slot of the base offset plus the turned blend part."""
+    refs_slots = shapes.Slots(s)
+    events = sorted([(st_, 0, c) for c, st_ in enumerate(refs_slots.change_steps)]
+                    + [(st_, 1, i) for st_, i in losses])
+    rows = evaluate(s.trajectory, t)
+    if s.formation.frame == "world":  # (offsets that do not turn)
+        rows[:, T_HEADING:T_HEADING + 3] = 0.0
+    out = np.empty((t.size, len(s.drones), 9))
+    alive, k = list(range(len(s.drones))), 0
+    for j, tj in enumerate(t):
+        while k < len(events) and events[k][0] * s.dt_s <= tj + 1e-12:
+            step, kind, what = events[k]
+            if kind == 0:
+                refs_slots.change(what, step, alive, s.leader_index)
+            else:
+                alive.remove(what)
+                refs_slots.regroup(step, alive, s.leader_index)
+            k += 1
+        blends = refs_slots.blends
+        base = refs_slots.target - sum((b.delta for b in blends), np.zeros_like(
+            refs_slots.target))
+        e = shapes.blend_part(blends, np.array([tj]), len(s.drones))[0]
+        r = rows[j]
+        dev = shapes.turned_deviation(e, *r[T_HEADING:T_HEADING + 3])
+        for i in range(len(s.drones)):
+            slot_kernel(r, base[i], out[j, i])
+        out[j] += dev
+    return out
+
+
+@pytest.mark.parametrize("frame", ["world", "path"])
+def test_blended_slots_are_c2_through_overlapping_blends(frame):
+    # A change on a lemniscate and a loss (nearest) half-way through its blend: both
+    # blends under way at once, in a frame that turns or not.
+    s = load_scenario(LOST)
+    line = ((0.0, 0.0, 0.0), (0.0, 1.5, 0.0), (0.0, -1.5, 0.0), (0.0, 3.0, 0.0),
+            (0.0, -3.0, 0.0), (0.0, 4.5, 0.0), (0.0, -4.5, 0.0))  # a line abreast
+    change = ShapeChange(t_s=8.0, duration_s=6.0, offsets_m=line)
+    s = replace(s, trajectory=replace(s.trajectory, kind="lemniscate", radius_m=8.0,
+                                      period_s=40.0, start_s=0.0, ramp_s=2.0),
+                formation=replace(s.formation, frame=frame, changes=(change,)), losses=())
+    losses = [(shapes.event_step(s, 11.0), 3)]
+    dt = 1e-3
+    t = np.arange(7.0, 18.0, dt)
+    slots = _blended_slots(s, t, losses)
+    # The jerk steps where a blend starts or ends (8 and 14 s, 11 and 16 s): a central
+    # difference there errs by the step times dt, so those samples are left out.
+    ends = np.array([8.0, 14.0, 11.0, 11.0 + s.formation.regroup_s])
+    inner = np.abs(t[:, None] - ends).min(axis=1) > 3 * dt
+    inner[:2] = inner[-2:] = False
+    for i in (1, 2, 5):
+        p, v, a = slots[:, i, 0:3], slots[:, i, 3:6], slots[:, i, 6:9]
+        # central differences, O(dt^2 jerk'): well under a micrometre per second here
+        np.testing.assert_allclose(np.gradient(p, dt, axis=0)[inner], v[inner], atol=2e-5)
+        np.testing.assert_allclose(np.gradient(v, dt, axis=0)[inner], a[inner], atol=2e-4)
+        for x, dx in ((p, v), (v, a)):  # nothing steps (C2): not at a blend's ends either
+            assert np.abs(np.diff(x, axis=0)).max() <= 3.0 * dt * np.abs(dx).max() + 1e-12
+    # the analysis' planned offsets are these slots less the plan's point
+    off = world_offsets(s, t, losses)
+    rows = evaluate(s.trajectory, t)
+    np.testing.assert_allclose(slots[:, :, 0:3] - rows[:, None, 0:3],
+                               off - off[:, [s.leader_index]], atol=1e-9)
+    assert np.ptp(off[:, 5, 0]) > 3.0  # (drone 5 did move up)
+
+
+def test_the_engine_flies_the_planned_slots_at_every_exchange():
+    # Decentralised drones fly their slots: their references at each exchange (the
+    # logged samples, 50 Hz) are the plan's point plus the analysis' planned offsets.
+    for path in (SWAP, LOST):
+        s = load_scenario(path)
+        s = replace(s, formation=replace(s.formation, safety="none"))
+        r = simulate(s, coupling="decentralised")
+        t = r.logs.t
+        off = world_offsets(s, t)
+        plan = evaluate(s.trajectory, t)[:, None, 0:3]
+        alive = np.isfinite(r.logs.reference[:, :, 0])
+        want = (plan + off - off[:, [s.leader_index]])[alive]
+        np.testing.assert_allclose(r.logs.reference[alive], want, atol=1e-9)
+        assert (~alive).any() == bool(s.losses)
+
+
+def test_a_loss_ends_the_drone_s_logs_and_a_follower_closes_in():
+    s = load_scenario(LOST)
+    s = replace(s, formation=replace(s.formation, safety="none"))
+    r = simulate(s)
+    lost = [s.drone_ids.index(q.drone) for q in s.losses]
+    for q, i in zip(s.losses, lost, strict=True):
+        gone = r.logs.t >= q.t_s - 1e-9
+        assert np.isnan(r.logs.state[gone, i]).all() and np.isfinite(r.logs.state[~gone, i]).all()
+    kinds = [e["kind"] for e in r.events]
+    assert kinds.count("drone_lost") == 2 and kinds.count("slots") == 2
+    # after the losses every slot of the first five is flown, within 5 cm at the end
+    err = formation_errors(s, r.logs.t, r.logs.state[:, :, 0:3], r.leader)
+    assert np.nanmax(err[-1]) < 0.05
+
+
+# ------------------------------------------------------------------------ the loader
+
+
+BASE = """
+name = "x"
+duration_s = 4.0
+[[drone]]
+id = 0
+[[drone]]
+id = 1
+offset_m = [-1.0, 1.0, 0.0]
+[[drone]]
+id = 2
+offset_m = [-1.0, -1.0, 0.0]
+[formation]
+edges = [[1, 0], [2, 0]]
+"""
+
+
+@pytest.mark.parametrize("extra, message", [
+    ("[[formation.change]]\nt_s = 1.0\nduration_s = 1.0\noffsets = [[0, 0, 0]]",
+     r"formation.change\[0\].offsets: expected 3 offsets"),
+    ("[[formation.change]]\nt_s = 1.0\nduration_s = 0.0\noffsets = [[0,0,0],[0,1,0],[0,2,0]]",
+     r"formation.change\[0\].duration_s: must be > 0"),
+    ("[[formation.change]]\nt_s = 1.0\nduration_s = 1.0\noffsets = [[0,0,0],[0,1,0],[0,2,0]]"
+     "\nedges = [[1, 0]]", r"formation.change\[0\].edges: followers \[2\] cannot reach"),
+    ("[[formation.change]]\nt_s = 1.0\nduration_s = 1.0\noffsets = [[0,0,0],[0,1,0],[0,2,0]]"
+     "\nedges = [[1, 7]]", r"formation.change\[0\].edges\[0\]: 7 is not a drone id"),
+    ("[[formation.change]]\nt_s = 2.0\nduration_s = 1.0\noffsets = [[0,0,0],[0,1,0],[0,2,0]]"
+     "\n[[formation.change]]\nt_s = 1.0\nduration_s = 1.0\noffsets = [[0,0,0],[0,1,0],[0,2,0]]",
+     r"formation.change\[1\].t_s: 1 s is before"),
+    ("[[loss]]\nt_s = 1.0\ndrone = 9", r"loss\[0\].drone: 9 is not a drone id"),
+    ("[[loss]]\nt_s = 1.0\ndrone = 1\n[[loss]]\nt_s = 2.0\ndrone = 1",
+     r"loss\[1\].drone: drone 1 is lost twice"),
+    ("[[loss]]\nt_s = 4.0\ndrone = 1", r"loss\[0\].t_s: 4 s is not within the run"),
+])
+def test_bad_changes_and_losses_name_the_key(extra, message):
+    text = BASE + "\n" + extra
+    with pytest.raises(ScenarioError, match=message):
+        parse_scenario(text, "f.toml")
+
+
+def test_the_safety_radius_must_exceed_the_separation():
+    with pytest.raises(ScenarioError, match=r"formation\.safety_radius_m: 0\.4 m must be more"):
+        parse_scenario(BASE + 'safety = "cbf"\nsafety_radius_m = 0.4\n', "f.toml")
+
+
+def test_changes_and_losses_round_trip_through_toml():
+    s = load_scenario(SWAP)
+    s = replace(s, losses=(Loss(t_s=3.0, drone=4),))
+    assert parse_scenario(scenario_to_toml(s)) == s
+    assert s.formation.changes and s.formation.changes[0].edges is None
