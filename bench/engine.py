@@ -11,7 +11,11 @@ the drone count (``DroneSet.threads`` takes all threads from
 ``simulate(triangle_wind)`` (three drones, turbulence and gusts, an exchange every 20
 ticks, on one thread) beside the plain three-drone figure on one thread, with the share
 of its time spent outside the compiled exchange loop and the wind's share of that loop,
-and the wall time of a whole ``swarm run`` process. Compile time is excluded (the numba
+the cost of the safety filter between drones (``formation.safety = "cbf"``) a
+drone-step, on chain12_corners (12 drones that never come close: the compiled loop's
+check alone) and on reconfigure_swap (6 drones whose paths cross: the filter's QPs),
+each against the same scenario without it, interleaved; and the wall time of a whole
+``swarm run`` process. Compile time is excluded (the numba
 cache is warmed first). A benchmark, not a test: it prints figures and never fails on a
 slow machine. ``--json`` prints the same figures as one strict JSON object instead (the
 machine's facts beside them; each key names its unit).
@@ -72,7 +76,7 @@ def formation_rate(s: Scenario, repeats: int = 3) -> tuple[float, float, float]:
         inner = sim.fly_kernel  # (the name swarm.engine.sim's fly calls)
         spent = [0.0]
 
-        def kernel(*args: object) -> tuple[int, int]:
+        def kernel(*args: object) -> tuple[int, int, int]:
             t = time.perf_counter()
             out = inner(*args)
             spent[0] += time.perf_counter() - t
@@ -98,6 +102,22 @@ def formation_rate(s: Scenario, repeats: int = 3) -> tuple[float, float, float]:
     _, kernel_calm = min(timed(calm) for _ in range(repeats))
     rate = len(s.drones) * s.steps / min(walls)
     return rate, 1.0 - kernel / total, 1.0 - kernel_calm / kernel
+
+
+def safety_cost(s: Scenario, repeats: int = 3) -> dict:
+    """``simulate(s)``'s best wall time with the safety filter and without it (interleaved
+    ``repeats`` times), and the filter's cost a drone-step: their ratio less one."""
+    runs = {k: replace(s, formation=replace(s.formation, safety=k)) for k in ("none", "cbf")}
+    for sc in runs.values():
+        simulate(replace(sc, duration_s=0.1))  # (warm)
+    best = dict.fromkeys(runs, np.inf)
+    for _ in range(repeats):
+        for k, sc in runs.items():
+            t0 = time.perf_counter()
+            simulate(sc)
+            best[k] = min(best[k], time.perf_counter() - t0)
+    return {"drones": len(s.drones), "without_s": best["none"], "with_s": best["cbf"],
+            "cost_fraction": best["cbf"] / best["none"] - 1.0}
 
 
 def main(as_json: bool = False) -> dict:
@@ -128,6 +148,11 @@ def main(as_json: bool = False) -> dict:
     say(f"simulate(triangle_wind): {rate:,.0f} drone-steps/s, against {plain3:,.0f} for "
         f"3 hovering drones without wind (one advance); {python_share:.0%} of its time "
         f"outside the compiled loop, and the wind {wind_share:.0%} of the loop's")
+    safety = {}
+    for name in ("chain12_corners", "reconfigure_swap"):
+        c = safety[name] = safety_cost(load_scenario(ROOT / "scenarios" / f"{name}.toml"))
+        say(f"safety filter on {name} ({c['drones']} drones): {c['with_s']:.2f} s against "
+            f"{c['without_s']:.2f} s without, {c['cost_fraction']:+.0%} a drone-step")
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "swarm.cli", "run", "scenarios/paper_step.toml",
                     "--no-plots", "--out", "/tmp/bench-engine-run"], cwd=ROOT, check=True,
@@ -141,7 +166,7 @@ def main(as_json: bool = False) -> dict:
                                 "calm_three_drones_drone_steps_per_s": plain3,
                                 "outside_compiled_loop_fraction": python_share,
                                 "wind_fraction_of_loop": wind_share},
-              "swarm_run_paper_step_wall_s": run_s}
+              "safety_filter": safety, "swarm_run_paper_step_wall_s": run_s}
     if as_json:
         print(dumps(result))
     return result

@@ -351,9 +351,12 @@ class Formation:
     safety_radius_m: float = spec(3.0, lo=0.02, hi=1000.0, unit="m",  # [m]
                                   doc="safety: the filter holds off every drone heard "
                                       "within this; > min_separation_m")
-    # Twice the separation's closing speed per metre of margin: 2 rad/s brakes a drone
-    # closing at 1 m/s within about a metre (a few times slower than the position loop).
-    safety_rate_per_s: float = spec(2.0, lo=0.01, hi=100.0, unit="1/s",  # [1/s]
+    # The barrier's poles at the position loop's speed (kp = kd = 5: poles at -1.4 and
+    # -3.6 rad/s): slower, it brakes drones that are not closing on anyone (at 1.5 m a
+    # rate of 2 holds a neighbour's lateral 1.3 m/s^2 as too much); it must still hear a
+    # drone closing at u m/s from (u + sqrt(u^2 + rate^2 d^2)) / rate away: 1.4 m for
+    # 3 m/s at d = 0.5 m and rate 5, within the default radius.
+    safety_rate_per_s: float = spec(5.0, lo=0.01, hi=100.0, unit="1/s",  # [1/s]
                                     doc="safety: the barrier's rate (how early it brakes)")
 
     def __post_init__(self) -> None:

@@ -101,7 +101,10 @@ def events(out: Path) -> list[dict]:
     return [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines() if x]
 
 
-@pytest.mark.parametrize("name", list(shipped_scenarios()))
+# (reconfigure_swap and replace_lost launch in their own tests below, which check this
+# and more)
+@pytest.mark.parametrize("name", [n for n in shipped_scenarios()
+                                  if n not in ("reconfigure_swap", "replace_lost")])
 def test_every_shipped_scenario_launches_in_lock_step_as_it_runs(name, tmp_path):
     """The whole flight, from the name alone (a user's first command), one process per
     drone: the same positions as ``swarm run`` to 1e-9 m."""
@@ -596,3 +599,48 @@ def test_followers_not_told_the_plan_launch_as_they_run(tmp_path, name):
     ref = simulate(s, steering=setpoints.read(log))
     assert np.max(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
     assert setpoints.read(tmp_path / "run" / "steering.jsonl") == setpoints.read(log)
+
+
+def _launch_shipped(name: str, tmp_path: Path):
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "swarm.cli", "launch", name, "--out", str(out),
+                           "--no-plots"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    run, ref = read_run(out), simulate(load_scenario(scenario_path(name)))
+    assert run.manifest["status"] == "completed"
+    a, b = run.arrays["state"][..., 0:3], ref.logs.state[..., 0:3]
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(b))  # (the lost drones' ends)
+    assert np.nanmax(np.abs(a - b)) <= 1e-9
+    return run, ref, out
+
+
+def test_crossing_drones_keep_apart_in_a_launch(tmp_path):
+    """reconfigure_swap in a launch: each drone filters against every other it hears,
+    and no pair comes closer than min_separation_m less 2 cm."""
+    run, ref, out = _launch_shipped("reconfigure_swap", tmp_path)
+    s = load_scenario(scenario_path("reconfigure_swap"))
+    p = run.arrays["state"][..., 0:3]
+    d = np.linalg.norm(p[:, :, None] - p[:, None], axis=-1)
+    d[:, np.arange(p.shape[1]), np.arange(p.shape[1])] = np.inf
+    assert d.min() >= s.formation.min_separation_m - 0.02
+    met = json.loads((out / "metrics.json").read_text())
+    assert met["safety"] == ref.safety and met["safety"]["changed"] > 0
+    assert met["swarm"]["min_separation_m"] >= s.formation.min_separation_m - 0.02
+
+
+def test_every_drone_of_a_launch_agrees_on_the_new_slots(tmp_path):
+    """replace_lost in a launch: two scripted losses, and every drone left reaches the
+    same assignment (each records its own), the one the in-process run made."""
+    run, ref, _ = _launch_shipped("replace_lost", tmp_path)
+    s = load_scenario(scenario_path("replace_lost"))
+    want = [(e["t"], e["slots"]) for e in ref.events if e["kind"] == "slots"]
+    assert len(want) == len(s.losses)
+    for q, (t, slots) in zip(s.losses, want, strict=True):
+        assert t == pytest.approx(q.t_s) and str(q.drone) not in slots
+    lost = {q.drone: q.t_s for q in s.losses}
+    for i in s.drone_ids:
+        mine = [(e["t"], e["slots"]) for e in run.events
+                if e["kind"] == "slots" and e.get("source") == f"drone {i}"]
+        expected = [w for w in want if w[0] < lost.get(i, np.inf)]
+        assert mine == expected, i

@@ -50,7 +50,7 @@ def _assert_the_readme_shows(name: str, table: str, labels: int = 2) -> None:
             if got == "-" or shown == "-":
                 assert got == shown, key
                 continue
-            digits = len(shown.split(".")[1])
+            digits = len(shown.split(".")[1]) if "." in shown else 0  # (a count: whole)
             assert abs(float(got) - float(shown)) <= TOL * 10.0**-digits, (key, got, shown)
 
 
@@ -353,3 +353,26 @@ def test_consensus_ladrc_is_the_tightest_however_hard_the_leader_is_flown(harder
     assert tilt == 30.0
     assert round(s.vehicle.gravity_mps2 * math.tan(math.radians(tilt)), 1) == 5.7
     assert max(a for a, _ in got) > 5.7
+
+
+@pytest.fixture(scope="module")
+def safety_runs():
+    gen = readme_blocks.load("safety_table")
+    reps = gen.reports()
+    return gen, reps, gen.table(reps)
+
+
+def test_the_readme_safety_table_is_the_generated_one(safety_runs):
+    gen, _, table = safety_runs
+    _assert_the_readme_shows(gen.BLOCK, table)
+
+
+def test_what_the_readme_says_of_the_safety_filter(safety_runs):
+    # "within centimetres" without it; "no pair closer than min_separation_m less 2 cm"
+    # with it, on both scenarios.
+    gen, reps, _ = safety_runs
+    assert reps["reconfigure_swap", "none"]["swarm"]["min_separation_m"] < 0.1
+    for name in gen.SCENARIOS:
+        assert reps[name, "cbf"]["swarm"]["min_separation_m"] >= 0.5 - 0.02
+        assert reps[name, "cbf"]["safety"]["changed"] > 0
+        assert "safety" not in reps[name, "none"]

@@ -32,10 +32,12 @@ from swarm.formation.safety import (
     nearest_safe,
     safe_acceleration,
 )
+from swarm.scenario import Formation
 
 D_M = 1.0  # the separation kept [m]
 RADIUS_M = 5.0  # neighbours heard within [m]
-BARRIER = Barrier(min_separation_m=D_M, radius_m=RADIUS_M)
+# (the cases below were worked by hand at this rate)
+BARRIER = Barrier(min_separation_m=D_M, radius_m=RADIUS_M, rate_per_s=2.0)
 LAM = BARRIER.rate_per_s  # [1/s]
 AMAX = BARRIER.accel_max_mps2  # [m/s^2]
 NO_ROWS = (np.empty((0, 3)), np.empty(0))
@@ -90,7 +92,7 @@ def test_barrier_refuses_bad_parameters(kwargs: dict, field: str) -> None:
 
 def test_barrier_defaults_and_infinite_radius() -> None:
     b = Barrier(min_separation_m=0.5, radius_m=math.inf)
-    assert b.rate_per_s == 2.0
+    assert b.rate_per_s == Formation().safety_rate_per_s  # (the scenario's default too)
     assert b.accel_max_mps2 == pytest.approx(9.81 * math.tan(math.radians(30.0)), abs=5e-3)
 
 

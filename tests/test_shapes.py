@@ -243,3 +243,53 @@ def test_changes_and_losses_round_trip_through_toml():
     s = replace(s, losses=(Loss(t_s=3.0, drone=4),))
     assert parse_scenario(scenario_to_toml(s)) == s
     assert s.formation.changes and s.formation.changes[0].edges is None
+
+
+# ------------------------------------------------------------------------ safety
+
+
+def _with_safety(s, safety: str):
+    return replace(s, formation=replace(s.formation, safety=safety))
+
+
+def _closest(state: np.ndarray) -> float:
+    """The closest two drones came over logged states ``(T, N, 12)`` [m] (NaN rows: a
+    drone gone)."""
+    p = state[:, :, 0:3]
+    d = np.linalg.norm(p[:, :, None] - p[:, None], axis=-1)
+    d[:, np.arange(p.shape[1]), np.arange(p.shape[1])] = np.inf
+    return float(np.nanmin(d))
+
+
+SEPARATION_TOL_M = 0.02  # the barrier holds the sampled, lagged drones to within this
+
+
+def test_crossing_paths_collide_without_the_filter_and_keep_apart_with_it():
+    s = load_scenario(SWAP)
+    assert s.formation.min_separation_m == 0.5
+    bare = simulate(_with_safety(s, "none"))
+    assert _closest(bare.logs.state) < 0.3 or bare.crashes
+    safe = simulate(s)
+    assert _closest(safe.logs.state) >= s.formation.min_separation_m - SEPARATION_TOL_M
+    assert safe.safety is not None and safe.safety["changed"] > 0
+    assert safe.safety["drones"].keys() == {str(i) for i in s.drone_ids}
+    assert not safe.crashes
+
+
+# The scenarios whose point is to bring drones close (the filter's own); on every other
+# the drones stay well apart, and the filter must cost nothing there.
+CLOSE_BY_DESIGN = {"reconfigure_swap", "replace_lost"}
+
+
+@pytest.mark.slow
+def test_the_filter_costs_nothing_where_nobody_is_close():
+    from swarm.analysis.report import run_metrics
+    from swarm.scenario import shipped_scenarios
+    for name, path in shipped_scenarios().items():
+        s = load_scenario(path)
+        if len(s.drones) < 2 or name in CLOSE_BY_DESIGN:
+            continue
+        bare, safe = (run_metrics(simulate(_with_safety(s, k))) for k in ("none", "cbf"))
+        a, b = (m["swarm"]["rms_formation_error_m"] for m in (bare, safe))
+        assert abs(b - a) < 0.05 * a, name
+        assert safe["safety"]["changed"] == 0 and safe["safety"]["fallbacks"] == 0, name

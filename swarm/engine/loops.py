@@ -8,6 +8,8 @@ arrays they step; :func:`swarm.engine.sim.fly` decides which loop runs.
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -184,7 +186,7 @@ def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_
                rotor, wparams, wmodes, wgusts, env, halted, crash_step, crash_why, step0, dt,
                log_every, log_x, log_ref, log_w, log_wind, log_d, log_u, log_sat,
                sat_steps, chunk, rel, start, lists_start, talker, weight, followers,
-               n_followers, held, lead, detour, radius):
+               n_followers, held, lead, detour, guard):
     """:func:`fly`'s exchange loop compiled, for ``B`` copies of ``N`` drones (rows
     ``b * N + i``) under the ``pva`` law or decentralised: every ``chunk`` ticks of
     ``traj (B, n, N_TRAJ)`` each copy's references from the states its drones exchange
@@ -194,9 +196,10 @@ def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_
     (updated), ``lead[b]`` the drone on a detour (-1: none) and ``detour[b, q] (9,)`` its
     deviation over chunk ``q`` (:meth:`References.detour_at` the chunk's first tick).
     Returns ``(ticks done, drones crashed, near)``: it stops after a chunk in which a
-    drone crashed, so that the caller can halt its copy, and before a chunk at whose
-    first tick two drones of a copy ``b`` are closer than ``radius[b]`` (``near`` 1; 0:
-    no safety filter), so that the caller's filter can take that chunk."""
+    drone crashed, so that the caller can halt its copy, and before a chunk in which a
+    drone's command comes within :data:`GUARD_MARGIN` of a safety barrier of its copy
+    (:func:`_barrier_near`; ``guard[b]`` its parameters, radius 0: no filter), ``near``
+    1, so that the caller's filter (in Python, on OSQP) takes that chunk."""
     n_copies, n = rel.shape[0], rel.shape[1]
     kin = np.empty((n_copies, n, 9))
     modes = mode.reshape((n_copies, n))
@@ -206,9 +209,6 @@ def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_
         k = min(chunk, traj.shape[1] - done)
         exchanged_kernel(x, c, kin.reshape((n_copies * n, 9)))
         for b in range(n_copies):
-            if radius[b] > 0.0 and _any_closer(kin[b], halted[b * n:(b + 1) * n], radius[b]):
-                return done, 0, 1
-        for b in range(n_copies):
             pva_rows_kernel(kin[b:b + 1], traj[b, done], rel[b], start[b], lists_start[b],
                             talker[b], weight[b], followers[b, :n_followers[b]],
                             held[b:b + 1], modes[b:b + 1], bases[b:b + 1])
@@ -217,6 +217,10 @@ def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_
                 modes[b, i] = REF_CONSENSUS
                 for q in range(detour.shape[2]):
                     bases[b, i, B_DEVIATION + q] = detour[b, done // chunk, q]
+            if guard[b, 0] > 0.0 and _barrier_near(
+                    kin[b], halted[b * n:(b + 1) * n], traj[b, done:done + k], modes[b],
+                    bases[b], dt, guard[b]):
+                return done, 0, 1  # (the held deviations just computed are recomputed)
         crashed = advance_parallel_kernel(
             x, c, g, p, plant, payload_t, traj[:, done:done + k], mode, base, dist, widx,
             wind_every, air, rotor, wparams, wmodes, wgusts, env, halted, crash_step, crash_why,
@@ -228,18 +232,39 @@ def fly_kernel(x, c, g, p, plant, payload_t, traj, mode, base, dist, widx, wind_
     return done, 0, 0
 
 
-@numba.njit(cache=True)
-def _any_closer(kin, halted, radius):
-    """Whether two of the drones ``kin (N, 9)`` not ``halted`` are closer than
-    ``radius`` [m]."""
-    r2 = radius * radius
+GUARD_MARGIN = 1e-6
+"""How near a barrier row [m/s^2] a nominal command may come before the compiled loop
+hands the chunk to the safety filter: well above the round-off between the two
+computations, so that the filter would leave every command it is not shown unchanged."""
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _barrier_near(kin, halted, traj, mode, base, dt, guard):
+    """Whether any drone of ``kin (N, 9)`` not ``halted`` has a nominal command (the
+    outer loop's law on its row at the chunk's first tick) within :data:`GUARD_MARGIN`
+    of a barrier row (:func:`swarm.formation.safety.constraints`) against another drone
+    within the radius. ``guard``: radius [m], rate [1/s], separation [m], kp, kd."""
+    radius, lam, d, kp, kd = guard[0], guard[1], guard[2], guard[3], guard[4]
+    ref, slot = np.empty(N_REF), np.empty(9)
     for i in range(kin.shape[0]):
         if halted[i]:
             continue
-        for j in range(i + 1, kin.shape[0]):
-            if halted[j]:
+        reference_kernel(traj, mode[i], base[i], 0, dt, ref, slot)
+        a0 = ref[6] + kp * (ref[0] - kin[i, 0]) + kd * (ref[3] - kin[i, 3])
+        a1 = ref[7] + kp * (ref[1] - kin[i, 1]) + kd * (ref[4] - kin[i, 4])
+        a2 = ref[8] + kp * (ref[2] - kin[i, 2]) + kd * (ref[5] - kin[i, 5])
+        for j in range(kin.shape[0]):
+            if j == i or halted[j]:
                 continue
-            dx, dy, dz = kin[i, 0] - kin[j, 0], kin[i, 1] - kin[j, 1], kin[i, 2] - kin[j, 2]
-            if dx * dx + dy * dy + dz * dz < r2:
+            px, py, pz = kin[i, 0] - kin[j, 0], kin[i, 1] - kin[j, 1], kin[i, 2] - kin[j, 2]
+            r = math.sqrt(px * px + py * py + pz * pz)
+            if r >= radius:
+                continue
+            if r < 1e-6:  # (coincident: the filter's own rule decides)
+                return True
+            vx, vy, vz = kin[i, 3] - kin[j, 3], kin[i, 4] - kin[j, 4], kin[i, 5] - kin[j, 5]
+            rhs = -0.5 * ((vx * vx + vy * vy + vz * vz) + 2.0 * lam * (px * vx + py * vy + pz * vz)
+                          + 0.5 * lam * lam * (r * r - d * d))
+            if (px * a0 + py * a1 + pz * a2 - rhs) / r < GUARD_MARGIN:
                 return True
     return False

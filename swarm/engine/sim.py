@@ -432,9 +432,14 @@ def _fly_compiled(drones: DroneSet, refs: Sequence[References], packed: tuple) -
     # same one all along.
     lead = np.array([-1 if (i := r.detour_flier) is None else i for r in refs],
                     dtype=np.int64)
-    # Per copy, the safety filter's radius (0: no filter): the kernel hands a chunk in
-    # which two drones are that close to the Python loop, which filters their commands.
-    radius = np.array([0.0 if r.barrier is None else r.barrier.radius_m for r in refs])
+    # Per copy, the safety filter's parameters (radius 0: no filter): the kernel hands a
+    # chunk in which a barrier nearly binds to the Python loop, which filters the commands.
+    guard = np.zeros((len(refs), 5))
+    for b, r in enumerate(refs):
+        if r.barrier is not None:
+            pos = r.scenario.controller.position
+            guard[b] = (r.barrier.radius_m, r.barrier.rate_per_s, r.barrier.min_separation_m,
+                        pos.kp, pos.kd)
 
     def run() -> None:
         while drones.step < total and not drones.halted.all():
@@ -445,7 +450,7 @@ def _fly_compiled(drones: DroneSet, refs: Sequence[References], packed: tuple) -
             base = np.empty((len(drones.rows), N_BASE))
             firsts = step + chunk * np.arange(-(-n // chunk))  # each chunk's first tick
             detour = np.stack([r.detour_at(firsts) for r in refs])
-            args = (*drones.kernel_args(traj, mode, base), chunk, *packed, lead, detour, radius)
+            args = (*drones.kernel_args(traj, mode, base), chunk, *packed, lead, detour, guard)
             done, crashed, near = fly_kernel(*args)
             drones.step += done
             for b, r in enumerate(refs):

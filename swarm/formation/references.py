@@ -730,8 +730,7 @@ class References:
         slots its shape lists)."""
         ids = self.scenario.drone_ids
         return [{"kind": "slots", "t": t, "detail": "slots assigned",
-                 "slots": {str(ids[i]): int(k) for i, k in enumerate(slot_of)
-                           if i not in self.lost}}
+                 "slots": {str(ids[i]): k for i, k in slot_of.items()}}
                 for t, slot_of in self.shapes.assigned[since:]]
 
     def leaders(self, t: np.ndarray) -> np.ndarray:
@@ -777,27 +776,24 @@ class Lost:
 
 @dataclass
 class GuardLog:
-    """What the safety filter did to each drone's commands (``N`` drones): how often a
-    drone heard another within the radius (``checked``), how often the filter changed
-    its command (``changed``) and for how long in all [s], the largest change [m/s^2],
-    and how often the constraints could not all hold (``fallbacks``, the least-violating
-    command flown)."""
+    """What the safety filter did to each drone's commands (``N`` drones): how often the
+    filter changed its command (``changed``) and for how long in all [s], the largest
+    change [m/s^2], and how often the constraints could not all hold (``fallbacks``, the
+    least-violating command flown). (Not how often it looked: the compiled loop shows it
+    only the exchanges where a barrier nearly binds.)"""
 
     n: int
-    checked: np.ndarray = field(init=False)
     changed: np.ndarray = field(init=False)
     changed_s: np.ndarray = field(init=False)
     largest_mps2: np.ndarray = field(init=False)
     fallbacks: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
-        self.checked, self.changed, self.fallbacks = (np.zeros(self.n, dtype=np.int64)
-                                                      for _ in range(3))
+        self.changed, self.fallbacks = (np.zeros(self.n, dtype=np.int64) for _ in range(2))
         self.changed_s, self.largest_mps2 = np.zeros(self.n), np.zeros(self.n)
 
     def add(self, i: int, got: safety.Filtered, a_nom: np.ndarray, span_s: float) -> None:
         """Drone ``i``'s filter gave ``got`` for the command ``a_nom``, flown ``span_s``."""
-        self.checked[i] += 1
         if got.status == safety.UNCHANGED:
             return
         self.changed[i] += 1
@@ -811,7 +807,7 @@ class GuardLog:
         default all; :func:`guard_totals`)."""
         which = range(self.n) if which is None else which
         return guard_totals({str(ids[i]): {
-            "checked": int(self.checked[i]), "changed": int(self.changed[i]),
+            "changed": int(self.changed[i]),
             "changed_s": float(self.changed_s[i]),
             "largest_change_mps2": float(self.largest_mps2[i]),
             "fallbacks": int(self.fallbacks[i])} for i in which})
@@ -825,5 +821,4 @@ def guard_totals(per: dict[str, dict]) -> dict:
             "changed_s": sum(p["changed_s"] for p in per.values()),
             "largest_change_mps2": max((p["largest_change_mps2"] for p in per.values()),
                                        default=0.0),
-            "fallbacks": sum(p["fallbacks"] for p in per.values()),
-            "checked": sum(p["checked"] for p in per.values()), "drones": per}
+            "fallbacks": sum(p["fallbacks"] for p in per.values()), "drones": per}

@@ -151,16 +151,15 @@ class Barrier:
     # Neighbours heard within this are constrained [m]; see rate_per_s for how far out
     # a closing speed needs them heard.
     radius_m: float
-    # lam: both poles of (1) [1/s]. 2/s sits between the poles of the PD position loop
-    # it filters (kp = kd = 5: s^2 + 5 s + 5, poles at -1.4 and -3.6 rad/s) and an order
-    # below the attitude loops that realise the command (LADRC omega_c = 30 rad/s), so
-    # the command is flown much as (1) assumes. It sets the closing speed u that (1)
-    # admits at range r, u <= lam (r^2 - d^2) / (2 r), i.e. from
-    # r >= (u + sqrt(u^2 + lam^2 d^2)) / lam, which radius_m must exceed: with d = 1 m,
-    # 4 m/s head-on (2 m/s each) from 4.2 m, braked at about 1.6 m/s^2 a drone when first
-    # heard at 5 m. 1/s would need 8.1 m for the same 4 m/s; 5/s needs only 2.1 m but
-    # brakes at 2.6 m/s^2, later and harder, nearer the box and the loops' lag.
-    rate_per_s: float = 2.0
+    # lam: both poles of (1) [1/s]. It sets the closing speed u that (1) admits at
+    # range r, u <= lam (r^2 - d^2) / (2 r), i.e. from r >= (u + sqrt(u^2 + lam^2 d^2))
+    # / lam, which radius_m must exceed, and how hard a drone that is not closing may
+    # accelerate toward a neighbour: lam^2 (r^2 - d^2) / (4 r). At the position loop's
+    # speed (kp = kd = 5: poles at -1.4 and -3.6 rad/s), 5/s lets drones 1.5 m apart
+    # manoeuvre at 8 m/s^2 toward each other unfiltered and hears 3 m/s of closing from
+    # 1.4 m (d = 0.5 m); 2/s would need 3.6 m for the latter but brakes a formation's
+    # turns (1.3 m/s^2 at 1.5 m). The scenario's formation.safety_rate_per_s sets it.
+    rate_per_s: float = 5.0
     # |a_k| <= this on each axis [m/s^2]: g tan(30 deg), the cascade's horizontal limit
     # at the default tilt_max_deg (swarm.control.config.PositionGains).
     accel_max_mps2: float = 5.66

@@ -135,9 +135,9 @@ class Slots:
     target: np.ndarray = field(init=False)  # (N, 3) each drone's target offset [m]
     blends: list[Blend] = field(default_factory=list)  # the events' blends under way
     changes_done: int = 0  # how many of the scenario's changes have begun
-    # Every assignment made, ``(time [s], slot_of)``: what a run records (each drone of a
-    # launch its own, so that they can be compared).
-    assigned: list[tuple[float, np.ndarray]] = field(default_factory=list)
+    # Every assignment made, ``(time [s], {drone index: slot})`` for the drones flying
+    # then: what a run records (each drone of a launch its own, so that they compare).
+    assigned: list[tuple[float, dict[int, int]]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         s = self.scenario
@@ -185,7 +185,7 @@ class Slots:
             self.slot_of[leader] = mine
             for f, k in zip(followers, took, strict=True):
                 self.slot_of[f] = free[k]
-        self.assigned.append((t0, self.slot_of.copy()))
+        self.assigned.append((t0, {i: int(self.slot_of[i]) for i in alive}))
         new = self._offsets()
         delta = new - self.target
         self.target = new
