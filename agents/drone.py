@@ -124,6 +124,7 @@ class Drone:
         self.steer_delay = Spread()  # real time: sent to taken [s]
         self._steer_logged = 0
         self._slots_logged = 0  # the slot assignments logged as events
+        self._spells_logged = 0  # the safety filter's spells logged as events
         (self.folder / "steering.jsonl").unlink(missing_ok=True)
         self._talk: set[int] = set()  # whose states the reference reads
         self._listen: set[int] = set()  # who reads this drone's state
@@ -418,13 +419,16 @@ class Drone:
                         detail="real-time" if self.opts.realtime else "lock-step")
         self._cpu0 = (os.times(), time.thread_time())
         tick, total, code = 0, s.steps, EXIT_OK
-        saturated = 0  # Flags.SATURATED if a rotor limit bound in the last period
+        # Flags.SATURATED if a rotor limit bound in the last period, Flags.FILTERED if the
+        # safety filter changed this drone's command then (its count of changes so far)
+        period_flags, changed0 = 0, 0
         while True:
             if self.lose_scheduled():
                 break  # this drone's [[loss]]: taken away (its logs end here)
+            self.refs.begin(self.set.step)  # (a shape change's graph: whom to wait for)
             crashed = self.set.crash_step[0] >= 0
             done = self.set.step >= total or crashed
-            flags = saturated | (Flags.STOPPING if done else 0) | (
+            flags = period_flags | (Flags.STOPPING if done else 0) | (
                 Flags.CRASHED if crashed else 0)
             self.send(self.message(tick, flags))
             if crashed:  # its neighbours drop it: nobody waits for its last state
@@ -460,10 +464,17 @@ class Drone:
                 for ev in self.refs.slot_events(self._slots_logged):
                     self.events.add(**ev)
                 self._slots_logged = len(self.refs.shapes.assigned)
+            if len(self.refs.guarded.spells) > self._spells_logged:
+                for ev in self.refs.guarded.spell_events(self.ids, self._spells_logged):
+                    self.events.add(**ev)
+                self._spells_logged = len(self.refs.guarded.spells)
             self.log_setpoints()
             sat0 = self.set.sat_steps[0]
             self.set.advance(traj[None], mode, base)
-            saturated = Flags.SATURATED if self.set.sat_steps[0] > sat0 else 0
+            changed = int(self.refs.guarded.changed[self.index])
+            period_flags = ((Flags.SATURATED if self.set.sat_steps[0] > sat0 else 0)
+                            | (Flags.FILTERED if changed > changed0 else 0))
+            changed0 = changed
             self.stats["compute_s"] += time.perf_counter() - t1
             tick += 1
         self.finish(code)

@@ -57,6 +57,7 @@ def run_main(scenario_path: str, controller: str | None, coupling: Coupling, out
     wall = time.perf_counter() - t0
     path = Path(out) if out else rundir.default_run_dir(scenario.name)
     result.events = [{"t": 0.0, "kind": "start", "detail": "in-process engine"},
+                     *result.events,  # (the losses, slot assignments, safety filter spells)
                      {"t": scenario.duration_s, "kind": "stop",
                       "detail": f"wall {wall:.3f} s"}]
     pilot = result.steering

@@ -32,7 +32,13 @@ from swarm.link.messages import (
     encode_steer,
 )
 from swarm.link.transport import MONITOR_HZ, Endpoints, ZenohBus, state_key, steer_key
-from swarm.scenario import load_scenario, scenario_path, scenario_to_toml, shipped_scenarios
+from swarm.scenario import (
+    ShapeChange,
+    load_scenario,
+    scenario_path,
+    scenario_to_toml,
+    shipped_scenarios,
+)
 from swarm.setpoints import Setpoint, SetpointKind
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -644,3 +650,19 @@ def test_every_drone_of_a_launch_agrees_on_the_new_slots(tmp_path):
                 if e["kind"] == "slots" and e.get("source") == f"drone {i}"]
         expected = [w for w in want if w[0] < lost.get(i, np.inf)]
         assert mine == expected, i
+
+
+def test_a_shape_change_with_new_talkers_launches_as_it_runs(tmp_path):
+    """A change at 2 s that mirrors the triangle and gives each follower a talker it did
+    not have: every drone takes the new graph at the same tick (it waits for its new
+    talkers' states), so the launch equals the run to 1e-9 m."""
+    base = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
+    mirrored = tuple((x, -y, z) for x, y, z in (d.offset_m for d in base.drones))
+    change = ShapeChange(t_s=2.0, duration_s=2.0, offsets_m=mirrored, edges=((2, 0), (1, 2)))
+    f = replace(base.formation, edges=((1, 0), (2, 1)), changes=(change,))
+    path = scenario_file(tmp_path, 5.0, formation=f)
+    Launch(path, tmp_path / "run").finish()
+    run, ref = read_run(tmp_path / "run"), simulate(load_scenario(path))
+    assert np.max(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
+    y = ref.logs.state[-1, 1:, 1] - ref.logs.state[-1, 0, 1]
+    np.testing.assert_allclose(y, [-0.75, 0.75], atol=0.05)  # (mirrored: they crossed)

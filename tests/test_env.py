@@ -393,3 +393,48 @@ def test_evaluate_prints_the_table(capsys: pytest.CaptureFixture[str]) -> None:
     assert row["formation_error_m"]["mean"] > 0 and row["collisions"]["mean"] == 0
     assert main([path, "--episodes", "2", "--max-cycles", "20"]) == 0
     assert "formation_error_m" in capsys.readouterr().out
+
+
+def _policy_crossing(safety: str) -> tuple[float, int, list[dict]]:
+    """Two drones 1.2 m apart on x, each told by its policy to go 1 m past the other (so
+    their references cross head-on, one side of the other just off the line): the
+    closest they came [m], the decisions at which the filter changed a command, the
+    infos."""
+    base = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
+    drones = (dataclasses.replace(base.drones[0], initial_position_m=(0.0, 0.0, 0.0),
+                                  offset_m=(0.0, 0.0, 0.0)),
+              dataclasses.replace(base.drones[1], initial_position_m=(1.2, 0.05, 0.0),
+                                  offset_m=(1.2, 0.05, 0.0)))
+    s = dataclasses.replace(
+        base, duration_s=8.0, drones=drones, wind=dataclasses.replace(
+            base.wind, mean_speed_mps=0.0, turbulence="none", gusts=()),
+        formation=dataclasses.replace(base.formation, edges=((drones[1].id, drones[0].id),),
+                                      pinned=(), min_separation_m=0.5))
+    e = formation_v0.parallel_env(scenario=s, safety=safety)
+    e.reset(seed=0)
+    push = {"drone_0": np.array([1.0, 0.0, 0.0], np.float32),
+            "drone_1": np.array([-1.0, 0.0, 0.0], np.float32)}
+    closest, fired, infos = np.inf, 0, []
+    while e.agents:
+        *_, info = e.step({a: push[a] for a in e.agents})
+        infos.append(info)
+        closest = min(closest, *(i["closest_m"] for i in info.values()))
+        fired += any(i["filtered"] for i in info.values())
+    return closest, fired, infos
+
+
+def test_the_safety_option_keeps_a_policy_s_drones_apart() -> None:
+    bare, fired_bare, infos = _policy_crossing("none")
+    # the policy alone drives them together: they collide (two arm lengths, 0.4 m)
+    assert bare < 0.5 - 0.02 and fired_bare == 0
+    assert "collision" in {i.get("terminated_by") for info in infos for i in info.values()}
+    safe, fired, infos = _policy_crossing("cbf")
+    assert safe >= 0.5 - 0.02 and fired > 0
+    assert "collision" not in {i.get("terminated_by") for info in infos for i in info.values()}
+
+
+def test_the_safety_option_needs_the_reference_mode() -> None:
+    with pytest.raises(ValueError, match="safety: the filter acts on a reference's command"):
+        formation_v0.parallel_env(scenario=SHORT, safety="cbf", action_mode="attitude")
+    with pytest.raises(ValueError, match="safety: expected one of"):
+        formation_v0.parallel_env(scenario=SHORT, safety="maybe")

@@ -61,6 +61,18 @@ def test_live_liveliness_and_crash_grey_out() -> None:
     assert src.frame().alive[2] and src.events()[-1].kind == "drone_back"
 
 
+def test_live_says_when_the_safety_filter_acts() -> None:
+    """A spell of states flagged FILTERED is one event, at its first state."""
+    bus = wh.FakeBus()
+    src = LiveSource(bus, drone_ids=[0, 1])
+    flags = [0, Flags.FILTERED, Flags.FILTERED, 0, Flags.FILTERED | Flags.SATURATED]
+    for tick, f in enumerate(flags, start=1):
+        bus.publish_state(_msg(1, tick, tick * 0.02, flags=f, i=1))
+    got = [(e.kind, e.drone_id, e.t) for e in src.events()]
+    assert got == [("safety_filter", 1, pytest.approx(0.04)),
+                   ("safety_filter", 1, pytest.approx(0.10))]
+
+
 def test_live_formation_error_with_a_scenario() -> None:
     """With the scenario, the live source measures each drone against its slot about
     the flagged leader, as swarm.analysis.report does; without, it says it cannot."""

@@ -110,6 +110,7 @@ class _DroneTrack:
     wall: float = 0.0
     ring: _Ring = field(default_factory=lambda: _Ring(1, _H_WIDTH))
     last_hist_t: float = -math.inf
+    filtering: bool = False  # its last state said the safety filter changed its command
 
 
 def _interp_rows(ts: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -258,6 +259,11 @@ class LiveSource:
             if flags & Flags.CRASHED and track.alive:
                 track.alive = False
                 self._events.append(Event(t, "drone_lost", drone, "crashed flag"))
+            filtering = bool(flags & Flags.FILTERED)
+            if filtering and not track.filtering:  # (once a spell, not every state)
+                self._events.append(Event(t, "safety_filter", drone,
+                                          "the safety filter changes its command"))
+            track.filtering = filtering
             if flags & Flags.LEADER and self._leader != drone:
                 if self._leader is not None:
                     self._events.append(Event(t, "leader_change", drone, "leader flag"))

@@ -325,7 +325,8 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
                  if starts[b] <= r < starts[b + 1] and hasattr(lp, "stats")]
         r = refs[b]
         events = sorted([*(ev for q in r.losses for ev in q.events(s, "[[loss]] in the scenario")),
-                         *r.slot_events()], key=lambda e: e["t"])
+                         *r.slot_events(), *r.guarded.spell_events(s.drone_ids)],
+                        key=lambda e: e["t"])
         out.append(RunResult(s, controller_name(ctrls[b].kind, coupling, n_of[b]), sub,
                              drones.sat_steps[sl].copy(), events=events, crashes=crashes,
                              controller_stats=stats, steering=pilots[b],

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 from collections.abc import Sequence
 from typing import Literal
 
@@ -47,14 +48,17 @@ from swarm.formation.references import (
     REF_CONSENSUS,
     REF_CONSENSUS_PV,
     REF_TRAJECTORY,
+    GuardLog,
     References,
+    barrier_of,
+    guard_rows,
     pva_rows_kernel,
 )
 from swarm.formation.slots import slots_kernel
 from swarm.model.envelope import BREACHES
 from swarm.model.wind import WindField
 from swarm.model.wind.kernel import SOURCE_ALL, velocity_batch
-from swarm.scenario import Scenario
+from swarm.scenario import Safety, Scenario
 
 ActionMode = Literal["reference", "attitude", "rotor"]
 ACTION_MODES: tuple[ActionMode, ...] = ("reference", "attitude", "rotor")
@@ -90,6 +94,10 @@ class EnvConfig:
     separation_weight: float = 1.0  # reward per unit of separation penalty
     effort_weight: float = 0.01  # reward per unit of (mean squared normalised) effort
     termination_penalty: float = 10.0  # reward lost on the decision an agent terminates
+    # "cbf": the safety filter between the policy's reference and the cascade (action
+    # mode "reference"; the scenario's formation.min_separation_m, safety_radius_m and
+    # safety_rate_per_s); None: the scenario's formation.safety
+    safety: Safety | None = None
 
     def __post_init__(self) -> None:
         if self.action_mode not in ACTION_MODES:
@@ -115,6 +123,9 @@ class EnvConfig:
                 raise ValueError(f"{name}: must be > 0, got {v}")
         if self.k_neighbours is not None and self.k_neighbours < 0:
             raise ValueError(f"k_neighbours: must be >= 0, got {self.k_neighbours}")
+        if self.safety is not None and self.safety not in typing.get_args(Safety):
+            raise ValueError(f"safety: expected one of {typing.get_args(Safety)}, "
+                             f"got {self.safety!r}")
 
 
 def decision_ticks(scenario: Scenario, decision_hz: float) -> int:
@@ -146,8 +157,21 @@ class FormationCore:
             raise ValueError(f"leader.detour: the environment does not fly the leader's "
                              f"detours ({scenario.name} has {len(scenario.leader.detours)}; "
                              "swarm run and swarm launch fly them)")
+        if scenario.formation.changes or scenario.losses:
+            raise ValueError(f"formation.change: the environment flies one shape, and loses "
+                             f"drones only as they terminate ({scenario.name} has shape "
+                             f"changes or [[loss]]; swarm run and swarm launch fly them)")
         self.config = cf = config
         self.every = decision_ticks(scenario, cf.decision_hz)
+        wanted = cf.safety or scenario.formation.safety
+        if wanted == "cbf" and cf.action_mode != "reference":
+            raise ValueError(f"safety: the filter acts on a reference's command; action mode "
+                             f"{cf.action_mode!r} commands the "
+                             f"{'attitude' if cf.action_mode == 'attitude' else 'rotors'}")
+        # The filter is the environment's own (after the policy's correction): the
+        # references it builds filter nothing.
+        scenario = dataclasses.replace(scenario, formation=dataclasses.replace(
+            scenario.formation, safety="none"))
         if cf.kind is not None:
             scenario = dataclasses.replace(
                 scenario, controller=dataclasses.replace(scenario.controller, kind=cf.kind))
@@ -177,6 +201,7 @@ class FormationCore:
         self._rel = graph.offsets - graph.offsets[s.leader_index]
         self._start = np.array([d.initial_position_m for d in s.drones], dtype=float)
         self._traj_src = References(s, cf.coupling)  # the trajectory rows (shared by copies)
+        self.barrier = barrier_of(s) if wanted == "cbf" else None
         self._slot_rows = self._traj_src.trajectory_rows(0, 1)  # (warm the block cache)
         self.chunk = s.comm_every if cf.coupling == "consensus" else self.every
         self._volume()
@@ -291,6 +316,7 @@ class FormationCore:
                 params, modes, _ = WindField(self.scenario.wind, q).packed
                 d.wparams[b], d.wmodes[b] = params, modes
         self.refs = [References(self.scenario, self.config.coupling) for _ in range(self.B)]
+        self.guarded = [GuardLog(self.N) for _ in range(self.B)]  # the filter, per copy
         for r in self.refs[1:]:  # one graph object while nothing is lost: one group below
             r.graph = self.refs[0].graph
         self._held = np.full((self.B, self.N, 9), np.nan)
@@ -308,13 +334,15 @@ class FormationCore:
         """One decision for every copy: ``actions (B, N, A)`` (rows of agents no longer
         alive are ignored). Returns ``obs (B, N, D)``, ``reward (B, N)``,
         ``terminated (B, N)`` (this decision), ``truncated`` (bool, all copies) and the
-        reward's parts and ``closest_m`` ``(B, N)`` (the distance to the nearest other live
-        drone [m], inf with none)."""
+        reward's parts, ``closest_m`` ``(B, N)`` (the distance to the nearest other live
+        drone [m], inf with none) and ``filtered`` ``(B, N)`` (the safety filter changed
+        the drone's command during the decision)."""
         a = np.clip(np.asarray(actions, dtype=np.float64), self._act_lo, self._act_hi)
         a = np.where(self.alive[..., None], a, self._neutral)
         self._action = a
         self._command(a)
         before = self.alive.copy()
+        changed = np.stack([g.changed for g in self.guarded])
         d, every = self.drones, self.every
         done = 0
         while done < every:
@@ -328,6 +356,8 @@ class FormationCore:
                 _rebase(mode, base, o * d.dt)
             if self.config.action_mode == "reference":
                 correct_kernel(mode, base, a.reshape(-1, 3), self.config.max_correction_m)
+            if self.barrier is not None:
+                self._guard(traj[:, o:o + n], mode, base)
             d.advance(traj[:, o:o + n], mode, base)
             done += n
         self.cycles += 1
@@ -336,9 +366,22 @@ class FormationCore:
         parts = self._reward(before, new)
         obs = self._observe()
         closest = np.where(np.eye(self.N, dtype=bool), np.inf, self.dist).min(axis=2)
+        filtered = np.stack([g.changed for g in self.guarded]) > changed
         return {"obs": obs, "terminated": new,
                 "truncated": np.array(self.cycles >= self.max_cycles), **parts,
-                "closest_m": closest}
+                "closest_m": closest, "filtered": filtered}
+
+    def _guard(self, traj: np.ndarray, mode: np.ndarray, base: np.ndarray) -> None:
+        """The safety filter on every live drone's row (``mode (M,)``, ``base (M,
+        N_BASE)``, in place) over the ticks ``traj (B, n, N_TRAJ)``, each copy's drones
+        against the others alive in it (:func:`swarm.formation.references.guard_rows`)."""
+        assert self.barrier is not None
+        kin = self.drones.exchanged().reshape(self.B, self.N, 9)
+        pos, n = self.scenario.controller.position, self.N
+        for b in range(self.B):
+            guard_rows(self.barrier, pos.kp, pos.kd, self.drones.dt,
+                       [(b * n + i, i) for i in range(n)], traj[b], mode, base, kin[b],
+                       self.alive[b].copy(), self.guarded[b], self.drones.step * self.drones.dt)
 
     # ------------------------------------------------------------------- references
     def _command(self, a: np.ndarray) -> None:

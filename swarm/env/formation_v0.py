@@ -77,8 +77,9 @@ Reward of agent ``i``, each decision::
 with ``a_neutral`` the action that asks for nothing (no correction; hover thrust and
 level; the hover rotor speed). ``infos[agent]`` holds each part: ``formation_error_m``,
 ``separation_penalty``, ``effort``, ``reward_own``, ``reward_shared``, ``closest_m`` (the
-distance to the nearest other live drone after the decision [m], inf with none) and
-``terminated_by``.
+distance to the nearest other live drone after the decision [m], inf with none),
+``filtered`` (whether the safety filter, option ``safety = "cbf"``, changed the drone's
+command during the decision) and ``terminated_by``.
 
 Termination (the agent never comes back; its drone is halted and leaves the graph, whose
 leader-loss policy then applies): the engine's flight envelope (``crash: <why>``: the
@@ -198,7 +199,7 @@ class FormationParallelEnv(ParallelEnv):
         rew, term = out["reward"][0].tolist(), out["terminated"][0].tolist()
         parts = {k: out[k][0].tolist() for k in ("formation_error_m", "separation_penalty",
                                                   "effort", "reward_own", "reward_shared",
-                                                  "closest_m")}
+                                                  "closest_m", "filtered")}
         observations = {g: obs[i] for g, i in zip(live, idx, strict=True)}
         rewards = {g: rew[i] for g, i in zip(live, idx, strict=True)}
         terminations = {g: term[i] for g, i in zip(live, idx, strict=True)}

@@ -81,7 +81,8 @@ class FormationVectorEnv:
         truncated = np.full(shape, bool(out["truncated"])) & self.core.alive
         self._done = bool(out["truncated"]) or not self.core.alive.any()
         info = {k: out[k] for k in ("formation_error_m", "separation_penalty", "effort",
-                                    "reward_own", "reward_shared", "closest_m")}
+                                    "reward_own", "reward_shared", "closest_m",
+                                    "filtered")}
         info["alive"] = self.core.alive.copy()
         return obs, out["reward"], terminated, truncated, info
 

@@ -171,6 +171,47 @@ def pva_rows_kernel(kin: np.ndarray, row: np.ndarray, rel: np.ndarray, start: np
     pva_follow(held, means, has, rel, start, followers, mode, base)
 
 
+def barrier_of(scenario: Scenario) -> safety.Barrier:
+    """The safety filter's barrier the scenario's formation names; the most it commands
+    on an axis is the outer loop's horizontal limit ``g tan(tilt_max)`` [m/s^2]."""
+    f = scenario.formation
+    tilt = np.radians(scenario.controller.position.tilt_max_deg)
+    return safety.Barrier(f.min_separation_m, f.safety_radius_m, f.safety_rate_per_s,
+                          float(scenario.vehicle.gravity_mps2 * np.tan(tilt)))
+
+
+def guard_rows(barrier: safety.Barrier, kp: float, kd: float, dt: float,
+               rows: Sequence[tuple[int, int]], traj: np.ndarray, mode: np.ndarray,
+               base: np.ndarray, exchanged: np.ndarray, heard: np.ndarray,
+               log: GuardLog, t_s: float = 0.0) -> None:
+    """The safety filter (:mod:`swarm.formation.safety`) on the reference rows of the
+    ``(row, drone index)`` pairs ``rows`` of ``mode``/``base`` over the chunk ``traj``:
+    each drone's command at the chunk's first tick (the outer loop's law ``kp (r - p) +
+    kd (r' - v) + r''`` on its row, on all three axes) filtered against every other drone
+    it hears (``heard (N,)``) within the radius, from the states ``exchanged (N, 9)``;
+    a change rides on the row as an acceleration (:data:`B_SAFETY`) over the chunk, and
+    goes in ``log`` (the chunk starting at ``t_s`` [s])."""
+    ref, scratch = np.empty(N_REF), np.empty(9)
+    span = traj.shape[0] * dt
+    r2 = barrier.radius_m * barrier.radius_m
+    for r, i in rows:
+        if not heard[i]:
+            continue
+        near = heard.copy()
+        near[i] = False
+        d = exchanged[:, 0:3] - exchanged[i, 0:3]  # (squared as the engine's check is)
+        near &= d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2] < r2
+        if not near.any():
+            continue  # (the common case: nobody within the radius)
+        reference_kernel(traj, mode[r], base[r], 0, dt, ref, scratch)
+        own = exchanged[i]
+        a_nom = ref[6:9] + kp * (ref[0:3] - own[0:3]) + kd * (ref[3:6] - own[3:6])
+        got = safety.safe_acceleration(barrier, own, exchanged[near], a_nom)
+        log.add(i, got, a_nom, span, t_s)
+        if got.status != safety.UNCHANGED:
+            base[r, B_SAFETY:B_SAFETY + 3] = got.acceleration - a_nom
+
+
 def as_told(scenario: Scenario, index: int) -> Scenario:
     """The scenario as drone ``index`` is told it: the ``[leader]`` table (the detours)
     is the leader's alone, so a follower's copy has none. A follower that becomes the
@@ -241,10 +282,8 @@ class References:
         self._losses = scheduled_losses(self.scenario)
         self._edges = self.scenario.formation  # whose edges the graph has (a change's)
         self.nearest = self.scenario.formation.assign == "nearest"
-        f = self.scenario.formation
-        self.barrier = (safety.Barrier(f.min_separation_m, f.safety_radius_m,
-                                       f.safety_rate_per_s, self._accel_limit())
-                        if f.safety == "cbf" else None)
+        cbf = self.scenario.formation.safety == "cbf"
+        self.barrier = barrier_of(self.scenario) if cbf else None
         self.guarded = GuardLog(n)
         self.losses: list[Lost] = []  # the drones lost, in order
         self._step = 0  # the tick of the last update
@@ -310,6 +349,12 @@ class References:
         self._guard(everyone, traj, mode, base, exchanged, heard)
         return traj, mode, base
 
+    def begin(self, step0: int) -> None:
+        """Take the shape changes due at tick ``step0`` (a drone process does, before it
+        gathers that tick's states: a new graph's talkers are the ones it waits for);
+        :meth:`rows` and :meth:`row` do it anyway."""
+        self._reshape(step0)
+
     def _reshape(self, step0: int) -> None:
         """The formation's shape at tick ``step0``: the changes that begin now (their
         graph at once), and where the blends under way stand
@@ -369,20 +414,10 @@ class References:
             elif mode[r] in (REF_CONSENSUS_PV, REF_FREE):
                 base[r, 0:9] += b
 
-    def _accel_limit(self) -> float:
-        """The most the safety filter commands on an axis [m/s^2]: the outer loop's
-        horizontal limit ``g tan(tilt_max)``."""
-        tilt = np.radians(self.scenario.controller.position.tilt_max_deg)
-        return float(self.scenario.vehicle.gravity_mps2 * np.tan(tilt))
-
     def _guard(self, rows: Sequence[tuple[int, int]], traj: np.ndarray, mode: np.ndarray,
                base: np.ndarray, exchanged: np.ndarray, heard: np.ndarray | None) -> None:
-        """The safety filter (:mod:`swarm.formation.safety`), for the ``(row, drone
-        index)`` pairs ``rows``: each drone's command at the chunk's first tick (the
-        outer loop's law ``kp (r - p) + kd (r' - v) + r''`` on its row, on all three
-        axes) filtered against every other drone it hears within the radius, from the
-        states exchanged; the change rides on the row as an acceleration
-        (:data:`B_SAFETY`) over the chunk. Lost drones are heard by nobody."""
+        """:func:`guard_rows` for the ``(row, drone index)`` pairs ``rows``, the drones
+        lost heard by nobody."""
         if self.barrier is None or self.hold is not None:
             return
         heard_ok = np.isfinite(exchanged[:, 0])
@@ -390,26 +425,9 @@ class References:
             heard_ok &= heard
         for i in self.lost:
             heard_ok[i] = False
-        ref, scratch = np.empty(N_REF), np.empty(9)
         pos = self.scenario.controller.position
-        span = traj.shape[0] * self.scenario.dt_s
-        for r, i in rows:
-            if i in self.lost or not heard_ok[i]:
-                continue
-            near = heard_ok.copy()
-            near[i] = False
-            d = exchanged[:, 0:3] - exchanged[i, 0:3]  # (squared as the engine's check is)
-            near &= d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2] < (
-                self.barrier.radius_m * self.barrier.radius_m)
-            if not near.any():
-                continue  # (the common case: nobody within the radius)
-            reference_kernel(traj, mode[r], base[r], 0, self.scenario.dt_s, ref, scratch)
-            own = exchanged[i]
-            a_nom = ref[6:9] + pos.kp * (ref[0:3] - own[0:3]) + pos.kd * (ref[3:6] - own[3:6])
-            got = safety.safe_acceleration(self.barrier, own, exchanged[near], a_nom)
-            self.guarded.add(i, got, a_nom, span)
-            if got.status != safety.UNCHANGED:
-                base[r, B_SAFETY:B_SAFETY + 3] = got.acceleration - a_nom
+        guard_rows(self.barrier, pos.kp, pos.kd, self.scenario.dt_s, rows, traj, mode, base,
+                   exchanged, heard_ok, self.guarded, self._step * self.scenario.dt_s)
 
     def frame_heading(self, index: int, step: int) -> np.ndarray:
         """The heading [rad] and rate [rad/s] of the formation's frame as drone ``index``
@@ -791,11 +809,25 @@ class GuardLog:
     def __post_init__(self) -> None:
         self.changed, self.fallbacks = (np.zeros(self.n, dtype=np.int64) for _ in range(2))
         self.changed_s, self.largest_mps2 = np.zeros(self.n), np.zeros(self.n)
+        self.spells: list[tuple[float, int]] = []  # (start [s], drone index), in order
+        self._last_end = np.full(self.n, -np.inf)  # when each drone's last change ended [s]
 
-    def add(self, i: int, got: safety.Filtered, a_nom: np.ndarray, span_s: float) -> None:
-        """Drone ``i``'s filter gave ``got`` for the command ``a_nom``, flown ``span_s``."""
+    def spell_events(self, ids: Sequence[int], since: int = 0) -> list[dict]:
+        """The spells (from the ``since``-th on) as a run's events, kind
+        ``safety_filter``: what the live view shows from the states' flags."""
+        return [{"kind": "safety_filter", "t": t, "drone_id": ids[i],
+                 "detail": "the safety filter changes its command"}
+                for t, i in self.spells[since:]]
+
+    def add(self, i: int, got: safety.Filtered, a_nom: np.ndarray, span_s: float,
+            t_s: float = 0.0) -> None:
+        """Drone ``i``'s filter gave ``got`` for the command ``a_nom``, flown ``span_s``
+        from ``t_s``; a change after a chunk without one begins a spell."""
         if got.status == safety.UNCHANGED:
             return
+        if not t_s <= self._last_end[i] + 1e-9:
+            self.spells.append((t_s, i))
+        self._last_end[i] = t_s + span_s
         self.changed[i] += 1
         self.changed_s[i] += span_s
         change = float(np.linalg.norm(got.acceleration - a_nom))

@@ -146,6 +146,9 @@ class Flags(enum.IntFlag):
     """A rotor limit bound during the last communication period."""
     RESEND = 16
     """A repeat of an already sent tick, sent on a timer for late joiners."""
+    FILTERED = 32
+    """The safety filter (``formation.safety``) changed the sender's command during the
+    last communication period."""
 
 
 class Command(enum.StrEnum):
