@@ -293,3 +293,20 @@ def test_the_filter_costs_nothing_where_nobody_is_close():
         a, b = (m["swarm"]["rms_formation_error_m"] for m in (bare, safe))
         assert abs(b - a) < 0.05 * a, name
         assert safe["safety"]["changed"] == 0 and safe["safety"]["fallbacks"] == 0, name
+
+
+def test_the_analysis_reads_the_losses_a_run_recorded():
+    """A loss the run saw (a fault, not a [[loss]]) re-assigns the planned slots as a
+    scripted one does: from the run's events, at the earliest time any drone saw it."""
+    from swarm.analysis.rundir import losses_of
+    s = load_scenario(LOST)
+    bare = replace(s, losses=())
+    events = [{"kind": "drone_lost", "t": 12.5, "drone_id": 1, "source": "drone 3"},
+              {"kind": "drone_lost", "t": 12.0, "drone_id": 1},  # (the launcher's)
+              {"kind": "leader_change", "t": 3.0, "drone_id": 2}, {"kind": "stop", "t": 40.0}]
+    seen = losses_of(bare, events)
+    assert seen == [(shapes.event_step(s, 12.0), 1)]
+    t = np.arange(0.0, 40.0, 0.5)
+    np.testing.assert_array_equal(world_offsets(bare, t, seen),
+                                  world_offsets(replace(s, losses=s.losses[:1]), t))
+    assert np.abs(world_offsets(bare, t, seen) - world_offsets(bare, t)).max() > 1.0

@@ -23,7 +23,7 @@ import numpy as np
 from swarm.analysis import report as swarm_report
 from swarm.analysis.compare import CONTROLLERS
 from swarm.analysis.metrics import error_norm
-from swarm.analysis.rundir import RunData, leaders_of, read_run
+from swarm.analysis.rundir import RunData, leaders_of, losses_of, read_run
 from swarm.engine.logs import WIDTHS
 from swarm.scenario import Scenario, load_scenario
 from web.geometry import default_edges, drawn_edges
@@ -187,7 +187,8 @@ class ReplaySource:
         self.formation = np.full((big_t, n), np.nan)
         self.formation_rms = np.full(big_t, np.nan)
         if self.scenario is not None:
-            self._formation_errors(self.scenario, leaders_of(run, self.scenario))
+            self._formation_errors(self.scenario, leaders_of(run, self.scenario),
+                                   losses_of(self.scenario, run.events))
         leader = run.manifest.get("leader")
         if leader is None and self.scenario is not None:
             leader = self.scenario.formation.leader
@@ -217,13 +218,15 @@ class ReplaySource:
             return None, "scenario.toml names other drones than trajectory.npz"
         return scenario, None
 
-    def _formation_errors(self, scenario: Scenario, lead: np.ndarray) -> None:
+    def _formation_errors(self, scenario: Scenario, lead: np.ndarray,
+                          losses: list[tuple[int, int]]) -> None:
         """Fill ``formation`` (T, N) and ``formation_rms`` (T,) in the run's drone order,
-        against the leader the run recorded ``lead (T,)`` (scenario order)."""
+        against the leader the run recorded ``lead (T,)`` (scenario order), the slots
+        re-assigned after the ``losses`` it recorded (:func:`swarm.analysis.rundir.losses_of`)."""
         order = [list(self._ids).index(d) for d in scenario.drone_ids]  # scenario -> run
         pos = self.state[:, order, 0:3]
         alive = self.alive[:, order]
-        err = swarm_report.formation_errors(scenario, self.t, pos, lead, alive)
+        err = swarm_report.formation_errors(scenario, self.t, pos, lead, alive, losses)
         self.formation[:, order] = err
         self.formation_rms = follower_rms(err, alive, lead)
 

@@ -90,7 +90,7 @@ def compare(scenario: Scenario, out: Path | None, plots: bool = True) -> dict:
     for name, res in results.items():
         fm = formation_metrics(res)
         pos = res.logs.state[:, :, 0:3]
-        fe = formation_errors(scenario, t, pos, res.leader)
+        fe = formation_errors(scenario, t, pos, res.leader, losses=res.losses)
         errors[name], tracks[name] = fe, pos
         swarm_e = metrics.swarm_rms(np.delete(fe, lead, axis=1)) if fe.shape[1] > 1 else fe[:, 0]
         arrivals = gust_arrivals(scenario, pos, t)

@@ -59,15 +59,19 @@ def alive_mask(state: np.ndarray) -> np.ndarray:
 
 
 def formation_errors(scenario: Scenario, t: np.ndarray, positions: np.ndarray,
-                     leader: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
+                     leader: np.ndarray, alive: np.ndarray | None = None,
+                     losses: list[tuple[int, int]] | None = None) -> np.ndarray:
     """How far each drone is from its slot relative to the current leader's actual
     position ``(T, N)`` [m]: zero for the leader, NaN for a drone not alive and at
     samples with no leader. ``positions (T, N, 3)``; ``leader (T,)`` the leader's index
     at each sample, -1 for none (what the run recorded, :attr:`RunResult.leader`; a live
-    view, what the messages say)."""
+    view, what the messages say). ``losses``: the drones lost ``(tick, index)``, where
+    ``formation.assign = "nearest"`` re-assigns the slots (:attr:`RunResult.losses`;
+    default: the scenario's ``[[loss]]``)."""
     alive = np.isfinite(positions[:, :, 0]) if alive is None else np.asarray(alive, bool)
     lead = np.asarray(leader, np.int64)
-    err = metrics.formation_error(positions, world_offsets(scenario, t), np.maximum(lead, 0))
+    off = world_offsets(scenario, t, losses)
+    err = metrics.formation_error(positions, off, np.maximum(lead, 0))
     err[np.arange(t.size), np.maximum(lead, 0)] = 0.0  # (not round-off)
     err[~alive | (lead < 0)[:, None]] = np.nan
     return err
@@ -153,7 +157,7 @@ def formation_metrics(result: RunResult, window_start_s: float | None = None,
     pos = lg.state[:, :, 0:3]
     alive = alive_mask(lg.state) if alive is None else alive
     lead = result.leader
-    form = formation_errors(s, t, pos, lead, alive)
+    form = formation_errors(s, t, pos, lead, alive, result.losses)
     spacing = spacing_errors(s, t, pos, alive)
     form[np.arange(t.size), np.maximum(lead, 0)] = np.nan  # a leader has no formation error
     track = metrics.error_norm(pos, lg.reference)

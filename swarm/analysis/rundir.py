@@ -195,6 +195,20 @@ def leader_column(scenario: Scenario, t: np.ndarray, events: list[dict]) -> np.n
     return lead
 
 
+def losses_of(scenario: Scenario, events: list[dict]) -> list[tuple[int, int]]:
+    """The drones lost during a run, ``(tick, index)`` in tick order, from its events:
+    each at the earliest simulated time any drone (or the launcher) saw it lost."""
+    ids = list(scenario.drone_ids)
+    first: dict[int, float] = {}
+    for ev in events:
+        if (isinstance(ev, dict) and ev.get("kind") == "drone_lost"
+                and ev.get("t") is not None and ev.get("drone_id") in ids):
+            i = ids.index(ev["drone_id"])
+            first[i] = min(first.get(i, np.inf), float(ev["t"]))
+    return sorted(((round(t / scenario.dt_s), i) for i, t in first.items()),
+                  key=lambda e: e[0])
+
+
 def leaders_of(run: RunData, scenario: Scenario) -> np.ndarray:
     """The leader column ``(T,)`` of a run read back, as drone indices in ``scenario``'s
     order (-1: none). A run written before runs recorded it: from its events."""

@@ -272,6 +272,10 @@ class RunResult:
     # What the safety filter did (swarm.formation.references.GuardLog.as_dict); None
     # without one.
     safety: dict | None = None
+    # The drones lost, (exchange tick, index) in order: where formation.assign =
+    # "nearest" re-assigned the slots (the analysis' planned offsets follow). None: the
+    # scenario's [[loss]].
+    losses: list[tuple[int, int]] | None = None
 
     def __post_init__(self) -> None:
         if self.leader.size == 0:
@@ -331,6 +335,7 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
                              drones.sat_steps[sl].copy(), events=events, crashes=crashes,
                              controller_stats=stats, steering=pilots[b],
                              leader=r.leaders(sub.t),
+                             losses=[(q.step, q.index) for q in r.losses],
                              safety=None if r.barrier is None
                              else r.guarded.as_dict(s.drone_ids)))
     return out

@@ -501,8 +501,10 @@ def _assemble(s: Scenario, out: Path, controller: str,
         log.close()
     # The leader the drones flew with: the changes they recorded (the run's events, now
     # with theirs merged in).
-    lead = rundir.leader_column(s, whole.t, rundir.read_events(out / "events.jsonl"))
-    return RunResult(s, controller, whole, sat, leader=lead, safety=_guarded(s, out))
+    merged = rundir.read_events(out / "events.jsonl")
+    lead = rundir.leader_column(s, whole.t, merged)
+    return RunResult(s, controller, whole, sat, leader=lead, safety=_guarded(s, out),
+                     losses=rundir.losses_of(s, merged))
 
 
 def _guarded(s: Scenario, out: Path) -> dict | None:
