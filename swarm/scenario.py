@@ -259,7 +259,8 @@ class Leader:
 class ShapeChange:
     """The formation changes shape in flight: from the first exchange at or after ``t_s``
     every slot blends to its new offset over ``duration_s`` (C2: the quintic smoothstep
-    of the detours, :mod:`swarm.formation.shapes`), and a new graph, if given, holds, for
+    of the detours, :mod:`swarm.formation.shapes`), in its frame if it names one (from
+    the world frame into the path frame, say), and a new graph, if given, holds, for
     every drone at the same tick."""
 
     t_s: float = spec(lo=0.0, hi=TIME_S, unit="s",  # [s]
@@ -268,13 +269,15 @@ class ShapeChange:
                              doc="how long each slot takes to its new place; > 0")
     offsets_m: tuple[tuple[float, float, float], ...] = spec(  # [m]
         lo=-OFFSET_M, hi=OFFSET_M, unit="m", toml="offsets",
-        doc="the new offsets, one per [[drone]] in their order (the frame of "
-            "formation.frame)")
+        doc="the new offsets, one per [[drone]] in their order (in the change's frame)")
     edges: tuple[tuple[int, int], ...] | None = spec(
         None, lo=0, hi=MAX_ID, doc="a new graph's [listener, talker] ids; left out: the "
                                    "graph stays")
     pinned: tuple[int, ...] | None = spec(None, lo=0, hi=MAX_ID,
                                           doc="the new graph's pinned followers (with edges)")
+    frame: FormationFrame | None = spec(None, doc="the frame the new offsets are in, "
+                                                  "\"world\" or \"path\"; left out: the "
+                                                  "one before")
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0:
@@ -284,6 +287,9 @@ class ShapeChange:
             _vec3(f"offsets[{k}]", o)
         if self.pinned is not None and self.edges is None:
             raise ValueError("pinned: a new graph needs its edges too")
+        if self.frame is not None and self.frame not in FORMATION_FRAMES:
+            raise ValueError(f"frame: expected one of {list(FORMATION_FRAMES)}, "
+                             f"got {self.frame!r}")
         for e in self.edges or ():
             if len(e) != 2:
                 raise ValueError(f"edges: each edge is [listener, talker], got {list(e)}")
@@ -376,7 +382,8 @@ class Formation:
             if b.t_s < a.t_s:
                 raise ValueError(f"change[{k + 1}].t_s: {fmt(b.t_s)} s is before the change "
                                  f"before it ({fmt(a.t_s)} s): list them in time order")
-        if self.changes and self.plan == "leader" and self.frame == "path":
+        frames = {self.frame, *(c.frame for c in self.changes if c.frame is not None)}
+        if self.changes and self.plan == "leader" and "path" in frames:
             raise ValueError("change: shape changes in the path frame need formation.plan = "
                              "'shared' (a follower told no plan has no heading to turn the "
                              "blend by)")

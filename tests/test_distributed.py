@@ -652,17 +652,21 @@ def test_every_drone_of_a_launch_agrees_on_the_new_slots(tmp_path):
         assert mine == expected, i
 
 
-def test_a_shape_change_with_new_talkers_launches_as_it_runs(tmp_path):
+@pytest.mark.parametrize("frame", [None, "path"])
+def test_a_shape_change_with_new_talkers_launches_as_it_runs(tmp_path, frame):
     """A change at 2 s that mirrors the triangle and gives each follower a talker it did
-    not have: every drone takes the new graph at the same tick (it waits for its new
-    talkers' states), so the launch equals the run to 1e-9 m."""
+    not have (and, or not, turns its offsets with the circle's heading from then on):
+    every drone takes the new graph at the same tick (it waits for its new talkers'
+    states), so the launch equals the run to 1e-9 m."""
     base = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
     mirrored = tuple((x, -y, z) for x, y, z in (d.offset_m for d in base.drones))
-    change = ShapeChange(t_s=2.0, duration_s=2.0, offsets_m=mirrored, edges=((2, 0), (1, 2)))
+    change = ShapeChange(t_s=2.0, duration_s=2.0, offsets_m=mirrored, edges=((2, 0), (1, 2)),
+                         frame=frame)
     f = replace(base.formation, edges=((1, 0), (2, 1)), changes=(change,))
     path = scenario_file(tmp_path, 5.0, formation=f)
     Launch(path, tmp_path / "run").finish()
     run, ref = read_run(tmp_path / "run"), simulate(load_scenario(path))
     assert np.max(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
-    y = ref.logs.state[-1, 1:, 1] - ref.logs.state[-1, 0, 1]
-    np.testing.assert_allclose(y, [-0.75, 0.75], atol=0.05)  # (mirrored: they crossed)
+    if frame is None:
+        y = ref.logs.state[-1, 1:, 1] - ref.logs.state[-1, 0, 1]
+        np.testing.assert_allclose(y, [-0.75, 0.75], atol=0.05)  # (mirrored: they crossed)

@@ -21,7 +21,7 @@ from swarm.analysis.report import formation_errors
 from swarm.engine.sim import simulate
 from swarm.formation import shapes
 from swarm.formation.references import References
-from swarm.formation.slots import slot_kernel, world_offsets
+from swarm.formation.slots import world_offsets
 from swarm.formation.trajectory import T_HEADING, evaluate
 from swarm.scenario import (
     Loss,
@@ -95,44 +95,40 @@ def test_keep_leaves_the_lost_drone_s_slot_empty():
 
 def _blended_slots(s, t: np.ndarray, losses) -> np.ndarray:
     """The world-frame slot kinematics ``(T, N, 9)`` the module docstring states, exact
-    at every time: the plan's slot of the base offset plus the turned blend part."""
-    refs_slots = shapes.Slots(s)
-    events = sorted([(st_, 0, c) for c, st_ in enumerate(refs_slots.change_steps)]
+    at every time: the plan's point, plus the targets' world offsets, less what the
+    blends under way have still to move."""
+    slots = shapes.Slots(s)
+    events = sorted([(st_, 0, c) for c, st_ in enumerate(slots.change_steps)]
                     + [(st_, 1, i) for st_, i in losses])
     rows = evaluate(s.trajectory, t)
-    if s.formation.frame == "world":  # (offsets that do not turn)
-        rows[:, T_HEADING:T_HEADING + 3] = 0.0
     out = np.empty((t.size, len(s.drones), 9))
     alive, k = list(range(len(s.drones))), 0
     for j, tj in enumerate(t):
         while k < len(events) and events[k][0] * s.dt_s <= tj + 1e-12:
             step, kind, what = events[k]
             if kind == 0:
-                refs_slots.change(what, step, alive, s.leader_index)
+                slots.change(what, step, alive, s.leader_index)
             else:
                 alive.remove(what)
-                refs_slots.regroup(step, alive, s.leader_index)
+                slots.regroup(step, alive, s.leader_index)
             k += 1
-        blends = refs_slots.blends
-        base = refs_slots.target - sum((b.delta for b in blends), np.zeros_like(
-            refs_slots.target))
-        e = shapes.blend_part(blends, np.array([tj]), len(s.drones))[0]
-        r = rows[j]
-        dev = shapes.turned_deviation(e, *r[T_HEADING:T_HEADING + 3])
-        for i in range(len(s.drones)):
-            slot_kernel(r, base[i], out[j, i])
-        out[j] += dev
+        heading = rows[j, T_HEADING:T_HEADING + 3]
+        live = [b for b in slots.blends if tj < b.t0_s + b.duration_s]
+        out[j] = rows[j, 0:9] + shapes.world_motion(slots.target, slots.frame, *heading)
+        if live:
+            out[j] -= shapes.remaining(live, tj, heading)
     return out
 
 
-@pytest.mark.parametrize("frame", ["world", "path"])
-def test_blended_slots_are_c2_through_overlapping_blends(frame):
-    # A change on a lemniscate and a loss (nearest) half-way through its blend: both
-    # blends under way at once, in a frame that turns or not.
+@pytest.mark.parametrize("frame, into", [("world", None), ("path", None),
+                                         ("world", "path"), ("path", "world")])
+def test_blended_slots_are_c2_through_overlapping_blends(frame, into):
+    # A change on a lemniscate (into another frame, or not) and a loss (nearest) half-way
+    # through its blend: both blends under way at once, in frames that turn or not.
     s = load_scenario(LOST)
     line = ((0.0, 0.0, 0.0), (0.0, 1.5, 0.0), (0.0, -1.5, 0.0), (0.0, 3.0, 0.0),
             (0.0, -3.0, 0.0), (0.0, 4.5, 0.0), (0.0, -4.5, 0.0))  # a line abreast
-    change = ShapeChange(t_s=8.0, duration_s=6.0, offsets_m=line)
+    change = ShapeChange(t_s=8.0, duration_s=6.0, offsets_m=line, frame=into)
     s = replace(s, trajectory=replace(s.trajectory, kind="lemniscate", radius_m=8.0,
                                       period_s=40.0, start_s=0.0, ramp_s=2.0),
                 formation=replace(s.formation, frame=frame, changes=(change,)), losses=())
@@ -163,8 +159,14 @@ def test_blended_slots_are_c2_through_overlapping_blends(frame):
 def test_the_engine_flies_the_planned_slots_at_every_exchange():
     # Decentralised drones fly their slots: their references at each exchange (the
     # logged samples, 50 Hz) are the plan's point plus the analysis' planned offsets.
-    for path in (SWAP, LOST):
-        s = load_scenario(path)
+    lost = load_scenario(LOST)
+    turning = replace(  # on a circle, from the world frame into the path frame and back
+        lost, trajectory=replace(lost.trajectory, kind="circle", radius_m=10.0,
+                                 period_s=30.0, start_s=2.0, ramp_s=3.0),
+        formation=replace(lost.formation, changes=tuple(
+            ShapeChange(t_s=t0, duration_s=4.0, offsets_m=tuple(d.offset_m for d in lost.drones),
+                        frame=f) for t0, f in ((6.0, "path"), (16.0, "world")))))
+    for s in (load_scenario(SWAP), lost, turning):
         s = replace(s, formation=replace(s.formation, safety="none"))
         r = simulate(s, coupling="decentralised")
         t = r.logs.t

@@ -41,7 +41,7 @@ import numpy as np
 from swarm.control.layout import N_REF
 from swarm.formation import consensus, detour, safety, trajectory
 from swarm.formation.consensus import COUPLINGS, Coupling
-from swarm.formation.shapes import Slots, scheduled_losses, successor, turned_deviation
+from swarm.formation.shapes import Slots, scheduled_losses, successor
 from swarm.formation.slots import slot_kernel, slots_kernel, turned_kernel, unturned
 from swarm.formation.steering import Steering
 from swarm.formation.trajectory import T_HEADING
@@ -272,9 +272,14 @@ class References:
             self._held[:, 0:3], self._held[:, 3:6] = self._start, 0.0
         # Offsets from the first leader's: a successor keeps the formation where it was.
         # They move at shape changes and re-assignments (swarm.formation.shapes): _rel is
-        # the slots' base at the last update, _blend each drone's deviation from it then
-        # (world frame, [B, B', B''], zeros but while a blend is under way).
+        # the slots' targets at the last update (in the frame the shape is in then),
+        # _blend each drone's deviation from its target's slot then (world frame, [B,
+        # B', B''], zeros but while a blend is under way).
         self.shapes = Slots(self.scenario)
+        # The rows keep the heading if the offsets turn with it at any time (the path
+        # frame, or a change into it); :meth:`_framed` drops it while they do not.
+        f = self.scenario.formation
+        self._turning_rows = "path" in {f.frame, *(c.frame for c in f.changes)}
         self._rel = self.shapes.target
         self._blend = np.zeros((n, 9))
         self._blending = False
@@ -369,15 +374,19 @@ class References:
                 self.graph = self._slot_graph(self.graph.leader)
             elif change.edges is not None:
                 self.graph = self._graph_of(self._edges)
-        base, e = self.shapes.at(step0)
-        self._rel = base
-        self._blending = bool(e.any())
-        if not self._blending:
-            self._blend = np.zeros_like(self._blend)
-            return
-        row = self.trajectory_rows(step0, 1)[0]
-        self._blend = turned_deviation(e, row[T_HEADING], row[T_HEADING + 1],
-                                       row[T_HEADING + 2])
+        heading = self.trajectory_rows(step0, 1)[0, T_HEADING:T_HEADING + 3]
+        self._rel, self._blend = self.shapes.at(step0, heading)
+        self._blending = bool(self._blend.any())
+
+    def _framed(self, traj: np.ndarray) -> np.ndarray:
+        """The trajectory rows ``traj`` as the slots' frame now reads them: without the
+        heading while the offsets are in the world frame (a scenario that changes frame
+        keeps it in its rows, :meth:`_evaluate`)."""
+        if not self._turning_rows or self.shapes.frame == "path":
+            return traj
+        out = traj.copy()
+        out[:, T_HEADING:T_HEADING + 3] = 0.0
+        return out
 
     def _alive(self) -> list[int]:
         return [i for i in range(len(self.scenario.drones)) if i not in self.lost]
@@ -448,7 +457,7 @@ class References:
     def _plan_rows(self, step0: int, n: int, exchanged: np.ndarray,
                    heard: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`rows` on the plan and the detours, before any steering."""
-        traj = self.trajectory_rows(step0, n)
+        traj = self._framed(self.trajectory_rows(step0, n))
         self._step = step0
         nd = len(self.scenario.drones)
         base = np.zeros((nd, N_BASE))
@@ -539,7 +548,7 @@ class References:
                   heard: np.ndarray | None, headings: np.ndarray | None = None,
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`row` on the plan and the detours, before any steering."""
-        traj = self.trajectory_rows(step0, n)
+        traj = self._framed(self.trajectory_rows(step0, n))
         self._step = step0
         base = np.zeros((1, N_BASE))
         if self.hold is not None:
@@ -689,7 +698,7 @@ class References:
         """Where each drone's reference stood at the last update ``(N, 3)`` [m]: the
         positions a formation told to hold keeps."""
         n = len(self.scenario.drones)
-        row = self.trajectory_rows(self._step, 1)[0]
+        row = self._framed(self.trajectory_rows(self._step, 1))[0]
         out = self._slots(row, range(n))[:, 0:3]
         if self.coupling == "consensus":
             for i in self.graph.followers():
@@ -711,7 +720,7 @@ class References:
 
     def _evaluate(self, t: np.ndarray) -> np.ndarray:
         rows = trajectory.evaluate(self.scenario.trajectory, t)
-        if self.scenario.formation.frame == "world":
+        if not self._turning_rows:
             rows[:, T_HEADING:T_HEADING + 3] = 0.0
         return rows
 

@@ -20,37 +20,41 @@ between slots (:func:`swarm.formation.consensus.slot_graph`), so a drone that mo
 listens to whom its new slot listens. Every drone computes the same assignment from
 what it knows: the scenario, and who was lost when.
 
-An event moves drone ``i``'s target by ``Delta_k``, blended in over ``T_k`` from the
-event's time ``t_k`` with the detours' quintic smoothstep ``s``
-(:func:`swarm.formation.detour.smoothstep`); blends that overlap add up, so the offset
-is C2 whatever the events::
+An event moves drone ``i``'s target from ``old_i`` (a body offset in its frame) to
+``new_i`` (in the event's frame: a change may name another, ``world`` or ``path``),
+blended in over ``T_k`` from the event's time ``t_k`` with the detours' quintic
+smoothstep ``s`` (:func:`swarm.formation.detour.smoothstep`). With ``W(v, f)`` the world
+offset of body offset ``v`` in frame ``f`` (``v`` in the world frame, ``R(h) v`` in the
+path frame, ``h`` the plan's heading) and ``D_ik = W(new_ik) - W(old_ik)``, drone ``i``'s
+world offset is::
 
-    delta_i(t)   = target_i - sum_k (1 - s(u_k)) Delta_ik,     u_k = (t - t_k) / T_k
-    delta_i'(t)  = sum_k s'(u_k) Delta_ik / T_k
-    delta_i''(t) = sum_k s''(u_k) Delta_ik / T_k^2
+    o_i(t) = W(target_i, frame) - sum_k (1 - s(u_k)) D_ik,      u_k = (t - t_k) / T_k
 
-In the path frame the offset turns with the heading ``h`` (rate ``w``, ``al``), so the
-blend's part ``e = delta - base`` (``base``: the offset before the blends still under
-way, which :func:`swarm.formation.slots.turned_kernel` turns exactly) moves in the world as::
+Blends that overlap add up, and each term is C2 (``s'`` and ``s''`` vanish at both ends),
+so the offset is C2 whatever the events. Its derivatives take the rotating frame's terms
+of ``W`` (with ``w = h'``, ``al = h''``, ``J`` the quarter turn about z)::
 
-    B   = R e
-    B'  = R e' + w J R e
-    B'' = R e'' + 2 w J R e' + al J R e - w^2 (R e)_h
+    W' = w J R v,   W'' = al J R v - w^2 (R v)_h      (path frame; 0 in the world frame)
+    ((1 - s) D)'  = -s' D / T + (1 - s) D'
+    ((1 - s) D)'' = -s'' D / T^2 - 2 s' D' / T + (1 - s) D''
 
-(:func:`turned_deviation`; in the world frame ``B = e``). The engines fly ``B`` as a
-deviation from the slot, held at constant acceleration over a chunk, as they fly a
-detour (:mod:`swarm.formation.references`).
+The engines fly ``W(target)`` as the slot's offset, turned exactly at every tick
+(:func:`swarm.formation.slots.turned_kernel`), and the sum as a deviation from it (its
+value and derivatives at a chunk's first tick, held at constant acceleration over the
+chunk), as they fly a detour (:mod:`swarm.formation.references`).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from swarm.formation.detour import smoothstep
-from swarm.scenario import Scenario
+from swarm.formation.trajectory import T_HEADING, evaluate
+from swarm.scenario import FormationFrame, Scenario
 
 
 def nearest(current: np.ndarray, slots: np.ndarray) -> np.ndarray:
@@ -68,52 +72,63 @@ def nearest(current: np.ndarray, slots: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Blend:
-    """One event's move of every drone's target: ``delta (N, 3)`` [m] blended in over
-    ``duration_s`` from ``t0_s``."""
+    """One event's move of every drone's target, from ``old (N, 3)`` [m] in frame
+    ``old_frame`` to ``new (N, 3)`` in ``new_frame``, blended in over ``duration_s`` from
+    ``t0_s``."""
 
     t0_s: float  # [s]
     duration_s: float  # [s]
-    delta: np.ndarray  # (N, 3) [m]
+    old: np.ndarray  # (N, 3) [m]
+    old_frame: FormationFrame
+    new: np.ndarray  # (N, 3) [m]
+    new_frame: FormationFrame
 
 
-def blend_part(blends: list[Blend], t: np.ndarray, n: int) -> np.ndarray:
-    """The blends' part of the offsets at times ``t (T,)``: ``(T, N, 9)`` ``[e, e',
-    e'']`` with ``e = sum_k s(u_k) Delta_k`` and its time derivatives (the module
-    docstring's sums)."""
-    t = np.asarray(t, dtype=np.float64)
-    out = np.zeros((t.size, n, 9))
-    for b in blends:
-        s, ds, dds = smoothstep((t - b.t0_s) / b.duration_s)
-        out[:, :, 0:3] += s[:, None, None] * b.delta
-        out[:, :, 3:6] += (ds / b.duration_s)[:, None, None] * b.delta
-        out[:, :, 6:9] += (dds / (b.duration_s * b.duration_s))[:, None, None] * b.delta
+def world_motion(v: np.ndarray, frame: FormationFrame, h: float, w: float,
+                 al: float) -> np.ndarray:
+    """``[W, W', W''] (N, 9)``: the world offset of body offsets ``v (N, 3)`` in
+    ``frame``, and its time derivatives, where the plan's heading is ``h`` [rad], turning
+    at ``w`` [rad/s] and ``al`` [rad/s^2] (the module docstring's ``W``; the terms of
+    :func:`swarm.formation.slots.turned_kernel`, in the same order)."""
+    out = np.zeros((v.shape[0], 9))
+    if frame == "world":
+        out[:, 0:3] = v
+        return out
+    ch, sh = math.cos(h), math.sin(h)
+    ox = ch * v[:, 0] - sh * v[:, 1]
+    oy = sh * v[:, 0] + ch * v[:, 1]
+    out[:, 0], out[:, 1], out[:, 2] = ox, oy, v[:, 2]
+    out[:, 3], out[:, 4] = -w * oy, w * ox
+    out[:, 6] = -al * oy - w * w * ox
+    out[:, 7] = al * ox - w * w * oy
     return out
 
 
-def turned_deviation(e: np.ndarray, h: float, w: float, al: float) -> np.ndarray:
-    """The world-frame deviation ``[B, B', B''] (N, 9)`` of a body-frame offset part
-    ``e (N, 9)`` ``[e, e', e'']`` in a frame at heading ``h`` [rad] turning at ``w``
-    [rad/s] and ``al`` [rad/s^2] (the module docstring's formula)."""
-    if h == 0.0 and w == 0.0 and al == 0.0:
-        return np.array(e, dtype=np.float64)
-    ch, sh = np.cos(h), np.sin(h)
+def world_offsets_at(v: np.ndarray, frame: FormationFrame, h: np.ndarray) -> np.ndarray:
+    """``W`` at headings ``h (T,)`` [rad]: ``(T, N, 3)`` [m]."""
+    if frame == "world":
+        return np.broadcast_to(v, (h.size, *v.shape)).copy()
+    ch, sh = np.cos(h)[:, None], np.sin(h)[:, None]
+    out = np.empty((h.size, *v.shape))
+    out[..., 0] = ch * v[:, 0] - sh * v[:, 1]
+    out[..., 1] = sh * v[:, 0] + ch * v[:, 1]
+    out[..., 2] = v[:, 2]
+    return out
 
-    def turn(v: np.ndarray) -> np.ndarray:
-        out = np.empty_like(v)
-        out[:, 0] = ch * v[:, 0] - sh * v[:, 1]
-        out[:, 1] = sh * v[:, 0] + ch * v[:, 1]
-        out[:, 2] = v[:, 2]
-        return out
 
-    def perp(v: np.ndarray) -> np.ndarray:  # J v, horizontal
-        return np.stack([-v[:, 1], v[:, 0], np.zeros(v.shape[0])], axis=1)
-
-    re, re1 = turn(e[:, 0:3]), turn(e[:, 3:6])
-    horizontal = re * np.array([1.0, 1.0, 0.0])
-    out = np.empty_like(e)
-    out[:, 0:3] = re
-    out[:, 3:6] = re1 + w * perp(re)
-    out[:, 6:9] = turn(e[:, 6:9]) + 2.0 * w * perp(re1) + al * perp(re) - w * w * horizontal
+def remaining(blends: list[Blend], t: float, heading: np.ndarray) -> np.ndarray:
+    """``sum_k (1 - s(u_k)) D_k`` and its time derivatives at time ``t`` [s], where the
+    plan's heading, rate and its rate are ``heading (3,)``: ``(N, 9)`` (what the blends
+    under way have still to move each drone, in the world)."""
+    out = np.zeros((blends[0].old.shape[0], 9)) if blends else np.zeros((0, 9))
+    for b in blends:
+        d = (world_motion(b.new, b.new_frame, *heading)
+             - world_motion(b.old, b.old_frame, *heading))
+        s, ds, dds = (float(x[0]) for x in smoothstep(np.array([(t - b.t0_s) / b.duration_s])))
+        rate, rate2 = ds / b.duration_s, dds / (b.duration_s * b.duration_s)
+        out[:, 0:3] += (1.0 - s) * d[:, 0:3]
+        out[:, 3:6] += -rate * d[:, 0:3] + (1.0 - s) * d[:, 3:6]
+        out[:, 6:9] += -rate2 * d[:, 0:3] - 2.0 * rate * d[:, 3:6] + (1.0 - s) * d[:, 6:9]
     return out
 
 
@@ -122,6 +137,12 @@ def event_step(scenario: Scenario, t_s: float) -> int:
     the first at or after it."""
     every = scenario.comm_every
     return -(-round(t_s / scenario.dt_s - 1e-9) // every) * every
+
+
+def heading_at(scenario: Scenario, t: np.ndarray) -> np.ndarray:
+    """The plan's heading, its rate and their rate at times ``t (T,)``: ``(T, 3)``."""
+    return evaluate(scenario.trajectory, np.asarray(t, dtype=np.float64))[
+        :, T_HEADING:T_HEADING + 3]
 
 
 @dataclass
@@ -133,6 +154,7 @@ class Slots:
     shape: np.ndarray = field(init=False)  # (N, 3) the current shape's listed slots [m]
     slot_of: np.ndarray = field(init=False)  # (N,) the slot each drone flies
     target: np.ndarray = field(init=False)  # (N, 3) each drone's target offset [m]
+    frame: FormationFrame = field(init=False)  # the frame the target is in
     blends: list[Blend] = field(default_factory=list)  # the events' blends under way
     changes_done: int = 0  # how many of the scenario's changes have begun
     # Every assignment made, ``(time [s], {drone index: slot})`` for the drones flying
@@ -144,6 +166,7 @@ class Slots:
         self.shape = np.array([d.offset_m for d in s.drones], dtype=np.float64)
         self.slot_of = np.arange(len(s.drones))
         self.target = self._offsets()
+        self.frame = s.formation.frame
         self.change_steps = [event_step(s, c.t_s) for c in s.formation.changes]
 
     def _offsets(self) -> np.ndarray:
@@ -157,53 +180,55 @@ class Slots:
                 if self.change_steps[c] <= step]
 
     def change(self, c: int, step: int, alive: list[int], leader: int) -> None:
-        """Begin change ``c`` at tick ``step``: its shape, its assignment, its blend."""
+        """Begin change ``c`` at tick ``step``: its shape (in its frame), its assignment,
+        its blend."""
         ch = self.scenario.formation.changes[c]
         self.shape = np.array(ch.offsets_m, dtype=np.float64)
         self.slot_of = np.arange(len(self.scenario.drones))
         self.changes_done = c + 1
-        self._move(step * self.scenario.dt_s, ch.duration_s, alive, leader)
+        self._move(step * self.scenario.dt_s, ch.duration_s, alive, leader,
+                   ch.frame or self.frame)
 
     def regroup(self, step: int, alive: list[int], leader: int) -> None:
         """After a loss at tick ``step``: under ``assign = "nearest"`` the drones left
         take the slots anew (``formation.regroup_s``); under ``keep`` nothing moves."""
         f = self.scenario.formation
         if f.assign == "nearest":
-            self._move(step * self.scenario.dt_s, f.regroup_s, alive, leader)
+            self._move(step * self.scenario.dt_s, f.regroup_s, alive, leader, self.frame)
 
-    def _move(self, t0: float, duration: float, alive: list[int], leader: int) -> None:
-        """Assign the slots of the current shape (by ``formation.assign``; ``leader`` the
-        drone that leads now) and blend
-        every drone's target to its new one from ``t0`` [s] over ``duration`` [s]."""
+    def _move(self, t0: float, duration: float, alive: list[int], leader: int,
+              frame: FormationFrame) -> None:
+        """Assign the slots of the current shape, in ``frame`` (by ``formation.assign``;
+        ``leader`` the drone that leads now), and blend every drone's target to its new
+        one from ``t0`` [s] over ``duration`` [s]. Distances are the world's at ``t0``."""
         if self.scenario.formation.assign == "nearest":
+            h = heading_at(self.scenario, np.array([t0]))[0]
             self.slot_of = self.slot_of.copy()
             followers = [i for i in alive if i != leader]
             mine = self.scenario.leader_index  # the lead slot
             free = [k for k in range(self.shape.shape[0]) if k != mine][:len(followers)]
-            took = nearest(self.target[followers], self.shape[free] - self.shape[
-                self.scenario.leader_index])
+            now = world_motion(self.target[followers], self.frame, *h)[:, 0:3]
+            there = world_motion(self.shape[free] - self.shape[mine], frame, *h)[:, 0:3]
+            took = nearest(now, there)
             self.slot_of[leader] = mine
             for f, k in zip(followers, took, strict=True):
                 self.slot_of[f] = free[k]
         self.assigned.append((t0, {i: int(self.slot_of[i]) for i in alive}))
-        new = self._offsets()
-        delta = new - self.target
-        self.target = new
-        if np.any(delta != 0.0):
-            self.blends.append(Blend(t0, duration, delta))
+        old, old_frame = self.target, self.frame
+        self.target, self.frame = self._offsets(), frame
+        if frame != old_frame or np.any(self.target != old):
+            self.blends.append(Blend(t0, duration, old, old_frame, self.target, frame))
 
-    def at(self, step: int) -> tuple[np.ndarray, np.ndarray]:
-        """At tick ``step``: the offsets the blends under way start from ``(N, 3)`` (the
-        slots' ``base``, what the references turn exactly) and the blends' part ``e (N,
-        9)`` (:func:`blend_part`; zeros without one). A blend that has ended is folded
-        into the base for good."""
+    def at(self, step: int, heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """At tick ``step``, the plan's heading, rate and its rate ``heading (3,)`` then:
+        the target offsets ``(N, 3)`` (in :attr:`frame`, what the references turn
+        exactly) and the deviation ``-sum_k (1 - s) D_k (N, 9)`` from them, in the world
+        (:func:`remaining`; zeros without a blend). A blend that has ended is dropped."""
         t = step * self.scenario.dt_s
         self.blends = [b for b in self.blends if t < b.t0_s + b.duration_s]
-        n = len(self.scenario.drones)
         if not self.blends:
-            return self.target, np.zeros((n, 9))
-        base = self.target - sum((b.delta for b in self.blends), np.zeros((n, 3)))
-        return base, blend_part(self.blends, np.array([t]), n)[0]
+            return self.target, np.zeros((len(self.scenario.drones), 9))
+        return self.target, -remaining(self.blends, t, heading)
 
 
 def successor(scenario: Scenario, lost: set[int], gone: int, n: int) -> int | None:
@@ -227,10 +252,10 @@ def scheduled_losses(scenario: Scenario) -> list[tuple[int, int]]:
 
 def planned_offsets(scenario: Scenario, t: np.ndarray,
                     losses: list[tuple[int, int]] | None = None) -> np.ndarray:
-    """Each drone's offset from the plan's point at times ``t (T,)`` ``(T, N, 3)`` [m]
-    (body frame: in the path frame still to be turned by the heading), through the
-    scenario's changes and the ``losses`` ``(tick, drone index)`` (default: its
-    ``[[loss]]``), as the engines fly them."""
+    """Each drone's offset from the plan's point in the world at times ``t (T,)`` ``(T,
+    N, 3)`` [m], through the scenario's changes and the ``losses`` ``(tick, drone
+    index)`` (default: its ``[[loss]]``), as the engines fly them (the module
+    docstring's ``o(t)``)."""
     t = np.asarray(t, dtype=np.float64)
     n = len(scenario.drones)
     slots = Slots(scenario)
@@ -238,6 +263,7 @@ def planned_offsets(scenario: Scenario, t: np.ndarray,
                                                                      key=lambda e: e[0])
     events = sorted([(st, 0, c) for c, st in enumerate(slots.change_steps)]
                     + [(st, 1, i) for st, i in losses], key=lambda e: (e[0], e[1]))
+    h = heading_at(scenario, t)[:, 0]
     lost: set[int] = set()
     leader: int | None = scenario.leader_index
     history: list[Blend] = []
@@ -247,8 +273,14 @@ def planned_offsets(scenario: Scenario, t: np.ndarray,
     for k in range(len(events) + 1):
         stop = t.size if k == len(events) else int(np.searchsorted(t, edges[k] - 1e-12))
         if stop > start:
-            base = slots.target - sum((b.delta for b in history), np.zeros((n, 3)))
-            out[start:stop] = base + blend_part(history, t[start:stop], n)[:, :, 0:3]
+            span, hs = t[start:stop], h[start:stop]
+            o = world_offsets_at(slots.target, slots.frame, hs)
+            for b in history:
+                s, _, _ = smoothstep((span - b.t0_s) / b.duration_s)
+                d = world_offsets_at(b.new, b.new_frame, hs) - world_offsets_at(
+                    b.old, b.old_frame, hs)
+                o -= (1.0 - s)[:, None, None] * d
+            out[start:stop] = o
         start = max(start, stop)
         if k == len(events) or leader is None:
             continue

@@ -86,10 +86,9 @@ def world_offsets(scenario: Scenario, t: np.ndarray,
     t = np.asarray(t, dtype=np.float64)
     f = scenario.formation
     if f.changes or (f.assign == "nearest" and (scenario.losses or losses)):
-        offsets = planned_offsets(scenario, t, losses)
-    else:
-        fixed = np.array([d.offset_m for d in scenario.drones], dtype=np.float64)
-        offsets = np.broadcast_to(fixed, (t.size, *fixed.shape))
+        return planned_offsets(scenario, t, losses)  # (already in the world)
+    fixed = np.array([d.offset_m for d in scenario.drones], dtype=np.float64)
+    offsets = np.broadcast_to(fixed, (t.size, *fixed.shape))
     if f.frame == "world":
         return offsets
     h = evaluate(scenario.trajectory, t)[:, T_HEADING]
