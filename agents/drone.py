@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm import setpoints
+from swarm import actions, setpoints
 from swarm.analysis import rundir
 from swarm.analysis.rundir import EventLog
 from swarm.control import kinds
@@ -55,6 +55,7 @@ from swarm.link.messages import (
     Command,
     ControlMessage,
     Flags,
+    GateMessage,
     StateMessage,
     SteerMessage,
     own_state,
@@ -99,6 +100,8 @@ class DroneOptions:
     # run (until the launcher says it has them), so the run directory is whole.
     serve_logs_s: float = 0.0  # [s]; 0: the launcher reads them from the disk
     steer: Path | None = None  # a steering.jsonl whose setpoints for this drone it replays
+    events: Path | None = None  # an events.jsonl whose actions it flies (swarm.actions)
+    gated: bool = False  # lock-step: flies no tick past the launcher's gate (a cockpit)
 
 
 class Drone:
@@ -150,6 +153,11 @@ class Drone:
         self.stats = {"deadline_misses": 0, "stale_neighbour_states": 0,
                       "resends": 0, "wait_s": 0.0, "compute_s": 0.0, "id_conflicts": 0}
         self.stop = False
+        # A gated drone: the newest gate message, and how many of its actions it took
+        self._gate: GateMessage | None = None
+        self._gate_lock = threading.Lock()
+        self._gate_moved = threading.Event()
+        self._actions_taken = 0
         self._monitor_due = 0.0  # monotonic time the next state goes to the monitor key
         self._cpu0: tuple[os.times_result, float] | None = None  # CPU clocks at "start"
 
@@ -263,6 +271,67 @@ class Drone:
     def on_control(self, msg: ControlMessage) -> None:
         self.controls.put(msg)
         self.inbox.wake()
+        self._gate_moved.set()
+
+    def on_gate(self, msg: GateMessage) -> None:
+        """The launcher's gate (transport thread): the newest is kept."""
+        with self._gate_lock:
+            if self._gate is None or msg.seq > self._gate.seq:
+                self._gate = msg
+        self._gate_moved.set()
+
+    def wait_gate(self, tick: int) -> bool:
+        """Take the gate's new actions, and wait until it lets tick ``tick`` fly
+        (keeping up with losses and controls meanwhile); False on stop. A drone held at
+        the gate is paused, not stalled: its neighbours are held at it too."""
+        told = False
+        while True:
+            self._gate_moved.clear()
+            with self._gate_lock:
+                gate = self._gate
+            if gate is not None:
+                self.take_actions(gate.actions, tick)
+            self.handle_losses()
+            self.handle_controls()
+            if self.stop:
+                return False
+            if gate is not None and gate.gate >= tick:
+                return True
+            if not told and self.sent and not self.opts.star:
+                self.bus.publish_monitor(self.sent[-1])  # (the launcher: where it stopped)
+                told = True
+            self._gate_moved.wait(0.2)
+
+    def take_actions(self, told: Sequence[dict], tick: int) -> None:
+        """Fly the actions of ``told`` not taken yet (:mod:`swarm.actions`) from their
+        ticks: the scenario, the references and the wind are amended. The launcher
+        sends each for a tick past its gate, so none comes too late; one that did would
+        be logged and not flown (the run could no longer equal its replay)."""
+        new = []
+        for obj in told[self._actions_taken:]:
+            try:
+                a = actions.from_json(obj, self.s, "gate")
+            except ValueError as exc:
+                self.events.add("action_refused", t=tick * self.s.comm_every * self.s.dt_s,
+                                drone_id=self.opts.drone_id, detail=str(exc))
+                continue
+            if a.tick < tick:
+                self.events.add("action_late", t=tick * self.s.comm_every * self.s.dt_s,
+                                drone_id=self.opts.drone_id,
+                                detail=f"{a.describe()} for tick {a.tick}, at tick {tick}")
+                continue
+            new.append(a)
+        self._actions_taken = len(told)
+        if not new:
+            return
+        try:
+            self.s = actions.amend(self.s, new)
+        except ValueError as exc:
+            self.events.add("action_refused", t=tick * self.s.comm_every * self.s.dt_s,
+                            drone_id=self.opts.drone_id, detail=str(exc))
+            return
+        self.refs.amend(as_told(self.s, self.index))
+        self.set.amend_wind([self.s])
 
     # ------------------------------------------------------------------ events
     def handle_losses(self) -> None:
@@ -423,6 +492,9 @@ class Drone:
         # safety filter changed this drone's command then (its count of changes so far)
         period_flags, changed0 = 0, 0
         while True:
+            if self.opts.gated and not self.wait_gate(tick):
+                code = EXIT_OK
+                break
             if self.lose_scheduled():
                 break  # this drone's [[loss]]: taken away (its logs end here)
             self.refs.begin(self.set.step)  # (a shape change's graph: whom to wait for)
@@ -576,6 +648,8 @@ def main(opts: DroneOptions, bus: Bus | None = None) -> int:
     try:
         replayed = (steering.recorded(scenario) if opts.steer is None
                     else setpoints.read(opts.steer, scenario.steerable_ids))
+        if opts.events is not None:
+            scenario = actions.amend(scenario, actions.read(opts.events, scenario))
     except ValueError as exc:
         print(f"drone {opts.drone_id}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -599,6 +673,8 @@ def fly(opts: DroneOptions, scenario: Scenario, bus: Bus,
     drone = Drone(opts, scenario, bus, replayed)
     bus.subscribe_states(drone.on_own_id, sender=opts.drone_id)
     bus.subscribe_control(drone.on_control)
+    if opts.gated:
+        bus.subscribe_gate(drone.on_gate)
     if drone.pilot is not None or drone.index == scenario.leader_index:
         bus.subscribe_steer(drone.on_steer)
     bus.watch_alive(drone.on_alive)
@@ -652,7 +728,8 @@ def options_from_args(ns: argparse.Namespace) -> DroneOptions:
         endpoints=endpoints_from_args(ns), realtime=ns.realtime, coupling=ns.coupling,
         kind=ns.controller, stall_timeout_s=ns.stall_timeout, star=ns.star,
         probe_s=ns.probe, serve_logs_s=ns.serve_logs,
-        steer=None if ns.steer is None else Path(ns.steer))
+        steer=None if ns.steer is None else Path(ns.steer),
+        events=None if ns.events is None else Path(ns.events), gated=ns.gated)
 
 
 def cli(argv: list[str] | None = None) -> int:

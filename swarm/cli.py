@@ -37,26 +37,41 @@ def load(path: str, law: str | None = None, coupling: Coupling = "consensus") ->
 
 
 def run_main(scenario_path: str, controller: str | None, coupling: Coupling, out: str | None,
-             plots: bool, law: str | None = None, steer: str | None = None) -> Path:
+             plots: bool, law: str | None = None, steer: str | None = None,
+             events: str | None = None) -> Path:
     """``swarm run``: the in-process engine; writes and returns the run directory.
-    ``steer``: a ``steering.jsonl`` to replay (a launch's, say)."""
-    from swarm import setpoints
+    ``steer``: a ``steering.jsonl`` to replay (a launch's, say); ``events``: an
+    ``events.jsonl`` whose actions to fly, or a run directory (its session: the actions
+    of its ``events.jsonl`` and, unless ``steer`` is given, its ``steering.jsonl``)."""
+    from swarm import actions, setpoints
     from swarm.analysis import rundir
     from swarm.analysis.report import run_metrics, write_run
     from swarm.engine import warmup
     from swarm.engine.sim import simulate
 
     scenario = load(scenario_path, law, coupling)
+    if events is not None and Path(events).is_dir():
+        session = Path(events)
+        if steer is None and (session / "steering.jsonl").exists():
+            steer = str(session / "steering.jsonl")
+        events = str(session / "events.jsonl")
     try:
         replayed = [] if steer is None else setpoints.read(steer, scenario.steerable_ids)
     except ValueError as exc:
         raise CliError(f"--steer: {exc}") from None
+    try:
+        taken = [] if events is None else actions.read(events, scenario)
+        scenario = actions.amend(scenario, taken)
+    except ValueError as exc:
+        raise CliError(f"--events: {exc}") from None
     warmup.ensure(["engine"], scenario, coupling, controller)  # (not timed: once per install)
     t0 = time.perf_counter()
     result = simulate(scenario, kind=controller, coupling=coupling, steering=replayed)
     wall = time.perf_counter() - t0
     path = Path(out) if out else rundir.default_run_dir(scenario.name)
     result.events = [{"t": 0.0, "kind": "start", "detail": "in-process engine"},
+                     *(actions.as_event(scenario, a, f"replayed from {events}")
+                       for a in taken),
                      *result.events,  # (the losses, slot assignments, safety filter spells)
                      {"t": scenario.duration_s, "kind": "stop",
                       "detail": f"wall {wall:.3f} s"}]
@@ -153,8 +168,11 @@ def launch_main(args: argparse.Namespace) -> Path:
 
         on_bus = live_on_bus(args.host, args.port, kind=args.controller,
                              coupling=args.coupling)
-    # Watching a lock-step run that ends in seconds helps nobody: --web paces to real time.
+    # Watching a lock-step run that ends in seconds helps nobody: --web paces to real time,
+    # or, --lockstep, the cockpit paces the gate (at --speed).
     realtime = args.realtime or (args.web and not args.lockstep)
+    cockpit = args.web and args.lockstep and not args.realtime
+    speed = _speed(args.speed)
     opts = LaunchOptions(scenario=Path(args.scenario), out=Path(args.out) if args.out else None,
                          realtime=realtime, endpoints=endpoints_from_args(args),
                          coupling=args.coupling, kind=args.controller, local_ids=local,
@@ -162,7 +180,9 @@ def launch_main(args: argparse.Namespace) -> Path:
                          stall_timeout_s=args.stall_timeout, plots=not args.no_plots,
                          topology=args.topology, on_bus=on_bus,
                          controller_modules=tuple(args.controller_module),
-                         steer=Path(args.steer) if args.steer else None)
+                         steer=Path(args.steer) if args.steer else None,
+                         events=Path(args.events) if args.events else None,
+                         cockpit=cockpit, speed=speed)
     try:
         path = launch(opts)
     except LaunchError as exc:
@@ -175,6 +195,21 @@ def launch_main(args: argparse.Namespace) -> Path:
             while True:
                 time.sleep(1.0)
     return path
+
+
+def _speed(text: str) -> float | None:
+    """``--speed``: one of the cockpit's speeds, or "max" (None)."""
+    from swarm.link.cockpit import SPEEDS, check_speed
+
+    if text.strip().lower() == "max":
+        return None
+    try:
+        x = float(text)
+        check_speed(x)
+    except ValueError:
+        raise CliError(f"--speed: expected one of {', '.join(f'{v:g}' for v in SPEEDS)} or "
+                       f"'max', got {text!r}") from None
+    return x
 
 
 def _metres(v: float | None) -> str:
@@ -428,6 +463,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="consensus law (default: the scenario's formation.law)")
     r.add_argument("--steer", default=None, metavar="FILE",
                    help="replay these setpoints at their ticks (a run's steering.jsonl)")
+    r.add_argument("--events", default=None, metavar="FILE|RUN_DIR",
+                   help="fly the actions of this events.jsonl at their ticks (losses, gusts, "
+                        "shapes), or replay a run's session (its actions and setpoints)")
 
     pp = sub.add_parser("paper", help="reproduce the paper's Table 2 beside its values")
     pp.add_argument("scenario", nargs="?", default="paper_step")
@@ -462,7 +500,11 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--web", action="store_true",
                     help="serve the live view (viser); paces to real time unless --lockstep")
     la.add_argument("--lockstep", action="store_true",
-                    help="with --web: run lock-step (as fast as it goes) anyway")
+                    help="with --web: run lock-step, with the cockpit (pause, step, speed, "
+                         "lose a drone, gusts, shapes)")
+    la.add_argument("--speed", default="1", metavar="X",
+                    help="with --web --lockstep: the start speed, 0.25 to 8 times real time, "
+                         "or 'max' (as fast as it goes); default 1")
     la.add_argument("--host", default="127.0.0.1", help="web view host (with --web)")
     la.add_argument("--port", type=int, default=0, help="web view port, 0 = free (with --web)")
     la.add_argument("--out", default=None, help="run directory (default runs/<time>-<name>)")
@@ -485,6 +527,9 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--steer", default=None, metavar="FILE",
                     help="the steered drones replay these setpoints at their ticks (a run's "
                          "steering.jsonl); live setpoints are taken too")
+    la.add_argument("--events", default=None, metavar="FILE",
+                    help="the drones fly the actions of this events.jsonl at their ticks "
+                         "(a cockpit session's losses, gusts and shapes)")
     add_endpoint_arguments(la)
 
     ga = sub.add_parser("gather", help="merge logs copied from drones that flew elsewhere")
@@ -578,7 +623,7 @@ def main(argv: list[str] | None = None) -> int:
             _check_kind(args.controller, "--controller")
         if args.command == "run":
             run_main(args.scenario, args.controller, args.coupling, args.out,
-                     not args.no_plots, args.law, args.steer)
+                     not args.no_plots, args.law, args.steer, args.events)
         elif args.command == "paper":
             paper_main(args.scenario, args.json)
         elif args.command == "compare":

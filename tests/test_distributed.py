@@ -670,3 +670,98 @@ def test_a_shape_change_with_new_talkers_launches_as_it_runs(tmp_path, frame):
     if frame is None:
         y = ref.logs.state[-1, 1:, 1] - ref.logs.state[-1, 0, 1]
         np.testing.assert_allclose(y, [-0.75, 0.75], atol=0.05)  # (mirrored: they crossed)
+
+
+def test_a_session_in_a_file_launches_as_it_runs(tmp_path):
+    """``swarm launch --events`` and ``swarm run --events`` fly a session's actions (a
+    gust thrown at a point, a new shape, a drone lost) alike, and the launch's own
+    events replay it again."""
+    from swarm import actions
+
+    path = scenario_file(tmp_path, 8.0)
+    s = load_scenario(path)
+    lead = np.array(s.drones[s.leader_index].initial_position_m)
+    acts = [actions.gust(s, 60, lead + np.array([-2.0, 0.5, 0.0]), 10.0, 5.0),
+            actions.shape(s, 90, actions.named_shape("line", 3, s.leader_index, 2.5), 2.0),
+            actions.lose(250, s.drone_ids[-1])]
+    session = tmp_path / "session.jsonl"
+    session.write_text("".join(json.dumps(actions.as_event(s, a, "a test")) + "\n"
+                               for a in acts))
+    launch = Launch(path, tmp_path / "run", "--events", str(session))
+    assert "completed" in launch.finish()
+    run = read_run(tmp_path / "run")
+    ref = simulate(actions.amend(s, acts))
+    assert np.nanmax(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
+    assert np.array_equal(np.isnan(run.arrays["state"]), np.isnan(ref.logs.state))
+    assert actions.read(tmp_path / "run" / "events.jsonl", s) == acts
+    out = subprocess.run([sys.executable, "-m", "swarm.cli", "run", str(path), "--events",
+                          str(tmp_path / "run"), "--out", str(tmp_path / "again"),
+                          "--no-plots"], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    again = read_run(tmp_path / "again").arrays["state"]
+    assert np.nanmax(np.abs(again - ref.logs.state)) == 0.0
+
+
+@pytest.mark.parametrize("topology", ["mesh", "star"])
+def test_the_cockpit_pauses_steps_and_acts_and_the_session_replays(tmp_path, topology):
+    """A lock-step launch under the gate, driven through RunControl: paused, every
+    drone stops at the same tick and stays; a step moves them one exchange; actions
+    taken live (a gust, a shape, a loss) land at the ticks logged; and the run equals
+    the in-process engine flying those actions, to 1e-9 m."""
+    import threading
+
+    from swarm import actions
+    from swarm.link.launch import LaunchOptions, launch
+
+    path = scenario_file(tmp_path, 8.0)
+    s = load_scenario(path)
+    seen: dict = {}
+
+    def drive(control):
+        def flying():
+            return control._ticks()
+
+        wait_until(lambda: control.status()["t"] > 1.0, 60.0, "the drones to fly 1 s")
+        control.pause()
+        held = control._held
+        wait_until(lambda: set(flying().values()) == {held}, 10.0, "every drone at the gate")
+        t_end = time.monotonic() + 0.4  # paused, it stays: nobody moves for a while
+        while time.monotonic() < t_end:
+            assert set(flying().values()) == {held}
+        seen["held"] = held
+        seen["paused"] = control.status()["state"]
+        control.step()
+        wait_until(lambda: set(flying().values()) == {held + 1}, 10.0, "one step")
+        seen["gust"] = control.act(lambda sc, k: actions.gust(sc, k, (0.0, 0.0, 1.0), 0.0, 5.0))
+        seen["shape"] = control.act(lambda sc, k: actions.shape(
+            sc, k, actions.named_shape("column", 3, sc.leader_index, 2.0), 1.0))
+        try:
+            control.act(lambda sc, k: actions.lose(k, 7))
+        except ValueError as exc:
+            seen["refused"] = str(exc)
+        control.set_speed(None)
+        control.resume()
+        wait_until(lambda: control.status()["t"] > 4.0, 60.0, "the drones to fly 4 s")
+        seen["lose"] = control.act(lambda sc, k: actions.lose(k, sc.drone_ids[-1]))
+
+    def on_bus(bus, scenario, run_id, control):
+        seen["control"] = control
+        threading.Thread(target=drive, args=(control,), daemon=True).start()
+
+    out = launch(LaunchOptions(scenario=path, out=tmp_path / "run", cockpit=True, speed=2.0,
+                               topology=topology, on_bus=on_bus, plots=False))
+    control = seen["control"]
+    assert seen["paused"] == "paused" and "7 is not a drone id" in seen["refused"]
+    assert seen["gust"].tick == seen["shape"].tick == seen["held"] + 2
+    assert control.refused == 1 and len(control.actions) == 3
+    run = read_run(out)
+    assert run.manifest["status"] == "completed"
+    taken = actions.read(out / "events.jsonl", s)
+    assert taken == control.actions
+    ref = simulate(actions.amend(s, taken))
+    assert np.nanmax(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
+    assert np.array_equal(np.isnan(run.arrays["state"]), np.isnan(ref.logs.state))
+    lost = seen["lose"]
+    row = lost.tick * s.comm_every // s.log_every
+    alive = np.isfinite(run.arrays["state"][:, -1, 0])
+    assert alive[:row].all() and not alive[row + 1:].any()

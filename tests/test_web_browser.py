@@ -277,3 +277,73 @@ def test_the_environments_human_mode_in_browser(browser: Any) -> None:
         runner.join(timeout=30)
         page.close()
         env.close()
+
+
+@pytest.mark.slow
+def test_the_cockpit_in_browser_pauses_loses_a_drone_and_throws_a_gust(
+        browser: Any, tmp_path: Path) -> None:
+    """A lock-step launch with the cockpit (``swarm launch --web --lockstep``), driven by
+    mouse clicks in Chromium: Pause holds every drone at one tick, Resume goes on, "Lose
+    this drone" loses drone 2, "Gust here" and a click in the scene throw a gust; the
+    session, replayed by the in-process engine, equals the live run to 1e-9 m."""
+    import threading
+    from dataclasses import replace
+
+    from swarm import actions
+    from swarm.engine.sim import simulate
+    from swarm.link.launch import LaunchOptions, launch
+    from swarm.scenario import load_scenario, scenario_to_toml
+    from web.app import live_on_bus
+
+    s = replace(load_scenario(REPO / "scenarios" / "triangle_wind.toml"), duration_s=25.0)
+    path = tmp_path / "tw.toml"
+    path.write_text(scenario_to_toml(s))
+    urls: list[str] = []
+    on_bus = live_on_bus("127.0.0.1", 0, announce=urls.append)
+    done: dict[str, Any] = {}
+
+    def fly() -> None:
+        try:
+            done["out"] = launch(LaunchOptions(scenario=path, out=tmp_path / "run",
+                                               cockpit=True, speed=1.0, on_bus=on_bus,
+                                               plots=False))
+        except BaseException as exc:  # (reported by the test's thread)
+            done["error"] = exc
+
+    flight = threading.Thread(target=fly, daemon=True)
+    flight.start()
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    try:
+        wh.poll(lambda: urls and on_bus.cockpits, page, 120, what="the cockpit's view")
+        control = on_bus.cockpits[0].control
+        wh.open_view(page, urls[0].split(": ", 1)[1])
+        wh.poll(lambda: control.status()["t"] > 1.0, page, 120, what="the drones to fly")
+        page.get_by_role("button", name="Pause").click()
+        wh.poll(lambda: control.paused and len(set(control._ticks().values())) == 1
+                and control.status()["state"] == "paused", page, 30,
+                what="every drone held at one tick")
+        wh.poll(lambda: page.get_by_role("button", name="Resume").count() == 1, page, 10,
+                what="the button to say Resume")
+        page.get_by_role("button", name="Resume").click()
+        wh.poll(lambda: not control.paused, page, 10, what="the run to resume")
+        page.get_by_role("button", name="Lose this drone").click()
+        wh.poll(lambda: [a.kind for a in control.actions] == ["lose"], page, 10,
+                what="the loss to be taken")
+        page.get_by_role("button", name="Gust here (then click the scene)").click()
+        box = page.locator('canvas[data-engine^="three.js"]').bounding_box()
+        # (below the middle of the view: the camera looks down at the formation's plane)
+        wh.poll(lambda: (page.mouse.click(box["x"] + box["width"] / 2,
+                                          box["y"] + box["height"] * 0.7) or True)
+                and [a.kind for a in control.actions] == ["lose", "gust"], page, 20,
+                interval_ms=1000, what="a click in the scene to throw the gust")
+        flight.join(timeout=120)
+    finally:
+        page.close()
+    assert not flight.is_alive() and "error" not in done, done
+    out = done["out"]
+    taken = actions.read(out / "events.jsonl", s)
+    assert [a.kind for a in taken] == ["lose", "gust"] and taken[0].drone_id == 2
+    ref = simulate(actions.amend(s, taken))
+    run = np.load(out / "trajectory.npz")["state"]
+    assert np.nanmax(np.abs(run[..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
+    assert np.array_equal(np.isnan(run), np.isnan(ref.logs.state))

@@ -22,6 +22,7 @@ import viser
 from swarm.analysis import report as swarm_report
 from swarm.engine.sim import controller_name
 from swarm.scenario import Scenario
+from web.cockpit import Cockpit
 from web.geometry import drawn_edges
 from web.live import LiveSource
 from web.model import Source
@@ -180,7 +181,7 @@ def planned_path(scenario: Any, samples: int = 400) -> np.ndarray | None:
 def live_on_bus(host: str = "127.0.0.1", port: int = 0, *, kind: str | None = None,
                 coupling: str = "consensus", config: ViewConfig | None = None,
                 announce: Callable[[str], None] = print
-                ) -> Callable[[Any, Any, str], SwarmView]:
+                ) -> Callable[[Any, Any, str, Any], SwarmView]:
     """A callback for ``swarm launch --web``: ``callback(bus, scenario, run_id)`` starts
     the live view on the launcher's own bus (no second Zenoh session), announces its
     URL and returns the running view; it stops with the process.
@@ -195,18 +196,22 @@ def live_on_bus(host: str = "127.0.0.1", port: int = 0, *, kind: str | None = No
     """
     views: list[SwarmView] = []
     targets: list[SteerTarget] = []
+    cockpits: list[Cockpit] = []
 
-    def on_bus(bus: Any, scenario: Any, run_id: str) -> SwarmView:
+    def on_bus(bus: Any, scenario: Any, run_id: str, control: Any = None) -> SwarmView:
         view = serve(live_source(bus, scenario, kind=kind, coupling=coupling), host, port,
                      config=config)
         # The leader's target, to drag: its position goes to the leader as setpoints.
         targets.append(SteerTarget(view.server, bus, run_id, scenario))
+        if control is not None:  # a lock-step launch under a gate: run control, actions
+            cockpits.append(Cockpit(view.server, control, scenario))
         views.append(view)  # keeps it referenced for the launch's lifetime
         announce(f"live view of run {run_id}: {view.url}")
         return view
 
     on_bus.views = views  # type: ignore[attr-defined]
     on_bus.targets = targets  # type: ignore[attr-defined]
+    on_bus.cockpits = cockpits  # type: ignore[attr-defined]
     return on_bus
 
 

@@ -146,6 +146,19 @@ def write_scenario(path: Path, scenario: Scenario) -> None:
     path.write_text(scenario_to_toml(scenario))
 
 
+def flown_scenario(path: str | Path) -> Scenario:
+    """The scenario a run directory's drones flew: its ``scenario.toml`` with the actions
+    of its ``events.jsonl`` folded in (:func:`swarm.actions.amend`: a cockpit session's
+    losses, gusts and shapes)."""
+    from swarm import actions
+    from swarm.scenario import load_scenario
+
+    path = Path(path)
+    s = load_scenario(path / "scenario.toml")
+    ev = path / "events.jsonl"
+    return actions.amend(s, actions.read(ev, s)) if ev.exists() else s
+
+
 @dataclass
 class RunData:
     """A run directory read back."""

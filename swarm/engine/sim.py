@@ -136,23 +136,9 @@ class DroneSet:
         # Threads for the parallel kernel; None: by the drone count (see threads()).
         self.parallel_threads: int | None = None
         self.dist = np.stack([_disturbance_row(scenarios[b], i) for b, i in self.rows])
-        used = sorted({b for b, _ in self.rows})
-        fields = {b: WindField(scenarios[b].wind, scenarios[b].seed) for b in used}
-        packs = [fields[b].packed if b in fields else fields[used[0]].packed
-                 for b in range(len(scenarios))]
-        try:
-            self.wparams = np.stack([q[0] for q in packs])
-            self.wmodes = np.stack([q[1] for q in packs])
-            # per drone: a gust that names drones (gust.drones) hits only those
-            self.wgusts = np.stack([gusts_for(packs[b][2], scenarios[b].wind.gusts,
-                                              scenarios[b].drones[i].id) for b, i in self.rows])
-        except ValueError:
-            raise ValueError("a batch must share the wind field's structure "
-                             "(n_modes, number of gusts)") from None
-        # Ticks per wind sample, 0 where no wind blows; the air velocity each drone last
-        # sampled, held between samples (zero without wind).
-        self.wind_every = np.array([s.wind_every if s.wind.blows else 0 for s in scenarios],
-                                   dtype=np.int64)
+        self._pack_wind(scenarios)
+        # The air velocity each drone last sampled, held between samples (zero without
+        # wind).
         self.air = np.zeros((m, 3))
         self.rotor = np.zeros((m, 4))  # each drone's rotor speeds over its last tick [rad/s]
         self.env = np.stack([s.envelope.packed for s in scenarios])
@@ -167,6 +153,32 @@ class DroneSet:
         # Plain ndarray views of the (possibly memory-mapped) logs: what the kernel
         # writes, and cheaper to index than np.memmap.
         self.views = Logs(**{k: np.asarray(v) for k, v in vars(self.logs).items()})
+
+    def _pack_wind(self, scenarios: Sequence[Scenario]) -> None:
+        """The wind fields of ``scenarios`` as the kernels read them, and the ticks per
+        wind sample (0 where no wind blows)."""
+        used = sorted({b for b, _ in self.rows})
+        fields = {b: WindField(scenarios[b].wind, scenarios[b].seed) for b in used}
+        packs = [fields[b].packed if b in fields else fields[used[0]].packed
+                 for b in range(len(scenarios))]
+        try:
+            self.wparams = np.stack([q[0] for q in packs])
+            self.wmodes = np.stack([q[1] for q in packs])
+            # per drone: a gust that names drones (gust.drones) hits only those
+            self.wgusts = np.stack([gusts_for(packs[b][2], scenarios[b].wind.gusts,
+                                              scenarios[b].drones[i].id) for b, i in self.rows])
+        except ValueError:
+            raise ValueError("a batch must share the wind field's structure "
+                             "(n_modes, number of gusts)") from None
+        self.wind_every = np.array([s.wind_every if s.wind.blows else 0 for s in scenarios],
+                                   dtype=np.int64)
+
+    def amend_wind(self, scenarios: Sequence[Scenario]) -> None:
+        """Fly the wind of ``scenarios`` from now on: the batch's, with gusts added that
+        have not blown yet (:func:`swarm.actions.amend`). The rest of the field is the
+        same (its seed and modes), so the wind so far is what it would have been."""
+        self.scenarios = list(scenarios)
+        self._pack_wind(self.scenarios)
 
     def _claim_python_controllers(self) -> None:
         """One instance of a registered (Python) controller per drone that flies one, in

@@ -86,9 +86,11 @@ def warm_drone(scenario: Scenario, coupling: Coupling = "consensus",
 def warm_engine(scenario: Scenario, coupling: Coupling = "consensus",
                 kind: str | None = None) -> None:
     """Load what ``swarm run`` calls: the in-process engine flies ``scenario`` for its
-    shortest valid time (one log period and one exchange period, whichever is longer)."""
+    shortest valid time (one log period and one exchange period, whichever is longer),
+    without its ``[[loss]]`` (which would fall past that end)."""
     ticks = max(scenario.comm_every, scenario.log_every)
-    simulate(replace(scenario, duration_s=ticks * scenario.dt_s), kind=kind, coupling=coupling)
+    simulate(replace(scenario, duration_s=ticks * scenario.dt_s, losses=()), kind=kind,
+             coupling=coupling)
 
 
 def steps(scenario: Scenario, coupling: Coupling = "consensus",

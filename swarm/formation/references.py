@@ -354,6 +354,14 @@ class References:
         self._guard(everyone, traj, mode, base, exchanged, heard)
         return traj, mode, base
 
+    def amend(self, scenario: Scenario) -> None:
+        """Fly ``scenario`` from now on: this one with losses and shape changes added
+        that are yet to come (a live run's actions, :func:`swarm.actions.amend`); the
+        references so far are what they would have been."""
+        self.scenario = scenario
+        self.shapes.amend(scenario)
+        self._losses = scheduled_losses(scenario)
+
     def begin(self, step0: int) -> None:
         """Take the shape changes due at tick ``step0`` (a drone process does, before it
         gathers that tick's states: a new graph's talkers are the ones it waits for);

@@ -169,6 +169,12 @@ class Slots:
         self.frame = s.formation.frame
         self.change_steps = [event_step(s, c.t_s) for c in s.formation.changes]
 
+    def amend(self, scenario: Scenario) -> None:
+        """Fly ``scenario``'s changes from now on: the same scenario with changes added
+        after the ones begun (:func:`swarm.actions.amend`)."""
+        self.scenario = scenario
+        self.change_steps = [event_step(scenario, c.t_s) for c in scenario.formation.changes]
+
     def _offsets(self) -> np.ndarray:
         """Each drone's offset from the plan's point in the current shape and
         assignment ``(N, 3)``."""

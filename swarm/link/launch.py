@@ -32,7 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm import setpoints
+from swarm import actions, setpoints
+from swarm.actions import Action
 from swarm.analysis import rundir
 from swarm.analysis.report import write_run
 from swarm.engine import warmup
@@ -43,6 +44,7 @@ from swarm.formation.consensus import Coupling
 from swarm.formation.references import DECENTRALISED_NEEDS_A_PLAN, guard_totals
 from swarm.formation.shapes import scheduled_losses
 from swarm.link.agent_flags import DroneExit
+from swarm.link.cockpit import RunControl
 from swarm.link.messages import Command, ControlMessage, Flags, StateHead, StateMessage
 from swarm.link.transport import Bus, Endpoints, ZenohBus, free_tcp_endpoint, logs_key
 from swarm.scenario import Scenario, load_scenario, scenario_path
@@ -115,6 +117,12 @@ class Coordinator:
             self.expected.discard(drone_id)
             self._flush()
 
+    def leave_on(self, action: Action) -> None:
+        """A cockpit's loss: the drone is not expected from the action's tick on."""
+        if action.kind == "lose" and action.drone_id is not None:
+            with self.lock:
+                self.leaves[action.drone_id] = action.tick
+
     def _flush(self) -> None:
         while self.pending:
             tick = min(self.pending)
@@ -144,10 +152,16 @@ class LaunchOptions:
     alive_timeout_s: float = 60.0  # from the drones' spawn, after the launcher compiled
     fetch_timeout_s: float = 20.0  # how long to wait for a remote drone's logs [s]
     plots: bool = True
-    # callback(bus, scenario, run_id) once the bus is up (the web view)
-    on_bus: Callable[[Bus, Scenario, str], object] | None = None
+    # callback(bus, scenario, run_id, control) once the bus is up (the web view); control
+    # is the cockpit's RunControl, or None
+    on_bus: Callable[[Bus, Scenario, str, RunControl | None], object] | None = None
     controller_modules: tuple[str, ...] = ()  # each drone process imports these first
     steer: Path | None = None  # a steering.jsonl the steered drones replay
+    events: Path | None = None  # an events.jsonl whose actions the drones fly (a session)
+    # Lock-step under a gate the launcher moves (swarm.link.cockpit): pause, step, speed
+    # and actions; the start speed (None: as fast as it goes).
+    cockpit: bool = False
+    speed: float | None = 1.0
 
 
 STAR_ABOVE_NEIGHBOURS = 3.0
@@ -185,6 +199,10 @@ def drone_command(opts: LaunchOptions, drone_id: int, run_id: str, hub: str,
         cmd.append("--star")
     if opts.steer is not None:
         cmd += ["--steer", str(Path(opts.steer).resolve())]
+    if opts.events is not None:
+        cmd += ["--events", str(Path(opts.events).resolve())]
+    if opts.cockpit:
+        cmd.append("--gated")
     cmd += ["--coupling", opts.coupling]
     for m in opts.controller_modules:  # (a file by its absolute path: the drone's cwd may differ)
         cmd += ["--controller-module", str(Path(m).resolve()) if m.endswith(".py") else m]
@@ -203,6 +221,14 @@ def launch(opts: LaunchOptions) -> Path:
             setpoints.read(opts.steer, scenario.steerable_ids)
         except ValueError as exc:
             raise LaunchError(f"--steer: {exc}") from None
+    if opts.cockpit and opts.realtime:
+        raise LaunchError("the cockpit (pause, step, speed, actions) holds lock-step drones "
+                          "at a gate: it cannot run in real time")
+    try:  # the scenario as the drones fly it: with a session's actions folded in
+        replayed = [] if opts.events is None else actions.read(opts.events, scenario)
+        flown = actions.amend(scenario, replayed)
+    except ValueError as exc:
+        raise LaunchError(f"--events: {exc}") from None
     # Compile once, here: the drones then load the machine code from the cache.
     kernels_s = warmup.ensure(["drone"], scenario, opts.coupling, opts.kind)
     run_id = make_run_id(scenario.name)
@@ -211,6 +237,8 @@ def launch(opts: LaunchOptions) -> Path:
     rundir.write_scenario(out / "scenario.toml", scenario)
     (out / "events.jsonl").unlink(missing_ok=True)  # a fresh log, also under an old --out
     events = rundir.EventLog(out / "events.jsonl")
+    for a in replayed:
+        events.add(**actions.as_event(scenario, a, f"replayed from {opts.events}"))
     listen = opts.endpoints.listen or (free_tcp_endpoint(),)
     hub = next((ep.replace("0.0.0.0", "127.0.0.1") for ep in listen), listen[0])
     endpoints = Endpoints(listen=listen, connect=opts.endpoints.connect,
@@ -243,9 +271,19 @@ def launch(opts: LaunchOptions) -> Path:
                     coordinator.drop(drone_id)
 
         leaves = {scenario.drone_ids[i]: step // scenario.comm_every
-                  for step, i in scheduled_losses(scenario)}
+                  for step, i in scheduled_losses(flown)}
         coordinator = (Coordinator(bus, set(ids), leaves) if star and not opts.realtime
                        else None)
+        control = None
+        if opts.cockpit:
+            def flying() -> dict[int, int]:
+                with rec.lock:
+                    return {i: rec.last_tick.get(i, -1) for i in ids
+                            if i not in lost_at and i not in rec.finished}
+
+            control = RunControl(flown, bus, run_id, flying, events, speed=opts.speed)
+            if coordinator is not None:
+                control.on_action.append(coordinator.leave_on)
         if coordinator is None:
             bus.subscribe_monitor(rec.put)
         else:  # every state comes here anyway: the drones send no monitor copies
@@ -256,7 +294,7 @@ def launch(opts: LaunchOptions) -> Path:
             bus.subscribe_state_payloads(record_and_gather)
         bus.watch_alive(on_alive)
         if opts.on_bus is not None:
-            opts.on_bus(bus, scenario, run_id)
+            opts.on_bus(bus, scenario, run_id, control)
         spawned = time.time()
         for i in local:
             folder = logs / str(i)
@@ -280,21 +318,26 @@ def launch(opts: LaunchOptions) -> Path:
             start = time.time() + (0.2 if opts.realtime else 0.0)
             startup_s = start - spawned
             bus.publish_control(ControlMessage(run_id, Command.START, -1, 0.0, start))
+            if control is not None:
+                control.begin()
             events.add("start", t=0.0, detail=f"{len(ids)} drones, "
                        f"{'real-time' if opts.realtime else 'lock-step'}, run {run_id}")
-            status = _watch(opts, scenario, bus, run_id, rec, procs, lost_at, events)
+            status = _watch(opts, scenario, bus, run_id, rec, procs, lost_at, events, control)
             _await_last_states(rec, remote, lost_at, opts.stall_timeout_s)
         except KeyboardInterrupt:
             status = "interrupted"
             events.add("interrupted", detail="Ctrl-C: stopping every drone")
         finally:
+            if control is not None:
+                control.close()
+                flown = control.flown
             with contextlib.suppress(Exception):
                 bus.publish_control(ControlMessage(run_id, Command.STOP, -1, 0.0, 0.0))
             _reap(procs, events, scenario, rec)
             remote_logs = {str(i): fetch_logs(bus, run_id, i, logs / str(i),
                                               opts.fetch_timeout_s) for i in remote}
             kind = opts.kind or scenario.controller.kind
-            result = _assemble(scenario, out, controller_name(kind, opts.coupling, len(ids)),
+            result = _assemble(flown, out, controller_name(kind, opts.coupling, len(ids)),
                                merge_events_of=ids)
             merge_steering(out, ids)
             events.add("stop", t=_sim_time(scenario, max(rec.last_tick.values(), default=0)),
@@ -408,8 +451,9 @@ def _sim_time(s: Scenario, tick: int | None) -> float | None:
 
 def _watch(opts: LaunchOptions, s: Scenario, bus: Bus, run_id: str, rec: Recorder,
            procs: dict[int, subprocess.Popen], lost_at: dict[int, float],
-           events: rundir.EventLog) -> str:
-    """Until every local drone has exited: report exits and stalls."""
+           events: rundir.EventLog, control: RunControl | None = None) -> str:
+    """Until every local drone has exited: report exits and stalls (a cockpit's pause is
+    not one)."""
     reported: set[int] = set()
     progress_tick, progress_at = -1, time.monotonic()
     while True:
@@ -425,7 +469,7 @@ def _watch(opts: LaunchOptions, s: Scenario, bus: Bus, run_id: str, rec: Recorde
         alive = [i for i in s.drone_ids if i not in lost_at]
         ticks = [rec.last_tick.get(i, -1) for i in alive]
         low = min(ticks, default=-1)
-        if low != progress_tick:
+        if low != progress_tick or (control is not None and control.paused):
             progress_tick, progress_at = low, time.monotonic()
         elif not opts.realtime and time.monotonic() - progress_at > opts.stall_timeout_s:
             # The stalled drone is the one that went silent: the ones waiting on it keep
@@ -525,7 +569,7 @@ def gather(run_dir: Path, folders: Iterable[Path], plots: bool = True) -> list[i
     here: each a ``drones/<id>/`` folder or a folder that holds one) into the run
     directory, and write its trajectory and metrics again. Returns the ids merged."""
     run = rundir.read_run(run_dir)
-    s = load_scenario(run_dir / "scenario.toml")
+    s = rundir.flown_scenario(run_dir)
     merged = []
     for f in folders:
         f = Path(f)

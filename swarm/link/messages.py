@@ -5,7 +5,7 @@ Every message is little-endian and starts with the same 8-byte header::
     offset  size  field
     0       4     magic  b"LSWM"
     4       2     u16    schema version (``SCHEMA_VERSION``)
-    6       1     u8     kind (1 = state, 2 = control, 3 = tick, 4 = steer)
+    6       1     u8     kind (1 = state, 2 = control, 3 = tick, 4 = steer, 5 = gate)
     7       1     u8     n, the run id's length in bytes (1..32)
     8       n     ascii  run id, ``[A-Za-z0-9_-]{1,32}``
 
@@ -19,8 +19,11 @@ then a fixed body per kind:
   times a u16 length and a state message of that tick, header included.
 * steer (39 bytes): u16 drone_id, u8 setpoint kind (1 = position, 2 = velocity), u32
   seq, then 4 f64: the setpoint (3) and wall_s (1).
+* gate (a cockpit launch's): u32 seq, u64 gate tick, then the actions so far as one
+  strict-JSON array of objects (UTF-8), to the payload's end.
 
-A decoder accepts a payload only if its length is exactly the header's plus the body's,
+A decoder accepts a payload only if its length is exactly the header's plus the body's
+(a gate's JSON must parse whole),
 so any truncation or trailing garbage is rejected. Float arrays may hold any IEEE value
 (NaN marks "no estimate"); the simulation time ``t`` must be finite.
 
@@ -31,6 +34,7 @@ message can be shared between threads and kept in a buffer without defensive cop
 from __future__ import annotations
 
 import enum
+import json
 import math
 import re
 import struct
@@ -52,6 +56,7 @@ __all__ = [
     "Command",
     "ControlMessage",
     "Flags",
+    "GateMessage",
     "MessageError",
     "MessageKind",
     "SchemaVersionError",
@@ -61,11 +66,13 @@ __all__ = [
     "TickEntry",
     "decode",
     "decode_control",
+    "decode_gate",
     "decode_state",
     "decode_steer",
     "decode_tick",
     "encode",
     "encode_control",
+    "encode_gate",
     "encode_state",
     "encode_steer",
     "encode_tick",
@@ -130,6 +137,7 @@ class MessageKind(enum.IntEnum):
     CONTROL = 2
     TICK = 3
     STEER = 4
+    GATE = 5
 
 
 class Flags(enum.IntFlag):
@@ -539,6 +547,74 @@ def encode_control(msg: ControlMessage) -> bytes:
     except (struct.error, TypeError) as exc:
         raise ValueError(f"invalid control message: {exc}") from exc
     return _header(msg.run_id, MessageKind.CONTROL) + body
+
+
+@dataclass(frozen=True, slots=True)
+class GateMessage:
+    """The launcher's gate of a cockpit launch (:mod:`swarm.link.cockpit`): the last
+    exchange tick a drone may fly, and every action so far (:mod:`swarm.actions`, each
+    as its JSON object) with the tick it takes effect at, always after the gate they
+    were sent under. Each message says it all, so a lost or a late one costs nothing:
+    a drone takes the newest (the highest ``seq``)."""
+
+    run_id: str
+    seq: int
+    """Counts the launcher's gate messages (0..2^32 - 1): the newest wins."""
+    gate: int
+    """The last tick a drone may fly (0..2^63 - 1)."""
+    actions: tuple[dict, ...] = ()
+    """The actions so far, in order (:meth:`swarm.actions.Action.as_json`'s objects)."""
+
+    def __post_init__(self) -> None:
+        validate_run_id(self.run_id)
+        _check_int("seq", self.seq, 0, _UINT32_MAX)
+        _check_int("gate", self.gate, 0, 2**63 - 1)
+        if not all(isinstance(a, dict) for a in self.actions):
+            raise ValueError("actions: expected JSON objects")
+        object.__setattr__(self, "actions", tuple(self.actions))
+
+
+_GATE_HEAD = struct.Struct("<IQ")  # seq, gate; then the actions as one JSON array (UTF-8)
+
+
+def encode_gate(msg: GateMessage) -> bytes:
+    """Serialise a gate message: the head, then its actions as one strict-JSON array."""
+    if not isinstance(msg, GateMessage):
+        raise ValueError(f"expected a GateMessage, got {type(msg).__name__}")
+    body = json.dumps(list(msg.actions), allow_nan=False, separators=(",", ":"))
+    return (_header(msg.run_id, MessageKind.GATE) + _GATE_HEAD.pack(msg.seq, msg.gate)
+            + body.encode())
+
+
+def decode_gate(data: bytes | bytearray | memoryview) -> GateMessage:
+    """Parse a gate message.
+
+    Raises:
+        SchemaVersionError: the header carries another schema version.
+        MessageError: anything else wrong (magic, kind, length, run id, actions that are
+            not a JSON array of objects).
+    """
+    data = _as_bytes(data)
+    kind, run_id, off = _parse_header(data)
+    _check_kind(kind, MessageKind.GATE)
+    if len(data) < off + _GATE_HEAD.size:
+        raise MessageError(f"gate message too short: {len(data)} bytes")
+    seq, gate = _GATE_HEAD.unpack_from(data, off)
+    try:
+        actions = json.loads(data[off + _GATE_HEAD.size:].decode(),
+                             parse_constant=_refuse_constant)
+    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as exc:
+        raise MessageError(f"gate message: actions are not strict JSON: {exc}") from None
+    if not isinstance(actions, list) or not all(isinstance(a, dict) for a in actions):
+        raise MessageError("gate message: actions must be a JSON array of objects")
+    try:
+        return GateMessage(run_id, seq, gate, tuple(actions))
+    except ValueError as exc:
+        raise MessageError(str(exc)) from None
+
+
+def _refuse_constant(name: str) -> None:
+    raise ValueError(f"{name} is not JSON")
 
 
 _TICK_HEAD = struct.Struct("<QH")  # tick, number of states

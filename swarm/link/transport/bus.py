@@ -24,12 +24,14 @@ from typing import Any, Protocol, Self, runtime_checkable
 
 from swarm.link.messages import (
     ControlMessage,
+    GateMessage,
     MessageError,
     SchemaVersionError,
     StateHead,
     StateMessage,
     SteerMessage,
     decode_control,
+    decode_gate,
     decode_state,
     decode_steer,
     peek_state,
@@ -185,6 +187,14 @@ class Bus(Protocol):
     def subscribe_steer(self, callback: Callable[[SteerMessage], None]) -> None:
         """Call ``callback`` for every well-formed setpoint of this run from another bus
         (well-formed, not trusted: the drone checks it against its scenario)."""
+        ...
+
+    def publish_gate(self, msg: GateMessage) -> None:
+        """Publish a cockpit launch's gate on ``gate_key(run)``."""
+        ...
+
+    def subscribe_gate(self, callback: Callable[[GateMessage], None]) -> None:
+        """Call ``callback`` for every valid gate message of this run from another bus."""
         ...
 
     def publish_raw(self, key: str, payload: bytes) -> None:
@@ -370,6 +380,12 @@ class _BusCore:
             self._count("received")
             self._call(callback, msg)
 
+    def _on_gate(self, payload: bytes, callback: Callable[[GateMessage], None]) -> None:
+        msg = self._decode(payload, decode_gate)
+        if msg is not None:
+            self._count("received")
+            self._call(callback, msg)
+
     def _on_tick(self, payload: bytes, callback: Callable[[int, list[StateMessage]], None],
                  keep: Callable[[int, int], bool] | None) -> None:
         got = self._tick_states(payload, keep)
@@ -398,7 +414,8 @@ class _BusCore:
         if self._closed:
             raise RuntimeError("bus is closed")
 
-    def _check_outgoing(self, msg: StateMessage | ControlMessage | SteerMessage) -> None:
+    def _check_outgoing(self, msg: StateMessage | ControlMessage | SteerMessage | GateMessage,
+                        ) -> None:
         self._check_open()
         if msg.run_id != self.run_id:
             raise ValueError(f"message of run {msg.run_id!r} published on run {self.run_id!r}")

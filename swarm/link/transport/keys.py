@@ -108,6 +108,11 @@ def steer_key(run_id: str) -> str:
     return f"swarm/{validate_run_id(run_id)}/steer"
 
 
+def gate_key(run_id: str) -> str:
+    """``swarm/<run>/gate``: a cockpit launch's gate (the last tick to fly, the actions)."""
+    return f"swarm/{validate_run_id(run_id)}/gate"
+
+
 def _id_from_key(key: str) -> int | None:
     """The drone id in ``swarm/<run>/drone/<id>/state`` or ``swarm/<run>/alive/<id>``."""
     chunks = key.split("/")

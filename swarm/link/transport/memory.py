@@ -27,10 +27,12 @@ from collections.abc import Callable, Iterable
 
 from swarm.link.messages import (
     ControlMessage,
+    GateMessage,
     StateHead,
     StateMessage,
     SteerMessage,
     encode_control,
+    encode_gate,
     encode_state,
     encode_steer,
     join_tick,
@@ -41,6 +43,7 @@ from swarm.link.transport.keys import (
     alive_key,
     alive_pattern,
     control_key,
+    gate_key,
     key_matches,
     monitor_key,
     monitor_pattern,
@@ -267,6 +270,16 @@ class InProcessBus(_BusCore):
         """Call ``callback`` for every well-formed setpoint of this run from another bus."""
         self._subscribe(steer_key(self.run_id),
                         lambda _key, payload: self._on_steer(payload, callback))
+
+    def publish_gate(self, msg: GateMessage) -> None:
+        """Publish ``msg`` on ``gate_key(run)``."""
+        self._check_outgoing(msg)
+        self._put(gate_key(self.run_id), encode_gate(msg))
+
+    def subscribe_gate(self, callback: Callable[[GateMessage], None]) -> None:
+        """Call ``callback`` for every valid gate message of this run from another bus."""
+        self._subscribe(gate_key(self.run_id),
+                        lambda _key, payload: self._on_gate(payload, callback))
 
     def subscribe_ticks(self, callback: Callable[[int, list[StateMessage]], None],
                         keep: Callable[[int, int], bool] | None = None) -> None:

@@ -35,10 +35,12 @@ import zenoh
 
 from swarm.link.messages import (
     ControlMessage,
+    GateMessage,
     StateHead,
     StateMessage,
     SteerMessage,
     encode_control,
+    encode_gate,
     encode_state,
     encode_steer,
     join_tick,
@@ -50,6 +52,7 @@ from swarm.link.transport.keys import (
     alive_key,
     alive_pattern,
     control_key,
+    gate_key,
     monitor_key,
     monitor_pattern,
     state_key,
@@ -434,6 +437,23 @@ class ZenohBus(_BusCore):
         run from another session."""
         self._declare_subscriber(
             steer_key(self.run_id), lambda s: self._on_steer(s.payload.to_bytes(), callback)
+        )
+
+    def publish_gate(self, msg: GateMessage) -> None:
+        """Publish ``msg`` on ``gate_key(run)``.
+
+        Raises:
+            ValueError: ``msg`` belongs to another run.
+            RuntimeError: the bus is closed.
+        """
+        self._check_outgoing(msg)
+        self._put(gate_key(self.run_id), encode_gate(msg))
+
+    def subscribe_gate(self, callback: Callable[[GateMessage], None]) -> None:
+        """Call ``callback`` (on a Zenoh thread) for every valid gate message of this
+        run from another session."""
+        self._declare_subscriber(
+            gate_key(self.run_id), lambda s: self._on_gate(s.payload.to_bytes(), callback)
         )
 
     def declare_alive(self, drone_id: int, timeout_s: float = 1.0) -> None:

@@ -4,7 +4,9 @@ A gust front travels horizontally along ``n`` (from ``heading_deg``) at speed ``
 ``(t, p)`` the distance into the gust is ``s = c (t - t0) - n . (p - p0)`` and the
 velocity is ``(V_m / 2) (1 - cos(pi s / d_m)) d`` for ``0 <= s <= 2 d_m``, else zero,
 with ``d`` the normalised ``direction``, ``V_m`` the amplitude and ``d_m`` the half-length.
-Drones further along ``n`` meet it later. ``c`` defaults to ``mean_speed_mps`` (the mean
+Drones further along ``n`` meet it later. A gust ``from_origin`` starts at ``p0`` at ``t0``
+(one thrown at a point, say): nothing blows upstream of ``p0`` (``n . (p - p0) < 0``), so
+nothing blows anywhere before ``t0``. ``c`` defaults to ``mean_speed_mps`` (the mean
 wind at ``ref_height_m``), or to :data:`DEFAULT_GUST_FRONT_SPEED_MPS` when that is zero.
 """
 
@@ -18,6 +20,7 @@ import numpy as np
 
 from swarm.model.wind._checks import check_finite, check_vector3, fail
 from swarm.model.wind.kernel import (
+    G_FROM_ORIGIN,
     G_HX,
     G_HY,
     G_HZ,
@@ -59,6 +62,8 @@ class GustConfig:
                                 doc="d_m, half the gust length")
     drones: tuple[int, ...] = spec((), lo=0, hi=MAX_DRONE_ID,
                                    doc="the drone ids it hits; empty: every drone")
+    from_origin: bool = spec(False, doc="the front starts at origin_m at start_s: no air "
+                                        "upstream of origin_m, none before start_s")
 
     def __post_init__(self) -> None:
         check_finite("start_s", self.start_s)
@@ -131,6 +136,7 @@ def pack_gusts(
         row[G_HZ] = half * d[2]
         row[G_TWO_D] = 2.0 * gust.half_length_m
         row[G_PI_OVER_D] = math.pi / gust.half_length_m
+        row[G_FROM_ORIGIN] = 1.0 if gust.from_origin else 0.0
     return rows, tuple(speeds)
 
 

@@ -64,9 +64,10 @@ G_SPEED = 7  # front speed c                                             [m/s]
 G_HX, G_HY, G_HZ = 8, 9, 10  # (V_m / 2) times the unit gust direction    [m/s]
 G_TWO_D = 11  # 2 d_m, the gust length                                   [m]
 G_PI_OVER_D = 12  # pi / d_m                                             [rad/m]
-GUST_COLUMNS = 13
+G_FROM_ORIGIN = 13  # 1: no air upstream of p0 (the front starts there at t0)  [-]
+GUST_COLUMNS = 14
 # ---------------------------------------------------------------------------------------
-PACK_LAYOUT_VERSION = 2
+PACK_LAYOUT_VERSION = 3
 
 SHEAR_NONE = 0.0  # params[P_SHEAR] of the "none" profile
 SHEAR_POWER = 1.0  # of the "power" profile
@@ -181,11 +182,14 @@ def _gust_kernel(
     vz = 0.0
     for g in range(gusts.shape[0]):
         # s = c (t - t0) - n . (p - p0), the distance into the gust
-        s = gusts[g, G_SPEED] * (t - gusts[g, G_T0]) - (
+        along = (
             gusts[g, G_NX] * (px - gusts[g, G_OX])
             + gusts[g, G_NY] * (py - gusts[g, G_OY])
             + gusts[g, G_NZ] * (pz - gusts[g, G_OZ])
         )
+        s = gusts[g, G_SPEED] * (t - gusts[g, G_T0]) - along
+        if gusts[g, G_FROM_ORIGIN] > 0.0 and along < 0.0:
+            continue  # upstream of where the front starts: it never blew there
         if s >= 0.0 and s <= gusts[g, G_TWO_D]:
             shape = 1.0 - math.cos(s * gusts[g, G_PI_OVER_D])
             vx += gusts[g, G_HX] * shape
