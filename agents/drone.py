@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import math
 import os
 import queue
 import sys
@@ -158,6 +159,7 @@ class Drone:
         self._gate_lock = threading.Lock()
         self._gate_moved = threading.Event()
         self._actions_taken = 0
+        self._gate_heard = math.inf  # monotonic time of the last gate message (none yet)
         self._monitor_due = 0.0  # monotonic time the next state goes to the monitor key
         self._cpu0: tuple[os.times_result, float] | None = None  # CPU clocks at "start"
 
@@ -278,12 +280,16 @@ class Drone:
         with self._gate_lock:
             if self._gate is None or msg.seq > self._gate.seq:
                 self._gate = msg
+            self._gate_heard = time.monotonic()
         self._gate_moved.set()
 
     def wait_gate(self, tick: int) -> bool:
         """Take the gate's new actions, and wait until it lets tick ``tick`` fly
         (keeping up with losses and controls meanwhile); False on stop. A drone held at
-        the gate is paused, not stalled: its neighbours are held at it too."""
+        the gate is paused, not stalled: its neighbours are held at it too (and in real
+        time the time it waited is not counted against its deadlines). The launcher sends
+        the gate every ``HEARTBEAT_S`` even unchanged: none for the stall timeout means
+        it is gone, and the drone stops (a stall), rather than wait for ever."""
         told = False
         while True:
             self._gate_moved.clear()
@@ -297,6 +303,12 @@ class Drone:
                 return False
             if gate is not None and gate.gate >= tick:
                 return True
+            if time.monotonic() - self._gate_heard > self.opts.stall_timeout_s:
+                self.events.add("stall", t=tick * self.s.comm_every * self.s.dt_s,
+                                drone_id=self.opts.drone_id,
+                                detail=f"at tick {tick}, no gate from the launcher for "
+                                       f"{self.opts.stall_timeout_s:g} s")
+                return False
             if not told and self.sent and not self.opts.star:
                 self.bus.publish_monitor(self.sent[-1])  # (the launcher: where it stopped)
                 told = True
@@ -484,6 +496,7 @@ class Drone:
         if wall0 is None:
             self.events.add("no_start", detail="stopped or timed out before start")
             return EXIT_NO_START
+        self._gate_heard = min(self._gate_heard, time.monotonic())  # (from the start)
         self.events.add("start", t=0.0, drone_id=self.opts.drone_id,
                         detail="real-time" if self.opts.realtime else "lock-step")
         self._cpu0 = (os.times(), time.thread_time())
@@ -492,9 +505,12 @@ class Drone:
         # safety filter changed this drone's command then (its count of changes so far)
         period_flags, changed0 = 0, 0
         while True:
-            if self.opts.gated and not self.wait_gate(tick):
-                code = EXIT_OK
-                break
+            if self.opts.gated:
+                held = time.time()
+                if not self.wait_gate(tick):
+                    code = EXIT_OK if self.stop else EXIT_STALLED
+                    break
+                wall0 += time.time() - held  # (real time: a pause moves the clock on)
             if self.lose_scheduled():
                 break  # this drone's [[loss]]: taken away (its logs end here)
             self.refs.begin(self.set.step)  # (a shape change's graph: whom to wait for)

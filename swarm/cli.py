@@ -163,16 +163,30 @@ def launch_main(args: argparse.Namespace) -> Path:
     local = (tuple(int(x) for x in args.local.split(",") if x.strip())
              if args.local else None)
     on_bus = None
+    if args.web_control == "token" and not args.web:
+        raise CliError("--web-control token: the token guards the web view's cockpit "
+                       "(add --web)")
     if args.web:
         from web.app import live_on_bus
 
+        token = None
+        if args.web_control == "token":
+            import secrets
+
+            token = secrets.token_urlsafe(12)
+            print(f"control token (the cockpit asks for it): {token}", flush=True)
         on_bus = live_on_bus(args.host, args.port, kind=args.controller,
-                             coupling=args.coupling)
+                             coupling=args.coupling, control_token=token)
     # Watching a lock-step run that ends in seconds helps nobody: --web paces to real time,
     # or, --lockstep, the cockpit paces the gate (at --speed).
     realtime = args.realtime or (args.web and not args.lockstep)
-    cockpit = args.web and args.lockstep and not args.realtime
+    cockpit = args.web  # (lock-step or real time: the gate holds the drones either way)
     speed = _speed(args.speed)
+    if args.paused and not args.web:
+        raise CliError("--paused: only the web view's cockpit can resume it (add --web)")
+    if realtime and (speed is None or speed > 1.0):
+        raise CliError(f"--speed: {args.speed}: a real-time run goes no faster than 1x "
+                       "(add --lockstep)")
     opts = LaunchOptions(scenario=Path(args.scenario), out=Path(args.out) if args.out else None,
                          realtime=realtime, endpoints=endpoints_from_args(args),
                          coupling=args.coupling, kind=args.controller, local_ids=local,
@@ -182,7 +196,7 @@ def launch_main(args: argparse.Namespace) -> Path:
                          controller_modules=tuple(args.controller_module),
                          steer=Path(args.steer) if args.steer else None,
                          events=Path(args.events) if args.events else None,
-                         cockpit=cockpit, speed=speed)
+                         cockpit=cockpit, speed=speed, paused=args.paused)
     try:
         path = launch(opts)
     except LaunchError as exc:
@@ -434,6 +448,28 @@ def replay_main(run_dir: str, host: str, port: int) -> None:
         raise CliError(f"{exc} (not a run directory of swarm run, launch or compare)") from None
 
 
+def render_main(run_dir: str, out: str, fps: float, speed: float, size: str) -> dict:
+    """``swarm render``: a run or a compare directory as an MP4 or a GIF."""
+    from web.render import RenderError, render
+    from web.sources import RunFormatError
+
+    try:
+        w, h = (int(v) for v in size.lower().split("x"))
+    except ValueError:
+        raise CliError(f"--size: expected WIDTHxHEIGHT, got {size!r}") from None
+    t0 = time.perf_counter()
+    try:
+        info = render(run_dir, out, fps=fps, speed=speed, size=(w, h))
+    except RenderError as exc:
+        raise CliError(str(exc)) from None
+    except (RunFormatError, FileNotFoundError) as exc:
+        raise CliError(f"{exc} (not a run directory of swarm run, launch or compare)") from None
+    print(f"{info['out']}: {info['frames']} frames, {w}x{h}, {fps:g} fps "
+          f"({info['duration_s']:.1f} s simulated at {speed:g}x), rendered in "
+          f"{time.perf_counter() - t0:.1f} s")
+    return info
+
+
 def web_main(args: argparse.Namespace) -> None:
     """``swarm web``: the live view of a launch, here or elsewhere."""
     from swarm.link.transport import ZenohBus, endpoints_from_args
@@ -498,13 +534,20 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--realtime", action="store_true",
                     help="pace to the wall clock (default: lock-step, exact)")
     la.add_argument("--web", action="store_true",
-                    help="serve the live view (viser); paces to real time unless --lockstep")
+                    help="serve the live view (viser) with its cockpit (pause, step, speed, "
+                         "lose a drone, gusts, shapes); paces to real time unless --lockstep")
     la.add_argument("--lockstep", action="store_true",
-                    help="with --web: run lock-step, with the cockpit (pause, step, speed, "
-                         "lose a drone, gusts, shapes)")
+                    help="with --web: run lock-step (exact, and any speed) instead of real "
+                         "time")
+    la.add_argument("--web-control", choices=("open", "token"), default="open",
+                    help="with --web: 'token' prints a token that a browser must "
+                         "give before it acts (others watch); default: any browser that "
+                         "reaches the view acts")
+    la.add_argument("--paused", action="store_true",
+                    help="with --web: start paused at the first tick (Resume flies it)")
     la.add_argument("--speed", default="1", metavar="X",
-                    help="with --web --lockstep: the start speed, 0.25 to 8 times real time, "
-                         "or 'max' (as fast as it goes); default 1")
+                    help="with --web: the start speed, 0.25 to 8 times real time, or 'max' "
+                         "(as fast as it goes; lock-step only, as is above 1x); default 1")
     la.add_argument("--host", default="127.0.0.1", help="web view host (with --web)")
     la.add_argument("--port", type=int, default=0, help="web view port, 0 = free (with --web)")
     la.add_argument("--out", default=None, help="run directory (default runs/<time>-<name>)")
@@ -542,6 +585,14 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("run_dir")
     rp.add_argument("--host", default="127.0.0.1", help="bind address (default: this machine)")
     rp.add_argument("--port", type=int, default=8080, help="TCP port, 0 = any free one")
+
+    rn = sub.add_parser("render", help="a run or compare directory as a video (MP4 or GIF)")
+    rn.add_argument("run_dir")
+    rn.add_argument("--out", required=True, metavar="FILE", help="FILE.mp4 or FILE.gif")
+    rn.add_argument("--fps", type=float, default=20.0, help="frames a second (default 20)")
+    rn.add_argument("--speed", type=float, default=1.0,
+                    help="simulated seconds a second of video (default 1)")
+    rn.add_argument("--size", default="960x540", metavar="WxH", help="pixels, even")
 
     wb = sub.add_parser("web", help="live web view of a running launch")
     wb.add_argument("--run-id", required=True, help="the launch's run id (it prints it)")
@@ -654,6 +705,8 @@ def main(argv: list[str] | None = None) -> int:
             replay_main(args.run_dir, args.host, args.port)
         elif args.command == "web":
             web_main(args)
+        elif args.command == "render":
+            render_main(args.run_dir, args.out, args.fps, args.speed, args.size)
     except (ScenarioError, CliError) as exc:
         print(f"swarm: {exc}", file=sys.stderr)
         return 2

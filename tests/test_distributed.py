@@ -702,6 +702,17 @@ def test_a_session_in_a_file_launches_as_it_runs(tmp_path):
     assert np.nanmax(np.abs(again - ref.logs.state)) == 0.0
 
 
+def _or_end(drive, control, seen):
+    """Run ``drive(control)``; if it fails, keep why in ``seen`` and let the run go on to
+    its end (a run left paused would wait for ever)."""
+    try:
+        drive(control)
+    except BaseException as exc:
+        seen["error"] = repr(exc)
+        control.set_speed(1.0)
+        control.resume()
+
+
 @pytest.mark.parametrize("topology", ["mesh", "star"])
 def test_the_cockpit_pauses_steps_and_acts_and_the_session_replays(tmp_path, topology):
     """A lock-step launch under the gate, driven through RunControl: paused, every
@@ -719,11 +730,11 @@ def test_the_cockpit_pauses_steps_and_acts_and_the_session_replays(tmp_path, top
 
     def drive(control):
         def flying():
-            return control._ticks()
+            return control.ticks()
 
         wait_until(lambda: control.status()["t"] > 1.0, 60.0, "the drones to fly 1 s")
         control.pause()
-        held = control._held
+        held = control.gate
         wait_until(lambda: set(flying().values()) == {held}, 10.0, "every drone at the gate")
         t_end = time.monotonic() + 0.4  # paused, it stays: nobody moves for a while
         while time.monotonic() < t_end:
@@ -746,10 +757,11 @@ def test_the_cockpit_pauses_steps_and_acts_and_the_session_replays(tmp_path, top
 
     def on_bus(bus, scenario, run_id, control):
         seen["control"] = control
-        threading.Thread(target=drive, args=(control,), daemon=True).start()
+        threading.Thread(target=_or_end, args=(drive, control, seen), daemon=True).start()
 
     out = launch(LaunchOptions(scenario=path, out=tmp_path / "run", cockpit=True, speed=2.0,
                                topology=topology, on_bus=on_bus, plots=False))
+    assert "error" not in seen, seen["error"]
     control = seen["control"]
     assert seen["paused"] == "paused" and "7 is not a drone id" in seen["refused"]
     assert seen["gust"].tick == seen["shape"].tick == seen["held"] + 2
@@ -763,5 +775,53 @@ def test_the_cockpit_pauses_steps_and_acts_and_the_session_replays(tmp_path, top
     assert np.array_equal(np.isnan(run.arrays["state"]), np.isnan(ref.logs.state))
     lost = seen["lose"]
     row = lost.tick * s.comm_every // s.log_every
+    alive = np.isfinite(run.arrays["state"][:, -1, 0])
+    assert alive[:row].all() and not alive[row + 1:].any()
+
+
+def test_the_cockpit_pauses_a_real_time_launch_without_a_catch_up(tmp_path):
+    """Real time under the gate: a pause holds every drone at one tick, and the time it
+    lasted does not count against their deadlines (no sprint to catch up: the flight
+    after it runs at about 1x, and the run is longer by the pause); a loss taken live
+    stops the drone at its tick."""
+    import threading
+
+    from swarm import actions
+    from swarm.link.launch import LaunchOptions, launch
+
+    path = scenario_file(tmp_path, 6.0)
+    s = load_scenario(path)
+    seen: dict = {}
+    pause_s = 1.5
+
+    def drive(control):
+        wait_until(lambda: control.status()["t"] > 1.0, 60.0, "the drones to fly 1 s")
+        control.pause()
+        wait_until(lambda: set(control.ticks().values()) == {control.gate}
+                   and control.status()["state"] == "paused", 10.0, "every drone held")
+        held = control.ticks()
+        end = time.monotonic() + pause_s
+        while time.monotonic() < end:  # (held all along)
+            assert control.ticks() == held
+        seen["lose"] = control.act(lambda sc, k: actions.lose(k, sc.drone_ids[-1]))
+        control.resume()
+        t0, w0 = control.status()["t"], time.monotonic()
+        wait_until(lambda: control.status()["t"] > t0 + 2.0, 30.0, "2 s more of flight")
+        seen["rate"] = (control.status()["t"] - t0) / (time.monotonic() - w0)
+
+    def on_bus(bus, scenario, run_id, control):
+        threading.Thread(target=_or_end, args=(drive, control, seen), daemon=True).start()
+
+    out = launch(LaunchOptions(scenario=path, out=tmp_path / "run", realtime=True,
+                               cockpit=True, on_bus=on_bus, plots=False))
+    assert "error" not in seen, seen["error"]
+    run = read_run(out)
+    assert run.manifest["status"] == "completed"
+    assert 0.8 < seen["rate"] < 1.25  # (a catch-up would run far faster than 1x)
+    starts = [e["wall"] for e in run.events if e["kind"] == "start" and e.get("source")]
+    stops = [e["wall"] for e in run.events if e["kind"] == "stop" and e.get("source")
+             and e["drone_id"] != s.drone_ids[-1]]
+    assert max(stops) - min(starts) >= 6.0 + pause_s * 0.95
+    row = seen["lose"].tick * s.comm_every // s.log_every
     alive = np.isfinite(run.arrays["state"][:, -1, 0])
     assert alive[:row].all() and not alive[row + 1:].any()

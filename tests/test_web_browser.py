@@ -279,13 +279,37 @@ def test_the_environments_human_mode_in_browser(browser: Any) -> None:
         env.close()
 
 
+# The page's viser client talks through a web worker that owns the websocket: keep it,
+# and hand it a message of our own (what a page that ignores its disabled buttons sends).
+CAPTURE_WORKER = """
+const Real = window.Worker;
+window.__workers = [];
+window.Worker = function (...args) {
+  const w = new Real(...args);
+  window.__workers.push(w);
+  return w;
+};
+window.Worker.prototype = Real.prototype;
+"""
+FORGE_CLICK = """(uuid) => {
+  for (const w of window.__workers) {
+    w.postMessage({type: "send",
+                   message: {type: "GuiUpdateMessage", uuid: uuid, updates: {value: true}}});
+  }
+  return window.__workers.length;
+}"""
+
+
 @pytest.mark.slow
 def test_the_cockpit_in_browser_pauses_loses_a_drone_and_throws_a_gust(
         browser: Any, tmp_path: Path) -> None:
-    """A lock-step launch with the cockpit (``swarm launch --web --lockstep``), driven by
-    mouse clicks in Chromium: Pause holds every drone at one tick, Resume goes on, "Lose
-    this drone" loses drone 2, "Gust here" and a click in the scene throw a gust; the
-    session, replayed by the in-process engine, equals the live run to 1e-9 m."""
+    """A lock-step launch with the cockpit and a control token (``swarm launch --web
+    --lockstep --web-control token``), driven by mouse clicks in Chromium. The page with
+    the token: Pause holds every drone at one tick, Resume goes on, "Lose this drone"
+    loses drone 2, "Gust here" and a click in the scene throw a gust. A second page
+    without it sees its controls disabled, and a click on its Pause button that it
+    forges over its websocket anyway is refused and counted. The session, replayed by
+    the in-process engine, equals the live run to 1e-9 m."""
     import threading
     from dataclasses import replace
 
@@ -299,46 +323,74 @@ def test_the_cockpit_in_browser_pauses_loses_a_drone_and_throws_a_gust(
     path = tmp_path / "tw.toml"
     path.write_text(scenario_to_toml(s))
     urls: list[str] = []
-    on_bus = live_on_bus("127.0.0.1", 0, announce=urls.append)
+    on_bus = live_on_bus("127.0.0.1", 0, announce=urls.append, control_token="let-me-fly")
     done: dict[str, Any] = {}
 
     def fly() -> None:
         try:
             done["out"] = launch(LaunchOptions(scenario=path, out=tmp_path / "run",
-                                               cockpit=True, speed=1.0, on_bus=on_bus,
-                                               plots=False))
+                                               cockpit=True, speed=1.0, paused=True,
+                                               on_bus=on_bus, plots=False))
         except BaseException as exc:  # (reported by the test's thread)
             done["error"] = exc
 
     flight = threading.Thread(target=fly, daemon=True)
     flight.start()
-    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    pilot = browser.new_page(viewport={"width": 1280, "height": 800})
+    watcher = browser.new_page(viewport={"width": 1280, "height": 800})
+    watcher.add_init_script(CAPTURE_WORKER)
     try:
-        wh.poll(lambda: urls and on_bus.cockpits, page, 120, what="the cockpit's view")
-        control = on_bus.cockpits[0].control
-        wh.open_view(page, urls[0].split(": ", 1)[1])
-        wh.poll(lambda: control.status()["t"] > 1.0, page, 120, what="the drones to fly")
-        page.get_by_role("button", name="Pause").click()
-        wh.poll(lambda: control.paused and len(set(control._ticks().values())) == 1
-                and control.status()["state"] == "paused", page, 30,
+        wh.poll(lambda: urls and on_bus.cockpits, pilot, 120, what="the cockpit's view")
+        cockpit = on_bus.cockpits[0]
+        control = cockpit.control
+        url = urls[0].split(": ", 1)[1]
+        wh.open_view(pilot, url)
+        wh.open_view(watcher, url)
+        # the pilot unlocks its controls and pauses the run
+        wh.gui_input(pilot, "Control token").fill("let-me-fly")
+        pilot.get_by_role("button", name="Unlock controls").click()
+        wh.poll(lambda: not pilot.get_by_role("button", name="Resume").is_disabled(), pilot,
+                10, what="the pilot's controls to unlock")
+        # (it starts paused: the pages loaded while the drones waited at the first tick)
+        assert control.paused and pilot.get_by_role("button", name="Resume").count() == 1
+        pilot.get_by_role("button", name="Resume").click()
+        wh.poll(lambda: control.status()["t"] > 0.5, pilot, 60, what="the drones to fly")
+        pilot.get_by_role("button", name="Pause").click()
+        wh.poll(lambda: control.paused and len(set(control.ticks().values())) == 1
+                and control.status()["state"] == "paused", pilot, 30,
                 what="every drone held at one tick")
-        wh.poll(lambda: page.get_by_role("button", name="Resume").count() == 1, page, 10,
+        wh.poll(lambda: pilot.get_by_role("button", name="Resume").count() == 1, pilot, 10,
                 what="the button to say Resume")
-        page.get_by_role("button", name="Resume").click()
-        wh.poll(lambda: not control.paused, page, 10, what="the run to resume")
-        page.get_by_role("button", name="Lose this drone").click()
-        wh.poll(lambda: [a.kind for a in control.actions] == ["lose"], page, 10,
+        # the watcher: disabled controls, a wrong token, and a forged click refused
+        wh.poll(lambda: watcher.get_by_role("button", name="Resume").count() == 1, watcher,
+                30, what="the watcher's cockpit")
+        assert watcher.get_by_role("button", name="Resume").is_disabled()
+        assert watcher.get_by_role("button", name="Lose this drone").is_disabled()
+        wh.gui_input(watcher, "Control token").fill("a guess")
+        watcher.get_by_role("button", name="Unlock controls").click()
+        wh.poll(lambda: cockpit.refused == 1, watcher, 10, what="the wrong token refused")
+        assert watcher.evaluate(FORGE_CLICK, _pause_uuid(cockpit)) >= 1
+        wh.poll(lambda: cockpit.refused == 2, watcher, 10, what="the forged click refused")
+        assert control.paused  # (it would have resumed the run)
+        # the pilot resumes, loses a drone, throws a gust
+        pilot.get_by_role("button", name="Resume").click()
+        wh.poll(lambda: not control.paused, pilot, 10, what="the run to resume")
+        pilot.get_by_role("button", name="Lose this drone").click()
+        wh.poll(lambda: [a.kind for a in control.actions] == ["lose"], pilot, 10,
                 what="the loss to be taken")
-        page.get_by_role("button", name="Gust here (then click the scene)").click()
-        box = page.locator('canvas[data-engine^="three.js"]').bounding_box()
+        pilot.get_by_role("button", name="Gust here (then click the scene)").click()
+        box = pilot.locator('canvas[data-engine^="three.js"]').bounding_box()
         # (below the middle of the view: the camera looks down at the formation's plane)
-        wh.poll(lambda: (page.mouse.click(box["x"] + box["width"] / 2,
-                                          box["y"] + box["height"] * 0.7) or True)
-                and [a.kind for a in control.actions] == ["lose", "gust"], page, 20,
+        wh.poll(lambda: (pilot.mouse.click(box["x"] + box["width"] / 2,
+                                           box["y"] + box["height"] * 0.7) or True)
+                and [a.kind for a in control.actions] == ["lose", "gust"], pilot, 20,
                 interval_ms=1000, what="a click in the scene to throw the gust")
+        assert cockpit.refused == 2
+        control.set_speed(None)  # (the rest of the flight as fast as it goes)
         flight.join(timeout=120)
     finally:
-        page.close()
+        pilot.close()
+        watcher.close()
     assert not flight.is_alive() and "error" not in done, done
     out = done["out"]
     taken = actions.read(out / "events.jsonl", s)
@@ -347,3 +399,9 @@ def test_the_cockpit_in_browser_pauses_loses_a_drone_and_throws_a_gust(
     run = np.load(out / "trajectory.npz")["state"]
     assert np.nanmax(np.abs(run[..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
     assert np.array_equal(np.isnan(run), np.isnan(ref.logs.state))
+
+
+def _pause_uuid(cockpit: Any) -> str:
+    """The uuid of the Pause button of the browser that connected last (the server's
+    handle: what its websocket messages name)."""
+    return cockpit._clients[max(cockpit._clients)].pause._impl.uuid

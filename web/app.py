@@ -180,7 +180,7 @@ def planned_path(scenario: Any, samples: int = 400) -> np.ndarray | None:
 
 def live_on_bus(host: str = "127.0.0.1", port: int = 0, *, kind: str | None = None,
                 coupling: str = "consensus", config: ViewConfig | None = None,
-                announce: Callable[[str], None] = print
+                announce: Callable[[str], None] = print, control_token: str | None = None
                 ) -> Callable[[Any, Any, str, Any], SwarmView]:
     """A callback for ``swarm launch --web``: ``callback(bus, scenario, run_id)`` starts
     the live view on the launcher's own bus (no second Zenoh session), announces its
@@ -193,6 +193,8 @@ def live_on_bus(host: str = "127.0.0.1", port: int = 0, *, kind: str | None = No
         coupling: the launch's coupling (``--coupling``), for the controller's name.
         config: the view's rates, windows and sizes (``bench/web.py`` sets ``pose_hz``).
         announce: receives the line with the URL.
+        control_token: with a cockpit, the token a browser must give before it acts
+            (None: any browser that reaches the view acts).
     """
     views: list[SwarmView] = []
     targets: list[SteerTarget] = []
@@ -201,10 +203,13 @@ def live_on_bus(host: str = "127.0.0.1", port: int = 0, *, kind: str | None = No
     def on_bus(bus: Any, scenario: Any, run_id: str, control: Any = None) -> SwarmView:
         view = serve(live_source(bus, scenario, kind=kind, coupling=coupling), host, port,
                      config=config)
-        # The leader's target, to drag: its position goes to the leader as setpoints.
-        targets.append(SteerTarget(view.server, bus, run_id, scenario))
+        allow = None
         if control is not None:  # a lock-step launch under a gate: run control, actions
-            cockpits.append(Cockpit(view.server, control, scenario))
+            cockpits.append(Cockpit(view.server, control, scenario, token=control_token,
+                                    view=view))
+            allow = cockpits[-1].allowed
+        # The leader's target, to drag: its position goes to the leader as setpoints.
+        targets.append(SteerTarget(view.server, bus, run_id, scenario, allow=allow))
         views.append(view)  # keeps it referenced for the launch's lifetime
         announce(f"live view of run {run_id}: {view.url}")
         return view

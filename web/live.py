@@ -110,6 +110,9 @@ class _DroneTrack:
     wall: float = 0.0
     ring: _Ring = field(default_factory=lambda: _Ring(1, _H_WIDTH))
     last_hist_t: float = -math.inf
+    received: int = 0  # its states accepted
+    estimate: np.ndarray | None = None  # (4,) its LESOs' disturbance estimates, if sent
+    sent_wall: float = 0.0  # the sender's wall clock on its newest state [s] (0: unknown)
     filtering: bool = False  # its last state said the safety filter changed its command
 
 
@@ -251,6 +254,10 @@ class LiveSource:
                 track.stride = gap if track.stride == 0 else min(track.stride, gap)
                 self._stats.dropped += max(0, round(gap / track.stride) - 1)
             self._stats.received += 1
+            track.received += 1
+            est = getattr(msg, "disturbance_estimate", None)
+            track.estimate = None if est is None else np.array(est, dtype=np.float64)
+            track.sent_wall = float(getattr(msg, "wall_s", 0.0) or 0.0)
             self._version += 1
             track.tick = tick
             track.msg = (t, state, ref, rotor, flags)
@@ -458,6 +465,29 @@ class LiveSource:
         with self._lock:
             out = dataclasses.replace(self._stats)
         out.bus = _read_bus_stats(self.bus)
+        return out
+
+    def drone_detail(self, drone_id: int) -> dict[str, Any] | None:
+        """What the view knows of one drone (the cockpit's drone panel; None: nothing
+        heard yet): ``t``, ``tick``, ``alive``, ``position``, ``velocity``,
+        ``reference``, ``tracking_error``, ``rotor_speed``, ``estimate`` (its LESOs'
+        disturbance estimates: z, pitch, roll, yaw; None if not sent), ``flags``
+        (names), ``received`` (its states the view took) and ``age_s`` (how old its
+        newest state was by the sender's clock; None without one) and ``heard_s_ago``
+        (since it came, by the view's)."""
+        with self._lock:
+            tr = self._tracks.get(int(drone_id))
+            if tr is None or tr.msg is None:
+                return None
+            t, state, ref, rotor, flags = tr.msg
+            out = {"t": t, "tick": tr.tick, "alive": tr.alive, "position": state[0:3].copy(),
+                   "velocity": state[3:6].copy(), "reference": ref.copy(),
+                   "tracking_error": float(np.linalg.norm(state[0:3] - ref)),
+                   "rotor_speed": rotor.copy(),
+                   "estimate": None if tr.estimate is None else tr.estimate.copy(),
+                   "flags": [f.name for f in Flags if f.name and flags & f],
+                   "received": tr.received, "heard_s_ago": self._clock() - tr.wall,
+                   "age_s": time.time() - tr.sent_wall if tr.sent_wall > 0 else None}
         return out
 
     def seconds_since_last_message(self) -> float | None:

@@ -158,6 +158,8 @@ class SwarmLayer:
         self.hue = hue
         self.root = f"/swarm{index}"
         self.root_frame = server.scene.add_frame(self.root, show_axes=False)
+        # on_drone_click(client_id, drone_id): a browser clicked a drone (the cockpit)
+        self.on_drone_click: Any = None
         self.name_label: Any = None
         if hue is not None:
             self.name_label = server.scene.add_label(
@@ -191,6 +193,12 @@ class SwarmLayer:
         """(3,) where the layer's root frame sits [m] (compare: side by side)."""
         return np.asarray(self.root_frame.position, dtype=np.float64)
 
+    def _clicked(self, event: Any) -> None:
+        """A click on a drone (or its ghost): who clicked which drone, to the hook."""
+        k = getattr(event, "instance_index", None)
+        if self.on_drone_click is not None and k is not None and self.ids:
+            self.on_drone_click(event.client_id, self.ids[int(k) % len(self.ids)])
+
     def colors(self, alive: Sequence[bool]) -> np.ndarray:
         """(N, 3) uint8: each drone's colour, grey where dead."""
         return np.array([drone_color(self.color_of(i), bool(a)) for i, a in enumerate(alive)],
@@ -221,6 +229,7 @@ class SwarmLayer:
             np.concatenate([zeros, zeros]), batched_colors=np.tile(self.colors(alive), (2, 1)),
             batched_opacities=np.repeat([1.0, GHOST_OPACITY], n).astype(np.float32),
             lod="off", flat_shading=True)
+        self.drones.on_click(self._clicked)
         for d in ids:  # sized in the scene: see update_labels
             self.labels[d] = sc.add_label(f"{self.root}/label_{d}", f"d{d}",
                                           font_size_mode="scene", font_scene_height=0.1,

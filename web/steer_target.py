@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -32,10 +33,13 @@ class SteerTarget:
             the plan) and which drone it steers.
         drone_id: the drone to steer (default: the leader).
         min_interval_s: the shortest time between two setpoints while dragging [s].
+        allow: whether a browser (its client id) may steer (the cockpit's control token;
+            None: every browser may).
     """
 
     def __init__(self, server: viser.ViserServer, bus: Any, run_id: str, scenario: Scenario,
-                 drone_id: int | None = None, min_interval_s: float = 0.1) -> None:
+                 drone_id: int | None = None, min_interval_s: float = 0.1,
+                 allow: Callable[[int | None], bool] | None = None) -> None:
         self.bus, self.run_id = bus, run_id
         self.drone_id = scenario.formation.leader if drone_id is None else drone_id
         start = trajectory.evaluate(scenario.trajectory, np.zeros(1))[0, 0:3]
@@ -51,7 +55,13 @@ class SteerTarget:
         self._last = -np.inf
         self._lock = threading.Lock()
         # (one callback for the whole drag: phases "start", "update" and "end")
-        self.handle.on_update(lambda event: self.moved(final=getattr(event, "phase", "") == "end"))
+        self.allow = allow
+        self.handle.on_update(self._dragged)
+
+    def _dragged(self, event: Any) -> None:
+        if self.allow is not None and not self.allow(getattr(event, "client_id", None)):
+            return  # (counted by allow; the gizmo stays where the drone was sent)
+        self.moved(final=getattr(event, "phase", "") == "end")
 
     def moved(self, final: bool = False) -> None:
         """Send the gizmo's position as a setpoint (counted in :attr:`sent`), unless one

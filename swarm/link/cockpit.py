@@ -35,7 +35,7 @@ SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 """The paced speeds the cockpit offers (simulated seconds per wall second); None: as
 fast as the drones go."""
 
-RunState = Literal["running", "paused", "stalled", "finished"]
+RunState = Literal["starting", "running", "paused", "stalled", "finished"]
 STALLED_AFTER_S = 2.0  # running, but the slowest drone has not moved for this long [s]
 HEARTBEAT_S = 0.25  # the gate goes out at least this often, changed or not [s]
 PERIOD_S = 0.01  # how often the gate is worked out [s]
@@ -53,14 +53,22 @@ class RunControl:
         events: the run's event log (each action goes there).
         speed: the start speed: one of :data:`SPEEDS`, or None (as fast as it goes).
         paused: start paused (at tick 0).
+        realtime: the drones pace to the wall clock themselves (``--realtime``): the gate
+            only holds them (a pause, a step, a speed below 1x); none above 1x, nor
+            None.
     """
 
     def __init__(self, scenario: Scenario, bus: Bus, run_id: str,
                  ticks: Callable[[], dict[int, int]], events: EventLog,
-                 speed: float | None = 1.0, paused: bool = False) -> None:
-        check_speed(speed)
+                 speed: float | None = 1.0, paused: bool = False,
+                 realtime: bool = False) -> None:
+        self.realtime = realtime
+        self.speeds: tuple[float | None, ...] = (
+            tuple(x for x in SPEEDS if x <= 1.0) if realtime else (*SPEEDS, None))
+        self._check(speed)
         self.scenario, self.flown = scenario, scenario
-        self.bus, self.run_id, self._ticks, self._events = bus, run_id, ticks, events
+        self.bus, self.run_id, self._events = bus, run_id, events
+        self.ticks = ticks  # (the newest tick of each drone still flying)
         self.speed = speed
         self.last_tick = -(-scenario.steps // scenario.comm_every)  # its STOPPING state's
         # How far ahead of the slowest drone the gate may run: half a second of
@@ -107,11 +115,17 @@ class RunControl:
     def paused(self) -> bool:
         return self._paused
 
+    @property
+    def gate(self) -> int:
+        """The last tick the drones may fly now."""
+        with self._lock:
+            return self._current()
+
     def pause(self) -> None:
         """Hold every drone at the tick after the fastest one's (all stop there)."""
         with self._lock:
             if not self._paused:
-                fastest = max(self._ticks().values(), default=0)
+                fastest = max(self.ticks().values(), default=0)
                 self._held = min(self._issued, fastest + 1)
                 self._paused = True
                 self._publish(self._held)
@@ -130,8 +144,8 @@ class RunControl:
                 self._publish(self._held)
 
     def set_speed(self, speed: float | None) -> None:
-        """Pace at ``speed`` (one of :data:`SPEEDS`) from now, or None: unpaced."""
-        check_speed(speed)
+        """Pace at ``speed`` (one of :attr:`speeds`) from now, or None: unpaced."""
+        self._check(speed)
         with self._lock:
             self.speed = speed
             self._origin = (time.monotonic(), self._gate_now())
@@ -165,16 +179,18 @@ class RunControl:
 
     # ------------------------------------------------------------------ what it shows
     def status(self) -> dict[str, object]:
-        """``state`` (running, paused, stalled, finished), ``t`` the slowest drone's
+        """``state`` (starting, running, paused, stalled, finished), ``t`` the slowest drone's
         simulated time [s], ``gate_t`` the gate's [s], ``speed`` (None: unpaced),
         ``real_time_factor`` (simulated seconds a wall second over the last one; None
         until known), ``actions`` taken and ``refused``."""
         with self._lock:
-            ticks = self._ticks()
+            ticks = self.ticks()
             slowest = min(ticks.values(), default=self.last_tick)
             period = self.scenario.comm_every * self.scenario.dt_s
             state: RunState
-            if not ticks or slowest >= self.last_tick:
+            if self._origin is None:  # (the drones load; none has flown)
+                state, slowest = "starting", 0
+            elif not ticks or slowest >= self.last_tick:
                 state = "finished"
             elif self._paused:
                 state = "paused"
@@ -185,20 +201,29 @@ class RunControl:
             rtf = None
             if len(self._rate) >= 2 and self._rate[-1][0] > self._rate[0][0]:
                 (w0, k0), (w1, k1) = self._rate[0], self._rate[-1]
-                rtf = (k1 - k0) * period / (w1 - w0)
+                if k1 >= k0 >= 0:
+                    rtf = (k1 - k0) * period / (w1 - w0)
             gate = self._held if self._paused else self._issued
             return {"state": state, "t": max(slowest, 0) * period, "gate_t": gate * period,
                     "speed": self.speed, "real_time_factor": rtf,
                     "actions": len(self.actions), "refused": self.refused}
 
     # ------------------------------------------------------------------ inside
+    def _check(self, speed: float | None) -> None:
+        if speed not in self.speeds:
+            why = " (a real-time run goes no faster than 1x)" if self.realtime else ""
+            raise ValueError(f"speed: expected one of {list(self.speeds)}{why} (None: as "
+                             f"fast as it goes), got {speed!r}")
+
     def _gate_now(self) -> int:
         """Where the gate should be now (call with the lock held)."""
         if self._paused:
             return self._held
-        ticks = self._ticks()
+        ticks = self.ticks()
         slowest = min(ticks.values(), default=0)
         cap = max(slowest, 0) + self.window
+        if self.realtime and self.speed == 1.0 and self._origin is not None:
+            return cap  # (the drones pace themselves: the gate only stays ahead)
         if self.speed is None or self._origin is None:
             return cap if self._origin is not None else 0
         wall0, tick0 = self._origin
@@ -222,8 +247,10 @@ class RunControl:
 
     def _track(self) -> None:
         """Progress and rate of the slowest drone (call with the lock held)."""
-        ticks = self._ticks()
-        slowest = min(ticks.values(), default=-1)
+        ticks = self.ticks()
+        if not ticks:
+            return
+        slowest = min(ticks.values())
         now = time.monotonic()
         if slowest != self._progress[0] or self._paused or slowest >= self._issued:
             self._progress = (slowest, now)  # (held at the gate is not stalled)

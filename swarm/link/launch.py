@@ -162,6 +162,7 @@ class LaunchOptions:
     # and actions; the start speed (None: as fast as it goes).
     cockpit: bool = False
     speed: float | None = 1.0
+    paused: bool = False  # the cockpit starts paused (at tick 0): Resume starts the flight
 
 
 STAR_ABOVE_NEIGHBOURS = 3.0
@@ -221,9 +222,6 @@ def launch(opts: LaunchOptions) -> Path:
             setpoints.read(opts.steer, scenario.steerable_ids)
         except ValueError as exc:
             raise LaunchError(f"--steer: {exc}") from None
-    if opts.cockpit and opts.realtime:
-        raise LaunchError("the cockpit (pause, step, speed, actions) holds lock-step drones "
-                          "at a gate: it cannot run in real time")
     try:  # the scenario as the drones fly it: with a session's actions folded in
         replayed = [] if opts.events is None else actions.read(opts.events, scenario)
         flown = actions.amend(scenario, replayed)
@@ -281,7 +279,8 @@ def launch(opts: LaunchOptions) -> Path:
                     return {i: rec.last_tick.get(i, -1) for i in ids
                             if i not in lost_at and i not in rec.finished}
 
-            control = RunControl(flown, bus, run_id, flying, events, speed=opts.speed)
+            control = RunControl(flown, bus, run_id, flying, events, speed=opts.speed,
+                                 paused=opts.paused, realtime=opts.realtime)
             if coordinator is not None:
                 control.on_action.append(coordinator.leave_on)
         if coordinator is None:
