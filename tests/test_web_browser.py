@@ -301,25 +301,29 @@ FORGE_CLICK = """(uuid) => {
 
 
 @pytest.mark.slow
-def test_the_cockpit_in_browser_pauses_loses_a_drone_and_throws_a_gust(
+def test_the_cockpit_in_browser_pauses_reshapes_loses_and_throws_a_gust(
         browser: Any, tmp_path: Path) -> None:
     """A lock-step launch with the cockpit and a control token (``swarm launch --web
     --lockstep --web-control token``), driven by mouse clicks in Chromium. The page with
-    the token: Pause holds every drone at one tick, Resume goes on, "Lose this drone"
-    loses drone 2, "Gust here" and a click in the scene throw a gust. A second page
+    the token: Pause holds every drone at one tick, Resume goes on, a picked shape (a
+    line) is flown, "Lose this drone" loses drone 2, "Gust here" and a click in the scene
+    throw a gust that the drones' wind arrows show. A second page
     without it sees its controls disabled, and a click on its Pause button that it
     forges over its websocket anyway is refused and counted. The session, replayed by
     the in-process engine, equals the live run to 1e-9 m."""
     import threading
     from dataclasses import replace
 
-    from swarm import actions
+    from swarm import actions, setpoints
     from swarm.engine.sim import simulate
     from swarm.link.launch import LaunchOptions, launch
+    from swarm.model.wind import WindConfig
     from swarm.scenario import load_scenario, scenario_to_toml
     from web.app import live_on_bus
 
-    s = replace(load_scenario(REPO / "scenarios" / "triangle_wind.toml"), duration_s=25.0)
+    # (calm air: the drones' wind arrows show the gust alone)
+    s = replace(load_scenario(REPO / "scenarios" / "triangle_wind.toml"), duration_s=30.0,
+                wind=WindConfig())
     path = tmp_path / "tw.toml"
     path.write_text(scenario_to_toml(s))
     urls: list[str] = []
@@ -372,19 +376,63 @@ def test_the_cockpit_in_browser_pauses_loses_a_drone_and_throws_a_gust(
         assert watcher.evaluate(FORGE_CLICK, _pause_uuid(cockpit)) >= 1
         wh.poll(lambda: cockpit.refused == 2, watcher, 10, what="the forged click refused")
         assert control.paused  # (it would have resumed the run)
-        # the pilot resumes, loses a drone, throws a gust
+        # paused, the pilot drags the leader's target 1.5 m along x; then resumes
+        target = on_bus.targets[0].handle
+        start = np.array(target.position)
+        client = on_bus.views[0].server.get_clients()[min(cockpit._clients)]  # (the pilot)
+        box = pilot.locator('canvas[data-engine^="three.js"]').bounding_box()
+        grab, to = (_on_screen(box, client.camera, start + np.array([dx, 0.0, 0.0]))
+                    for dx in (0.4, 1.9))  # (on the gizmo's x arrow, then 1.5 m on)
+        pilot.mouse.move(*grab)
+        pilot.mouse.down()
+        pilot.mouse.move(*to, steps=15)
+        pilot.mouse.up()
+        wh.poll(lambda: np.array(target.position)[0] - start[0] > 1.0, pilot, 10,
+                what="the gizmo to be dragged along x")
+        goal = np.array(target.position)
         pilot.get_by_role("button", name="Resume").click()
         wh.poll(lambda: not control.paused, pilot, 10, what="the run to resume")
+        view = on_bus.views[0]
+
+        def apart(i: int, j: int) -> float:  # as the view shows them
+            p = view.source.frame().positions
+            return float(np.linalg.norm(p[i] - p[j]))
+
+        def at_goal() -> bool:  # the leader there, the followers on their slots
+            lead = view.source.frame().positions[0]
+            return bool(np.linalg.norm(lead - goal) < 0.25 and abs(apart(0, 1) - 1.5) < 0.2
+                        and abs(apart(0, 2) - 1.5) < 0.2)
+
+        wh.poll(at_goal, pilot, 30, what="the leader at the dragged target, in formation")
+        # then picks a shape, loses a drone, throws a gust
+        pilot.get_by_role("combobox", name="Shape").click()
+        pilot.get_by_role("option", name="line", exact=True).click()
+        pilot.get_by_role("button", name="Change shape").click()
+        wh.poll(lambda: [a.kind for a in control.actions] == ["shape"], pilot, 10,
+                what="the shape to be taken")
+        # a line abreast from an equilateral triangle: the wingmen go from 1.5 m apart to 3
+        assert apart(1, 2) == pytest.approx(1.5, abs=0.2)
+        wh.poll(lambda: abs(apart(1, 2) - 3.0) < 0.15 and abs(apart(0, 1) - 1.5) < 0.15,
+                pilot, 30, what="the drones to fly the line")
         pilot.get_by_role("button", name="Lose this drone").click()
-        wh.poll(lambda: [a.kind for a in control.actions] == ["lose"], pilot, 10,
+        wh.poll(lambda: [a.kind for a in control.actions] == ["shape", "lose"], pilot, 10,
                 what="the loss to be taken")
+
+        def longest_arrow() -> float:  # the wind arrows at the drones, in the browser
+            pts = np.array(wh.scene_node_props(pilot, "/swarm0/wind_at_drones").get(
+                "points", [])).reshape(-1, 2, 3)
+            return float(np.linalg.norm(pts[:, 1] - pts[:, 0], axis=1).max(initial=0.0))
+
+        assert longest_arrow() == 0.0  # (calm air)
         pilot.get_by_role("button", name="Gust here (then click the scene)").click()
         box = pilot.locator('canvas[data-engine^="three.js"]').bounding_box()
         # (below the middle of the view: the camera looks down at the formation's plane)
         wh.poll(lambda: (pilot.mouse.click(box["x"] + box["width"] / 2,
                                            box["y"] + box["height"] * 0.7) or True)
-                and [a.kind for a in control.actions] == ["lose", "gust"], pilot, 20,
-                interval_ms=1000, what="a click in the scene to throw the gust")
+                and [a.kind for a in control.actions] == ["shape", "lose", "gust"], pilot,
+                20, interval_ms=1000, what="a click in the scene to throw the gust")
+        # aimed at the drones, its front reaches them: their arrows show it
+        wh.poll(lambda: longest_arrow() > 0.1, pilot, 30, what="the gust at the drones")
         assert cockpit.refused == 2
         control.set_speed(None)  # (the rest of the flight as fast as it goes)
         flight.join(timeout=120)
@@ -394,11 +442,28 @@ def test_the_cockpit_in_browser_pauses_loses_a_drone_and_throws_a_gust(
     assert not flight.is_alive() and "error" not in done, done
     out = done["out"]
     taken = actions.read(out / "events.jsonl", s)
-    assert [a.kind for a in taken] == ["lose", "gust"] and taken[0].drone_id == 2
-    ref = simulate(actions.amend(s, taken))
+    assert [a.kind for a in taken] == ["shape", "lose", "gust"] and taken[1].drone_id == 2
+    steered = setpoints.read(out / "steering.jsonl")
+    assert steered and np.allclose(steered[-1].value, goal)
+    ref = simulate(actions.amend(s, taken), steering=steered)
     run = np.load(out / "trajectory.npz")["state"]
     assert np.nanmax(np.abs(run[..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
     assert np.array_equal(np.isnan(run), np.isnan(ref.logs.state))
+
+
+def _on_screen(box: dict[str, float], camera: Any, point: np.ndarray) -> tuple[float, float]:
+    """Where ``point`` (3,) [m] is drawn in the canvas ``box``, by the browser's camera
+    (a pinhole: its position, look-at, up, vertical fov and aspect)."""
+    pos, look, up = (np.asarray(v, dtype=float) for v in
+                     (camera.position, camera.look_at, camera.up_direction))
+    back = (pos - look) / np.linalg.norm(pos - look)
+    right = np.cross(up, back)
+    right /= np.linalg.norm(right)
+    d = np.asarray(point, dtype=float) - pos
+    x, y, z = d @ right, d @ np.cross(back, right), d @ back
+    t = np.tan(camera.fov / 2)
+    nx, ny = x / -z / (t * camera.aspect), y / -z / t
+    return box["x"] + (nx + 1) / 2 * box["width"], box["y"] + (1 - ny) / 2 * box["height"]
 
 
 def _pause_uuid(cockpit: Any) -> str:

@@ -348,7 +348,8 @@ def launch_browser(playwright: Any) -> Any:
 def gui_input(page: Any, label: str) -> Any:
     """The input of the viser GUI field labelled ``label`` (its label's ``for`` does not
     name the input, so ``get_by_label`` cannot find it)."""
-    return page.locator(f"xpath=//label[text()='{label}']/ancestor::div[.//input][1]//input")
+    return page.locator(f"xpath=//label[text()='{label}']/ancestor::div[.//input][1]"
+                        "//input[not(@type='hidden')]")
 
 
 def poll(fn: Callable[[], Any], page: Any, deadline_s: float, interval_ms: int = 500,

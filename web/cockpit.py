@@ -148,6 +148,7 @@ class Cockpit:
             detail = gui.add_markdown("")
             lose = gui.add_button("Lose this drone", disabled=locked)
             strength = gui.add_slider("Gust [m/s]", 0.5, 10.0, 0.5, 3.0, disabled=locked)
+            aim = gui.add_checkbox("Aim the gust at the drones", True, disabled=locked)
             heading = gui.add_slider("Gust heading [deg]", -180.0, 180.0, 15.0, 0.0,
                                      disabled=locked)
             gust = gui.add_button("Gust here (then click the scene)", disabled=locked)
@@ -161,7 +162,8 @@ class Cockpit:
             said = gui.add_markdown("")
         c = _Controls(status, said, lose_id, detail, pause, step,
                       btn_unlock if locked else None,
-                      [pause, speed, lose, strength, heading, gust, shape_name, blend, shape])
+                      [pause, speed, lose, strength, aim, heading, gust, shape_name, blend,
+                       shape])
         self._clients[client.client_id] = c
         if locked:
             def unlock(_: Any) -> None:
@@ -174,7 +176,7 @@ class Cockpit:
             lambda e: self.control.set_speed(SPEED_LABELS[speed.value])))
         lose.on_click(self._guarded(lambda e: self.lose(int(lose_id.value), said)))
         gust.on_click(self._guarded(lambda e: self.arm_gust(
-            client, float(strength.value), float(heading.value), said)))
+            client, float(strength.value), None if aim.value else float(heading.value), said)))
         shape.on_click(self._guarded(lambda e: self.change_shape(
             shape_name.value, float(blend.value), said)))
 
@@ -233,14 +235,31 @@ class Cockpit:
     def lose(self, drone_id: int, said: Any = None) -> None:
         self._act(lambda s, k: actions.lose(k, drone_id), said)
 
-    def gust_at(self, point: np.ndarray, strength_mps: float, heading_deg: float,
+    def gust_at(self, point: np.ndarray, strength_mps: float, heading_deg: float | None,
                 said: Any = None) -> None:
-        """A gust front that starts at ``point`` (3,) [m] now."""
+        """A gust front that starts at ``point`` (3,) [m] now, travelling toward
+        ``heading_deg`` (None: toward the drones, as the view last saw them)."""
         x, y, z = (float(v) for v in point)
+        if heading_deg is None:
+            heading_deg = self._heading_to_drones(np.array([x, y]))
         self._act(lambda s, k: actions.gust(s, k, (x, y, z), heading_deg, strength_mps), said)
+        if self.source is not None and hasattr(self.source, "set_wind_field"):
+            from swarm.model.wind import WindField  # (the view shows the gust too)
 
-    def arm_gust(self, client: viser.ClientHandle, strength_mps: float, heading_deg: float,
-                 said: Any) -> None:
+            flown = self.control.flown
+            self.source.set_wind_field(WindField(flown.wind, flown.seed))
+
+    def _heading_to_drones(self, xy: np.ndarray) -> float:
+        """The heading [deg] from ``xy`` to the centre of the drones the view shows (0
+        when it shows none, or they are there)."""
+        frame = None if self.source is None else self.source.frame()
+        if frame is None or not len(frame.alive_positions):
+            return 0.0
+        d = frame.alive_positions[:, 0:2].mean(axis=0) - xy
+        return float(np.degrees(np.arctan2(d[1], d[0]))) if np.hypot(*d) > 1e-6 else 0.0
+
+    def arm_gust(self, client: viser.ClientHandle, strength_mps: float,
+                 heading_deg: float | None, said: Any) -> None:
         """The browser's next click in the scene places the gust (on the plane at the
         formation's height)."""
         said.content = "Click the scene where the gust starts."

@@ -348,6 +348,12 @@ class LiveSource:
     def wind_field(self) -> WindField | None:
         return self._wind_field
 
+    def set_wind_field(self, wind_field: WindField | None) -> None:
+        """Show this wind from now on (a gust thrown from the cockpit joins the field)."""
+        with self._lock:
+            self._wind_field = wind_field
+            self._version += 1
+
     @property
     def formation_note(self) -> str | None:
         return None if self.scenario is not None else "no scenario given to the live view"
