@@ -21,7 +21,7 @@ Each repeat also measures, in fresh processes under the same load:
 
 Run from the repository root::
 
-    python bench/web.py [--seconds 20] [--repeat 3] [--rate 50] [--pose-hz 30]
+    python bench/web.py [--seconds 20] [--repeat 3] [--rate 50] [--pose-hz 30] [--scenario S]
                         [--no-floor] [--no-launcher] [--browser] [--no-client] [--json]
 
 Target: < 10 % of one core for the view. ``--json`` prints the same figures as one
@@ -54,7 +54,7 @@ if not __package__:  # run as a script: bench/web.py would shadow the web packag
     sys.path.insert(0, str(_here.parent))
 
 ROOT = Path(__file__).resolve().parent.parent
-SCENARIO = ROOT / "scenarios" / "triangle_wind.toml"
+SCENARIO = "triangle_wind"  # (--scenario: chain12_corners has 12 drones)
 START_DEADLINE_S = 180.0  # for the drones to come alive and fly, on a loaded box [s]
 CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox",
                  "--disable-quic", "--no-first-run", "--disable-background-networking",
@@ -113,21 +113,23 @@ def _measure(warmup_s: float, seconds: float, extra: dict[str, Any] | None = Non
     }), flush=True)
 
 
-def _flight_scenario(folder: Path, rate: float | None, seconds: float) -> Path:
-    """triangle_wind, long enough for the measurement (the run is stopped after it) and
-    at ``rate`` [Hz] of exchange if given; written to ``folder``."""
+def _flight_scenario(folder: Path, rate: float | None, seconds: float,
+                     scenario: str = SCENARIO) -> Path:
+    """``scenario`` (a file or a shipped name; default triangle_wind), long enough for
+    the measurement (the run is stopped after it) and at ``rate`` [Hz] of exchange if
+    given; written to ``folder``."""
     from swarm.scenario import load_scenario, scenario_to_toml
 
-    s = load_scenario(SCENARIO)
+    s = load_scenario(scenario)
     duration = float(max(s.duration_s, round(START_DEADLINE_S + 2 * seconds + 120.0)))
     s = replace(s, duration_s=duration, comm_hz=float(rate) if rate else s.comm_hz)
-    path = folder / SCENARIO.name
+    path = folder / f"{s.name}.toml"
     path.write_text(scenario_to_toml(s))
     return path
 
 
 def child_launch(with_view: bool, warmup_s: float, seconds: float, rate: float | None,
-                 pose_hz: float) -> None:
+                 pose_hz: float, scenario: str = SCENARIO) -> None:
     """``swarm launch triangle_wind --web`` (or without the view), in real time; print
     the view's port, then the CPU figures once the drones have flown ``warmup_s``; then
     stop the run as Ctrl-C would."""
@@ -139,11 +141,11 @@ def child_launch(with_view: bool, warmup_s: float, seconds: float, rate: float |
                        announce=lambda _line: None) if with_view else None)
     views: list[Any] = []
 
-    def on_bus(bus: Any, scenario: Any, run_id: str) -> None:
+    def on_bus(bus: Any, scenario: Any, run_id: str, control: Any = None) -> None:
         ids = set(scenario.drone_ids)
         alive: set[int] = set()
         bus.watch_alive(lambda i, up: alive.add(i) if up else alive.discard(i))
-        view = web(bus, scenario, run_id) if web is not None else None
+        view = web(bus, scenario, run_id, control) if web is not None else None
         if view is not None:
             views.append(view)
         print(f"PORT {view.port if view is not None else 0}", flush=True)
@@ -170,9 +172,10 @@ def child_launch(with_view: bool, warmup_s: float, seconds: float, rate: float |
         threading.Thread(target=measure, name="bench measurement", daemon=True).start()
 
     with tempfile.TemporaryDirectory(prefix="bench-web-") as tmp:
-        opts = LaunchOptions(scenario=_flight_scenario(Path(tmp), rate, seconds),
+        # (with the view, the cockpit's gate too, as swarm launch --web flies)
+        opts = LaunchOptions(scenario=_flight_scenario(Path(tmp), rate, seconds, scenario),
                              out=Path(tmp) / "run", realtime=True, plots=False,
-                             on_bus=on_bus)
+                             on_bus=on_bus, cockpit=with_view)
         launch(opts)  # (its own lines go to stdout too: the parent reads only its own)
     for view in views:
         view.close()
@@ -226,11 +229,11 @@ def _ws_client(port: int, stop: threading.Event, received: list[int]) -> None:
 
 def run_once(mode: str, seconds: float = 20.0, rate: float | None = None,
              pose_hz: float = 30.0, browser: bool = False, warmup_s: float = 8.0,
-             client: bool = True) -> dict[str, Any]:
+             client: bool = True, scenario: str = SCENARIO) -> dict[str, Any]:
     """One measurement in a fresh server process (``mode`` one of :data:`MODES`); returns
     the child's figures (plus ``client_bytes_per_s`` for the websocket client)."""
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", mode, str(warmup_s),
-           str(seconds), str(rate or 0), str(pose_hz)]
+           str(seconds), str(rate or 0), str(pose_hz), scenario]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     watchdog = threading.Timer(START_DEADLINE_S + warmup_s + seconds + 120.0, proc.kill)
@@ -303,7 +306,8 @@ def _figures(r: dict[str, Any]) -> dict[str, Any]:
 
 def main(seconds: float = 20.0, rate: float | None = None, pose_hz: float = 30.0,
          browser: bool = False, floor: bool = True, repeat: int = 1, client: bool = True,
-         launcher: bool = True, as_json: bool = False) -> list[dict[str, Any]]:
+         launcher: bool = True, as_json: bool = False,
+         scenario: str = SCENARIO) -> list[dict[str, Any]]:
     """Run the benchmark ``repeat`` times and print the figures (or, with ``as_json``,
     one JSON object).
 
@@ -330,16 +334,21 @@ def main(seconds: float = 20.0, rate: float | None = None, pose_hz: float = 30.0
     report = (lambda _label, _r: None) if as_json else _report
     who = ("no client" if not client else "headless chromium" if browser
            else "1 websocket client")
-    say(f"swarm launch triangle_wind --web (3 drone processes over Zenoh on loopback, "
+    from swarm.scenario import load_scenario
+
+    n = len(load_scenario(scenario).drones)
+    say(f"swarm launch {scenario} --web ({n} drone processes over Zenoh on loopback, "
         f"real time, states at {rate or 50:g} Hz each), poses at {pose_hz:g} Hz, {who}; "
         "launcher alone = the same launch without the view; bare viser = three node "
         "updates per batch at the same rate:")
     views, bases, floors = [], [], []
     for _ in range(repeat):
-        views.append(run_once("view", seconds, rate, pose_hz, browser, client=client))
+        views.append(run_once("view", seconds, rate, pose_hz, browser, client=client,
+                              scenario=scenario))
         report("view (launch --web)", views[-1])
         if launcher:
-            bases.append(run_once("launcher", seconds, rate, pose_hz, browser, client=client))
+            bases.append(run_once("launcher", seconds, rate, pose_hz, browser, client=client,
+                                  scenario=scenario))
             report("launcher alone     ", bases[-1])
         if floor:
             floors.append(run_once("floor", seconds, rate, pose_hz, browser, client=client))
@@ -367,10 +376,12 @@ def main(seconds: float = 20.0, rate: float | None = None, pose_hz: float = 30.0
         args = [f"--seconds {seconds:g}", f"--repeat {repeat}", f"--pose-hz {pose_hz:g}",
                 *([f"--rate {rate:g}"] if rate else []), *(["--browser"] if browser else []),
                 *([] if floor else ["--no-floor"]), *([] if launcher else ["--no-launcher"]),
-                *([] if client else ["--no-client"])]
+                *([] if client else ["--no-client"]),
+                *([] if scenario == SCENARIO else [f"--scenario {scenario}"])]
         result = {"command": f"python bench/web.py {' '.join(args)} --json",
                   "machine": facts(), "seconds": seconds, "repeat": repeat,
-                  "comm_hz": rate or 50.0, "pose_hz": pose_hz, "client": who,
+                  "scenario": scenario, "comm_hz": rate or 50.0, "pose_hz": pose_hz,
+                  "client": who,
                   "target_view_cpu_fraction_of_one_core": TARGET_CPU_FRACTION,
                   "median": medians,
                   "repeats": [{"launch_web": _figures(views[k]),
@@ -382,12 +393,12 @@ def main(seconds: float = 20.0, rate: float | None = None, pose_hz: float = 30.0
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 7 and sys.argv[1] == "--child":
+    if len(sys.argv) == 8 and sys.argv[1] == "--child":
         mode, warm, secs, hz, pose = sys.argv[2], *(float(a) for a in sys.argv[3:7])
         if mode == "floor":
             child_floor(warm, secs, pose)
         else:
-            child_launch(mode == "view", warm, secs, hz or None, pose)
+            child_launch(mode == "view", warm, secs, hz or None, pose, sys.argv[7])
     else:
         parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
         parser.add_argument("--seconds", type=float, default=20.0, help="window [s]")
@@ -401,6 +412,10 @@ if __name__ == "__main__":
         parser.add_argument("--browser", action="store_true", help="use headless chromium")
         parser.add_argument("--no-client", action="store_true", help="nobody connects")
         parser.add_argument("--json", action="store_true", help="print one JSON object")
+        parser.add_argument("--scenario", default=SCENARIO,
+                            help="what flies (default triangle_wind; chain12_corners: 12 "
+                                 "drones)")
         ns = parser.parse_args()
         main(ns.seconds, ns.rate, ns.pose_hz, ns.browser, not ns.no_floor, ns.repeat,
-             client=not ns.no_client, launcher=not ns.no_launcher, as_json=ns.json)
+             client=not ns.no_client, launcher=not ns.no_launcher, as_json=ns.json,
+             scenario=ns.scenario)
