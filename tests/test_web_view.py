@@ -268,3 +268,19 @@ def test_compare_of_swarm_compare_shows_all_four(swarm_compare: Path, server: An
         h = s.history(2.0, 20.0, 200)
         np.testing.assert_allclose(view.plot_rms.data[1 + k],
                                    np.interp(view.plot_rms.data[0], h.t, h.formation_rms))
+
+
+def test_a_replay_marks_actions_and_faults_on_its_time_slider(run_dir: Path,
+                                                              server: Any) -> None:
+    """The cockpit's actions (from events.jsonl, kind "action") and the faults are marked
+    at their times; one mark a time, a loss taken as an action once."""
+    with (run_dir / "events.jsonl").open("a") as f:
+        for line in ({"t": 3.0, "kind": "action", "action": "gust", "detail": "a gust"},
+                     {"t": 3.0, "kind": "action", "action": "shape", "detail": "a shape"},
+                     {"t": 12.0, "kind": "action", "action": "lose", "drone_id": 2,
+                      "detail": "drone 2 lost (browser)"},
+                     {"t": 7.5, "kind": "start", "detail": "not marked"}):
+            f.write(json.dumps(line) + "\n")
+    view = SwarmView(server, ReplaySource(run_dir), playing=False)
+    shown = [(m.value, m.label) for m in view.sl_time._impl.props._marks]  # (as sent)
+    assert shown == [(3.0, "gust, shape"), (12.0, "lose")]

@@ -87,9 +87,12 @@ def events_from_rows(rows: list[Any]) -> list[Event]:
     for obj in rows:
         try:
             drone = obj.get("drone_id")
+            detail = str(obj.get("detail") or "")
+            if obj["kind"] == "action":  # (what it was leads: "lose: drone 2 lost ...")
+                detail = f"{obj.get('action')}: {detail}"
             parsed.append((
                 None if obj.get("t") is None else float(obj["t"]), str(obj["kind"]),
-                None if drone is None else int(drone), str(obj.get("detail") or ""),
+                None if drone is None else int(drone), detail,
                 None if obj.get("wall") is None else float(obj["wall"]),
             ))
         except (ValueError, KeyError, TypeError, AttributeError):

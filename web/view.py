@@ -41,6 +41,33 @@ __all__ = ["SwarmView"]
 log = logging.getLogger(__name__)
 
 
+MARKED_EVENTS = {"action": None, "drone_lost": "lost", "leader_change": "new leader",
+                 "stall": "stall", "crashed": "crash"}
+"""The events a replay marks on its time slider, and their labels (an action's is its
+own: lose, gust, shape)."""
+
+
+def slider_marks(source: Any) -> tuple[tuple[float, str], ...] | None:
+    """Marks for a replay's time slider: the actions taken and the faults, one mark a
+    time with their labels (a loss taken as an action once; None: no such event; a
+    compare directory: its first run's)."""
+    events = getattr(source, "events", None)
+    if events is None:
+        sources = getattr(source, "sources", [])
+        evs = [e for src in sources[:1] for e in src.events()]
+    else:
+        evs = events()
+    at: dict[float, list[str]] = {}
+    for e in evs:
+        if e.kind in MARKED_EVENTS:
+            label = MARKED_EVENTS[e.kind] or e.detail.split(":")[0]  # (an action's kind)
+            labels = at.setdefault(round(float(e.t), 2), [])
+            if label not in labels:
+                labels.append(label)
+    return tuple((t, ", ".join(x for x in v if not (x == "lost" and "lose" in v)))
+                 for t, v in sorted(at.items())) or None
+
+
 class SwarmView(CameraMixin, ChartsMixin):
     """A viser scene and panel showing one source (or the runs of a compare).
 
@@ -137,7 +164,8 @@ class SwarmView(CameraMixin, ChartsMixin):
                 self.btn_play = gui.add_button("Pause" if self.clock.playing else "Play")
                 self.dd_speed = gui.add_dropdown("Speed", SPEEDS, initial_value="1x")
                 self.sl_time = gui.add_slider("Time [s]", self.clock.t_start, self.clock.t_end,
-                                              0.02, self.clock.t_start)
+                                              0.02, self.clock.t_start,
+                                              marks=slider_marks(self.source))
                 self.cb_loop = gui.add_checkbox("Loop", True)
             self.btn_play.on_click(lambda _: self.toggle_play())
             self.dd_speed.on_update(lambda _: self.set_speed(float(self.dd_speed.value[:-1])))
