@@ -283,14 +283,15 @@ class Drone:
             self._gate_heard = time.monotonic()
         self._gate_moved.set()
 
-    def wait_gate(self, tick: int) -> bool:
+    def wait_gate(self, tick: int) -> tuple[bool, float]:
         """Take the gate's new actions, and wait until it lets tick ``tick`` fly
-        (keeping up with losses and controls meanwhile); False on stop. A drone held at
-        the gate is paused, not stalled: its neighbours are held at it too (and in real
-        time the time it waited is not counted against its deadlines). The launcher sends
-        the gate every ``HEARTBEAT_S`` even unchanged: none for the stall timeout means
-        it is gone, and the drone stops (a stall), rather than wait for ever."""
-        told = False
+        (keeping up with losses and controls meanwhile); returns (False on stop, the
+        seconds it was held). A drone held at the gate is paused, not stalled: its
+        neighbours are held at it too (and in real time the time it was held is not
+        counted against its deadlines). The launcher sends the gate every
+        ``swarm.link.cockpit.HEARTBEAT_S`` even unchanged: none for the stall timeout
+        means it is gone, and the drone stops (a stall), rather than wait for ever."""
+        told, held_since = False, None
         while True:
             self._gate_moved.clear()
             with self._gate_lock:
@@ -299,16 +300,19 @@ class Drone:
                 self.take_actions(gate.actions, tick)
             self.handle_losses()
             self.handle_controls()
+            held = 0.0 if held_since is None else time.time() - held_since
             if self.stop:
-                return False
+                return False, held
             if gate is not None and gate.gate >= tick:
-                return True
+                return True, held
             if time.monotonic() - self._gate_heard > self.opts.stall_timeout_s:
                 self.events.add("stall", t=tick * self.s.comm_every * self.s.dt_s,
                                 drone_id=self.opts.drone_id,
                                 detail=f"at tick {tick}, no gate from the launcher for "
                                        f"{self.opts.stall_timeout_s:g} s")
-                return False
+                return False, held
+            if held_since is None:
+                held_since = time.time()
             if not told and self.sent and not self.opts.star:
                 self.bus.publish_monitor(self.sent[-1])  # (the launcher: where it stopped)
                 told = True
@@ -506,11 +510,11 @@ class Drone:
         period_flags, changed0 = 0, 0
         while True:
             if self.opts.gated:
-                held = time.time()
-                if not self.wait_gate(tick):
+                passed, held_s = self.wait_gate(tick)
+                if not passed:
                     code = EXIT_OK if self.stop else EXIT_STALLED
                     break
-                wall0 += time.time() - held  # (real time: a pause moves the clock on)
+                wall0 += held_s  # (real time: a pause moves the drone's clock on)
             if self.lose_scheduled():
                 break  # this drone's [[loss]]: taken away (its logs end here)
             self.refs.begin(self.set.step)  # (a shape change's graph: whom to wait for)

@@ -777,6 +777,8 @@ def test_the_cockpit_pauses_steps_and_acts_and_the_session_replays(tmp_path, top
     row = lost.tick * s.comm_every // s.log_every
     alive = np.isfinite(run.arrays["state"][:, -1, 0])
     assert alive[:row].all() and not alive[row + 1:].any()
+    assert [(f["drone_id"], f["t"]) for f in run.manifest["faults"]] == [
+        (s.drone_ids[-1], lost.tick * s.comm_every * s.dt_s)]  # (logged as a fault)
 
 
 def test_the_cockpit_pauses_a_real_time_launch_without_a_catch_up(tmp_path):

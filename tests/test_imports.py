@@ -21,9 +21,10 @@ SWARM = Path(__file__).resolve().parent.parent / "swarm"
 
 LAYERS = ("ranges", "model", "control", "setpoints", "scenario", "formation", "engine",
           "analysis", "link", "env", "cli")
-# Top-level modules that are not a layer of their own: the command line's helpers.
+# Top-level modules that are not a layer of their own: the command line's helpers, and
+# the actions on a run (the scenario's own events moved in time: the scenario's layer).
 TOP = {"ranges": "ranges", "setpoints": "setpoints", "scenario": "scenario", "cli": "cli",
-       "warmup": "cli"}
+       "warmup": "cli", "actions": "scenario"}
 
 
 def module_name(path: Path) -> str:

@@ -304,13 +304,16 @@ FORGE_CLICK = """(uuid) => {
 def test_the_cockpit_in_browser_pauses_reshapes_loses_and_throws_a_gust(
         browser: Any, tmp_path: Path) -> None:
     """A lock-step launch with the cockpit and a control token (``swarm launch --web
-    --lockstep --web-control token``), driven by mouse clicks in Chromium. The page with
-    the token: Pause holds every drone at one tick, Resume goes on, a picked shape (a
-    line) is flown, "Lose this drone" loses drone 2, "Gust here" and a click in the scene
-    throw a gust that the drones' wind arrows show. A second page
-    without it sees its controls disabled, and a click on its Pause button that it
-    forges over its websocket anyway is refused and counted. The session, replayed by
-    the in-process engine, equals the live run to 1e-9 m."""
+    --lockstep --paused --web-control token``), driven by mouse clicks in Chromium.
+
+    The page with the token: paused, every drone holds one tick; the leader's target,
+    dragged, takes the leader there with the followers on their slots; a picked shape (a
+    line) is flown; a click on the leader opens its panel, "Lose this drone" loses it and
+    the handover shows; "Gust here" and a click in the scene throw a gust that the
+    drones' wind arrows show. A second page without the token sees its controls
+    disabled, and a click on its Pause button that it forges over its websocket anyway is
+    refused and counted. The session, replayed by the in-process engine, equals the live
+    run to 1e-9 m."""
     import threading
     from dataclasses import replace
 
@@ -414,9 +417,30 @@ def test_the_cockpit_in_browser_pauses_reshapes_loses_and_throws_a_gust(
         assert apart(1, 2) == pytest.approx(1.5, abs=0.2)
         wh.poll(lambda: abs(apart(1, 2) - 3.0) < 0.15 and abs(apart(0, 1) - 1.5) < 0.15,
                 pilot, 30, what="the drones to fly the line")
+        # paused, a click on the leader in the scene opens its panel; it is lost, and the
+        # handover shows
+        pilot.get_by_role("button", name="Pause").click()
+        wh.poll(lambda: control.status()["state"] == "paused", pilot, 30, what="a pause")
+        c = cockpit._clients[min(cockpit._clients)]
+
+        def click_leader() -> bool:
+            lead = view.source.frame().positions[0]
+            pilot.mouse.click(*_on_screen(box, client.camera, lead))
+            return c.drone.value == "0"
+
+        wh.poll(click_leader, pilot, 20, interval_ms=1000, what="a click on the leader")
+        wh.poll(lambda: "**d0** (the scenario's leader), alive" in c.detail.content, pilot, 10,
+                what="the leader's panel")
         pilot.get_by_role("button", name="Lose this drone").click()
+        pilot.get_by_role("button", name="Resume").click()
         wh.poll(lambda: [a.kind for a in control.actions] == ["shape", "lose"], pilot, 10,
                 what="the loss to be taken")
+        # the successor (the scenario's: drone 1) leads, and the scene says so
+        wh.poll(lambda: wh.scene_node_props(pilot, "/swarm0/label_1").get("text")
+                == "d1 leader" and wh.scene_node_props(pilot, "/swarm0/label_0").get("text")
+                == "d0 lost", pilot, 30, what="the handover in the page")
+        assert any(e.kind == "leader_change" and e.drone_id == 1
+                   for e in view.source.events())
 
         def longest_arrow() -> float:  # the wind arrows at the drones, in the browser
             pts = np.array(wh.scene_node_props(pilot, "/swarm0/wind_at_drones").get(
@@ -442,7 +466,7 @@ def test_the_cockpit_in_browser_pauses_reshapes_loses_and_throws_a_gust(
     assert not flight.is_alive() and "error" not in done, done
     out = done["out"]
     taken = actions.read(out / "events.jsonl", s)
-    assert [a.kind for a in taken] == ["shape", "lose", "gust"] and taken[1].drone_id == 2
+    assert [a.kind for a in taken] == ["shape", "lose", "gust"] and taken[1].drone_id == 0
     steered = setpoints.read(out / "steering.jsonl")
     assert steered and np.allclose(steered[-1].value, goal)
     ref = simulate(actions.amend(s, taken), steering=steered)

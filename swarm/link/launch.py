@@ -415,14 +415,16 @@ def fetch_logs(bus: Bus, run_id: str, drone_id: int, folder: Path,
 
 
 def fault_summary(s: Scenario, events: list[dict]) -> list[dict]:
-    """One entry per drone lost during the run, from its events: ``drone_id``, ``t`` (the
-    simulated time the launcher last heard of it) [s], ``detected_in_s`` (wall time from
-    its last state to the loss being seen; None if unknown), ``why``, ``was_leader`` and
-    ``taken_over_by`` (the successor's id, or None: a formation told to hold)."""
+    """One entry per drone lost during the run, from its events (the launcher's, and the
+    cockpit's "lose" actions): ``drone_id``, ``t`` (the simulated time the launcher last
+    heard of it, or the action's) [s], ``detected_in_s`` (wall time from its last state to
+    the loss being seen; None if unknown), ``why``, ``was_leader`` and ``taken_over_by``
+    (the successor's id, or None: a formation told to hold)."""
     out = []
     leader = s.formation.leader
     for ev in events:
-        if ev["kind"] != "drone_lost" or ev.get("source") is not None:
+        lost_live = ev["kind"] == "action" and ev.get("action") == "lose"
+        if not lost_live and (ev["kind"] != "drone_lost" or ev.get("source") is not None):
             continue  # (the drones log the losses they see too; the launcher's is one)
         i = ev["drone_id"]
         crash = next((e for e in events if e["kind"] == "crashed" and e["drone_id"] == i), None)
