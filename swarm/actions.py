@@ -16,7 +16,6 @@ A run logs each action in ``events.jsonl`` as an event of kind ``"action"``
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -26,6 +25,7 @@ import numpy as np
 
 from swarm.model.wind.gusts import GustConfig
 from swarm.scenario import Loss, Scenario, ShapeChange
+from swarm.setpoints import json_lines
 
 ActionKind = Literal["lose", "gust", "shape"]
 KINDS: tuple[ActionKind, ...] = ("lose", "gust", "shape")
@@ -228,21 +228,8 @@ def read(path: str | Path, scenario: Scenario) -> list[Action]:
     Raises:
         ValueError: naming the file, the line and the key.
     """
-    path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    out = []
-    for n, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}:{n}: not JSON: {exc.msg}") from None
-        if isinstance(row, dict) and row.get("kind") == EVENT_KIND:
-            out.append(from_json(row, scenario, f"{path}:{n}"))
+    out = [from_json(row, scenario, where) for where, row in json_lines(path)
+           if isinstance(row, dict) and row.get("kind") == EVENT_KIND]
     return sorted(out, key=lambda a: a.tick)
 
 

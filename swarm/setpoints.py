@@ -13,7 +13,7 @@ from __future__ import annotations
 import enum
 import json
 import math
-from collections.abc import Collection, Iterable
+from collections.abc import Collection, Iterable, Iterator
 from pathlib import Path
 from typing import NamedTuple
 
@@ -44,6 +44,28 @@ class Setpoint(NamedTuple):
                 "value": list(self.value), **extra}
 
 
+def json_lines(path: str | Path) -> Iterator[tuple[str, object]]:
+    """The JSON value of each non-blank line of a JSON-lines file, with where it is
+    (``FILE:LINE``, for the caller's errors): ``steering.jsonl``, ``events.jsonl``.
+
+    Raises:
+        ValueError: the file cannot be read, or a line is not JSON (naming it).
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            value = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}:{n}: not JSON: {exc.msg}") from None
+        yield f"{path}:{n}", value
+
+
 def read(path: str | Path, steerable: Collection[int] | None = None) -> list[Setpoint]:
     """The setpoints of a ``steering.jsonl`` file (the log of a run, or one written by
     hand): each line ``{"tick", "drone_id", "kind": "position"|"velocity", "value": [x,
@@ -52,20 +74,8 @@ def read(path: str | Path, steerable: Collection[int] | None = None) -> list[Set
     Raises:
         ValueError: naming the file, the line and the key.
     """
-    path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
     out = []
-    for n, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        where = f"{path}:{n}"
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{where}: not JSON: {exc.msg}") from None
+    for where, row in json_lines(path):
         if not isinstance(row, dict):
             raise ValueError(f"{where}: expected an object, got {type(row).__name__}")
         for key in ("tick", "drone_id", "kind", "value"):
