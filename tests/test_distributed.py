@@ -107,13 +107,9 @@ def events(out: Path) -> list[dict]:
     return [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines() if x]
 
 
-# (reconfigure_swap and replace_lost launch in their own tests below, which check this
-# and more)
-@pytest.mark.parametrize("name", [n for n in shipped_scenarios()
-                                  if n not in ("reconfigure_swap", "replace_lost")])
-def test_every_shipped_scenario_launches_in_lock_step_as_it_runs(name, tmp_path):
-    """The whole flight, from the name alone (a user's first command), one process per
-    drone: the same positions as ``swarm run`` to 1e-9 m."""
+def _launch_shipped(name: str, tmp_path: Path):
+    """``swarm launch NAME`` from another folder, and ``swarm run``'s result beside it:
+    the same positions to 1e-9 m, and the same drones lost; (run, reference, run dir)."""
     out = tmp_path / "run"
     proc = subprocess.run([sys.executable, "-m", "swarm.cli", "launch", name, "--out", str(out),
                            "--no-plots"], cwd=tmp_path, capture_output=True, text=True,
@@ -121,6 +117,20 @@ def test_every_shipped_scenario_launches_in_lock_step_as_it_runs(name, tmp_path)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     run, ref = read_run(out), simulate(load_scenario(scenario_path(name)))
     assert run.manifest["status"] == "completed"
+    a, b = run.arrays["state"][..., 0:3], ref.logs.state[..., 0:3]
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(b))  # (the lost drones' ends)
+    assert np.nanmax(np.abs(a - b)) <= 1e-9
+    return run, ref, out
+
+
+# (reconfigure_swap and replace_lost launch in their own tests below, which check this
+# and more)
+@pytest.mark.parametrize("name", [n for n in shipped_scenarios()
+                                  if n not in ("reconfigure_swap", "replace_lost")])
+def test_every_shipped_scenario_launches_in_lock_step_as_it_runs(name, tmp_path):
+    """The whole flight, from the name alone (a user's first command), one process per
+    drone: the same positions as ``swarm run`` to 1e-9 m."""
+    run, ref, _ = _launch_shipped(name, tmp_path)
     assert run.arrays["state"].shape == ref.logs.state.shape
     assert np.max(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
 
@@ -605,20 +615,6 @@ def test_followers_not_told_the_plan_launch_as_they_run(tmp_path, name):
     ref = simulate(s, steering=setpoints.read(log))
     assert np.max(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
     assert setpoints.read(tmp_path / "run" / "steering.jsonl") == setpoints.read(log)
-
-
-def _launch_shipped(name: str, tmp_path: Path):
-    out = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "-m", "swarm.cli", "launch", name, "--out", str(out),
-                           "--no-plots"], cwd=tmp_path, capture_output=True, text=True,
-                          timeout=600)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    run, ref = read_run(out), simulate(load_scenario(scenario_path(name)))
-    assert run.manifest["status"] == "completed"
-    a, b = run.arrays["state"][..., 0:3], ref.logs.state[..., 0:3]
-    np.testing.assert_array_equal(np.isnan(a), np.isnan(b))  # (the lost drones' ends)
-    assert np.nanmax(np.abs(a - b)) <= 1e-9
-    return run, ref, out
 
 
 def test_crossing_drones_keep_apart_in_a_launch(tmp_path):
