@@ -141,11 +141,12 @@ def child_launch(with_view: bool, warmup_s: float, seconds: float, rate: float |
                        announce=lambda _line: None) if with_view else None)
     views: list[Any] = []
 
-    def on_bus(bus: Any, scenario: Any, run_id: str, control: Any = None) -> None:
+    def on_bus(bus: Any, scenario: Any, run_id: str, control: Any = None,
+               monitor: bool = False) -> None:
         ids = set(scenario.drone_ids)
         alive: set[int] = set()
         bus.watch_alive(lambda i, up: alive.add(i) if up else alive.discard(i))
-        view = web(bus, scenario, run_id, control) if web is not None else None
+        view = web(bus, scenario, run_id, control, monitor) if web is not None else None
         if view is not None:
             views.append(view)
         print(f"PORT {view.port if view is not None else 0}", flush=True)

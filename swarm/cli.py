@@ -8,8 +8,9 @@ import contextlib
 import sys
 import time
 import typing
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 from swarm.control import kinds
 from swarm.formation.consensus import COUPLINGS, Coupling
@@ -36,13 +37,26 @@ def load(path: str, law: str | None = None, coupling: Coupling = "consensus") ->
         raise CliError(f"--law: {exc}") from None
 
 
+@dataclass(frozen=True)
+class WebRun:
+    """``swarm run --web``: where the view serves, and the cockpit's start."""
+
+    host: str = "127.0.0.1"
+    port: int = 0
+    token: str | None = None  # the cockpit asks a browser for it (None: any browser acts)
+    speed: float | None = 1.0  # paced speed (None: as fast as it goes)
+    paused: bool = False
+
+
 def run_main(scenario_path: str, controller: str | None, coupling: Coupling, out: str | None,
              plots: bool, law: str | None = None, steer: str | None = None,
-             events: str | None = None) -> Path:
+             events: str | None = None, web: WebRun | None = None) -> Path:
     """``swarm run``: the in-process engine; writes and returns the run directory.
     ``steer``: a ``steering.jsonl`` to replay (a launch's, say); ``events``: an
     ``events.jsonl`` whose actions to fly, or a run directory (its session: the actions
-    of its ``events.jsonl`` and, unless ``steer`` is given, its ``steering.jsonl``)."""
+    of its ``events.jsonl`` and, unless ``steer`` is given, its ``steering.jsonl``);
+    ``web``: fly it live in the web view under its cockpit (pause, speed, actions,
+    steering), paced to the clock."""
     from swarm import actions, setpoints
     from swarm.analysis import rundir
     from swarm.analysis.report import run_metrics, write_run
@@ -65,15 +79,23 @@ def run_main(scenario_path: str, controller: str | None, coupling: Coupling, out
     except ValueError as exc:
         raise CliError(f"--events: {exc}") from None
     warmup.ensure(["engine"], scenario, coupling, controller)  # (not timed: once per install)
-    t0 = time.perf_counter()
-    result = simulate(scenario, kind=controller, coupling=coupling, steering=replayed)
-    wall = time.perf_counter() - t0
     path = Path(out) if out else rundir.default_run_dir(scenario.name)
-    result.events = [{"t": 0.0, "kind": "start", "detail": "in-process engine"},
-                     *(actions.as_event(scenario, a, f"replayed from {events}")
-                       for a in taken),
+    said = [{"t": 0.0, "kind": "start", "detail": "in-process engine"},
+            *(actions.as_event(scenario, a, f"replayed from {events}") for a in taken)]
+    t0 = time.perf_counter()
+    if web is None:
+        result = simulate(scenario, kind=controller, coupling=coupling, steering=replayed)
+    else:  # (the start and the cockpit's actions go to events.jsonl as they happen)
+        said[0]["detail"] += ", live under the web view's cockpit"
+        result, interrupted = _fly_on_web(scenario, controller, coupling,
+                                          replayed if steer else None, path, said, web)
+        said = []
+        if interrupted:
+            web = None  # (Ctrl-C during the run means: all done)
+    wall = time.perf_counter() - t0
+    result.events = [*said,
                      *result.events,  # (the losses, slot assignments, safety filter spells)
-                     {"t": scenario.duration_s, "kind": "stop",
+                     {"t": result.scenario.duration_s, "kind": "stop",
                       "detail": f"wall {wall:.3f} s"}]
     pilot = result.steering
     write_run(result, path, plots=plots, wall_s=wall,
@@ -83,15 +105,89 @@ def run_main(scenario_path: str, controller: str | None, coupling: Coupling, out
     if result.crashes:
         raise DivergenceError(f"{result.crash_line()}; its data so far is in {path}")
     m = run_metrics(result)["swarm"]
-    print(f"{scenario.name}: {result.controller}, {scenario.duration_s:g} s simulated in "
-          f"{wall:.3f} s ({scenario.duration_s / wall:.0f}x real time)")
-    if len(scenario.drones) > 1:
+    flown = result.scenario
+    print(f"{flown.name}: {result.controller}, {flown.duration_s:g} s simulated in "
+          f"{wall:.3f} s ({flown.duration_s / wall:.0f}x real time)")
+    if len(flown.drones) > 1:
         print(f"  RMS formation error {_metres(m['rms_formation_error_m'])}, max "
-              f"{_metres(m['max_formation_error_m'])} ({scenario.formation.law} law)")
+              f"{_metres(m['max_formation_error_m'])} ({flown.formation.law} law)")
     print(f"  RMS tracking error {_metres(m['rms_tracking_error_m'])}, "
           f"rotor saturation {m['saturation_time_s']:.3f} s")
     print(f"  run directory: {path}")
+    if web is not None:
+        print(f"the run is over; the view stays up until Ctrl-C (replay it any time: "
+              f"swarm replay {path})", flush=True)
+        with contextlib.suppress(KeyboardInterrupt):
+            while True:
+                time.sleep(1.0)
     return path
+
+
+def _fly_on_web(scenario: Scenario, controller: str | None, coupling: Coupling,
+                replayed: list | None, path: Path, said: list[dict], web: WebRun
+                ) -> tuple[Any, bool]:
+    """Fly ``scenario`` in this process under the web view's cockpit
+    (:class:`swarm.link.gated_run.GatedRun`) until its end or Ctrl-C; its events so far
+    (``said``, then the cockpit's actions) go to ``path/events.jsonl`` as they happen.
+    Returns the result and whether Ctrl-C stopped it."""
+    import threading
+
+    from swarm.analysis.rundir import EventLog
+    from swarm.link.cockpit import RunControl
+    from swarm.link.gated_run import GatedRun
+    from swarm.link.launch import make_run_id
+    from swarm.link.transport import InProcessHub
+    from web.app import live_on_bus
+
+    hub, run_id = InProcessHub(), make_run_id(scenario.name)
+    bus = hub.bus(run_id)  # (the view's, the cockpit's and the steering target's)
+    flight = GatedRun(scenario, hub, run_id, controller, coupling, replayed)
+    log = EventLog(path / "events.jsonl")
+    for ev in said:
+        log.add(**ev)
+    control = RunControl(scenario, bus, run_id, flight.ticks, log, speed=web.speed,
+                         paused=web.paused)
+    on_bus = live_on_bus(web.host, web.port, kind=controller, coupling=coupling,
+                         control_token=web.token)
+    view = on_bus(bus, scenario, run_id, control, False)
+    stop, done, got, interrupted = threading.Event(), threading.Event(), [], False
+
+    def fly() -> None:
+        try:
+            got.append(flight.fly(stop))
+        finally:
+            done.set()
+
+    # (waits on an event, not Thread.join: a join that Ctrl-C interrupted may return
+    # early on the next call, with the thread still flying)
+    flying = threading.Thread(target=fly, name="flight", daemon=True)
+    try:
+        control.begin()
+        flying.start()
+        if web.paused:  # (the gate lets the first exchange fly, then holds)
+            while not done.is_set() and flight.tick < 1:
+                done.wait(0.05)
+            print(f"paused at t = {flight.tick / scenario.comm_hz:.2f} s: Resume in the view "
+                  "flies on", flush=True)
+        while not done.wait(0.5):
+            pass
+    except KeyboardInterrupt:  # stop where it stands: what was flown is written
+        print("interrupted: writing what was flown", flush=True)
+        interrupted = True
+        stop.set()
+        if flying.ident is None:
+            flying.start()  # (it returns at once, with nothing flown)
+        done.wait()
+    finally:
+        control.close()
+        log.close()
+    del view
+    flight.close()
+    if not got:
+        raise CliError("the flight stopped without a result (see the log above)")
+    if flight.drones.step == 0:
+        raise CliError("interrupted before the first exchange: nothing was flown")
+    return got[0], interrupted
 
 
 def paper_main(scenario_path: str, as_json: bool) -> dict:
@@ -163,18 +259,10 @@ def launch_main(args: argparse.Namespace) -> Path:
     local = (tuple(int(x) for x in args.local.split(",") if x.strip())
              if args.local else None)
     on_bus = None
-    if args.web_control == "token" and not args.web:
-        raise CliError("--web-control token: the token guards the web view's cockpit "
-                       "(add --web)")
+    token = _web_token(args)
     if args.web:
         from web.app import live_on_bus
 
-        token = None
-        if args.web_control == "token":
-            import secrets
-
-            token = secrets.token_urlsafe(12)
-            print(f"control token (the cockpit asks for it): {token}", flush=True)
         on_bus = live_on_bus(args.host, args.port, kind=args.controller,
                              coupling=args.coupling, control_token=token)
     # Watching a lock-step run that ends in seconds helps nobody: --web paces to real time,
@@ -182,8 +270,6 @@ def launch_main(args: argparse.Namespace) -> Path:
     realtime = args.realtime or (args.web and not args.lockstep)
     cockpit = args.web  # (lock-step or real time: the gate holds the drones either way)
     speed = _speed(args.speed)
-    if args.paused and not args.web:
-        raise CliError("--paused: only the web view's cockpit can resume it (add --web)")
     if realtime and (speed is None or speed > 1.0):
         raise CliError(f"--speed: {args.speed}: a real-time run goes no faster than 1x "
                        "(add --lockstep)")
@@ -481,6 +567,38 @@ def web_main(args: argparse.Namespace) -> None:
                   coupling=args.coupling)
 
 
+def _web_flags(p: argparse.ArgumentParser) -> None:
+    """The cockpit's flags, for ``swarm run --web`` and ``swarm launch --web``."""
+    p.add_argument("--web-control", choices=("open", "token"), default="open",
+                   help="with --web: 'token' prints a token that a browser must "
+                        "give before it acts (others watch); default: any browser that "
+                        "reaches the view acts")
+    p.add_argument("--paused", action="store_true",
+                   help="with --web: start paused at the first tick (Resume flies it)")
+    p.add_argument("--speed", default="1", metavar="X",
+                   help="with --web: the start speed, 0.25 to 8 times real time, or 'max' "
+                        "(as fast as it goes; for a launch lock-step only, as is above "
+                        "1x); default 1")
+    p.add_argument("--host", default="127.0.0.1", help="web view host (with --web)")
+    p.add_argument("--port", type=int, default=0, help="web view port, 0 = free (with --web)")
+
+
+def _web_token(args: argparse.Namespace) -> str | None:
+    """``--web-control token``: a new token, printed (None: open control)."""
+    if args.web_control == "token" and not args.web:
+        raise CliError("--web-control token: the token guards the web view's cockpit "
+                       "(add --web)")
+    if args.paused and not args.web:
+        raise CliError("--paused: only the web view's cockpit can resume it (add --web)")
+    if args.web_control != "token":
+        return None
+    import secrets
+
+    token = secrets.token_urlsafe(12)
+    print(f"control token (the cockpit asks for it): {token}", flush=True)
+    return token
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="swarm", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -502,6 +620,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--events", default=None, metavar="FILE|RUN_DIR",
                    help="fly the actions of this events.jsonl at their ticks (losses, gusts, "
                         "shapes), or replay a run's session (its actions and setpoints)")
+    r.add_argument("--web", action="store_true",
+                   help="fly it live in the web view (viser) with its cockpit (pause, step, "
+                        "speed, steering, lose a drone, gusts, shapes), paced to the clock")
+    _web_flags(r)
 
     pp = sub.add_parser("paper", help="reproduce the paper's Table 2 beside its values")
     pp.add_argument("scenario", nargs="?", default="paper_step")
@@ -539,17 +661,7 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--lockstep", action="store_true",
                     help="with --web: run lock-step (exact, and any speed) instead of real "
                          "time")
-    la.add_argument("--web-control", choices=("open", "token"), default="open",
-                    help="with --web: 'token' prints a token that a browser must "
-                         "give before it acts (others watch); default: any browser that "
-                         "reaches the view acts")
-    la.add_argument("--paused", action="store_true",
-                    help="with --web: start paused at the first tick (Resume flies it)")
-    la.add_argument("--speed", default="1", metavar="X",
-                    help="with --web: the start speed, 0.25 to 8 times real time, or 'max' "
-                         "(as fast as it goes; lock-step only, as is above 1x); default 1")
-    la.add_argument("--host", default="127.0.0.1", help="web view host (with --web)")
-    la.add_argument("--port", type=int, default=0, help="web view port, 0 = free (with --web)")
+    _web_flags(la)
     la.add_argument("--out", default=None, help="run directory (default runs/<time>-<name>)")
     la.add_argument("--controller", default=None,
                     help="controller kind (default: the scenario's)")
@@ -673,8 +785,11 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, "controller", None) is not None and args.command != "web":
             _check_kind(args.controller, "--controller")
         if args.command == "run":
+            token = _web_token(args)
+            web = (WebRun(args.host, args.port, token, _speed(args.speed), args.paused)
+                   if args.web else None)
             run_main(args.scenario, args.controller, args.coupling, args.out,
-                     not args.no_plots, args.law, args.steer, args.events)
+                     not args.no_plots, args.law, args.steer, args.events, web)
         elif args.command == "paper":
             paper_main(args.scenario, args.json)
         elif args.command == "compare":

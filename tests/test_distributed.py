@@ -751,7 +751,7 @@ def test_the_cockpit_pauses_steps_and_acts_and_the_session_replays(tmp_path, top
         wait_until(lambda: control.status()["t"] > 4.0, 60.0, "the drones to fly 4 s")
         seen["lose"] = control.act(lambda sc, k: actions.lose(k, sc.drone_ids[-1]))
 
-    def on_bus(bus, scenario, run_id, control):
+    def on_bus(bus, scenario, run_id, control, monitor):
         seen["control"] = control
         threading.Thread(target=_or_end, args=(drive, control, seen), daemon=True).start()
 
@@ -807,7 +807,7 @@ def test_the_cockpit_pauses_a_real_time_launch_without_a_catch_up(tmp_path):
         wait_until(lambda: control.status()["t"] > t0 + 2.0, 30.0, "2 s more of flight")
         seen["rate"] = (control.status()["t"] - t0) / (time.monotonic() - w0)
 
-    def on_bus(bus, scenario, run_id, control):
+    def on_bus(bus, scenario, run_id, control, monitor):
         threading.Thread(target=_or_end, args=(drive, control, seen), daemon=True).start()
 
     out = launch(LaunchOptions(scenario=path, out=tmp_path / "run", realtime=True,

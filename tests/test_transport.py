@@ -344,6 +344,27 @@ def test_monitor_keys_are_apart_from_the_state_keys() -> None:
 
 
 @pytest.mark.network  # Zenoh sessions
+def test_subscribers_of_one_key_share_its_samples(zbus: Callable[..., ZenohBus]) -> None:
+    """The launcher and its live view both hear the monitor keys, where the bus declares
+    one Zenoh subscriber and hands each sample to both: each callback gets every sample
+    once, in order, and a subscription on other keys is apart."""
+    a, b = zbus(hub=True), zbus()
+    first, second, states = Inbox(), Inbox(), Inbox()
+    b.subscribe_monitor(first)
+    b.subscribe_monitor(second)
+    b.subscribe_states(states)
+    assert publish_until(lambda: a.publish_monitor(state("run-a", 1, tick=0)),
+                         lambda: first.snapshot() and second.snapshot())
+    for tick in range(1, 6):
+        a.publish_monitor(state("run-a", 1, tick=tick))
+    assert wait_until(lambda: second.snapshot()[-1].tick == 5 == first.snapshot()[-1].tick)
+    for inbox in (first, second):
+        ticks = [m.tick for m in inbox.snapshot()]
+        assert ticks == sorted(set(ticks)) and ticks[-5:] == [1, 2, 3, 4, 5]
+    assert states.snapshot() == []
+
+
+@pytest.mark.network  # Zenoh sessions
 def test_runs_are_isolated(zbus: Callable[..., ZenohBus]) -> None:
     a1, a2 = zbus("alpha", hub=True), zbus("alpha")
     b1, b2 = zbus("beta"), zbus("beta")

@@ -4,6 +4,7 @@ delivers, liveliness, the formation error and history, and ``live_on_bus`` (what
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -98,6 +99,30 @@ def test_live_formation_error_with_a_scenario() -> None:
     assert src.formation_note is None
     assert plain.frame().formation is None and "no scenario" in plain.formation_note
     assert np.isnan(plain.history(None, 2.0, 40).formation).all()
+
+
+def test_live_hears_the_monitor_keys_when_told_and_the_panel_shows_what_was_sent() -> None:
+    """``monitor=True`` (a mesh launch's view) hears the monitor copies and not the
+    states; the drone panel shows the LESO estimates the drone sent."""
+    from swarm.link.messages import own_state
+    from swarm.link.transport import InProcessHub
+
+    hub = InProcessHub()
+    drone, bus = hub.bus("unit"), hub.bus("unit")
+    on_monitor, on_states = LiveSource(bus, monitor=True), LiveSource(bus)
+    sample = wh.formation_at(0.0)
+    estimate = np.array([0.5, -1.25, 2.0, 0.125])
+    msg = own_state("unit", 4, 7, 0.14, sample["state"][0, 0], estimate,
+                    sample["reference"][0, 0], sample["rotor_speed"][0, 0], np.zeros(3),
+                    wall_s=1.0)
+    drone.publish_monitor(msg)
+    assert on_monitor.stats().received == 1 and on_states.stats().received == 0
+    detail = on_monitor.drone_detail(4)
+    np.testing.assert_array_equal(detail["estimate"], estimate)
+    assert detail["tick"] == 7 and detail["received"] == 1
+    np.testing.assert_array_equal(detail["rotor_speed"], sample["rotor_speed"][0, 0])
+    drone.publish_state(replace(msg, tick=8))
+    assert on_states.stats().received == 1 and on_monitor.stats().received == 1
 
 
 def test_live_history_is_resampled_and_windowed() -> None:

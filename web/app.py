@@ -181,10 +181,12 @@ def planned_path(scenario: Any, samples: int = 400) -> np.ndarray | None:
 def live_on_bus(host: str = "127.0.0.1", port: int = 0, *, kind: str | None = None,
                 coupling: str = "consensus", config: ViewConfig | None = None,
                 announce: Callable[[str], None] = print, control_token: str | None = None
-                ) -> Callable[[Any, Any, str, Any], SwarmView]:
-    """A callback for ``swarm launch --web``: ``callback(bus, scenario, run_id)`` starts
-    the live view on the launcher's own bus (no second Zenoh session), announces its
-    URL and returns the running view; it stops with the process.
+                ) -> Callable[[Any, Any, str, Any, bool], SwarmView]:
+    """A callback for ``swarm launch --web`` (and ``swarm run --web``): ``callback(bus,
+    scenario, run_id, control, monitor)`` starts the live view on the launcher's own bus
+    (no second Zenoh session), hearing the states where the launcher hears them (the
+    monitor keys if ``monitor``: the same Zenoh subscription, so the view adds no
+    traffic), announces its URL and returns the running view; it stops with the process.
 
     Args:
         host: the address to bind.
@@ -200,9 +202,10 @@ def live_on_bus(host: str = "127.0.0.1", port: int = 0, *, kind: str | None = No
     targets: list[SteerTarget] = []
     cockpits: list[Cockpit] = []
 
-    def on_bus(bus: Any, scenario: Any, run_id: str, control: Any = None) -> SwarmView:
-        view = serve(live_source(bus, scenario, kind=kind, coupling=coupling), host, port,
-                     config=config)
+    def on_bus(bus: Any, scenario: Any, run_id: str, control: Any = None,
+               monitor: bool = False) -> SwarmView:
+        view = serve(live_source(bus, scenario, kind=kind, coupling=coupling, monitor=monitor),
+                     host, port, config=config)
         allow = None
         if control is not None:  # a lock-step launch under a gate: run control, actions
             cockpits.append(Cockpit(view.server, control, scenario, token=control_token,

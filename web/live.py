@@ -97,6 +97,9 @@ class _Ring:
         return self.data[(self.count - n + age) % len(self.data)]
 
 
+# the wire's status bits as plain ints (an enum operation on every state costs more)
+_CRASHED, _FILTERED, _LEADER = int(Flags.CRASHED), int(Flags.FILTERED), int(Flags.LEADER)
+
 # history row layout: t, x, y, z, error, rotor x4
 _H_T, _H_POS, _H_ERR, _H_ROT, _H_WIDTH = 0, slice(1, 4), 4, slice(5, 9), 9
 
@@ -129,6 +132,8 @@ def _interp_rows(ts: np.ndarray, rows: np.ndarray) -> np.ndarray:
 
 
 def _vector(value: Any, n: int) -> np.ndarray:
+    if type(value) is np.ndarray and value.shape == (n,) and value.dtype == np.float64:
+        return value  # (a decoded message's read-only array: kept as it is)
     arr = np.asarray(value, dtype=np.float64).reshape(-1)
     if arr.shape != (n,):
         raise ValueError(f"expected {n} values, got {arr.shape}")
@@ -175,7 +180,11 @@ class LiveSource:
         scenario: the run's scenario, for the formation error (None: only the tracking
             error is known).
         history_s: how much history to keep [s].
-        history_dt: the finest history spacing kept [s].
+        history_dt: the finest history spacing kept [s] (the charts and trails draw
+            points 0.1 s apart).
+        monitor: hear the bus's monitor copies (``subscribe_monitor``: every drone's states,
+            at most ``MONITOR_HZ`` a second, what a mesh launch's launcher hears anyway)
+            instead of the states themselves (``subscribe_states``).
         clock: wall clock [s] (for tests).
     """
 
@@ -185,7 +194,7 @@ class LiveSource:
                  edges: Sequence[tuple[int, int]] | None = None, controller: str = "live",
                  wind_field: WindField | None = None, leader: int | None = None,
                  scenario: Scenario | None = None, history_s: float = 60.0,
-                 history_dt: float = 0.02,
+                 history_dt: float = 0.05, monitor: bool = False,
                  clock: Callable[[], float] = time.monotonic) -> None:
         if history_s <= 0 or history_dt <= 0:
             raise ValueError(f"history_s and history_dt must be > 0, got {history_s}, "
@@ -217,7 +226,7 @@ class LiveSource:
         self._version = 0  # bumped by every change a frame shows
         self._frame_cache: tuple[int, Frame] | None = None
         self._t_latest = 0.0
-        bus.subscribe_states(self._on_state)
+        (bus.subscribe_monitor if monitor else bus.subscribe_states)(self._on_state)
         bus.watch_alive(self._on_alive)
 
     # -- bus callbacks (transport thread)
@@ -255,23 +264,22 @@ class LiveSource:
                 self._stats.dropped += max(0, round(gap / track.stride) - 1)
             self._stats.received += 1
             track.received += 1
-            est = getattr(msg, "disturbance_estimate", None)
-            track.estimate = None if est is None else np.array(est, dtype=np.float64)
+            track.estimate = getattr(msg, "disturbance", None)  # (copied when read)
             track.sent_wall = float(getattr(msg, "wall_s", 0.0) or 0.0)
             self._version += 1
             track.tick = tick
             track.msg = (t, state, ref, rotor, flags)
             track.wall = self._clock()
             self._t_latest = max(self._t_latest, t)
-            if flags & Flags.CRASHED and track.alive:
+            if flags & _CRASHED and track.alive:
                 track.alive = False
                 self._events.append(Event(t, "drone_lost", drone, "crashed flag"))
-            filtering = bool(flags & Flags.FILTERED)
+            filtering = bool(flags & _FILTERED)
             if filtering and not track.filtering:  # (once a spell, not every state)
                 self._events.append(Event(t, "safety_filter", drone,
                                           "the safety filter changes its command"))
             track.filtering = filtering
-            if flags & Flags.LEADER and self._leader != drone:
+            if flags & _LEADER and self._leader != drone:
                 if self._leader is not None:
                     self._events.append(Event(t, "leader_change", drone, "leader flag"))
                 self._leader = drone
@@ -280,7 +288,7 @@ class LiveSource:
                 row = np.empty(_H_WIDTH)
                 row[_H_T] = t
                 row[_H_POS] = state[0:3]
-                row[_H_ERR] = float(np.linalg.norm(state[0:3] - ref))  # tracking error
+                row[_H_ERR] = math.dist(state[0:3], ref)  # tracking error
                 row[_H_ROT] = rotor
                 track.ring.append(row)
                 track.last_hist_t = t
@@ -490,7 +498,8 @@ class LiveSource:
                    "velocity": state[3:6].copy(), "reference": ref.copy(),
                    "tracking_error": float(np.linalg.norm(state[0:3] - ref)),
                    "rotor_speed": rotor.copy(),
-                   "estimate": None if tr.estimate is None else tr.estimate.copy(),
+                   "estimate": (None if tr.estimate is None
+                                else np.array(tr.estimate, dtype=np.float64)),
                    "flags": [f.name for f in Flags if f.name and flags & f],
                    "received": tr.received, "heard_s_ago": self._clock() - tr.wall,
                    "age_s": time.time() - tr.sent_wall if tr.sent_wall > 0 else None}

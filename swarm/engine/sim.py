@@ -328,6 +328,14 @@ def simulate_batch(scenarios: Sequence[Scenario], kind: str | None = None,
               for s, sp in zip(scenarios, setpoints, strict=True)]
     refs = [References(s, coupling, steering=p) for s, p in zip(scenarios, pilots, strict=True)]
     fly(drones, refs)
+    return results(drones, refs, ctrls, coupling, pilots)
+
+
+def results(drones: DroneSet, refs: Sequence[References], ctrls: Sequence[ControllerConfig],
+            coupling: Coupling, pilots: Sequence[Steering | None]) -> list[RunResult]:
+    """Each scenario's :class:`RunResult` once ``drones`` have flown ``refs`` (the
+    scenario of each as its references fly it: with a live run's actions)."""
+    scenarios = [r.scenario for r in refs]
     n_of = [len(s.drones) for s in scenarios]
     starts = np.cumsum([0, *n_of])
     out = []

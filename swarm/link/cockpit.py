@@ -39,6 +39,7 @@ RunState = Literal["starting", "running", "paused", "stalled", "finished"]
 STALLED_AFTER_S = 2.0  # running, but the slowest drone has not moved for this long [s]
 HEARTBEAT_S = 0.25  # the gate goes out at least this often, changed or not [s]
 PERIOD_S = 0.01  # how often the gate is worked out [s]
+SELF_PACED_PERIOD_S = 0.04  # ... when the drones pace themselves (real time at 1x) [s]
 
 
 class RunControl:
@@ -222,8 +223,8 @@ class RunControl:
         ticks = self.ticks()
         slowest = min(ticks.values(), default=0)
         cap = max(slowest, 0) + self.window
-        if self.realtime and self.speed == 1.0 and self._origin is not None:
-            return cap  # (the drones pace themselves: the gate only stays ahead)
+        if self._self_paced():
+            return cap  # (the gate only stays ahead)
         if self.speed is None or self._origin is None:
             return cap if self._origin is not None else 0
         wall0, tick0 = self._origin
@@ -235,12 +236,21 @@ class RunControl:
         return paced
 
     def _loop(self) -> None:
-        while not self._stop.wait(PERIOD_S):
+        while not self._stop.wait(SELF_PACED_PERIOD_S if self._self_paced() else PERIOD_S):
             with self._lock:
                 self._track()
                 gate = self._gate_now()
-                if gate != self._current() or time.monotonic() - self._sent_at > HEARTBEAT_S:
+                # (running, it only moves on; drones that pace themselves need it only
+                # to stay ahead: it goes out a quarter window at a time, not every tick)
+                step = max(1, self.window // 4) if self._self_paced() else 1
+                if (gate >= self._current() + step
+                        or time.monotonic() - self._sent_at > HEARTBEAT_S):
                     self._publish(gate)
+
+    def _self_paced(self) -> bool:
+        """Running in real time at 1x: the drones' own clocks set the pace."""
+        return (self.realtime and self.speed == 1.0 and self._origin is not None
+                and not self._paused)
 
     def _current(self) -> int:
         return self._held if self._paused else self._issued

@@ -152,9 +152,10 @@ class LaunchOptions:
     alive_timeout_s: float = 60.0  # from the drones' spawn, after the launcher compiled
     fetch_timeout_s: float = 20.0  # how long to wait for a remote drone's logs [s]
     plots: bool = True
-    # callback(bus, scenario, run_id, control) once the bus is up (the web view); control
-    # is the cockpit's RunControl, or None
-    on_bus: Callable[[Bus, Scenario, str, RunControl | None], object] | None = None
+    # callback(bus, scenario, run_id, control, monitor) once the bus is up (the web view);
+    # control is the cockpit's RunControl, or None; monitor says where the launcher hears
+    # every drone's states: on the monitor keys (a mesh), else on the state keys (a star)
+    on_bus: Callable[[Bus, Scenario, str, RunControl | None, bool], object] | None = None
     controller_modules: tuple[str, ...] = ()  # each drone process imports these first
     steer: Path | None = None  # a steering.jsonl the steered drones replay
     events: Path | None = None  # an events.jsonl whose actions the drones fly (a session)
@@ -293,7 +294,7 @@ def launch(opts: LaunchOptions) -> Path:
             bus.subscribe_state_payloads(record_and_gather)
         bus.watch_alive(on_alive)
         if opts.on_bus is not None:
-            opts.on_bus(bus, scenario, run_id, control)
+            opts.on_bus(bus, scenario, run_id, control, coordinator is None)
         spawned = time.time()
         for i in local:
             folder = logs / str(i)

@@ -231,6 +231,8 @@ class ZenohBus(_BusCore):
         self._lock = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[zenoh.Subscriber | zenoh.Queryable] = []
+        self._handlers: dict[str, list[Callable[[str, bytes], None]]] = {}  # by key expr
+        self._state_callbacks: dict[str, list[Callable[[StateMessage], None]]] = {}  # by key
         self._tokens: dict[int, zenoh.LivelinessToken] = {}
         self._feeds: list[_ChannelFeed] = []
         self._wake_tokens: set[bytes] = set()
@@ -311,27 +313,60 @@ class ZenohBus(_BusCore):
             key, payload, express=True, congestion_control=zenoh.CongestionControl.BLOCK
         )
 
-    def _declare_subscriber(self, key: str, handler: Callable[[zenoh.Sample], None]) -> None:
+    def _declare_subscriber(self, key: str, handler: Callable[[str, bytes], None]) -> None:
+        """Call ``handler(key, payload)`` for every sample on ``key`` from another session.
+
+        One Zenoh subscriber per key expression, whatever asks for it (the launcher and
+        its live view both hear a run's states): each sample crosses into Python once,
+        on one thread, and is handed to every handler in turn."""
         self._check_open()
-        sub = self._session.declare_subscriber(key, handler, allowed_origin=zenoh.Locality.REMOTE)
+        with self._lock:
+            handlers = self._handlers.get(key)
+            if handlers is not None:
+                handlers.append(handler)  # (the dispatcher reads the list as it stands)
+                return
+            handlers = self._handlers[key] = [handler]
+
+        def dispatch(sample: zenoh.Sample) -> None:
+            key_str, payload = str(sample.key_expr), sample.payload.to_bytes()
+            for h in tuple(handlers):
+                h(key_str, payload)
+
+        sub = self._session.declare_subscriber(key, dispatch,
+                                               allowed_origin=zenoh.Locality.REMOTE)
         with self._lock:
             self._subscribers.append(sub)
+
+    def _subscribe_decoded(self, key: str, callback: Callable[[StateMessage], None]) -> None:
+        """``callback`` for every valid state on ``key``; the callbacks of one key share
+        one decoding of each sample."""
+        with self._lock:
+            callbacks = self._state_callbacks.get(key)
+            if callbacks is not None:
+                callbacks.append(callback)
+                return
+            callbacks = self._state_callbacks[key] = [callback]
+
+        def decoded(key_str: str, payload: bytes) -> None:
+            msg = self._state_of(key_str, payload)
+            if msg is not None:
+                for cb in tuple(callbacks):
+                    self._call(cb, msg)
+
+        self._declare_subscriber(key, decoded)
 
     def subscribe_states(self, callback: Callable[[StateMessage], None],
                          sender: int | None = None) -> None:
         """Call ``callback`` (on a Zenoh thread) for every valid state of the run from
         another session (or only for drone ``sender``'s), however addressed."""
-        self._declare_subscriber(
-            state_pattern(self.run_id, sender),
-            lambda s: self._on_state(str(s.key_expr), s.payload.to_bytes(), callback),
-        )
+        self._subscribe_decoded(state_pattern(self.run_id, sender), callback)
 
     def subscribe_state_payloads(self, callback: Callable[[StateHead, bytes], None]) -> None:
         """As :meth:`subscribe_states` for a relay: ``callback(head, payload)`` gets the
         scalars of each valid state and its payload as it came, arrays not decoded."""
         self._declare_subscriber(
             state_pattern(self.run_id),
-            lambda s: self._on_state_payload(str(s.key_expr), s.payload.to_bytes(), callback),
+            lambda key, payload: self._on_state_payload(key, payload, callback),
         )
 
     def publish_tick(self, tick: int, payloads: list[bytes]) -> None:
@@ -357,7 +392,7 @@ class ZenohBus(_BusCore):
         """
         self._declare_subscriber(
             tick_key(self.run_id),
-            lambda s: self._on_tick(s.payload.to_bytes(), callback, keep))
+            lambda _key, payload: self._on_tick(payload, callback, keep))
 
     def state_feed(self, for_id: int | None = None) -> Feed:
         """The run's states from other sessions, for a :class:`StateInbox` whose thread
@@ -410,16 +445,13 @@ class ZenohBus(_BusCore):
     def subscribe_monitor(self, callback: Callable[[StateMessage], None]) -> None:
         """Call ``callback`` (on a Zenoh thread) for every valid state on the run's
         monitor keys from another session."""
-        self._declare_subscriber(
-            monitor_pattern(self.run_id),
-            lambda s: self._on_state(str(s.key_expr), s.payload.to_bytes(), callback),
-        )
+        self._subscribe_decoded(monitor_pattern(self.run_id), callback)
 
     def subscribe_control(self, callback: Callable[[ControlMessage], None]) -> None:
         """Call ``callback`` (on a Zenoh thread) for every valid control message from
         another session."""
         self._declare_subscriber(
-            control_key(self.run_id), lambda s: self._on_control(s.payload.to_bytes(), callback)
+            control_key(self.run_id), lambda _key, payload: self._on_control(payload, callback)
         )
 
     def publish_steer(self, msg: SteerMessage) -> None:
@@ -436,7 +468,7 @@ class ZenohBus(_BusCore):
         """Call ``callback`` (on a Zenoh thread) for every well-formed setpoint of this
         run from another session."""
         self._declare_subscriber(
-            steer_key(self.run_id), lambda s: self._on_steer(s.payload.to_bytes(), callback)
+            steer_key(self.run_id), lambda _key, payload: self._on_steer(payload, callback)
         )
 
     def publish_gate(self, msg: GateMessage) -> None:
@@ -453,7 +485,7 @@ class ZenohBus(_BusCore):
         """Call ``callback`` (on a Zenoh thread) for every valid gate message of this
         run from another session."""
         self._declare_subscriber(
-            gate_key(self.run_id), lambda s: self._on_gate(s.payload.to_bytes(), callback)
+            gate_key(self.run_id), lambda _key, payload: self._on_gate(payload, callback)
         )
 
     def declare_alive(self, drone_id: int, timeout_s: float = 1.0) -> None:
