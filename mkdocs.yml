@@ -19,6 +19,7 @@ nav:
   - The PettingZoo environment: env.md
   - Distributed runs: distributed.md
   - The web view: web.md
+  - Recordings (MCAP, Foxglove, ROS 2): recordings.md
   - Architecture: architecture.md
   - Benchmarks: benchmarks.md
   - API: api.md

@@ -556,6 +556,25 @@ def render_main(run_dir: str, out: str, fps: float, speed: float, size: str) -> 
     return info
 
 
+def export_main(run_dir: str, mcap: str | None, ros2: bool, as_json: bool) -> dict:
+    """``swarm export``: a run, a launch or a compare directory as MCAP."""
+    from swarm.analysis import rundir
+    from swarm.analysis.export import ExportError, export_mcap
+
+    try:
+        info = export_mcap(run_dir, mcap, ros2=ros2)
+    except (ExportError, FileNotFoundError) as exc:
+        raise CliError(str(exc)) from None
+    if as_json:
+        print(rundir.dumps(info))
+    else:
+        print(f"{info['out']}: {info['messages']} messages on {len(info['topics'])} topics "
+              f"({'ROS 2, CDR' if ros2 else 'Foxglove schemas and JSON'}), written in "
+              f"{info['seconds']:.1f} s; log time = epoch {info['epoch_ns']} ns + simulated "
+              "time")
+    return info
+
+
 def web_main(args: argparse.Namespace) -> None:
     """``swarm web``: the live view of a launch, here or elsewhere."""
     from swarm.link.transport import ZenohBus, endpoints_from_args
@@ -706,6 +725,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="simulated seconds a second of video (default 1)")
     rn.add_argument("--size", default="960x540", metavar="WxH", help="pixels, even")
 
+    ex = sub.add_parser("export", help="a run or compare directory as an MCAP recording "
+                                       "(Foxglove, Lichtblick, PlotJuggler, ros2 bag)")
+    ex.add_argument("run_dir")
+    ex.add_argument("--mcap", nargs="?", const="", default="", metavar="FILE",
+                    help="write MCAP here (default RUN_DIR/run.mcap, or run-ros2.mcap)")
+    ex.add_argument("--ros2", action="store_true",
+                    help="ROS 2 messages (PoseStamped, Odometry, TFMessage; CDR), for ros2 "
+                         "bag play")
+    ex.add_argument("--json", action="store_true", help="print one JSON object")
+
     wb = sub.add_parser("web", help="live web view of a running launch")
     wb.add_argument("--run-id", required=True, help="the launch's run id (it prints it)")
     wb.add_argument("--scenario", default=None,
@@ -822,6 +851,8 @@ def main(argv: list[str] | None = None) -> int:
             web_main(args)
         elif args.command == "render":
             render_main(args.run_dir, args.out, args.fps, args.speed, args.size)
+        elif args.command == "export":
+            export_main(args.run_dir, args.mcap or None, args.ros2, args.json)
     except (ScenarioError, CliError) as exc:
         print(f"swarm: {exc}", file=sys.stderr)
         return 2

@@ -14,6 +14,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from swarm.model.dynamics import quat_wxyz_from_euler  # (the model's convention)
+
 __all__ = [
     "LABEL_HEIGHT",
     "LABEL_LIFT",
@@ -29,24 +31,6 @@ __all__ = [
 
 LABEL_HEIGHT = 0.15  # label text height per nearest-neighbour distance
 LABEL_LIFT = 0.3  # label height above its drone per nearest-neighbour distance
-
-
-def quat_wxyz_from_euler(theta: np.ndarray, phi: np.ndarray, psi: np.ndarray) -> np.ndarray:
-    """Quaternion of the ZYX Euler attitude ``R = Rz(psi) Ry(theta) Rx(phi)``.
-
-    Args:
-        theta: (...) pitch [rad].
-        phi: (...) roll [rad].
-        psi: (...) yaw [rad].
-
-    Returns:
-        (..., 4) unit quaternions ``(w, x, y, z)``, the product ``qz(psi) qy(theta) qx(phi)``.
-    """
-    half = 0.5 * np.asarray(np.broadcast_arrays(theta, phi, psi), dtype=np.float64)
-    (ct, cf, cp), (st, sf, sp) = np.cos(half), np.sin(half)
-    cpct, spst, cpst, spct = cp * ct, sp * st, cp * st, sp * ct
-    return np.stack([cpct * cf + spst * sf, cpct * sf - spst * cf,
-                     cpst * cf + spct * sf, spct * cf - cpst * sf], axis=-1)
 
 
 def default_edges(drone_ids: Sequence[int] | np.ndarray, positions: np.ndarray | None = None

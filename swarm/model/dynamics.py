@@ -300,6 +300,24 @@ def _params(vehicle: Vehicle | np.ndarray, batch: tuple[int, ...]) -> np.ndarray
     return _rows(packed, batch, N_PARAMS)
 
 
+def quat_wxyz_from_euler(theta: np.ndarray, phi: np.ndarray, psi: np.ndarray) -> np.ndarray:
+    """Quaternion of the ZYX Euler attitude ``R = Rz(psi) Ry(theta) Rx(phi)``.
+
+    Args:
+        theta: (...) pitch [rad].
+        phi: (...) roll [rad].
+        psi: (...) yaw [rad].
+
+    Returns:
+        (..., 4) unit quaternions ``(w, x, y, z)``, the product ``qz(psi) qy(theta) qx(phi)``.
+    """
+    half = 0.5 * np.asarray(np.broadcast_arrays(theta, phi, psi), dtype=np.float64)
+    (ct, cf, cp), (st, sf, sp) = np.cos(half), np.sin(half)
+    cpct, spst, cpst, spct = cp * ct, sp * st, cp * st, sp * ct
+    return np.stack([cpct * cf + spst * sf, cpct * sf - spst * cf,
+                     cpst * cf + spct * sf, spct * cf - cpst * sf], axis=-1)
+
+
 def derivatives(x: np.ndarray, rotor_speed: np.ndarray, vehicle: Vehicle | np.ndarray,
                 wind: np.ndarray | float = 0.0, accel: np.ndarray | float = 0.0) -> np.ndarray:
     """Time derivative of the state.
