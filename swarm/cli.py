@@ -38,11 +38,14 @@ def load(path: str, law: str | None = None, coupling: Coupling = "consensus") ->
 
 
 @dataclass(frozen=True)
-class WebRun:
-    """``swarm run --web``: where the view serves, and the cockpit's start."""
+class LiveRun:
+    """``swarm run --web`` / ``--foxglove``: what watches a live in-process run, where it
+    serves, and the cockpit's start."""
 
-    host: str = "127.0.0.1"
-    port: int = 0
+    view: bool = True  # the web view with its cockpit
+    foxglove: int | None = None  # Foxglove's WebSocket server on this port (0: any)
+    host: str = "127.0.0.1"  # where the servers bind
+    port: int = 0  # the web view's port (0: any)
     token: str | None = None  # the cockpit asks a browser for it (None: any browser acts)
     speed: float | None = 1.0  # paced speed (None: as fast as it goes)
     paused: bool = False
@@ -50,13 +53,15 @@ class WebRun:
 
 def run_main(scenario_path: str, controller: str | None, coupling: Coupling, out: str | None,
              plots: bool, law: str | None = None, steer: str | None = None,
-             events: str | None = None, web: WebRun | None = None) -> Path:
+             events: str | None = None, live: LiveRun | None = None,
+             mcap: str | None = None) -> Path:
     """``swarm run``: the in-process engine; writes and returns the run directory.
     ``steer``: a ``steering.jsonl`` to replay (a launch's, say); ``events``: an
     ``events.jsonl`` whose actions to fly, or a run directory (its session: the actions
     of its ``events.jsonl`` and, unless ``steer`` is given, its ``steering.jsonl``);
-    ``web``: fly it live in the web view under its cockpit (pause, speed, actions,
-    steering), paced to the clock."""
+    ``live``: fly it live, paced to the clock, in the web view under its cockpit (pause,
+    speed, actions, steering) and/or on Foxglove's topics; ``mcap``: export the run
+    there when it is written (:func:`swarm.analysis.export.export_mcap`)."""
     from swarm import actions, setpoints
     from swarm.analysis import rundir
     from swarm.analysis.report import run_metrics, write_run
@@ -83,15 +88,15 @@ def run_main(scenario_path: str, controller: str | None, coupling: Coupling, out
     said = [{"t": 0.0, "kind": "start", "detail": "in-process engine"},
             *(actions.as_event(scenario, a, f"replayed from {events}") for a in taken)]
     t0 = time.perf_counter()
-    if web is None:
+    if live is None:
         result = simulate(scenario, kind=controller, coupling=coupling, steering=replayed)
     else:  # (the start and the cockpit's actions go to events.jsonl as they happen)
-        said[0]["detail"] += ", live under the web view's cockpit"
-        result, interrupted = _fly_on_web(scenario, controller, coupling,
-                                          replayed if steer else None, path, said, web)
+        said[0]["detail"] += ", live" + (" under the web view's cockpit" if live.view else "")
+        result, interrupted = _fly_live(scenario, controller, coupling,
+                                        replayed if steer else None, path, said, live)
         said = []
-        if interrupted:
-            web = None  # (Ctrl-C during the run means: all done)
+        if interrupted or not live.view:
+            live = None  # (Ctrl-C during the run means: all done)
     wall = time.perf_counter() - t0
     result.events = [*said,
                      *result.events,  # (the losses, slot assignments, safety filter spells)
@@ -114,7 +119,9 @@ def run_main(scenario_path: str, controller: str | None, coupling: Coupling, out
     print(f"  RMS tracking error {_metres(m['rms_tracking_error_m'])}, "
           f"rotor saturation {m['saturation_time_s']:.3f} s")
     print(f"  run directory: {path}")
-    if web is not None:
+    if mcap is not None:
+        export_main(str(path), mcap or None, False, False)
+    if live is not None:
         print(f"the run is over; the view stays up until Ctrl-C (replay it any time: "
               f"swarm replay {path})", flush=True)
         with contextlib.suppress(KeyboardInterrupt):
@@ -123,13 +130,14 @@ def run_main(scenario_path: str, controller: str | None, coupling: Coupling, out
     return path
 
 
-def _fly_on_web(scenario: Scenario, controller: str | None, coupling: Coupling,
-                replayed: list | None, path: Path, said: list[dict], web: WebRun
-                ) -> tuple[Any, bool]:
-    """Fly ``scenario`` in this process under the web view's cockpit
-    (:class:`swarm.link.gated_run.GatedRun`) until its end or Ctrl-C; its events so far
-    (``said``, then the cockpit's actions) go to ``path/events.jsonl`` as they happen.
-    Returns the result and whether Ctrl-C stopped it."""
+def _fly_live(scenario: Scenario, controller: str | None, coupling: Coupling,
+              replayed: list | None, path: Path, said: list[dict], live: LiveRun
+              ) -> tuple[Any, bool]:
+    """Fly ``scenario`` in this process under the cockpit's gate
+    (:class:`swarm.link.gated_run.GatedRun`), watched as ``live`` says, until its end or
+    Ctrl-C; its events so far (``said``, then the cockpit's actions) go to
+    ``path/events.jsonl`` as they happen. Returns the result and whether Ctrl-C stopped
+    it."""
     import threading
 
     from swarm.analysis.rundir import EventLog
@@ -137,7 +145,6 @@ def _fly_on_web(scenario: Scenario, controller: str | None, coupling: Coupling,
     from swarm.link.gated_run import GatedRun
     from swarm.link.launch import make_run_id
     from swarm.link.transport import InProcessHub
-    from web.app import live_on_bus
 
     hub, run_id = InProcessHub(), make_run_id(scenario.name)
     bus = hub.bus(run_id)  # (the view's, the cockpit's and the steering target's)
@@ -145,11 +152,16 @@ def _fly_on_web(scenario: Scenario, controller: str | None, coupling: Coupling,
     log = EventLog(path / "events.jsonl")
     for ev in said:
         log.add(**ev)
-    control = RunControl(scenario, bus, run_id, flight.ticks, log, speed=web.speed,
-                         paused=web.paused)
-    on_bus = live_on_bus(web.host, web.port, kind=controller, coupling=coupling,
-                         control_token=web.token)
-    view = on_bus(bus, scenario, run_id, control, False)
+    control = RunControl(scenario, bus, run_id, flight.ticks, log, speed=live.speed,
+                         paused=live.paused)
+    view = stream = None
+    if live.view:
+        from web.app import live_on_bus
+
+        view = live_on_bus(live.host, live.port, kind=controller, coupling=coupling,
+                           control_token=live.token)(bus, scenario, run_id, control, False)
+    if live.foxglove is not None:
+        stream = _foxglove_stream(bus, scenario, live.foxglove, live.host, None, False)
     stop, done, got, interrupted = threading.Event(), threading.Event(), [], False
 
     def fly() -> None:
@@ -164,7 +176,7 @@ def _fly_on_web(scenario: Scenario, controller: str | None, coupling: Coupling,
     try:
         control.begin()
         flying.start()
-        if web.paused:  # (the gate lets the first exchange fly, then holds)
+        if live.paused:  # (the gate lets the first exchange fly, then holds)
             while not done.is_set() and flight.tick < 1:
                 done.wait(0.05)
             print(f"paused at t = {flight.tick / scenario.comm_hz:.2f} s: Resume in the view "
@@ -181,6 +193,8 @@ def _fly_on_web(scenario: Scenario, controller: str | None, coupling: Coupling,
     finally:
         control.close()
         log.close()
+        if stream is not None:
+            stream.close()
     del view
     flight.close()
     if not got:
@@ -188,6 +202,36 @@ def _fly_on_web(scenario: Scenario, controller: str | None, coupling: Coupling,
     if flight.drones.step == 0:
         raise CliError("interrupted before the first exchange: nothing was flown")
     return got[0], interrupted
+
+
+def _foxglove_stream(bus: Any, scenario: Scenario, port: int | None, host: str,
+                     mcap: str | None, monitor: bool) -> Any:
+    """A :class:`swarm.link.foxglove_stream.FoxgloveStream` on ``bus``, announced."""
+    from swarm.analysis.export import ExportError
+    from swarm.link.foxglove_stream import FoxgloveStream
+
+    try:
+        stream = FoxgloveStream(bus, scenario, port=port, host=host,
+                                mcap=Path(mcap) if mcap else None, monitor=monitor)
+    except ExportError as exc:
+        raise CliError(str(exc)) from None
+    if stream.port is not None:
+        print(f"foxglove: ws://{host}:{stream.port} (Foxglove or Lichtblick: open a "
+              "connection, Foxglove WebSocket)", flush=True)
+    if mcap:
+        print(f"foxglove: recording to {mcap}", flush=True)
+    return stream
+
+
+def _check_foxglove() -> None:
+    """The foxglove extra is there, or a one-line error (before anything flies)."""
+    try:
+        import foxglove  # noqa: F401
+    except ImportError:
+        from swarm.analysis.export import FOXGLOVE_EXTRA
+
+        raise CliError(f"--foxglove and --mcap need the Foxglove SDK: {FOXGLOVE_EXTRA}"
+                       ) from None
 
 
 def paper_main(scenario_path: str, as_json: bool) -> dict:
@@ -258,16 +302,33 @@ def launch_main(args: argparse.Namespace) -> Path:
 
     local = (tuple(int(x) for x in args.local.split(",") if x.strip())
              if args.local else None)
-    on_bus = None
     token = _web_token(args)
+    watchers: list[Any] = []  # each called with the launcher's bus (see LaunchOptions.on_bus)
     if args.web:
         from web.app import live_on_bus
 
-        on_bus = live_on_bus(args.host, args.port, kind=args.controller,
-                             coupling=args.coupling, control_token=token)
-    # Watching a lock-step run that ends in seconds helps nobody: --web paces to real time,
-    # or, --lockstep, the cockpit paces the gate (at --speed).
-    realtime = args.realtime or (args.web and not args.lockstep)
+        watchers.append(live_on_bus(args.host, args.port, kind=args.controller,
+                                    coupling=args.coupling, control_token=token))
+    streams: list[Any] = []
+    if args.foxglove is not None or args.mcap:
+        _check_foxglove()
+
+        def stream(bus: Any, scenario: Scenario, run_id: str, control: Any,
+                   monitor: bool) -> None:
+            streams.append(_foxglove_stream(bus, scenario, args.foxglove, args.host,
+                                            args.mcap, monitor))
+        watchers.append(stream)
+
+    def on_bus(*seen: Any) -> None:
+        for watch in watchers:
+            watch(*seen)
+    # Watching a lock-step run that ends in seconds helps nobody: --web and --foxglove
+    # pace to real time, or, --web --lockstep, the cockpit paces the gate (at --speed).
+    watched = args.web or args.foxglove is not None
+    if args.lockstep and not watched:
+        raise CliError("--lockstep: only with --web or --foxglove (a launch is lock-step "
+                       "unless --realtime)")
+    realtime = args.realtime or (watched and not args.lockstep)
     cockpit = args.web  # (lock-step or real time: the gate holds the drones either way)
     speed = _speed(args.speed)
     if realtime and (speed is None or speed > 1.0):
@@ -278,7 +339,7 @@ def launch_main(args: argparse.Namespace) -> Path:
                          coupling=args.coupling, kind=args.controller, local_ids=local,
                          fetch_timeout_s=args.fetch_timeout,
                          stall_timeout_s=args.stall_timeout, plots=not args.no_plots,
-                         topology=args.topology, on_bus=on_bus,
+                         topology=args.topology, on_bus=on_bus if watchers else None,
                          controller_modules=tuple(args.controller_module),
                          steer=Path(args.steer) if args.steer else None,
                          events=Path(args.events) if args.events else None,
@@ -287,6 +348,9 @@ def launch_main(args: argparse.Namespace) -> Path:
         path = launch(opts)
     except LaunchError as exc:
         raise CliError(str(exc)) from None
+    finally:
+        for s in streams:  # (the recording is whole, the Foxglove server stops)
+            s.close()
     status = _print_launch_summary(path)
     if args.web and status != "interrupted":  # Ctrl-C during the run means: all done
         print("the run is over; the view stays up until Ctrl-C "
@@ -602,6 +666,14 @@ def _web_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=0, help="web view port, 0 = free (with --web)")
 
 
+def _foxglove_flags(p: argparse.ArgumentParser, mcap_help: str) -> None:
+    p.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None,
+                   metavar="PORT",
+                   help="stream it live on Foxglove's WebSocket protocol (default port 8765, "
+                        "0: any free one; bound to --host), paced to the clock")
+    p.add_argument("--mcap", default=None, metavar="FILE", help=mcap_help)
+
+
 def _web_token(args: argparse.Namespace) -> str | None:
     """``--web-control token``: a new token, printed (None: open control)."""
     if args.web_control == "token" and not args.web:
@@ -643,6 +715,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fly it live in the web view (viser) with its cockpit (pause, step, "
                         "speed, steering, lose a drone, gusts, shapes), paced to the clock")
     _web_flags(r)
+    _foxglove_flags(r, "export the run there once written (the foxglove extra)")
 
     pp = sub.add_parser("paper", help="reproduce the paper's Table 2 beside its values")
     pp.add_argument("scenario", nargs="?", default="paper_step")
@@ -678,9 +751,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="serve the live view (viser) with its cockpit (pause, step, speed, "
                          "lose a drone, gusts, shapes); paces to real time unless --lockstep")
     la.add_argument("--lockstep", action="store_true",
-                    help="with --web: run lock-step (exact, and any speed) instead of real "
-                         "time")
+                    help="with --web or --foxglove: run lock-step (exact, and with --web any "
+                         "speed) instead of real time")
     _web_flags(la)
+    _foxglove_flags(la, "record the states there while it flies (the foxglove extra)")
     la.add_argument("--out", default=None, help="run directory (default runs/<time>-<name>)")
     la.add_argument("--controller", default=None,
                     help="controller kind (default: the scenario's)")
@@ -815,10 +889,13 @@ def main(argv: list[str] | None = None) -> int:
             _check_kind(args.controller, "--controller")
         if args.command == "run":
             token = _web_token(args)
-            web = (WebRun(args.host, args.port, token, _speed(args.speed), args.paused)
-                   if args.web else None)
+            if args.foxglove is not None or args.mcap:
+                _check_foxglove()
+            live = (LiveRun(args.web, args.foxglove, args.host, args.port, token,
+                            _speed(args.speed), args.paused)
+                    if args.web or args.foxglove is not None else None)
             run_main(args.scenario, args.controller, args.coupling, args.out,
-                     not args.no_plots, args.law, args.steer, args.events, web)
+                     not args.no_plots, args.law, args.steer, args.events, live, args.mcap)
         elif args.command == "paper":
             paper_main(args.scenario, args.json)
         elif args.command == "compare":

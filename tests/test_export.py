@@ -231,3 +231,16 @@ def test_the_shipped_foxglove_layout_plots_what_an_export_writes(run_dir: Path,
         for part in re.findall(r"[^.\[\]]+", field):
             value = value[int(part)] if part.isdigit() else value[part]  # type: ignore[index]
         assert value is None or isinstance(value, int | float), path
+
+
+def test_swarm_run_mcap_writes_the_export_of_the_run(tmp_path: Path) -> None:
+    s = replace(load_scenario(ROOT / "scenarios" / "triangle_wind.toml"), duration_s=1.0)
+    path = tmp_path / "s.toml"
+    path.write_text(scenario_to_toml(s))
+    out = subprocess.run([sys.executable, "-m", "swarm.cli", "run", str(path), "--out",
+                          str(tmp_path / "run"), "--no-plots", "--mcap",
+                          str(tmp_path / "run.mcap")], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert f"{tmp_path / 'run.mcap'}: " in out.stdout
+    got = _decoded(tmp_path / "run.mcap")
+    assert len(got["/tf"]) == len(read_run(tmp_path / "run").arrays["t"])
