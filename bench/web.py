@@ -381,7 +381,8 @@ def main(seconds: float = 20.0, rate: float | None = None, pose_hz: float = 30.0
                 *([] if scenario == SCENARIO else [f"--scenario {scenario}"])]
         result = {"command": f"python bench/web.py {' '.join(args)} --json",
                   "machine": facts(), "seconds": seconds, "repeat": repeat,
-                  "scenario": scenario, "comm_hz": rate or 50.0, "pose_hz": pose_hz,
+                  "scenario": scenario, "drones": n, "comm_hz": rate or 50.0,
+                  "pose_hz": pose_hz,
                   "client": who,
                   "target_view_cpu_fraction_of_one_core": TARGET_CPU_FRACTION,
                   "median": medians,

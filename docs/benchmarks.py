@@ -17,15 +17,16 @@ from pathlib import Path
 import readme_blocks
 
 MEASURED = Path(__file__).resolve().parent / "bench"
-SCRIPTS = ("engine", "env", "distributed", "web", "controllers")
+SCRIPTS = ("engine", "env", "distributed", "web", "controllers", "export")
 MACHINE = ("cores", "platform", "python", "load_average_1min")  # every script's facts
 # What each renderer reads, beside "command" and "machine".
 NEEDS = {
     "engine": ("hover", "triangle_wind", "swarm_run_paper_step_wall_s"),
     "env": ("seconds_per_case", "cases"),
     "distributed": ("seconds", "startup_s", "lockstep"),
-    "web": ("repeat", "seconds", "comm_hz", "pose_hz", "client", "median",
-            "target_view_cpu_fraction_of_one_core"),
+    "web": ("repeat", "seconds", "scenario", "drones", "comm_hz", "pose_hz", "client",
+            "median", "target_view_cpu_fraction_of_one_core"),
+    "export": ("scenario", "drones", "duration_s", "log_hz", "target_s", "foxglove", "ros2"),
     "controllers": ("calls", "repeat", "interpreted_calls", "kinds", "ladrc_over_pd"),
 }
 # The issues' targets, which the blocks hold the figures against.
@@ -172,8 +173,8 @@ def web(r: dict) -> str:
     return "\n\n".join([
         _head("web", r) + f" {r['repeat']} repeat{'s' * (r['repeat'] != 1)} of a "
         f"{r['seconds']:g} s window, each process fresh;"
-        f" states at {r['comm_hz']:g} Hz from each of three drones, poses at "
-        f"{r['pose_hz']:g} Hz, {r['client']}.",
+        f" `{r['scenario']}`: states at {r['comm_hz']:g} Hz from each of its "
+        f"{r['drones']} drones, poses at {r['pose_hz']:g} Hz, {r['client']}.",
         table, traffic, f"Target: the view under {100 * target:g} % of one core{verdict}."])
 
 
@@ -198,9 +199,24 @@ def controllers(r: dict) -> str:
         f"{lp['paper']:.2f}.{mpc}"])
 
 
+def export(r: dict) -> str:
+    rows = [(label, f"{x['median_s']:.2f}",
+             f"{min(x['seconds']):.2f}-{max(x['seconds']):.2f}", _n(x["messages"]),
+             f"{x['bytes'] / 1e6:.1f}")
+            for label, x in (("Foxglove schemas and JSON", r["foxglove"]),
+                             ("ROS 2 (`--ros2`, CDR)", r["ros2"]))]
+    table = _table(("export", "s (median)", "s (range)", "messages", "MB"), rows)
+    worst = max(r["foxglove"]["median_s"], r["ros2"]["median_s"])
+    return "\n\n".join([
+        _head("export", r) + f" `{r['scenario']}`: {r['drones']} drones, "
+        f"{r['duration_s']:g} s logged at {r['log_hz']:g} Hz, each export "
+        f"{len(r['foxglove']['seconds'])} times.",
+        table, f"Target: under {r['target_s']:g} s: {_met(worst < r['target_s'])} in this run."])
+
+
 RENDERERS: dict[str, Callable[[dict], str]] = {
     "engine": engine, "env": env, "distributed": distributed, "web": web,
-    "controllers": controllers}
+    "controllers": controllers, "export": export}
 
 
 def render(script: str, r: dict) -> str:

@@ -244,3 +244,21 @@ def test_swarm_run_mcap_writes_the_export_of_the_run(tmp_path: Path) -> None:
     assert f"{tmp_path / 'run.mcap'}: " in out.stdout
     got = _decoded(tmp_path / "run.mcap")
     assert len(got["/tf"]) == len(read_run(tmp_path / "run").arrays["t"])
+
+
+def test_a_wind_arrow_turns_x_onto_the_wind() -> None:
+    """The scene's arrows are +x turned by ``_towards(d)``: the turn takes +x onto ``d``
+    for any unit ``d``, -x included."""
+    from swarm.analysis.export import _towards
+
+    def turn(q: np.ndarray, v: np.ndarray) -> np.ndarray:  # q v q*, q = (w, x, y, z)
+        w, u = q[0], q[1:]
+        return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+    rng = np.random.default_rng(7)
+    dirs = [*rng.normal(size=(200, 3)), np.array([-1.0, 0.0, 0.0]), np.array([1.0, 0, 0])]
+    for d in dirs:
+        d = d / np.linalg.norm(d)
+        q = np.array(_towards(d))
+        assert np.linalg.norm(q) == pytest.approx(1.0)
+        np.testing.assert_allclose(turn(q, np.array([1.0, 0.0, 0.0])), d, atol=1e-9)

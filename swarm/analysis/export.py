@@ -22,9 +22,10 @@ Topics, under ``/<controller>`` for each run of a compare directory:
 * ``/events``: ``foxglove.Log``, one per event (losses, handovers, steering, faults).
 
 The scenario, the manifest and the metrics go in as attachments. With ``ros2=True``
-the file holds ROS 2 messages instead, CDR-encoded with their definitions (what ``ros2
-bag play`` reads): ``/drone_<id>/pose`` as ``geometry_msgs/msg/PoseStamped``,
-``/drone_<id>/odom`` as ``nav_msgs/msg/Odometry`` and ``/tf`` as ``tf2_msgs/msg/TFMessage``.
+the file holds ROS 2 messages instead, CDR-encoded by rosbags with their definitions
+(the ``ros2`` MCAP profile, what ``ros2 bag play`` reads): ``/drone_<id>/pose`` as
+``geometry_msgs/msg/PoseStamped``, ``/drone_<id>/odom`` as ``nav_msgs/msg/Odometry`` and
+``/tf`` as ``tf2_msgs/msg/TFMessage``.
 """
 
 from __future__ import annotations
@@ -216,27 +217,28 @@ def _num(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def _xyz(v: np.ndarray) -> dict[str, float | None]:
+def _xyz(v: Any) -> dict[str, float | None]:
     return {"x": _num(v[0]), "y": _num(v[1]), "z": _num(v[2])}
 
 
 def _drone_samples(r: RunSeries, j: int) -> Iterator[dict[str, Any]]:
     """Drone column ``j``'s JSON samples, one per logged row."""
-    st, lead = r.state[:, j], r.leader
-    for k in range(len(r.t)):
-        x = st[k]
+    # (plain lists: indexing them costs a fraction of numpy's scalars)
+    cols = [a[:, j].tolist() for a in (r.state, r.reference, r.rotor_speed, r.leso, r.wind)]
+    errs = [a[:, j].tolist() for a in (r.formation, r.tracking, r.spacing)]
+    alive, lead, sat = r.alive[:, j].tolist(), (r.leader == j).tolist(), r.saturation[:, j].tolist()
+    for k, t in enumerate(r.t.tolist()):
+        x, ref, rotor, leso, wind = (c[k] for c in cols)
         yield {
-            "t": float(r.t[k]), "alive": bool(r.alive[k, j]), "leader": bool(lead[k] == j),
-            "position": _xyz(x[0:3]), "velocity": _xyz(x[3:6]),
-            "reference": _xyz(r.reference[k, j]),
+            "t": t, "alive": alive[k], "leader": lead[k],
+            "position": _xyz(x[0:3]), "velocity": _xyz(x[3:6]), "reference": _xyz(ref),
             "attitude": {"pitch": _num(x[6]), "roll": _num(x[7]), "yaw": _num(x[8])},
-            "formation_error_m": _num(r.formation[k, j]),
-            "tracking_error_m": _num(r.tracking[k, j]),
-            "spacing_error_m": _num(r.spacing[k, j]),
-            "rotor_speed_rad_s": [_num(w) for w in r.rotor_speed[k, j]],
-            "leso": dict(zip(("z", "pitch", "roll", "yaw"),
-                             (_num(e) for e in r.leso[k, j]), strict=True)),
-            "wind": _xyz(r.wind[k, j]), "saturation": int(r.saturation[k, j]),
+            "formation_error_m": _num(errs[0][k]), "tracking_error_m": _num(errs[1][k]),
+            "spacing_error_m": _num(errs[2][k]),
+            "rotor_speed_rad_s": [_num(w) for w in rotor],
+            "leso": {"z": _num(leso[0]), "pitch": _num(leso[1]), "roll": _num(leso[2]),
+                     "yaw": _num(leso[3])},
+            "wind": _xyz(wind), "saturation": sat[k],
         }
 
 
@@ -288,7 +290,7 @@ def _write_foxglove(runs: list[RunSeries], tmp: Path, epoch: int) -> dict[str, i
     try:
         for r in runs:
             p = r.prefix
-            stamps = [_stamp(epoch, float(t)) for t in r.t]
+            stamps = [_stamp(epoch, t) for t in r.t.tolist()]
             ts = [m.Timestamp(sec=s // NS, nsec=s % NS) for s in stamps]
             names = [f"drone_{int(d)}" for d in r.ids]
             tf = ch.FrameTransformsChannel(f"{p}/tf", context=ctx)
@@ -297,14 +299,14 @@ def _write_foxglove(runs: list[RunSeries], tmp: Path, epoch: int) -> dict[str, i
                                  message_encoding="json", context=ctx) for nm in names]
             swarm = fg.Channel(f"{p}/swarm/series", schema=swarm_schema,
                                message_encoding="json", context=ctx)
-            pos, q = r.state[:, :, 0:3], r.quat
+            pos, q, alive = r.state[:, :, 0:3].tolist(), r.quat.tolist(), r.alive.tolist()
             for k, stamp in enumerate(stamps):
                 frames = []
                 for j, nm in enumerate(names):
-                    if not r.alive[k, j]:
+                    if not alive[k][j]:
                         continue
-                    x, y, z = (float(v) for v in pos[k, j])
-                    w, qx, qy, qz = (float(v) for v in q[k, j])
+                    x, y, z = pos[k][j]
+                    w, qx, qy, qz = q[k][j]
                     frames.append(m.FrameTransform(
                         timestamp=ts[k], parent_frame_id="world", child_frame_id=nm,
                         translation=m.Vector3(x=x, y=y, z=z),
@@ -409,82 +411,100 @@ def _scene(m: Any, r: RunSeries, k: int, stamp: Any) -> Any:
 
 
 def _towards(d: np.ndarray) -> tuple[float, float, float, float]:
-    """The quaternion (w, x, y, z) that turns +x onto the unit vector ``d``."""
-    x = np.array([1.0, 0.0, 0.0])
-    c = float(np.dot(x, d))
-    if c < -1 + 1e-9:
-        return (0.0, 0.0, 0.0, 1.0)  # (half a turn about z)
-    axis = np.cross(x, d)
-    w = 1.0 + c
-    norm = math.sqrt(w * w + float(axis @ axis))
-    return (w / norm, *(float(v) / norm for v in axis))  # type: ignore[return-value]
+    """The quaternion (w, x, y, z) that turns +x onto the unit vector ``d``: about
+    ``x cross d = (0, -dz, dy)`` by the angle between them (half-angle form)."""
+    dx, dy, dz = (float(v) for v in d)
+    w = 1.0 + dx
+    if w < 1e-9:
+        return (0.0, 0.0, 0.0, 1.0)  # (d = -x: half a turn about z)
+    norm = math.sqrt(w * w + dy * dy + dz * dz)
+    return (w / norm, 0.0, -dz / norm, dy / norm)
 
 
 # ----------------------------------------------------------------------------- ROS 2
 ROS2_TYPES = ("geometry_msgs/msg/PoseStamped", "nav_msgs/msg/Odometry", "tf2_msgs/msg/TFMessage")
 
 
-def _body_twist(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A state's velocity and angular velocity in its body frame, as ``nav_msgs/Odometry``
-    gives them (in ``child_frame_id``): ``R^T v`` with ``R = Rz(psi) Ry(theta) Rx(phi)``,
-    and the body rates of the ZYX Euler rates."""
-    th, ph, ps, dth, dph, dps = x[6], x[7], x[8], x[9], x[10], x[11]
-    ct, st, cf, sf, cp, sp = (math.cos(th), math.sin(th), math.cos(ph), math.sin(ph),
-                              math.cos(ps), math.sin(ps))
-    rot = np.array([[cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-                    [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-                    [-st, ct * sf, ct * cf]])
-    rates = np.array([dph - dps * st, dth * cf + dps * ct * sf, -dth * sf + dps * ct * cf])
-    return rot.T @ x[3:6], rates
+def body_twist(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """States' velocities and angular velocities in their body frames, as
+    ``nav_msgs/Odometry`` gives them (in ``child_frame_id``): ``R^T v`` with ``R = Rz(psi)
+    Ry(theta) Rx(phi)``, and the body rates of the ZYX Euler rates. ``state (..., 12)``;
+    returns two ``(..., 3)``."""
+    th, ph, ps = state[..., 6], state[..., 7], state[..., 8]
+    dth, dph, dps = state[..., 9], state[..., 10], state[..., 11]
+    ct, st, cf, sf, cp, sp = np.cos(th), np.sin(th), np.cos(ph), np.sin(ph), np.cos(ps), np.sin(ps)
+    rot = np.stack([np.stack([cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf], -1),
+                    np.stack([sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf], -1),
+                    np.stack([-st, ct * sf, ct * cf], -1)], -2)  # (..., 3, 3)
+    rates = np.stack([dph - dps * st, dth * cf + dps * ct * sf, -dth * sf + dps * ct * cf], -1)
+    return np.einsum("...ji,...j->...i", rot, state[..., 3:6]), rates
 
 
 def _write_ros2(runs: list[RunSeries], tmp: Path, epoch: int) -> dict[str, int]:
     try:
-        from mcap_ros2.writer import Writer
+        from mcap.writer import Writer
         from rosbags.typesys import Stores, get_typestore
     except ImportError:
-        raise ExportError(f"swarm export --mcap --ros2 needs mcap-ros2-support and rosbags: "
+        raise ExportError(f"swarm export --mcap --ros2 needs mcap and rosbags: "
                           f"{FOXGLOVE_EXTRA}") from None
-    store = get_typestore(Stores.ROS2_HUMBLE)  # (the message definitions, as ROS 2 ships them)
+    store = get_typestore(Stores.ROS2_HUMBLE)  # (the types and definitions ROS 2 ships)
+    ty = store.types
+    time_t, header_t = ty["builtin_interfaces/msg/Time"], ty["std_msgs/msg/Header"]
+    point_t, quat_t, vec_t = (ty["geometry_msgs/msg/Point"], ty["geometry_msgs/msg/Quaternion"],
+                              ty["geometry_msgs/msg/Vector3"])
+    pose_t, posed_t = ty["geometry_msgs/msg/Pose"], ty["geometry_msgs/msg/PoseStamped"]
+    odom_t, tf_t = ty["nav_msgs/msg/Odometry"], ty["tf2_msgs/msg/TFMessage"]
+    zeros = np.zeros(36)
     counts: dict[str, int] = {}
     with tmp.open("wb") as f:
         writer = Writer(f)
-        schemas = {name: writer.register_msgdef(name, store.generate_msgdef(
-            name, ros_version=2)[0]) for name in ROS2_TYPES}
+        writer.start(profile="ros2", library="ladrc-swarm (rosbags CDR)")
+        schemas = {name: writer.register_schema(
+            name=name, encoding="ros2msg",
+            data=store.generate_msgdef(name, ros_version=2)[0].encode()) for name in ROS2_TYPES}
+        channels: dict[str, int] = {}
+
+        def put(topic: str, name: str, msg: Any, stamp: int) -> None:
+            if topic not in channels:
+                channels[topic] = writer.register_channel(topic=topic, message_encoding="cdr",
+                                                          schema_id=schemas[name])
+            writer.add_message(channel_id=channels[topic], log_time=stamp, publish_time=stamp,
+                               data=bytes(store.serialize_cdr(msg, name)))
+            counts[topic] = counts.get(topic, 0) + 1
+
         for r in runs:
             p = r.prefix
             names = [f"drone_{int(d)}" for d in r.ids]
-            pos, q = r.state[:, :, 0:3], r.quat
-            for k, t in enumerate(r.t):
-                stamp = _stamp(epoch, float(t))
-                time_msg = {"sec": stamp // NS, "nanosec": stamp % NS}
+            # (plain lists: indexing them costs a fraction of numpy's scalars)
+            pos, q, alive = r.state[:, :, 0:3].tolist(), r.quat.tolist(), r.alive.tolist()
+            vb, om = (a.tolist() for a in body_twist(r.state))
+            for k, t in enumerate(r.t.tolist()):
+                stamp = _stamp(epoch, t)
+                header = header_t(stamp=time_t(sec=stamp // NS, nanosec=stamp % NS),
+                                  frame_id="world")
                 transforms = []
                 for j, nm in enumerate(names):
-                    if not r.alive[k, j]:
+                    if not alive[k][j]:
                         continue
-                    x, y, z = (float(v) for v in pos[k, j])
-                    w, qx, qy, qz = (float(v) for v in q[k, j])
-                    point = {"x": x, "y": y, "z": z}
-                    quat = {"x": qx, "y": qy, "z": qz, "w": w}
-                    header = {"stamp": time_msg, "frame_id": "world"}
-                    writer.write_message(f"{p}/{nm}/pose", schemas[ROS2_TYPES[0]], {
-                        "header": header, "pose": {"position": point, "orientation": quat}},
-                        log_time=stamp, publish_time=stamp)
-                    v, om = _body_twist(r.state[k, j])
-                    writer.write_message(f"{p}/{nm}/odom", schemas[ROS2_TYPES[1]], {
-                        "header": header, "child_frame_id": nm,
-                        "pose": {"pose": {"position": point, "orientation": quat},
-                                 "covariance": [0.0] * 36},
-                        "twist": {"twist": {"linear": _xyz(v), "angular": _xyz(om)},
-                                  "covariance": [0.0] * 36}},
-                        log_time=stamp, publish_time=stamp)
-                    transforms.append({"header": header, "child_frame_id": nm, "transform": {
-                        "translation": point, "rotation": quat}})
-                    for topic in (f"{p}/{nm}/pose", f"{p}/{nm}/odom"):
-                        counts[topic] = counts.get(topic, 0) + 1
-                writer.write_message(f"{p}/tf", schemas[ROS2_TYPES[2]],
-                                     {"transforms": transforms}, log_time=stamp,
-                                     publish_time=stamp)
-                counts[f"{p}/tf"] = counts.get(f"{p}/tf", 0) + 1
+                    x, y, z = pos[k][j]
+                    w, qx, qy, qz = q[k][j]
+                    quat = quat_t(x=qx, y=qy, z=qz, w=w)
+                    pose = pose_t(position=point_t(x=x, y=y, z=z), orientation=quat)
+                    put(f"{p}/{nm}/pose", ROS2_TYPES[0], posed_t(header=header, pose=pose), stamp)
+                    (vx, vy, vz), (wx, wy, wz) = vb[k][j], om[k][j]
+                    twist = ty["geometry_msgs/msg/Twist"](linear=vec_t(x=vx, y=vy, z=vz),
+                                                          angular=vec_t(x=wx, y=wy, z=wz))
+                    put(f"{p}/{nm}/odom", ROS2_TYPES[1], odom_t(
+                        header=header, child_frame_id=nm,
+                        pose=ty["geometry_msgs/msg/PoseWithCovariance"](pose=pose,
+                                                                        covariance=zeros),
+                        twist=ty["geometry_msgs/msg/TwistWithCovariance"](twist=twist,
+                                                                          covariance=zeros)),
+                        stamp)
+                    transforms.append(ty["geometry_msgs/msg/TransformStamped"](
+                        header=header, child_frame_id=nm,
+                        transform=ty["geometry_msgs/msg/Transform"](
+                            translation=vec_t(x=x, y=y, z=z), rotation=quat)))
+                put(f"{p}/tf", ROS2_TYPES[2], tf_t(transforms=transforms), stamp)
         writer.finish()
     return counts
