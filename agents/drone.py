@@ -51,7 +51,14 @@ from swarm.formation.consensus import Coupling
 from swarm.formation.references import References, as_told
 from swarm.formation.steering import Steering, SteerStats, check
 from swarm.link.agent_flags import DroneExit, add_agent_arguments
-from swarm.link.lockstep import KEEP_SENT, RESEND_S, StateInbox, recipients, wait_turn
+from swarm.link.lockstep import (
+    KEEP_SENT,
+    RESEND_S,
+    StateInbox,
+    ahead_limit,
+    recipients,
+    wait_turn,
+)
 from swarm.link.messages import (
     Command,
     ControlMessage,
@@ -140,7 +147,8 @@ class Drone:
         # only the states addressed to this drone (its neighbours' and everyone's last).
         feed = (bus.tick_feed(keep=self.wants) if opts.star
                 else bus.state_feed(for_id=opts.drone_id))
-        self.inbox = StateInbox(feed=feed)
+        self.inbox = StateInbox(feed=feed, ahead_limit=None if opts.realtime
+                                else ahead_limit(len(self.ids)))
         self.controls: queue.SimpleQueue[ControlMessage] = queue.SimpleQueue()
         self.lost_q: queue.SimpleQueue[int] = queue.SimpleQueue()
         (self.folder / "events.jsonl").unlink(missing_ok=True)
@@ -465,6 +473,7 @@ class Drone:
                 return None
 
     def gather_realtime(self, tick: int, wall0: float) -> dict[int, StateMessage]:
+        self.inbox.discard_before(tick)  # (real time reads the newest: keep no older tick)
         period = 1.0 / self.s.comm_hz
         due = wall0 + tick * period
         now = time.time()
@@ -588,7 +597,10 @@ class Drone:
         summary = {"exit_code": code, "ticks": self.set.step // self.s.comm_every,
                    "steps": self.set.step, "saturated_steps": int(self.set.sat_steps[0]),
                    "bus": dataclasses.asdict(self.bus.stats),
-                   "dropped_stale": self.inbox.dropped_stale, "crashes": self.set.crashes(),
+                   "dropped_stale": self.inbox.dropped_stale,
+                   "conflicting_states": self.inbox.conflicting,
+                   "states_too_far_ahead": self.inbox.too_far_ahead,
+                   "crashes": self.set.crashes(),
                    "message_delay_s": self.delay.summary(),
                    "staleness_s": self.staleness.summary(), **self.stats,
                    "steering": {**(self.pilot.stats.as_dict() if self.pilot else {}),

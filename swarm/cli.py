@@ -405,6 +405,14 @@ def _print_launch_summary(path: Path) -> str:
         if ev["kind"] in ("stall", "interrupted", "killed"):
             print(f"  event: {ev['kind']} drone {ev.get('drone_id')} at t={ev.get('t')}: "
                   f"{ev.get('detail')}")
+    refused = man.get("refused_states") or {}
+    if refused.get("conflicting") or refused.get("too_far_ahead"):
+        who = ", ".join(f"drone {i}: {v['conflicting']} + {v['too_far_ahead']}"
+                        for i, v in refused.get("by_drone", {}).items())
+        print(f"  refused states: {refused['conflicting']} conflicting (a sender's tick said "
+              f"twice, differently), {refused['too_far_ahead']} too far ahead of the "
+              f"barrier ({who}); no honest drone sends these: a rogue publisher? "
+              "(the bus has no access control)")
     if man.get("faults"):
         print(f"  survivors: RMS formation error {_metres(m['rms_formation_error_m'])}, max "
               f"{_metres(m['max_formation_error_m'])} (against the current leader)")

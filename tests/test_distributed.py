@@ -120,6 +120,9 @@ def _launch_shipped(name: str, tmp_path: Path):
     a, b = run.arrays["state"][..., 0:3], ref.logs.state[..., 0:3]
     np.testing.assert_array_equal(np.isnan(a), np.isnan(b))  # (the lost drones' ends)
     assert np.nanmax(np.abs(a - b)) <= 1e-9
+    # (honest drones send nothing an inbox refuses: no conflicting tick, none too far on)
+    assert run.manifest["refused_states"] == {"conflicting": 0, "too_far_ahead": 0,
+                                              "by_drone": {}}
     return run, ref, out
 
 
@@ -823,3 +826,33 @@ def test_the_cockpit_pauses_a_real_time_launch_without_a_catch_up(tmp_path):
     row = seen["lose"].tick * s.comm_every // s.log_every
     alive = np.isfinite(run.arrays["state"][:, -1, 0])
     assert alive[:row].all() and not alive[row + 1:].any()
+
+
+def test_a_rogue_publisher_s_states_are_refused_counted_and_reported(tmp_path):
+    """Without --tls anyone who reaches the hub can publish in a drone's name. Valid
+    states in the leader's name, 3 m off, for ticks ahead of the real ones, sent in
+    bursts while a lock-step launch flies: each follower refuses the second state of a
+    tick that says something else and any past the ahead limit, counts them, and the
+    launcher's summary and manifest report them."""
+    s = load_scenario(scenario_file(tmp_path, 6.0))
+    path = tmp_path / "scenario.toml"
+    launch = Launch(path, tmp_path / "run")
+    lead = s.formation.leader
+    followers = tuple(d for d in s.drone_ids if d != lead)
+    with ZenohBus(launch.run_id, Endpoints(connect=(launch.hub,))) as rogue:
+        wait_until(lambda: rogue.alive_ids() >= set(s.drone_ids), 120.0, "the drones")
+        x = np.zeros(12)
+        x[0:3] = np.add(s.drones[s.leader_index].initial_position_m, [0.0, 3.0, 0.0])
+        bursts = 0
+        while launch.proc.poll() is None and bursts < 400:
+            for tick in range(0, s.steps // s.comm_every, 2):
+                rogue.publish_state(StateMessage(launch.run_id, lead, tick, tick / s.comm_hz,
+                                                 x, np.zeros(4), x[0:3], np.full(4, 400.0),
+                                                 flags=1), to=followers)
+            bursts += 1
+    out = launch.finish()
+    refused = read_run(tmp_path / "run").manifest["refused_states"]
+    assert refused["conflicting"] + refused["too_far_ahead"] > 0, refused
+    assert set(refused["by_drone"]) <= {str(d) for d in followers}
+    assert f"refused states: {refused['conflicting']} conflicting" in out
+    assert "a rogue publisher?" in out

@@ -570,6 +570,31 @@ def test_inbox_drops_old_ticks_and_keeps_latest() -> None:
     assert inbox.latest(2) is not None and inbox.latest(9) is None
 
 
+def test_inbox_refuses_what_no_honest_drone_sends() -> None:
+    """A second state of a sender and tick that says something else is counted and
+    dropped (the first stands; a re-send of the same is no conflict), and one past the
+    ahead limit is counted and dropped before it can tell how far its sender is."""
+    from swarm.link.lockstep import SLACK_TICKS, ahead_limit
+
+    assert ahead_limit(2) == SLACK_TICKS + 1 and ahead_limit(12) == 11 * SLACK_TICKS + 1
+    inbox = StateInbox(ahead_limit=ahead_limit(3))
+    first = state("r", 1, tick=2)
+    inbox.put(first)
+    inbox.put(replace(first, flags=Flags.RESEND))  # the same again: fine
+    lie = replace(first, state=np.full(12, 9.0))
+    inbox.put(lie)
+    got = inbox.wait_for(2, {1}, deadline_s=0.0)
+    assert replace(got.messages[1], flags=0) == first and inbox.conflicting == 1
+    far = 2 + ahead_limit(3)
+    inbox.put(state("r", 1, tick=far))  # just within: an honest drone may be there
+    inbox.put(state("r", 1, tick=far + 1))  # past it
+    assert inbox.ticks() == [2, far] and inbox.too_far_ahead == 1
+    assert inbox.latest(1).msg.tick == far
+    loose = StateInbox()  # real time: no limit
+    loose.put(state("r", 1, tick=10_000))
+    assert loose.ticks() == [10_000] and loose.too_far_ahead == 0
+
+
 def test_inbox_waits_for_paced_drones_to_come_within_the_slack() -> None:
     inbox = StateInbox()
     inbox.put(state("r", 1, tick=10))

@@ -48,7 +48,8 @@ from swarm.formation.slots import world_offsets
 from swarm.model.dynamics import quat_wxyz_from_euler
 from swarm.scenario import Scenario
 
-__all__ = ["SCENE_HZ", "ExportError", "RunSeries", "export_mcap", "runs_of"]
+__all__ = ["SCENE_HZ", "ExportError", "RunSeries", "export_mcap", "json_attitude", "json_leso",
+           "json_number", "json_xyz", "runs_of"]
 
 SCENE_HZ = 10.0  # the scene's rate at most [Hz] (poses and series go at the log rate)
 FOXGLOVE_EXTRA = "pip install 'ladrc-swarm[foxglove]'"
@@ -213,12 +214,25 @@ def _stamp(epoch: int, t: float) -> int:
     return epoch + round(t * NS)
 
 
-def _num(x: float) -> float | None:
+def json_number(x: float) -> float | None:
+    """A number for a JSON message: None for NaN or an infinity (strict JSON)."""
     return float(x) if math.isfinite(x) else None
 
 
-def _xyz(v: Any) -> dict[str, float | None]:
-    return {"x": _num(v[0]), "y": _num(v[1]), "z": _num(v[2])}
+def json_xyz(v: Any) -> dict[str, float | None]:
+    """A 3-vector for a JSON message (:func:`json_number` each)."""
+    return {"x": json_number(v[0]), "y": json_number(v[1]), "z": json_number(v[2])}
+
+
+def json_attitude(x: Any) -> dict[str, float | None]:
+    """A state's ``(12,)`` attitude for a JSON message [rad]."""
+    return {"pitch": json_number(x[6]), "roll": json_number(x[7]), "yaw": json_number(x[8])}
+
+
+def json_leso(e: Any) -> dict[str, float | None]:
+    """The LESOs' ``(4,)`` total-disturbance estimates for a JSON message."""
+    return {"z": json_number(e[0]), "pitch": json_number(e[1]), "roll": json_number(e[2]),
+            "yaw": json_number(e[3])}
 
 
 def _drone_samples(r: RunSeries, j: int) -> Iterator[dict[str, Any]]:
@@ -226,19 +240,18 @@ def _drone_samples(r: RunSeries, j: int) -> Iterator[dict[str, Any]]:
     # (plain lists: indexing them costs a fraction of numpy's scalars)
     cols = [a[:, j].tolist() for a in (r.state, r.reference, r.rotor_speed, r.leso, r.wind)]
     errs = [a[:, j].tolist() for a in (r.formation, r.tracking, r.spacing)]
-    alive, lead, sat = r.alive[:, j].tolist(), (r.leader == j).tolist(), r.saturation[:, j].tolist()
+    alive, lead = r.alive[:, j].tolist(), (r.leader == j).tolist()
+    sat = r.saturation[:, j].tolist()
     for k, t in enumerate(r.t.tolist()):
         x, ref, rotor, leso, wind = (c[k] for c in cols)
         yield {
-            "t": t, "alive": alive[k], "leader": lead[k],
-            "position": _xyz(x[0:3]), "velocity": _xyz(x[3:6]), "reference": _xyz(ref),
-            "attitude": {"pitch": _num(x[6]), "roll": _num(x[7]), "yaw": _num(x[8])},
-            "formation_error_m": _num(errs[0][k]), "tracking_error_m": _num(errs[1][k]),
-            "spacing_error_m": _num(errs[2][k]),
-            "rotor_speed_rad_s": [_num(w) for w in rotor],
-            "leso": {"z": _num(leso[0]), "pitch": _num(leso[1]), "roll": _num(leso[2]),
-                     "yaw": _num(leso[3])},
-            "wind": _xyz(wind), "saturation": sat[k],
+            "t": t, "alive": alive[k], "leader": lead[k], "position": json_xyz(x[0:3]),
+            "velocity": json_xyz(x[3:6]), "reference": json_xyz(ref),
+            "attitude": json_attitude(x), "formation_error_m": json_number(errs[0][k]),
+            "tracking_error_m": json_number(errs[1][k]),
+            "spacing_error_m": json_number(errs[2][k]),
+            "rotor_speed_rad_s": [json_number(w) for w in rotor], "leso": json_leso(leso),
+            "wind": json_xyz(wind), "saturation": sat[k],
         }
 
 
@@ -250,9 +263,9 @@ def _swarm_samples(r: RunSeries) -> Iterator[dict[str, Any]]:
         f, tr = r.formation[k, followers], r.tracking[k, r.alive[k]]
         yield {"t": float(r.t[k]), "leader_id": int(r.ids[lead]) if lead >= 0 else -1,
                "alive": int(r.alive[k].sum()),
-               "rms_formation_error_m": _num(math.sqrt(float(np.mean(f ** 2))))
+               "rms_formation_error_m": json_number(math.sqrt(float(np.mean(f ** 2))))
                if f.size and np.isfinite(f).all() else None,
-               "rms_tracking_error_m": _num(math.sqrt(float(np.mean(tr ** 2))))
+               "rms_tracking_error_m": json_number(math.sqrt(float(np.mean(tr ** 2))))
                if tr.size else None}
 
 

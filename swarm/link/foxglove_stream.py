@@ -13,14 +13,22 @@ in an export: the run's start epoch plus the state's simulated time.
 from __future__ import annotations
 
 import json
-import math
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-from swarm.analysis.export import DRONE_SAMPLE, FOXGLOVE_EXTRA, NS, ExportError
+from swarm.analysis.export import (
+    DRONE_SAMPLE,
+    FOXGLOVE_EXTRA,
+    NS,
+    ExportError,
+    json_attitude,
+    json_leso,
+    json_number,
+    json_xyz,
+)
 from swarm.link.messages import Flags, StateMessage
 from swarm.link.transport import Bus
 from swarm.model.dynamics import quat_wxyz_from_euler
@@ -29,14 +37,6 @@ from swarm.scenario import Scenario
 __all__ = ["FoxgloveStream"]
 
 _LEADER = int(Flags.LEADER)
-
-
-def _num(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
-
-
-def _xyz(v: np.ndarray) -> dict[str, float | None]:
-    return {"x": _num(v[0]), "y": _num(v[1]), "z": _num(v[2])}
 
 
 class FoxgloveStream:
@@ -121,13 +121,12 @@ class FoxgloveStream:
                 orientation=m.Quaternion(x=qx, y=qy, z=qz, w=w))), log_time=stamp)
             self._series[d].log({
                 "t": float(msg.t), "alive": not msg.flags & Flags.CRASHED,
-                "leader": bool(msg.flags & _LEADER), "position": _xyz(x[0:3]),
-                "velocity": _xyz(x[3:6]), "reference": _xyz(ref),
-                "attitude": {"pitch": _num(x[6]), "roll": _num(x[7]), "yaw": _num(x[8])},
-                "tracking_error_m": _num(float(np.linalg.norm(x[0:3] - ref))),
-                "rotor_speed_rad_s": [_num(v) for v in msg.rotor_speed],
-                "leso": dict(zip(("z", "pitch", "roll", "yaw"),
-                                 (_num(v) for v in msg.disturbance), strict=True))},
+                "leader": bool(msg.flags & _LEADER), "position": json_xyz(x[0:3]),
+                "velocity": json_xyz(x[3:6]), "reference": json_xyz(ref),
+                "attitude": json_attitude(x),
+                "tracking_error_m": json_number(float(np.linalg.norm(x[0:3] - ref))),
+                "rotor_speed_rad_s": [json_number(v) for v in msg.rotor_speed],
+                "leso": json_leso(msg.disturbance)},
                 log_time=stamp)
             self.logged += 1
 

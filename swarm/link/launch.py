@@ -348,7 +348,8 @@ def launch(opts: LaunchOptions) -> Path:
             write_run(result, out, plots=opts.plots, engine="distributed", events=[],
                       alive=np.isfinite(result.logs.state[:, :, 0]), run_id=run_id,
                       status=status, realtime=opts.realtime,
-                      drones=_drone_summaries(out, ids), wall_s=time.time() - wall0,
+                      drones=(drones := _drone_summaries(out, ids)),
+                      refused_states=refused_states(drones), wall_s=time.time() - wall0,
                       stats={"received": rec.received}, faults=faults,
                       remote_logs=remote_logs, kernels_s=kernels_s, startup_s=startup_s)
     return out
@@ -595,9 +596,27 @@ def gather(run_dir: Path, folders: Iterable[Path], plots: bool = True) -> list[i
     extra["remote_logs"] = {**man.get("remote_logs", {}),
                             **{str(i): "gathered" for i in merged}}
     extra["drones"] = _drone_summaries(run_dir, s.drone_ids)
+    extra["refused_states"] = refused_states(extra["drones"])
     write_run(result, run_dir, plots=plots, engine=man.get("engine", "distributed"),
               events=[], **extra)
     return merged
+
+
+def refused_states(drones: dict[str, object]) -> dict[str, object]:
+    """What the drones' inboxes refused (:class:`swarm.link.lockstep.StateInbox`), from
+    their summaries: ``conflicting`` (a second state of a sender and tick that said
+    something else) and ``too_far_ahead`` (a tick past what any honest sender reaches),
+    in all and by drone. No honest drone sends either: on a bus without access control
+    they are what a rogue publisher leaves."""
+    by: dict[str, dict[str, int]] = {}
+    for i, d in drones.items():
+        if isinstance(d, dict):
+            got = {"conflicting": int(d.get("conflicting_states", 0)),
+                   "too_far_ahead": int(d.get("states_too_far_ahead", 0))}
+            if any(got.values()):
+                by[i] = got
+    return {"conflicting": sum(v["conflicting"] for v in by.values()),
+            "too_far_ahead": sum(v["too_far_ahead"] for v in by.values()), "by_drone": by}
 
 
 def _drone_summaries(out: Path, ids: tuple[int, ...]) -> dict[str, object]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable
+from dataclasses import replace
 from typing import NamedTuple
 
 from swarm.link.messages import Flags, StateMessage
@@ -31,6 +32,7 @@ __all__ = [
     "Gathered",
     "Received",
     "StateInbox",
+    "ahead_limit",
     "recipients",
     "wait_turn",
 ]
@@ -39,6 +41,20 @@ RESEND_S = 0.05  # re-send the recent states when a drone waits this long [s]
 SLACK_TICKS = 8  # how many ticks a drone may run ahead of its listeners
 PACE_TICKS = 4  # a talker that does not read a drone hears from it every this many ticks
 KEEP_SENT = SLACK_TICKS + PACE_TICKS + 2  # the states re-sent: any a listener may lack
+
+
+def ahead_limit(n_drones: int) -> int:
+    """How many ticks past a drone's own a lock-step state can be: each drone runs at
+    most ``SLACK_TICKS`` ahead of its listeners, so across a graph of ``n_drones`` at
+    most that many times ``n_drones - 1`` (a last state goes to every drone), and one
+    more for a state sent before its sender waits. No honest sender goes beyond."""
+    return SLACK_TICKS * max(n_drones - 1, 1) + 1
+
+
+def _same_state(a: StateMessage, b: StateMessage) -> bool:
+    """Whether two states of one sender and tick say the same (a re-send is flagged)."""
+    return a == b or replace(a, flags=a.flags & ~Flags.RESEND) == replace(
+        b, flags=b.flags & ~Flags.RESEND)
 
 
 class Gathered(NamedTuple):
@@ -69,24 +85,38 @@ class StateInbox:
     dropped as they are filed, so memory is bounded by the ticks the other drones are
     ahead. Real-time mode reads :meth:`latest`.
 
+    A state no honest drone sends is counted and dropped, never used: a second one of a
+    sender and tick that says something else (the first stands), and, with
+    ``ahead_limit``, one for a tick more than that many past the tick waited for (see
+    :func:`ahead_limit`). Anyone who reaches an unauthenticated bus can publish them.
+
     Args:
         ids: if given, only these drones' messages are kept (the neighbours).
         feed: where the states come from (default: a new :class:`QueueFeed`).
+        ahead_limit: ticks past the one waited for beyond which a state is refused
+            (lock-step; None: no limit, as in real time, where senders are not held).
     """
 
-    def __init__(self, ids: Iterable[int] | None = None, feed: Feed | None = None) -> None:
+    def __init__(self, ids: Iterable[int] | None = None, feed: Feed | None = None,
+                 ahead_limit: int | None = None) -> None:
         self._ids = None if ids is None else frozenset(ids)
         self._feed = QueueFeed() if feed is None else feed
+        self._ahead_limit = ahead_limit
         self._by_tick: dict[int, dict[int, StateMessage]] = {}
         self._latest: dict[int, Received] = {}
         self._floor = 0
         self.dropped_stale = 0
         """Messages that came too late to be of use: for a tick already passed, and not
         their sender's newest (that one still tells how far the sender is)."""
+        self.conflicting = 0
+        """States of a sender and tick already filed that said something else (dropped)."""
+        self.too_far_ahead = 0
+        """States for a tick past ``ahead_limit`` (dropped)."""
 
     def put(self, msg: StateMessage) -> None:
         """Queue ``msg`` (any thread; only with the default :class:`QueueFeed`). When
-        filed, a repeat of the same drone and tick replaces the earlier one."""
+        filed, a repeat of the same drone and tick replaces the earlier one (one that
+        says something else is refused, above)."""
         if not isinstance(self._feed, QueueFeed):
             raise TypeError("put() feeds the default QueueFeed; this inbox reads its own")
         self._feed.put(msg)
@@ -98,6 +128,13 @@ class StateInbox:
 
     def _file(self, msg: StateMessage, received_at: float) -> None:
         if self._ids is not None and msg.drone_id not in self._ids:
+            return
+        if self._ahead_limit is not None and msg.tick > self._floor + self._ahead_limit:
+            self.too_far_ahead += 1
+            return
+        filed = self._by_tick.get(msg.tick, {}).get(msg.drone_id)
+        if filed is not None and not _same_state(filed, msg):
+            self.conflicting += 1
             return
         prev = self._latest.get(msg.drone_id)
         newest = prev is None or msg.tick > prev.msg.tick
