@@ -225,13 +225,12 @@ def _foxglove_stream(bus: Any, scenario: Scenario, port: int | None, host: str,
 
 def _check_foxglove() -> None:
     """The foxglove extra is there, or a one-line error (before anything flies)."""
-    try:
-        import foxglove  # noqa: F401
-    except ImportError:
-        from swarm.analysis.export import FOXGLOVE_EXTRA
+    from swarm.analysis.export import ExportError, foxglove_sdk
 
-        raise CliError(f"--foxglove and --mcap need the Foxglove SDK: {FOXGLOVE_EXTRA}"
-                       ) from None
+    try:
+        foxglove_sdk("--foxglove and --mcap")
+    except ExportError as exc:
+        raise CliError(str(exc)) from None
 
 
 def paper_main(scenario_path: str, as_json: bool) -> dict:

@@ -201,7 +201,7 @@ def test_export_refuses_what_is_not_a_run_and_leaves_no_file(tmp_path: Path,
     from swarm.analysis import export
 
     with pytest.raises(ExportError, match=r"pip install 'ladrc-swarm\[foxglove\]'"):
-        export._foxglove()
+        export.foxglove_sdk()
 
 
 def test_the_shipped_foxglove_layout_plots_what_an_export_writes(run_dir: Path,

@@ -48,8 +48,8 @@ from swarm.formation.slots import world_offsets
 from swarm.model.dynamics import quat_wxyz_from_euler
 from swarm.scenario import Scenario
 
-__all__ = ["SCENE_HZ", "ExportError", "RunSeries", "export_mcap", "json_attitude", "json_leso",
-           "json_number", "json_xyz", "runs_of"]
+__all__ = ["SCENE_HZ", "ExportError", "RunSeries", "export_mcap", "foxglove_sdk",
+           "json_attitude", "json_leso", "json_number", "json_xyz", "runs_of"]
 
 SCENE_HZ = 10.0  # the scene's rate at most [Hz] (poses and series go at the log rate)
 FOXGLOVE_EXTRA = "pip install 'ladrc-swarm[foxglove]'"
@@ -275,17 +275,18 @@ def _scene_rows(r: RunSeries) -> np.ndarray:
     return np.arange(0, len(r.t), max(1, round(1.0 / (SCENE_HZ * dt))))
 
 
-def _foxglove() -> Any:
+def foxglove_sdk(what: str = "swarm export --mcap") -> Any:
+    """The Foxglove SDK's module, or an :class:`ExportError` in one line: ``what`` needs
+    it, and how to install it."""
     try:
         import foxglove
     except ImportError:
-        raise ExportError(f"swarm export --mcap needs the Foxglove SDK: {FOXGLOVE_EXTRA}"
-                          ) from None
+        raise ExportError(f"{what} needs the Foxglove SDK: {FOXGLOVE_EXTRA}") from None
     return foxglove
 
 
 def _write_foxglove(runs: list[RunSeries], tmp: Path, epoch: int) -> dict[str, int]:
-    fg = _foxglove()
+    fg = foxglove_sdk()
     from foxglove import channels as ch
     from foxglove import messages as m
 

@@ -21,9 +21,8 @@ import numpy as np
 
 from swarm.analysis.export import (
     DRONE_SAMPLE,
-    FOXGLOVE_EXTRA,
     NS,
-    ExportError,
+    foxglove_sdk,
     json_attitude,
     json_leso,
     json_number,
@@ -60,13 +59,8 @@ class FoxgloveStream:
     def __init__(self, bus: Bus, scenario: Scenario, *, port: int | None = None,
                  host: str = "127.0.0.1", mcap: Path | None = None, monitor: bool = False,
                  epoch_ns: int | None = None) -> None:
-        try:
-            import foxglove
-            from foxglove import channels as ch
-            from foxglove import messages as m
-        except ImportError:
-            raise ExportError(f"--foxglove and --mcap need the Foxglove SDK: {FOXGLOVE_EXTRA}"
-                              ) from None
+        foxglove = foxglove_sdk("--foxglove and --mcap")
+        ch, m = foxglove.channels, foxglove.messages
         self._m = m
         self.epoch_ns = None if epoch_ns is None else int(epoch_ns)
         self._ctx = foxglove.Context()

@@ -150,9 +150,8 @@ class GatedRun:
                 break
             self._publish()
             while not self._setpoints.empty() and self.pilot is not None:
-                m = self._setpoints.get()
-                if m.drone_id in self.scenario.steerable_ids:
-                    self.pilot.take(self.tick, m.drone_id, m.kind, m.value)
+                m = self._setpoints.get()  # (one for a drone nobody steers: refused, counted)
+                self.pilot.take(self.tick, m.drone_id, m.kind, m.value)
             was = d.halted.copy()
             fly_chunk(d, [self.refs], self.refs.chunk)
             if not d.crashes():  # (a crash halts them all: the run is over)
