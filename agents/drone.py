@@ -38,6 +38,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from swarm import actions, setpoints
@@ -77,6 +78,7 @@ from swarm.link.transport import (
     endpoints_from_args,
     logs_key,
 )
+from swarm.ranges import parse_ids
 from swarm.scenario import Scenario, load_scenario
 from swarm.setpoints import Setpoint
 
@@ -110,6 +112,9 @@ class DroneOptions:
     steer: Path | None = None  # a steering.jsonl whose setpoints for this drone it replays
     events: Path | None = None  # an events.jsonl whose actions it flies (swarm.actions)
     gated: bool = False  # lock-step: flies no tick past the launcher's gate (a cockpit)
+    # A shard: these drones in this one process (agents.shard), drone_id the first of
+    # them; empty: drone_id alone, as a process of its own
+    shard_ids: tuple[int, ...] = ()
 
 
 class Drone:
@@ -170,6 +175,9 @@ class Drone:
         self._gate_heard = math.inf  # monotonic time of the last gate message (none yet)
         self._monitor_due = 0.0  # monotonic time the next state goes to the monitor key
         self._cpu0: tuple[os.times_result, float] | None = None  # CPU clocks at "start"
+        # Flags.SATURATED if a rotor limit bound in the last period, Flags.FILTERED if the
+        # safety filter changed this drone's command then (its count of changes so far)
+        self.period_flags, self._changed = 0, 0
 
     # ------------------------------------------------------------------ messages
     def message(self, tick: int, flags: int = 0) -> StateMessage:
@@ -411,17 +419,7 @@ class Drone:
 
     def wait_start(self) -> float | None:
         """Block until "start"; returns its wall-clock start time, None on stop/timeout."""
-        deadline = time.monotonic() + self.opts.start_timeout_s
-        while time.monotonic() < deadline:
-            try:
-                c = self.controls.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            if c.command == Command.START:
-                return c.value if c.value > 0 else time.time()
-            if c.command == Command.STOP:
-                return None
-        return None
+        return wait_start(self.controls, self.opts.start_timeout_s)
 
     # ------------------------------------------------------------------ the loop
     def _roles(self) -> None:
@@ -514,9 +512,6 @@ class Drone:
                         detail="real-time" if self.opts.realtime else "lock-step")
         self._cpu0 = (os.times(), time.thread_time())
         tick, total, code = 0, s.steps, EXIT_OK
-        # Flags.SATURATED if a rotor limit bound in the last period, Flags.FILTERED if the
-        # safety filter changed this drone's command then (its count of changes so far)
-        period_flags, changed0 = 0, 0
         while True:
             if self.opts.gated:
                 passed, held_s = self.wait_gate(tick)
@@ -529,7 +524,7 @@ class Drone:
             self.refs.begin(self.set.step)  # (a shape change's graph: whom to wait for)
             crashed = self.set.crash_step[0] >= 0
             done = self.set.step >= total or crashed
-            flags = period_flags | (Flags.STOPPING if done else 0) | (
+            flags = self.period_flags | (Flags.STOPPING if done else 0) | (
                 Flags.CRASHED if crashed else 0)
             self.send(self.message(tick, flags))
             if crashed:  # its neighbours drop it: nobody waits for its last state
@@ -550,36 +545,41 @@ class Drone:
             if msgs is None:
                 code = EXIT_OK if self.stop else EXIT_STALLED
                 break
-            kin = np.full((len(self.ids), 9), np.nan)  # as DroneSet.exchanged() rows
-            kin[self.index] = self.set.exchanged()[0]
-            headings = np.zeros((len(self.ids), 2))  # (References.frame_heading's)
-            for i, m in msgs.items():
-                j = self.ids.index(i)
-                kin[j, 0:6], kin[j, 6:9], headings[j] = m.state[0:6], m.acceleration, m.heading
-            heard = np.isfinite(kin[:, 0])
-            n = min(s.comm_every, total - self.set.step)
-            self.take_setpoints(tick)
-            traj, mode, base = self.refs.row(self.index, self.set.step, n, kin, heard,
-                                             headings)
-            if len(self.refs.shapes.assigned) > self._slots_logged:  # (a change, a loss)
-                for ev in self.refs.slot_events(self._slots_logged):
-                    self.events.add(**ev)
-                self._slots_logged = len(self.refs.shapes.assigned)
-            if len(self.refs.guarded.spells) > self._spells_logged:
-                for ev in self.refs.guarded.spell_events(self.ids, self._spells_logged):
-                    self.events.add(**ev)
-                self._spells_logged = len(self.refs.guarded.spells)
-            self.log_setpoints()
-            sat0 = self.set.sat_steps[0]
-            self.set.advance(traj[None], mode, base)
-            changed = int(self.refs.guarded.changed[self.index])
-            period_flags = ((Flags.SATURATED if self.set.sat_steps[0] > sat0 else 0)
-                            | (Flags.FILTERED if changed > changed0 else 0))
-            changed0 = changed
+            self.advance(tick, msgs)
             self.stats["compute_s"] += time.perf_counter() - t1
             tick += 1
         self.finish(code)
         return code
+
+    def advance(self, tick: int, msgs: dict[int, StateMessage]) -> None:
+        """The references of tick ``tick`` from the talkers' states ``msgs`` (by id), and
+        the plant stepped over the tick (events and setpoints logged on the way)."""
+        s = self.s
+        kin = np.full((len(self.ids), 9), np.nan)  # as DroneSet.exchanged() rows
+        kin[self.index] = self.set.exchanged()[0]
+        headings = np.zeros((len(self.ids), 2))  # (References.frame_heading's)
+        for i, m in msgs.items():
+            j = self.ids.index(i)
+            kin[j, 0:6], kin[j, 6:9], headings[j] = m.state[0:6], m.acceleration, m.heading
+        heard = np.isfinite(kin[:, 0])
+        n = min(s.comm_every, s.steps - self.set.step)
+        self.take_setpoints(tick)
+        traj, mode, base = self.refs.row(self.index, self.set.step, n, kin, heard, headings)
+        if len(self.refs.shapes.assigned) > self._slots_logged:  # (a change, a loss)
+            for ev in self.refs.slot_events(self._slots_logged):
+                self.events.add(**ev)
+            self._slots_logged = len(self.refs.shapes.assigned)
+        if len(self.refs.guarded.spells) > self._spells_logged:
+            for ev in self.refs.guarded.spell_events(self.ids, self._spells_logged):
+                self.events.add(**ev)
+            self._spells_logged = len(self.refs.guarded.spells)
+        self.log_setpoints()
+        sat0 = self.set.sat_steps[0]
+        self.set.advance(traj[None], mode, base)
+        changed = int(self.refs.guarded.changed[self.index])
+        self.period_flags = ((Flags.SATURATED if self.set.sat_steps[0] > sat0 else 0)
+                             | (Flags.FILTERED if changed > self._changed else 0))
+        self._changed = changed
 
     def cpu_since_start(self) -> dict[str, float]:
         """CPU time of this process since "start" [s]: all threads (user, system), and
@@ -590,10 +590,18 @@ class Drone:
         return {"cpu_user_s": t1.user - t0.user, "cpu_system_s": t1.system - t0.system,
                 "cpu_loop_s": time.thread_time() - loop0}
 
-    def finish(self, code: int) -> None:
+    def flush_logs(self) -> None:
+        """Write the logs' memory maps through to the disk (they are in the page cache,
+        which every process reads, already: a SIGKILL loses none of it)."""
         for arr in vars(self.set.logs).values():
             if isinstance(arr, np.memmap):
                 arr.flush()
+
+    def finish(self, code: int, flush: bool = True) -> None:
+        """Write ``done.json`` and the "stop" event (``flush``: the logs through to the
+        disk first; a shard does it once all its drones have stopped)."""
+        if flush:
+            self.flush_logs()
         summary = {"exit_code": code, "ticks": self.set.step // self.s.comm_every,
                    "steps": self.set.step, "saturated_steps": int(self.set.sat_steps[0]),
                    "bus": dataclasses.asdict(self.bus.stats),
@@ -615,27 +623,41 @@ class Drone:
         self.events.close()
 
 
+def wait_start(controls: queue.SimpleQueue[ControlMessage], timeout_s: float) -> float | None:
+    """Take control messages until "start" (its wall-clock start time, or now if it
+    names none); None on "stop" or after ``timeout_s`` [s]."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            c = controls.get(timeout=0.1)
+        except queue.Empty:
+            continue
+        if c.command == Command.START:
+            return c.value if c.value > 0 else time.time()
+        if c.command == Command.STOP:
+            return None
+    return None
+
+
 class Spread:
     """A running sample of durations [s]: the median, 99th percentile and max of the last
-    ``keep`` (and the max and count of all)."""
+    ``keep`` (and the max and count of all). Its ring is allocated and written through
+    at once, so a long run's memory does not grow while it fills (a soak's slope)."""
 
     def __init__(self, keep: int = 20000) -> None:
-        self._buf: list[float] = []
+        self._buf = np.full(keep, np.nan)
         self._keep, self._next, self.count, self.max = keep, 0, 0, 0.0
 
     def add(self, x: float) -> None:
         self.count += 1
         self.max = max(self.max, x)
-        if len(self._buf) < self._keep:
-            self._buf.append(x)
-        else:  # a ring: the newest replace the oldest
-            self._buf[self._next] = x
-            self._next = (self._next + 1) % self._keep
+        self._buf[self._next] = x  # (a ring: the newest replace the oldest)
+        self._next = (self._next + 1) % self._keep
 
     def summary(self) -> dict[str, float | int | None]:
-        if not self._buf:
+        if not self.count:
             return {"median": None, "p99": None, "max": None, "count": 0}
-        a = np.asarray(self._buf)
+        a = self._buf[:min(self.count, self._keep)]
         return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)),
                 "max": self.max, "count": self.count}
 
@@ -673,8 +695,9 @@ def main(opts: DroneOptions, bus: Bus | None = None) -> int:
     except ValueError as exc:
         print(f"drone {opts.drone_id}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    if opts.drone_id not in scenario.drone_ids:
-        print(f"drone {opts.drone_id}: {opts.scenario}: no [[drone]] with id {opts.drone_id} "
+    unknown = [i for i in opts.shard_ids or (opts.drone_id,) if i not in scenario.drone_ids]
+    if unknown:
+        print(f"drone {unknown[0]}: {opts.scenario}: no [[drone]] with id {unknown[0]} "
               f"(ids: {list(scenario.drone_ids)})", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
@@ -685,17 +708,25 @@ def main(opts: DroneOptions, bus: Bus | None = None) -> int:
     except ValueError as exc:
         print(f"drone {opts.drone_id}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    if bus is None and not opts.realtime:  # (the whole process: when the drone has it alone)
-        batch_scheduling()  # (before numba starts its threads, which inherit it)
+    if bus is None:  # (the whole process: when the drone has it alone)
+        if not opts.realtime:
+            batch_scheduling()  # (before numba starts its threads, which inherit it)
+        # Its sets are a row each: one thread, so no advance switches numba's count
+        # (swarm.engine.sim.on_threads) and back, 20 us a call.
+        numba.set_num_threads(1)
     # Load every kernel it may fly, as leader or follower, before it says "alive": what
     # compiled after the start would stall the drones that wait on it.
     warmup.ensure(["drone"], scenario, opts.coupling, opts.kind, out=sys.stdout)
+    if opts.shard_ids:
+        from agents.shard import fly_shard as fly_it  # (it builds on this module)
+    else:
+        fly_it = fly
     if bus is not None:
-        return fly(opts, scenario, bus, replayed)
+        return fly_it(opts, scenario, bus, replayed)
     from swarm.link.transport import ZenohBus  # (zenoh loads only for a drone on the network)
 
     with ZenohBus(opts.run_id, opts.endpoints) as zenoh_bus:
-        return fly(opts, scenario, zenoh_bus, replayed)
+        return fly_it(opts, scenario, zenoh_bus, replayed)
 
 
 def fly(opts: DroneOptions, scenario: Scenario, bus: Bus,
@@ -724,22 +755,28 @@ def fly(opts: DroneOptions, scenario: Scenario, bus: Bus,
         return EXIT_ID_IN_USE
     code = drone.run()
     if opts.serve_logs_s > 0:
-        serve_logs(bus, drone.folder, logs_key(opts.run_id, opts.drone_id), opts.serve_logs_s)
+        serve_logs(bus, {logs_key(opts.run_id, opts.drone_id): drone.folder},
+                   opts.serve_logs_s)
     return code
 
 
-def serve_logs(bus: Bus, folder: Path, key: str, timeout_s: float) -> bool:
-    """Serve the files of ``folder`` on ``key`` (:meth:`Bus.serve_files`) until the
-    launcher says it has them, or ``timeout_s`` [s]; whether it did."""
-    files = {p.name: p.read_bytes() for p in sorted(folder.iterdir())
-             if p.is_file() and not p.name.startswith(".")}
-    fetched = threading.Event()
-    bus.serve_files(key, files, fetched.set)
-    print(f"drone: serving its logs on {key} for up to {timeout_s:g} s", flush=True)
-    ok = fetched.wait(timeout_s)
+def serve_logs(bus: Bus, folders: dict[str, Path], timeout_s: float) -> bool:
+    """Serve the files of each folder on its key (:meth:`Bus.serve_files`; a shard
+    serves each of its drones' on that drone's) until the launcher says it has them
+    all, or ``timeout_s`` [s]; whether it did."""
+    left = {}
+    for key, folder in folders.items():
+        files = {p.name: p.read_bytes() for p in sorted(folder.iterdir())
+                 if p.is_file() and not p.name.startswith(".")}
+        left[key] = threading.Event()
+        bus.serve_files(key, files, left[key].set)
+        print(f"drone: serving its logs on {key} for up to {timeout_s:g} s", flush=True)
+    end = time.monotonic() + timeout_s
+    ok = all(e.wait(max(end - time.monotonic(), 0.0)) for e in left.values())
     if not ok:
-        print(f"drone: nobody fetched its logs; they stay in {folder} "
-              f"(merge them with 'swarm gather RUN_DIR {folder}')", file=sys.stderr)
+        print(f"drone: nobody fetched some logs; they stay in "
+              f"{', '.join(str(f) for f in folders.values())} (merge them with "
+              f"'swarm gather RUN_DIR FOLDER')", file=sys.stderr)
     return ok
 
 
@@ -754,9 +791,14 @@ def options_from_args(ns: argparse.Namespace) -> DroneOptions:
         validate_run_id(ns.run_id)
     except ValueError as exc:
         raise ValueError(f"--run-id: {exc} (the launch prints its run id)") from None
+    try:
+        shard = () if ns.ids is None else parse_ids(ns.ids)
+    except ValueError as exc:
+        raise ValueError(f"--ids: {exc}") from None
     kinds.load_modules(ns.controller_module)  # (the kinds it registers: before the scenario)
     return DroneOptions(
-        scenario=Path(ns.scenario), drone_id=ns.id, run_id=ns.run_id, out=Path(ns.out),
+        scenario=Path(ns.scenario), drone_id=shard[0] if shard else ns.id,
+        shard_ids=shard, run_id=ns.run_id, out=Path(ns.out),
         endpoints=endpoints_from_args(ns), realtime=ns.realtime, coupling=ns.coupling,
         kind=ns.controller, stall_timeout_s=ns.stall_timeout, star=ns.star,
         probe_s=ns.probe, serve_logs_s=ns.serve_logs,

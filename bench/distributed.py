@@ -13,7 +13,9 @@ barrier: N processes that only exchange state messages over the same bus and fee
 (``ZenohBus`` + ``StateInbox``, in the same topology, the star through the launcher's
 ``Coordinator``, each addressing and waiting as a drone does: ``agents.drone.recipients``
 and ``wait_turn``), no plant, no controller, no launcher: the ceiling the drones work
-under. ``--json`` prints the same figures as one strict JSON object instead (the
+under. Last, shards (``swarm launch --processes P``): a V of 24 drones in 2 processes
+beside the same in 24, and of 100 drones in 4 (``--shards``: only these). ``--json``
+prints the same figures as one strict JSON object instead (the
 machine's facts beside them; each key names its unit; the launcher's own lines go to
 stderr meanwhile). A benchmark: it prints, it does not fail.
 """
@@ -144,14 +146,58 @@ def stdout_to_stderr() -> Iterator[None]:
         os.close(saved)
 
 
-def main(seconds: float, as_json: bool = False) -> dict:
+def main(seconds: float, as_json: bool = False, only_shards: bool = False) -> dict:
     """Measure, print the table (or the JSON object), return the figures."""
+
+    def run(say: Callable[[str], None]) -> dict:
+        head = {"command": "python bench/distributed.py --seconds "
+                           f"{seconds:g}{' --shards' if only_shards else ''} --json",
+                "machine": facts(), "seconds": seconds}
+        per_drone = {} if only_shards else measure(seconds, say)
+        return {**per_drone, **head, "shards": shards(seconds, say)}
+
     if as_json:
         with stdout_to_stderr():
-            result = measure(seconds, lambda _line: None)
+            result = run(lambda _line: None)
         print(dumps(result))
         return result
-    return measure(seconds, lambda line: print(line, flush=True))
+    return run(lambda line: print(line, flush=True))
+
+
+def lockstep_rate(s, out: Path) -> tuple[float, float]:
+    """A lock-step launch's ticks per second (the start command to the last drone's
+    last state) and its processes' loop CPU per drone and tick [s] (a shard's drones
+    each report the loop they share: it counts once)."""
+    events = [json.loads(x) for x in (out / "events.jsonl").read_text().splitlines()]
+    start = min(e["wall"] for e in events if e["kind"] == "start")
+    stop = max(e["wall"] for e in events
+               if e["kind"] == "stop" and e.get("drone_id") is not None)
+    man = json.loads((out / "manifest.json").read_text())
+    firsts = [g[0] for g in man.get("shards") or [[d.id] for d in s.drones]]
+    loop = sum(json.loads((out / "drones" / str(i) / "done.json").read_text())["cpu_loop_s"]
+               for i in firsts)
+    ticks = s.duration_s * s.comm_hz
+    return ticks / (stop - start), loop / (ticks * len(s.drones))
+
+
+def shards(seconds: float, say: Callable[[str], None]) -> list[dict]:
+    """Lock-step launches of a V in shards beside one process a drone: a row each."""
+    say(f"{'drones':>6} {'processes':>9} {'ticks/s':>9} {'x real time':>12} "
+        f"{'loop CPU us per drone-tick':>27}")
+    rows = []
+    for n, procs in ((24, 24), (24, 2), (100, 4)):
+        s = v_formation(n, seconds)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "s.toml"
+            path.write_text(scenario_to_toml(s))
+            out = launch(LaunchOptions(scenario=path, out=Path(tmp) / "run", plots=False,
+                                       processes=None if procs == n else procs))
+            rate, loop = lockstep_rate(s, out)
+        rows.append({"drones": n, "processes": procs, "comm_hz": s.comm_hz,
+                     "ticks_per_s": rate, "real_time_x": rate / s.comm_hz,
+                     "loop_cpu_us_per_drone_tick": loop * 1e6})
+        say(f"{n:>6} {procs:>9} {rate:>9.0f} {rate / s.comm_hz:>12.1f} {loop * 1e6:>27.0f}")
+    return rows
 
 
 def measure(seconds: float, say: Callable[[str], None]) -> dict:
@@ -193,13 +239,14 @@ def measure(seconds: float, say: Callable[[str], None]) -> dict:
                      "drone_cpu_us_per_tick": cpu * 1e6, "loop_cpu_us_per_tick": loop * 1e6})
         say(f"{n:>6} {topology:>8} {ticks / wall:>9.0f} {seconds / wall:>12.1f} "
             f"{inproc:>13.0f} {bare:>21.0f} {cpu * 1e6:>18.0f} {loop * 1e6:>13.0f}")
-    return {"command": f"python bench/distributed.py --seconds {seconds:g} --json",
-            "machine": facts(), "seconds": seconds, "startup_s": times, "lockstep": rows}
+    return {"startup_s": times, "lockstep": rows}
 
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser()
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--shards", action="store_true",
+                   help="only the launches in shards (swarm launch --processes)")
     ns = p.parse_args()
-    main(ns.seconds, ns.json)
+    main(ns.seconds, ns.json, ns.shards)

@@ -32,6 +32,7 @@ NEEDS = {
 # The issues' targets, which the blocks hold the figures against.
 ENGINE_TARGET_DRONE_STEPS_PER_S = 1.0e6  # simulate(triangle_wind), one thread
 DISTRIBUTED_TARGET_REAL_TIME_X = {3: 20.0, 12: 3.0}  # lock-step, mesh
+SHARDS_TARGET_REAL_TIME_X = {(24, 2): 10.0, (100, 4): 1.0}  # (drones, processes): lock-step
 ENV_TARGET_DECISIONS_PER_S = 5_000.0  # parallel, 3 agents
 ENV_TARGET_BATCHED_AGENT_STEPS_PER_S = 100_000.0  # batched, the best case
 
@@ -150,7 +151,25 @@ def distributed(r: dict) -> str:
         f"Warm launch of `triangle_wind`, spawn to first tick: "
         f"{', '.join(f'{t:.2f}' for t in s)} s.",
         table,
-        f"Targets (mesh, the topology `--topology auto` picks for a V): {targets}."])
+        f"Targets (mesh, the topology `--topology auto` picks for a V): {targets}.",
+        *_shards(r.get("shards", []))])
+
+
+def _shards(rows: list[dict]) -> list[str]:
+    """The launches in shards (``--processes``): their table and targets, if measured."""
+    if not rows:
+        return []
+    table = _table(("drones", "processes", "ticks/s", "x real time",
+                    "loop CPU us per drone-tick"),
+                   [(str(x["drones"]), str(x["processes"]), _n(x["ticks_per_s"]),
+                     _n(x["real_time_x"], 1), _n(x["loop_cpu_us_per_drone_tick"]))
+                    for x in rows])
+    got = {(x["drones"], x["processes"]): x["real_time_x"] for x in rows}
+    targets = "; ".join(f"{n} drones in {p} processes at least {t:g}x real time: "
+                        f"{got[n, p]:.2f}x, {_met(got[n, p] >= t)}"
+                        for (n, p), t in SHARDS_TARGET_REAL_TIME_X.items() if (n, p) in got)
+    return ["Shards (`swarm launch --processes P`), the same V:", table,
+            f"Targets: {targets}."]
 
 
 def web(r: dict) -> str:
@@ -224,8 +243,20 @@ def render(script: str, r: dict) -> str:
     return RENDERERS[script](r)
 
 
+README_SHARDS = "readme-shards"
+"""The README's block: the shards' table of the distributed bench."""
+
+
+def readme_shards(r: dict) -> str:
+    """The README's figures of launches in shards, from the distributed bench's."""
+    return "\n\n".join([
+        f"`{r['command']}` on a {r['machine']['cores']}-core machine, each launch "
+        f"{r['seconds']:g} s of a V, lock-step:", *_shards(r.get("shards", []))[1:]])
+
+
 def generate() -> dict[str, str]:
-    return {block_name(s): render(s, measured(s)) for s in SCRIPTS}
+    return {**{block_name(s): render(s, measured(s)) for s in SCRIPTS},
+            README_SHARDS: readme_shards(measured("distributed"))}
 
 
 def main() -> None:

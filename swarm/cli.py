@@ -298,9 +298,13 @@ def launch_main(args: argparse.Namespace) -> Path:
     """``swarm launch``: one process per drone over Zenoh; writes the run directory."""
     from swarm.link.launch import LaunchError, LaunchOptions, launch
     from swarm.link.transport import endpoints_from_args
+    from swarm.ranges import parse_ids
 
-    local = (tuple(int(x) for x in args.local.split(",") if x.strip())
-             if args.local else None)
+    try:  # ('--local ,': none here, every drone joins from elsewhere)
+        local = (None if args.local is None else () if not args.local.strip(" ,")
+                 else parse_ids(args.local))
+    except ValueError as exc:
+        raise CliError(f"--local: {exc}") from None
     token = _web_token(args)
     watchers: list[Any] = []  # each called with the launcher's bus (see LaunchOptions.on_bus)
     if args.web:
@@ -328,13 +332,17 @@ def launch_main(args: argparse.Namespace) -> Path:
         raise CliError("--lockstep: only with --web or --foxglove (a launch is lock-step "
                        "unless --realtime)")
     realtime = args.realtime or (watched and not args.lockstep)
+    try:
+        endpoints = endpoints_from_args(args)
+    except ValueError as exc:  # (--tls with a tcp/ endpoint, --tls and --auth)
+        raise CliError(str(exc)) from None
     cockpit = args.web  # (lock-step or real time: the gate holds the drones either way)
     speed = _speed(args.speed)
     if realtime and (speed is None or speed > 1.0):
         raise CliError(f"--speed: {args.speed}: a real-time run goes no faster than 1x "
                        "(add --lockstep)")
     opts = LaunchOptions(scenario=Path(args.scenario), out=Path(args.out) if args.out else None,
-                         realtime=realtime, endpoints=endpoints_from_args(args),
+                         realtime=realtime, endpoints=endpoints,
                          coupling=args.coupling, kind=args.controller, local_ids=local,
                          fetch_timeout_s=args.fetch_timeout,
                          stall_timeout_s=args.stall_timeout, plots=not args.no_plots,
@@ -342,7 +350,8 @@ def launch_main(args: argparse.Namespace) -> Path:
                          controller_modules=tuple(args.controller_module),
                          steer=Path(args.steer) if args.steer else None,
                          events=Path(args.events) if args.events else None,
-                         cockpit=cockpit, speed=speed, paused=args.paused)
+                         cockpit=cockpit, speed=speed, paused=args.paused,
+                         processes=args.processes)
     try:
         path = launch(opts)
     except LaunchError as exc:
@@ -385,7 +394,10 @@ def _print_launch_summary(path: Path) -> str:
 
     run = read_run(path)
     m, man = run.metrics["swarm"], run.manifest
-    print(f"{man['scenario']}: {man['controller']} over {len(man['drone_ids'])} processes "
+    shards = man.get("shards")  # (the local processes of a launch in shards)
+    where = (f"{len(man['drone_ids'])} drones in {len(shards)} local processes" if shards
+             else f"{len(man['drone_ids'])} processes")
+    print(f"{man['scenario']}: {man['controller']} over {where} "
           f"({'real-time' if man.get('realtime') else 'lock-step'}), {man['status']}, "
           f"wall {man['wall_s']:.2f} s" + (f" (drones started in {man['startup_s']:.1f} s)"
                                            if man.get("startup_s") is not None else ""))
@@ -429,6 +441,33 @@ def agent_main(args: argparse.Namespace) -> int:
     except ValueError as exc:  # a bad --run-id
         raise CliError(str(exc)) from None
     return drone_main(opts)
+
+
+def certs_main(folder: str, drones: str, days: int = 365, passwords: bool = False,
+               force: bool = False) -> list[Path]:
+    """``swarm certs``: the CA, the launcher's and each drone's certificate and key (and
+    with ``passwords`` a ``--auth`` file) in ``folder``; returns the files written."""
+    from swarm.link.certs import CertError, write_certs
+    from swarm.ranges import parse_ids
+
+    try:
+        ids = parse_ids(drones)
+    except ValueError as exc:
+        raise CliError(f"--drones: {exc}") from None
+    if days <= 0:
+        raise CliError(f"--days: must be > 0, got {days}")
+    try:
+        import cryptography  # noqa: F401  (the secure extra)
+    except ImportError:
+        raise CliError("swarm certs needs the cryptography package: "
+                       "pip install 'ladrc-swarm[secure]'") from None
+    try:
+        written = write_certs(folder, ids, days=days, force=force, passwords=passwords)
+    except CertError as exc:
+        raise CliError(str(exc)) from None
+    print(f"{folder}: a CA, the launcher and {len(ids)} drones ({drones}); private keys at "
+          f"mode 0600 (a drone's machine needs ca.pem, every .pem and only its own .key)")
+    return written
 
 
 def margins_main(scenario_path: str, motor_tau_s: float | None, as_json: bool,
@@ -768,8 +807,12 @@ def build_parser() -> argparse.ArgumentParser:
     _module_flag(la)
     la.add_argument("--coupling", choices=COUPLINGS, default="consensus")
     la.add_argument("--local", default=None, metavar="IDS",
-                    help="comma-separated drone ids to start here (others join with "
+                    help="the drones to start here, e.g. 0,1 or 0-5 (others join with "
                          "'swarm agent' from elsewhere)")
+    la.add_argument("--processes", type=int, default=None, metavar="P",
+                    help="fly the local drones in P processes, shards of consecutive ids "
+                         "(default: a process each); remote shards join with "
+                         "'swarm agent --ids'")
     la.add_argument("--topology", choices=("auto", "mesh", "star"), default="auto",
                     help="lock-step exchange: peers straight to their neighbours, or a star "
                          "through the launcher (auto: star above 3 neighbours a drone on "
@@ -877,8 +920,20 @@ def build_parser() -> argparse.ArgumentParser:
                      help="how long to look for the run's drones [s] (default 10)")
     add_endpoint_arguments(st_)
 
-    ag = sub.add_parser("agent", help="run one drone against a launch (here or elsewhere)")
+    ag = sub.add_parser("agent", help="run one drone, or a shard of several (--ids), against "
+                        "a launch (here or elsewhere)")
     add_agent_arguments(ag)
+
+    ce = sub.add_parser("certs", help="a CA and a certificate per drone and the launcher, "
+                        "for --tls DIR (the secure extra)")
+    ce.add_argument("dir", help="the folder to write (ca.pem, launcher.pem, drone-<id>.pem, "
+                                "each with its .key)")
+    ce.add_argument("--drones", required=True, metavar="IDS",
+                    help="the drone ids, e.g. 0-11 or 0,2,5-7")
+    ce.add_argument("--days", type=int, default=365, help="validity [days] (default 365)")
+    ce.add_argument("--passwords", action="store_true",
+                    help="also DIR/passwords.txt, a name:password line each, for --auth")
+    ce.add_argument("--force", action="store_true", help="replace a CA that is there")
     return p
 
 
@@ -921,6 +976,8 @@ def main(argv: list[str] | None = None) -> int:
                       args.robustness, args.duration, args.batch, args.pm_min)
         elif args.command == "agent":
             return agent_main(args)
+        elif args.command == "certs":
+            certs_main(args.dir, args.drones, args.days, args.passwords, args.force)
         elif args.command == "steer":
             steer_main(args)
         elif args.command == "scenarios":

@@ -34,6 +34,26 @@ MAX_DRONE_ID = 0xFFFF
 """The largest drone id: ids travel as 16 bits (:mod:`swarm.link.messages`)."""
 
 
+def parse_ids(text: str) -> tuple[int, ...]:
+    """Drone ids from ``"0-11"`` or ``"0,2,5-7"`` (ranges inclusive), sorted, once each.
+
+    Raises:
+        ValueError: a part that is neither an id nor ``lo-hi`` with ``lo <= hi``, or an
+            id past ``MAX_DRONE_ID``.
+    """
+    ids: set[int] = set()
+    for part in text.split(","):
+        lo, sep, hi = part.strip().partition("-")
+        if not (lo.isdigit() and (hi.isdigit() if sep else True)):
+            raise ValueError(f"{part.strip()!r}: expected an id or a range lo-hi, "
+                             "e.g. 0-11 or 0,2,5-7")
+        a, b = int(lo), int(hi) if sep else int(lo)
+        if a > b or b > MAX_DRONE_ID:
+            raise ValueError(f"{part.strip()!r}: expected lo <= hi <= {MAX_DRONE_ID}")
+        ids.update(range(a, b + 1))
+    return tuple(sorted(ids))
+
+
 def names_drone(drones: tuple[int, ...], drone_id: int) -> bool:
     """Whether a key's list of ``drones`` (a gust's, a push's, a plant's) takes in drone
     ``drone_id``: an empty list names every drone."""

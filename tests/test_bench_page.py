@@ -27,6 +27,11 @@ def test_each_block_is_the_rendering_of_its_saved_json(script):
     assert readme_blocks.shown(gen.block_name(script)) == gen.render(script, r)
 
 
+def test_the_readme_shows_the_shards_figures_the_bench_printed():
+    r = strict("distributed")
+    assert r["shards"] and readme_blocks.shown(gen.README_SHARDS) == gen.readme_shards(r)
+
+
 def test_every_saved_json_is_one_the_page_shows():
     assert {p.stem for p in gen.MEASURED.glob("*.json")} == set(gen.SCRIPTS)
 

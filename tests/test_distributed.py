@@ -70,7 +70,7 @@ class Launch:
              "--no-plots", *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
             text=True, preexec_fn=_interruptible)
         seen = []  # (a cold cache's compile lines come first)
-        while not (m := re.search(r"run (\S+): \d+ drone processes, hub (\S+),",
+        while not (m := re.search(r"run (\S+): \d+ drones in \d+ processes, hub (\S+),",
                                   line := self.proc.stdout.readline())) and line:
             seen.append(line)
         assert m, f"no 'run ...' line, only: {seen!r}"
@@ -712,7 +712,7 @@ def _or_end(drive, control, seen):
         control.resume()
 
 
-@pytest.mark.parametrize("topology", ["mesh", "star"])
+@pytest.mark.parametrize("topology", ["mesh", "star", "shards"])
 def test_the_cockpit_pauses_steps_and_acts_and_the_session_replays(tmp_path, topology):
     """A lock-step launch under the gate, driven through RunControl: paused, every
     drone stops at the same tick and stays; a step moves them one exchange; actions
@@ -758,8 +758,10 @@ def test_the_cockpit_pauses_steps_and_acts_and_the_session_replays(tmp_path, top
         seen["control"] = control
         threading.Thread(target=_or_end, args=(drive, control, seen), daemon=True).start()
 
+    shards = topology == "shards"  # (drones 0 and 1 in one process, 2 in another)
     out = launch(LaunchOptions(scenario=path, out=tmp_path / "run", cockpit=True, speed=2.0,
-                               topology=topology, on_bus=on_bus, plots=False))
+                               topology="auto" if shards else topology, on_bus=on_bus,
+                               plots=False, processes=2 if shards else None))
     assert "error" not in seen, seen["error"]
     control = seen["control"]
     assert seen["paused"] == "paused" and "7 is not a drone id" in seen["refused"]

@@ -219,15 +219,28 @@ def weights(graph: Graph, heard: tuple[bool, ...] | None) -> tuple[np.ndarray, n
     return w, has
 
 
+@functools.lru_cache(maxsize=4096)
 def talker_weights(graph: Graph, index: int, heard: tuple[bool, ...] | None = None,
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Whom follower ``index`` averages among those ``heard``, and with what weights:
     ``(indices (K,), weights (K,))``, empty if nobody: its row of :func:`talker_means`
-    (what a drone process needs, reading only its talkers' states; read-only views of
-    the cached edge lists)."""
-    start, talker, weight = talker_lists(graph, heard)
-    lo, hi = start[index], start[index + 1]
-    return talker[lo:hi], weight[lo:hi]
+    to the bit (what a drone process needs, reading only its talkers' states;
+    read-only). Its own row alone, cached by drone: a shard's drones each hear their own
+    talkers, one ``heard`` each, which :func:`weights`' ``(N, N)`` cache does not hold
+    for a hundred of them."""
+    row = graph.adjacency[index].astype(np.float64, copy=True)
+    if index == graph.leader:
+        row[:] = 0.0
+    else:
+        row[graph.leader] += graph.pinning[index]
+    if heard is not None:
+        row[~np.array(heard)] = 0.0
+    total = row.sum()  # (of 0s and 1s: exact, in any order, as weights' is)
+    talker = np.flatnonzero(row).astype(np.int64)
+    weight = row[talker] / total if talker.size else np.empty(0)
+    talker.flags.writeable = False
+    weight.flags.writeable = False
+    return talker, weight
 
 
 def talker_means(graph: Graph, values: np.ndarray, heard: np.ndarray | None = None,

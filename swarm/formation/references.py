@@ -292,6 +292,7 @@ class References:
         self.guarded = GuardLog(n)
         self.losses: list[Lost] = []  # the drones lost, in order
         self._step = 0  # the tick of the last update
+        self._shaped: int | None = None  # the tick _reshape last took (None: take it anew)
         self._detours = self.scenario.leader.detours
         ids = self.scenario.drone_ids
         self._steerable = [ids.index(i) for i in self.scenario.steerable_ids]
@@ -361,6 +362,7 @@ class References:
         self.scenario = scenario
         self.shapes.amend(scenario)
         self._losses = scheduled_losses(scenario)
+        self._shaped = None
 
     def begin(self, step0: int) -> None:
         """Take the shape changes due at tick ``step0`` (a drone process does, before it
@@ -372,8 +374,8 @@ class References:
         """The formation's shape at tick ``step0``: the changes that begin now (their
         graph at once), and where the blends under way stand
         (:class:`swarm.formation.shapes.Slots`)."""
-        if self.hold is not None:
-            return
+        if self.hold is not None or self._shaped == step0:
+            return  # (a drone process's begin and row take the same tick: once)
         for c in self.shapes.due_changes(step0):
             self.shapes.change(c, step0, self._alive(), self.graph.leader)
             change = self.scenario.formation.changes[c]
@@ -385,6 +387,7 @@ class References:
         heading = self.trajectory_rows(step0, 1)[0, T_HEADING:T_HEADING + 3]
         self._rel, self._blend = self.shapes.at(step0, heading)
         self._blending = bool(self._blend.any())
+        self._shaped = step0
 
     def _framed(self, traj: np.ndarray) -> np.ndarray:
         """The trajectory rows ``traj`` as the slots' frame now reads them: without the
@@ -739,6 +742,7 @@ class References:
         left take the slots anew from that tick."""
         step = self._step if step is None else step
         self.lost.add(index)
+        self._shaped = None  # (the slots may be dealt anew)
         succ: int | None = None
         if index == self.graph.leader:
             succ = successor(self.scenario, self.lost - {index}, index, self.graph.n)

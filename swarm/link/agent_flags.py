@@ -39,7 +39,11 @@ def add_agent_arguments(parser: argparse.ArgumentParser) -> None:
         parser: ``swarm agent``'s subparser, or ``python -m agents.drone``'s parser.
     """
     parser.add_argument("--scenario", required=True)
-    parser.add_argument("--id", type=int, required=True, help="drone id in the scenario")
+    who = parser.add_mutually_exclusive_group(required=True)
+    who.add_argument("--id", type=int, help="drone id in the scenario")
+    who.add_argument("--ids", default=None, metavar="IDS",
+                     help="a shard: these drones in this one process, e.g. 0-11 or 0,2,5-7 "
+                          "(with a launch whose drones are in shards: --processes)")
     parser.add_argument("--run-id", required=True, help="the launch's run id (it prints it)")
     parser.add_argument("--out", default="runs/agent", help="where this drone writes its logs")
     parser.add_argument("--realtime", action="store_true")

@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
+import itertools
 import json
 import os
 import secrets
@@ -26,7 +27,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -164,6 +165,8 @@ class LaunchOptions:
     cockpit: bool = False
     speed: float | None = 1.0
     paused: bool = False  # the cockpit starts paused (at tick 0): Resume starts the flight
+    # Shards: the local drones in this many processes (agents.shard), None: one each
+    processes: int | None = None
 
 
 STAR_ABOVE_NEIGHBOURS = 3.0
@@ -187,10 +190,25 @@ def choose_topology(s: Scenario, topology: str = "auto") -> str:
     return "star" if k > STAR_ABOVE_NEIGHBOURS else "mesh"
 
 
-def drone_command(opts: LaunchOptions, drone_id: int, run_id: str, hub: str,
+def split_shards(ids: Sequence[int], processes: int) -> list[tuple[int, ...]]:
+    """``ids`` in ``processes`` shards of consecutive ids, as even as they go (sizes
+    differ by one at most; never an empty one): neighbours in a formation's graph are
+    mostly near in id, so most of a drone's talkers are its shard mates."""
+    if processes < 1:
+        raise ValueError(f"processes: expected at least 1, got {processes}")
+    n = min(processes, len(ids))
+    bounds = [round(k * len(ids) / n) for k in range(n + 1)]
+    return [tuple(ids[a:b]) for a, b in itertools.pairwise(bounds)]
+
+
+def drone_command(opts: LaunchOptions, drone_ids: Sequence[int], run_id: str, hub: str,
                   out: Path, star: bool = False) -> list[str]:
+    """The command line of a local drone process: one drone (``--id``), or with
+    ``opts.processes`` a shard of ``drone_ids`` (``--ids``)."""
+    who = (["--ids", ",".join(map(str, drone_ids))] if opts.processes is not None
+           else ["--id", str(drone_ids[0])])
     cmd = [sys.executable, "-m", "agents.drone", "--scenario", str(opts.scenario),
-           "--id", str(drone_id), "--run-id", run_id, "--connect", hub, "--out", str(out),
+           *who, "--run-id", run_id, "--connect", hub, "--out", str(out),
            "--stall-timeout", str(opts.stall_timeout_s * 2), "--probe", "0",
            "--serve-logs", "0"]  # (the launcher reads its own drones' logs from the disk)
     if opts.realtime:
@@ -206,9 +224,46 @@ def drone_command(opts: LaunchOptions, drone_id: int, run_id: str, hub: str,
     if opts.cockpit:
         cmd.append("--gated")
     cmd += ["--coupling", opts.coupling]
+    # (each drone picks its own certificate, drone-<id>, or password line from these)
+    if opts.endpoints.tls_dir is not None:
+        cmd += ["--tls", str(Path(opts.endpoints.tls_dir).resolve())]
+    if opts.endpoints.auth_file is not None:
+        cmd += ["--auth", str(Path(opts.endpoints.auth_file).resolve())]
     for m in opts.controller_modules:  # (a file by its absolute path: the drone's cwd may differ)
         cmd += ["--controller-module", str(Path(m).resolve()) if m.endswith(".py") else m]
     return cmd
+
+
+def check_credentials(endpoints: Endpoints, ids: Iterable[int], local: Iterable[int]) -> None:
+    """Before a drone starts: with ``--tls`` the launcher's and every local drone's
+    certificate and key are there and every drone of the run has a certificate (the
+    access control knows only those); with ``--auth`` every drone and the launcher have
+    a password, and a missing file is written with new ones for them (mode 0600).
+
+    Raises:
+        LaunchError: what is missing, naming the file.
+    """
+    from swarm.link.transport import security
+
+    try:
+        if endpoints.tls_dir is not None:
+            for who in [None, *local]:
+                security.tls_files(endpoints.tls_dir, who)
+            missing = sorted(set(ids) - set(security.certified_ids(endpoints.tls_dir)))
+            if missing:
+                raise ValueError(f"--tls {endpoints.tls_dir}: no certificate for drones "
+                                 f"{missing} (swarm certs DIR --drones IDS makes them)")
+        if endpoints.auth_file is not None:
+            if not Path(endpoints.auth_file).exists():
+                from swarm.link.certs import write_passwords
+
+                write_passwords(endpoints.auth_file, ids)
+                print(f"wrote a password for the launcher and each drone to "
+                      f"{endpoints.auth_file} (mode 0600)", flush=True)
+            for who in [None, *ids]:
+                security.credentials(endpoints.auth_file, who)
+    except ValueError as exc:
+        raise LaunchError(str(exc)) from None
 
 
 def launch(opts: LaunchOptions) -> Path:
@@ -228,6 +283,14 @@ def launch(opts: LaunchOptions) -> Path:
         flown = actions.amend(scenario, replayed)
     except ValueError as exc:
         raise LaunchError(f"--events: {exc}") from None
+    if opts.processes is not None and opts.processes < 1:
+        raise LaunchError(f"--processes: expected at least 1, got {opts.processes}")
+    if opts.processes is not None and (opts.endpoints.tls_dir or opts.endpoints.auth_file):
+        raise LaunchError("--processes with --tls/--auth: a certificate or password is one "
+                          "drone's, and a shard process flies several")
+    if opts.processes is not None and opts.topology != "auto":
+        raise LaunchError(f"--topology {opts.topology}: shards (--processes) send one "
+                          "message a tick to one another, neither mesh nor star")
     # Compile once, here: the drones then load the machine code from the cache.
     kernels_s = warmup.ensure(["drone"], scenario, opts.coupling, opts.kind)
     run_id = make_run_id(scenario.name)
@@ -238,16 +301,21 @@ def launch(opts: LaunchOptions) -> Path:
     events = rundir.EventLog(out / "events.jsonl")
     for a in replayed:
         events.add(**actions.as_event(scenario, a, f"replayed from {opts.events}"))
-    listen = opts.endpoints.listen or (free_tcp_endpoint(),)
+    listen = opts.endpoints.listen or (free_tcp_endpoint(protocol=opts.endpoints.protocol),)
     hub = next((ep.replace("0.0.0.0", "127.0.0.1") for ep in listen), listen[0])
-    endpoints = Endpoints(listen=listen, connect=opts.endpoints.connect,
-                          config_path=opts.endpoints.config_path, mode=opts.endpoints.mode,
-                          lease_ms=opts.endpoints.lease_ms)
+    endpoints = dataclasses.replace(opts.endpoints, listen=listen, drone_id=None)
     ids = scenario.drone_ids
     local = ids if opts.local_ids is None else opts.local_ids
+    check_credentials(endpoints, ids, local)
     remote = [i for i in ids if i not in local]  # joined with 'swarm agent' from elsewhere
     rec = Recorder()
-    star = choose_topology(scenario, opts.topology) == "star"
+    sharded = opts.processes is not None  # (shards speak to shards only: no star)
+    star = not sharded and choose_topology(scenario, opts.topology) == "star"
+    # The local processes by their first drone's id, and the drones each flies
+    shards = (split_shards(local, opts.processes) if opts.processes is not None and local
+              else [(i,) for i in local])
+    members = {group[0]: group for group in shards}
+    owner = {i: first for first, group in members.items() for i in group}
     lost_at: dict[int, float] = {}
     procs: dict[int, subprocess.Popen] = {}
     logs = out / "drones"
@@ -296,23 +364,27 @@ def launch(opts: LaunchOptions) -> Path:
         if opts.on_bus is not None:
             opts.on_bus(bus, scenario, run_id, control, coordinator is None)
         spawned = time.time()
-        for i in local:
-            folder = logs / str(i)
+        for first, group in members.items():
+            folder = logs / str(first)  # (a shard's output: its first drone's folder)
             folder.mkdir(exist_ok=True)
             with (folder / "stdout.log").open("w") as f:
-                procs[i] = subprocess.Popen(drone_command(opts, i, run_id, hub, out,
-                                                          coordinator is not None),
-                                            stdout=f, stderr=subprocess.STDOUT,
-                                            start_new_session=True)
-        print(f"run {run_id}: {len(local)} drone processes, hub {hub}, out {out}, "
-              f"{'star' if coordinator else 'mesh'}", flush=True)
+                procs[first] = subprocess.Popen(drone_command(opts, group, run_id, hub, out,
+                                                              coordinator is not None),
+                                                stdout=f, stderr=subprocess.STDOUT,
+                                                start_new_session=True)
+        layout = ("shards " + " ".join(f"{g[0]}-{g[-1]}" if len(g) > 1 else str(g[0])
+                                       for g in members.values()) if sharded
+                  else "star" if coordinator else "mesh")
+        print(f"run {run_id}: {len(local)} drones in {len(procs)} processes, hub {hub}, "
+              f"out {out}, {layout}", flush=True)
         status, startup_s = "completed", None
         try:
-            missing, dead = _wait_alive(bus, ids, procs, opts.alive_timeout_s)
+            missing, dead = _wait_alive(bus, ids, procs, members, opts.alive_timeout_s)
             if missing:
                 events.add("start_failed", detail=f"drones {sorted(missing)} never came "
                                                   f"alive; exited: {dead}")
-                raise LaunchError(_start_failure(missing, dead, opts.alive_timeout_s, logs))
+                raise LaunchError(_start_failure(missing, dead, opts.alive_timeout_s, logs,
+                                                 owner))
             # Real time: a common start a little ahead, so every drone has heard it by
             # then; lock-step drones start as the command arrives.
             start = time.time() + (0.2 if opts.realtime else 0.0)
@@ -322,7 +394,8 @@ def launch(opts: LaunchOptions) -> Path:
                 control.begin()
             events.add("start", t=0.0, detail=f"{len(ids)} drones, "
                        f"{'real-time' if opts.realtime else 'lock-step'}, run {run_id}")
-            status = _watch(opts, scenario, bus, run_id, rec, procs, lost_at, events, control)
+            status = _watch(opts, scenario, bus, run_id, rec, procs, lost_at, events, control,
+                            members)
             _await_last_states(rec, remote, lost_at, opts.stall_timeout_s)
         except KeyboardInterrupt:
             status = "interrupted"
@@ -351,34 +424,40 @@ def launch(opts: LaunchOptions) -> Path:
                       drones=(drones := _drone_summaries(out, ids)),
                       refused_states=refused_states(drones), wall_s=time.time() - wall0,
                       stats={"received": rec.received}, faults=faults,
-                      remote_logs=remote_logs, kernels_s=kernels_s, startup_s=startup_s)
+                      remote_logs=remote_logs, kernels_s=kernels_s, startup_s=startup_s,
+                      shards=[list(g) for g in members.values()] if sharded else None)
     return out
 
 
 def _wait_alive(bus: Bus, ids: Iterable[int], procs: dict[int, subprocess.Popen],
-                timeout_s: float) -> tuple[set[int], dict[int, int]]:
+                members: dict[int, tuple[int, ...]], timeout_s: float,
+                ) -> tuple[set[int], dict[int, int]]:
     """Until every drone of ``ids`` is alive, one of the local ones exited (it never
-    will be), or ``timeout_s`` [s] passed: the ids still missing and the exit codes of
-    the local processes that ended."""
+    will be), or ``timeout_s`` [s] passed: the ids still missing and, by drone, the exit
+    codes of the local processes that ended (``procs`` by first drone, flying
+    ``members``)."""
     end = time.monotonic() + timeout_s
     while True:
         missing = bus.wait_alive(ids, min(0.2, max(end - time.monotonic(), 0.0)))
-        dead = {i: code for i, p in procs.items() if (code := p.poll()) is not None}
+        dead = {i: code for first, p in procs.items() if (code := p.poll()) is not None
+                for i in members[first]}
         if not missing or time.monotonic() >= end or set(dead) & missing:
             return missing, dead
 
 
 def _start_failure(missing: set[int], dead: dict[int, int], timeout_s: float,
-                   logs: Path) -> str:
-    """One line on why the run could not start, with the last line a dead drone wrote."""
+                   logs: Path, owner: dict[int, int]) -> str:
+    """One line on why the run could not start, with the last line a dead drone wrote
+    (in its process's folder: ``owner`` gives a drone's first drone)."""
     gone = sorted(set(dead) & missing)
     if not gone:
         return (f"drones {sorted(missing)} never came alive within {timeout_s:g} s "
                 f"(see {logs}/<id>/stdout.log)")
     i = gone[0]
-    lines = (logs / str(i) / "stdout.log").read_text(errors="replace").strip().splitlines()
+    log = logs / str(owner.get(i, i)) / "stdout.log"
+    lines = log.read_text(errors="replace").strip().splitlines()
     return (f"drone {i} exited before it came alive ({_exit_reason(dead[i])}): "
-            f"{lines[-1] if lines else 'it wrote nothing'} (see {logs}/{i}/stdout.log)")
+            f"{lines[-1] if lines else 'it wrote nothing'} (see {log})")
 
 
 def _await_last_states(rec: Recorder, ids: list[int], lost_at: dict[int, float],
@@ -454,9 +533,12 @@ def _sim_time(s: Scenario, tick: int | None) -> float | None:
 
 def _watch(opts: LaunchOptions, s: Scenario, bus: Bus, run_id: str, rec: Recorder,
            procs: dict[int, subprocess.Popen], lost_at: dict[int, float],
-           events: rundir.EventLog, control: RunControl | None = None) -> str:
+           events: rundir.EventLog, control: RunControl | None = None,
+           members: dict[int, tuple[int, ...]] | None = None) -> str:
     """Until every local drone has exited: report exits and stalls (a cockpit's pause is
-    not one)."""
+    not one). ``procs`` by first drone, flying ``members`` (default: one each)."""
+    members = members or {i: (i,) for i in procs}
+    owner = {i: first for first, group in members.items() for i in group}
     reported: set[int] = set()
     progress_tick, progress_at = -1, time.monotonic()
     while True:
@@ -465,9 +547,14 @@ def _watch(opts: LaunchOptions, s: Scenario, bus: Bus, run_id: str, rec: Recorde
             if code is not None and i not in reported:
                 reported.add(i)
                 if code != 0:
+                    shard = f" (the shard of drones {list(members[i])})" if len(
+                        members[i]) > 1 else ""
                     events.add("drone_exit", t=_sim_time(s, rec.last_tick.get(i)), drone_id=i,
-                               detail=_exit_reason(code))
-        if all(p.poll() is not None for p in procs.values()):
+                               detail=_exit_reason(code) + shard)
+        # (no drone here, '--local ,': follow the remote ones, stalls included, until
+        # each has sent its last state or is lost)
+        if all(p.poll() is not None for p in procs.values()) and (procs or all(
+                i in rec.finished or i in rec.crashed or i in lost_at for i in s.drone_ids)):
             return "completed" if all(p.returncode == 0 for p in procs.values()) else "faults"
         alive = [i for i in s.drone_ids if i not in lost_at]
         ticks = [rec.last_tick.get(i, -1) for i in alive]
@@ -486,8 +573,9 @@ def _watch(opts: LaunchOptions, s: Scenario, bus: Bus, run_id: str, rec: Recorde
                        detail=f"drones {behind} made no progress past tick {low} for "
                               f"{opts.stall_timeout_s:g} s; ending the run")
             for i in behind:
-                if i in procs and procs[i].poll() is None:
-                    procs[i].kill()  # a stopped process cannot hear "stop"
+                proc = procs.get(owner.get(i, -1))
+                if proc is not None and proc.poll() is None:
+                    proc.kill()  # a stopped process cannot hear "stop"
             return "stalled"
         time.sleep(0.05)
 

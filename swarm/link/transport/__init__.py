@@ -11,7 +11,8 @@ The rest of the code programs against the :class:`Bus` protocol, implemented twi
 
 One job a module: ``keys.py`` the key expressions (the layout of a run's keys is
 documented there), ``config.py`` :class:`Endpoints` and the shared command-line flags,
-``bus.py`` the protocol, its counters and the delivery rules both buses share. The
+``bus.py`` the protocol, its counters and the delivery rules both buses share,
+``security.py`` who a session is (``--tls``, ``--auth``) and Zenoh's access control. The
 lock-step inbox that reads a bus's feeds is ``swarm.link.lockstep``.
 
 Importing this package does not import Zenoh: :class:`ZenohBus` and
@@ -41,6 +42,8 @@ from swarm.link.transport.keys import (
     logs_key,
     monitor_key,
     monitor_pattern,
+    shard_key,
+    shard_pattern,
     state_key,
     state_pattern,
     steer_key,
@@ -73,6 +76,8 @@ __all__ = [
     "logs_key",
     "monitor_key",
     "monitor_pattern",
+    "shard_key",
+    "shard_pattern",
     "state_key",
     "state_pattern",
     "steer_key",

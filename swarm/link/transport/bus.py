@@ -79,6 +79,17 @@ class Feed(Protocol):
         ...
 
 
+def each_state(callback: Callable[[StateMessage], None],
+               ) -> Callable[[int, list[StateMessage]], None]:
+    """A combined message's callback (``(tick, states)``) that calls ``callback`` with
+    each of its states: a shard's monitor copies reach ``subscribe_monitor``'s callbacks
+    one state at a time, as a drone's do."""
+    def each(_tick: int, states: list[StateMessage]) -> None:
+        for m in states:
+            callback(m)
+    return each
+
+
 class QueueFeed:
     """A :class:`Feed` that other threads fill with :meth:`put`, e.g. a bus callback:
     ``bus.subscribe_states(feed.put)``. It only enqueues, on a C queue, so the
@@ -164,12 +175,26 @@ class Bus(Protocol):
         the reader's thread)."""
         ...
 
+    def publish_shard(self, first_id: int, tick: int, payloads: list[bytes],
+                      monitor: bool = False) -> None:
+        """Publish one tick's state payloads of a shard's drones as one message on
+        ``shard_key(run, first_id)``, to every other shard; ``monitor``: their monitor
+        copies, on ``shard_key(run, first_id, monitor=True)``."""
+        ...
+
+    def shard_feed(self, keep: Callable[[int, int], bool] | None = None) -> Feed:
+        """Every other shard's combined tick messages as a :class:`Feed` of their
+        states; ``keep(drone_id, flags)`` says which to decode (None: all; called on the
+        reader's thread)."""
+        ...
+
     def publish_monitor(self, msg: StateMessage) -> None:
         """Publish a state on ``monitor_key(run, msg.drone_id)``."""
         ...
 
     def subscribe_monitor(self, callback: Callable[[StateMessage], None]) -> None:
-        """As :meth:`subscribe_states`, for the monitor keys."""
+        """As :meth:`subscribe_states`, for the monitor keys: each drone's, and each
+        state of a shard's combined monitor copies."""
         ...
 
     def publish_control(self, msg: ControlMessage) -> None:
@@ -207,6 +232,11 @@ class Bus(Protocol):
         Raises:
             IdInUseError: a token for that id is already alive in this run.
         """
+        ...
+
+    def withdraw_alive(self, drone_id: int) -> None:
+        """Undeclare the token :meth:`declare_alive` declared for ``drone_id`` (a shard's
+        drone that stopped before the others); watchers see it go. None held: nothing."""
         ...
 
     def watch_alive(self, callback: Callable[[int, bool], None]) -> None:

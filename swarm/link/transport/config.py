@@ -1,5 +1,5 @@
-"""Where a Zenoh session listens and connects: :class:`Endpoints` and the shared
-``--listen/--connect/--config/--mode/--lease-ms`` flags.
+"""Where a Zenoh session listens and connects, and who it is: :class:`Endpoints` and
+the shared ``--listen/--connect/--config/--mode/--lease-ms/--tls/--auth`` flags.
 
 Plain data and argparse only, no :mod:`zenoh`: the command line imports this at start,
 and ``swarm run`` (the in-process engine) never loads Zenoh. The Zenoh config made of an
@@ -9,6 +9,7 @@ and ``swarm run`` (the in-process engine) never loads Zenoh. The Zenoh config ma
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import socket
 from dataclasses import dataclass
 
@@ -37,6 +38,16 @@ class Endpoints:
     lease_ms: int | None = None
     """``transport/link/tx/lease`` [ms]: how soon a hung (not dead) peer is declared
     gone; Zenoh's default is 10000. A killed process is seen at once (socket closed)."""
+    tls_dir: str | None = None
+    """A ``swarm certs`` folder: every link TLS with mutual authentication, this
+    session's certificate the one of :attr:`drone_id`, and access control
+    (``swarm.link.transport.security``). None: plain links."""
+    auth_file: str | None = None
+    """A ``<name>:<password>`` file: Zenoh's user/password authentication and access
+    control by user name (``swarm.link.transport.security``). None: none."""
+    drone_id: int | None = None
+    """Who this session is, with :attr:`tls_dir` or :attr:`auth_file`: a drone's id, or
+    None for the launcher (and the operator's tools)."""
 
     def __post_init__(self) -> None:
         for name in ("listen", "connect"):
@@ -56,9 +67,24 @@ class Endpoints:
             or self.lease_ms <= 0
         ):
             raise ValueError(f"lease_ms: expected a positive int, got {self.lease_ms!r}")
+        if self.tls_dir is not None and self.auth_file is not None:
+            raise ValueError("--tls and --auth: choose one (TLS authenticates both sides "
+                             "and encrypts; user/password neither encrypts nor names the "
+                             "listening side)")
+        if self.tls_dir is not None:
+            for name in ("listen", "connect"):
+                for ep in getattr(self, name):
+                    if not ep.startswith("tls/"):
+                        raise ValueError(f"--tls: {name} endpoints are tls/<host>:<port>, "
+                                         f"got {ep!r}")
+
+    @property
+    def protocol(self) -> str:
+        """``"tls"`` with :attr:`tls_dir`, else ``"tcp"``: what a default endpoint uses."""
+        return "tls" if self.tls_dir is not None else "tcp"
 
 
-def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
+def free_tcp_endpoint(host: str = "127.0.0.1", protocol: str = "tcp") -> str:
     """A TCP endpoint on a port that is free now.
 
     The port is found by binding port 0 and closing the socket, so another process may
@@ -66,18 +92,52 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
 
     Args:
         host: the interface address.
+        protocol: ``"tcp"``, or ``"tls"`` (TLS over that TCP port).
 
     Returns:
-        ``"tcp/<host>:<port>"``.
+        ``"<protocol>/<host>:<port>"``.
     """
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((host, 0))
         port = s.getsockname()[1]
-    return f"tcp/{host}:{port}"
+    return f"{protocol}/{host}:{port}"
+
+
+_LOCAL_HOSTS = ("localhost", "ip6-localhost")
+
+
+def plain_listen_warning(listen: tuple[str, ...], passwords: bool = False) -> str | None:
+    """One line, if a session would listen without TLS on anything but loopback: who
+    reaches it can join the run and publish in any drone's name (or, with
+    ``passwords``, read everything the run says). None otherwise.
+
+    Args:
+        listen: the Zenoh listen endpoints (``<protocol>/<host>:<port>``).
+        passwords: the session checks user names and passwords (``--auth``).
+    """
+    exposed = []
+    for ep in listen:
+        protocol, _, address = ep.partition("/")
+        if protocol not in ("tcp", "udp", "ws"):
+            continue  # (tls and quic authenticate; unix sockets stay on the machine)
+        host = address.split("#")[0].rpartition(":")[0].strip("[]")
+        try:
+            local = ipaddress.ip_address(host).is_loopback
+        except ValueError:
+            local = host in _LOCAL_HOSTS
+        if not local:
+            exposed.append(ep)
+    if not exposed:
+        return None
+    risk = ("the passwords keep others out, but anyone on the way reads the run" if passwords
+            else "anyone who reaches it can join the run and publish in any drone's name")
+    return (f"warning: listening on {', '.join(exposed)} without TLS: {risk} "
+            "(--tls DIR: swarm certs)")
 
 
 def add_endpoint_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the shared ``--listen/--connect/--config/--mode/--lease-ms`` flags.
+    """Add the shared ``--listen/--connect/--config/--mode/--lease-ms/--tls/--auth``
+    flags.
 
     Args:
         parser: the command's parser (or an argument group's parent parser).
@@ -116,14 +176,43 @@ def add_endpoint_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="MS",
         help="declare a silent peer gone after MS milliseconds (zenoh default 10000)",
     )
+    group.add_argument(
+        "--tls",
+        dest="tls_dir",
+        metavar="DIR",
+        default=None,
+        help="TLS with mutual authentication and access control, with the certificates "
+             "of 'swarm certs DIR' (endpoints then tls/HOST:PORT)",
+    )
+    group.add_argument(
+        "--auth",
+        dest="auth_file",
+        metavar="FILE",
+        default=None,
+        help="user/password authentication and access control, a name:password file "
+             "(swarm launch writes one if FILE is missing; not encrypted: see --tls)",
+    )
 
 
 def endpoints_from_args(ns: argparse.Namespace) -> Endpoints:
-    """The :class:`Endpoints` of flags added by :func:`add_endpoint_arguments`."""
+    """The :class:`Endpoints` of flags added by :func:`add_endpoint_arguments`; the
+    session is drone ``ns.id``'s where the command has ``--id`` (``swarm agent``), else
+    the launcher's.
+
+    Raises:
+        ValueError: ``--tls`` or ``--auth`` for a process of several drones (``--ids``):
+            a certificate or password names one drone.
+    """
+    if (ns.tls_dir or ns.auth_file) and getattr(ns, "ids", None) is not None:
+        raise ValueError("--tls/--auth: a certificate or password is one drone's; run each "
+                         "drone in its own process (--id)")
     return Endpoints(
         listen=tuple(ns.listen or ()),
         connect=tuple(ns.connect or ()),
         config_path=ns.zenoh_config,
         mode=ns.mode,
         lease_ms=ns.lease_ms,
+        tls_dir=ns.tls_dir,
+        auth_file=ns.auth_file,
+        drone_id=getattr(ns, "id", None),
     )

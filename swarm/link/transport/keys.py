@@ -9,6 +9,10 @@ Keys (``<run>`` is a run id, ``[A-Za-z0-9_-]{1,32}``; ``<id>`` a drone id)::
     swarm/<run>/drone/<id>/monitor  the same messages, at most MONITOR_HZ (the launcher's)
     swarm/<run>/drone/<id>/logs/**  a drone's log files, served after its run
     swarm/<run>/tick                the star coordinator's combined tick messages
+    swarm/<run>/shard/<id>/states   a shard's combined tick messages (its drones' states;
+                                    ``<id>`` its first drone's), to every other shard
+    swarm/<run>/shard/<id>/monitor  the same, at most MONITOR_HZ (its drones' monitor
+                                    copies, which subscribe_monitor hears with the rest)
     swarm/<run>/ctl                 ControlMessage
     swarm/<run>/alive/<id>          liveliness token of a running drone
 
@@ -96,6 +100,18 @@ def alive_pattern(run_id: str) -> str:
 def tick_key(run_id: str) -> str:
     """``swarm/<run>/tick``: the star coordinator's combined tick messages."""
     return f"swarm/{validate_run_id(run_id)}/tick"
+
+
+def shard_key(run_id: str, first_id: int, monitor: bool = False) -> str:
+    """``swarm/<run>/shard/<id>/states``: the combined tick messages of the shard whose
+    first drone is ``first_id`` (``.../monitor``: its monitor copies)."""
+    return (f"swarm/{validate_run_id(run_id)}/shard/{_check_drone_id(first_id)}/"
+            + ("monitor" if monitor else "states"))
+
+
+def shard_pattern(run_id: str, monitor: bool = False) -> str:
+    """Every shard's combined tick messages of the run (or monitor copies)."""
+    return f"swarm/{validate_run_id(run_id)}/shard/*/" + ("monitor" if monitor else "states")
 
 
 def control_key(run_id: str) -> str:

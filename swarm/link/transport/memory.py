@@ -37,7 +37,14 @@ from swarm.link.messages import (
     encode_steer,
     join_tick,
 )
-from swarm.link.transport.bus import Feed, IdInUseError, _BusCore, file_answer, file_index
+from swarm.link.transport.bus import (
+    Feed,
+    IdInUseError,
+    _BusCore,
+    each_state,
+    file_answer,
+    file_index,
+)
 from swarm.link.transport.keys import (
     addressed_pattern,
     alive_key,
@@ -47,6 +54,8 @@ from swarm.link.transport.keys import (
     key_matches,
     monitor_key,
     monitor_pattern,
+    shard_key,
+    shard_pattern,
     state_key,
     state_pattern,
     steer_key,
@@ -99,6 +108,15 @@ class InProcessHub:
             targets = [fn for pat, _, fn in self._watchers if key_matches(pat, key)]
         for fn in targets:
             fn(key, True)
+
+    def _withdraw_token(self, bus: InProcessBus, key: str) -> None:
+        with self._lock:
+            if self._tokens.get(key) is not bus:
+                return
+            del self._tokens[key]
+            targets = [fn for pat, _, fn in self._watchers if key_matches(pat, key)]
+        for fn in targets:
+            fn(key, False)
 
     def _watch(self, bus: InProcessBus, pattern: str, fn: Callable[[str, bool], None]) -> None:
         with self._lock:
@@ -229,6 +247,14 @@ class InProcessBus(_BusCore):
         self._check_open()
         self._put(tick_key(self.run_id), join_tick(self.run_id, tick, payloads))
 
+    def publish_shard(self, first_id: int, tick: int, payloads: list[bytes],
+                      monitor: bool = False) -> None:
+        """As :meth:`publish_tick`, for a shard's drones, on ``shard_key(run, first_id,
+        monitor)``."""
+        self._check_open()
+        self._put(shard_key(self.run_id, first_id, monitor),
+                  join_tick(self.run_id, tick, payloads))
+
     def publish_raw(self, key: str, payload: bytes) -> None:
         """Put arbitrary bytes on any key (fault injection, tests); not counted."""
         self._check_open()
@@ -255,6 +281,9 @@ class InProcessBus(_BusCore):
         """Call ``callback`` for every valid state on the monitor keys from another bus."""
         self._subscribe(monitor_pattern(self.run_id),
                         lambda key, payload: self._on_state(key, payload, callback))
+        self._subscribe(shard_pattern(self.run_id, monitor=True),
+                        lambda _key, payload: self._on_tick(payload, each_state(callback),
+                                                            None))
 
     def subscribe_control(self, callback: Callable[[ControlMessage], None]) -> None:
         """Call ``callback`` for every valid control message from another bus."""
@@ -300,6 +329,10 @@ class InProcessBus(_BusCore):
         the reader's thread)."""
         return self._feed(tick_key(self.run_id), self._states_of_tick(keep))
 
+    def shard_feed(self, keep: Callable[[int, int], bool] | None = None) -> Feed:
+        """As :meth:`tick_feed`, for every other shard's combined messages."""
+        return self._feed(shard_pattern(self.run_id), self._states_of_tick(keep))
+
     def _feed(self, pattern: str,
               states_of: Callable[[str, bytes], list[StateMessage]]) -> _HubFeed:
         feed = _HubFeed(states_of)
@@ -318,6 +351,11 @@ class InProcessBus(_BusCore):
         """
         self._check_open()
         self._hub._declare_token(self, alive_key(self.run_id, drone_id), drone_id)
+
+    def withdraw_alive(self, drone_id: int) -> None:
+        """Give up the token for ``drone_id`` (none held by this bus: nothing)."""
+        self._check_open()
+        self._hub._withdraw_token(self, alive_key(self.run_id, drone_id))
 
     def watch_alive(self, callback: Callable[[int, bool], None]) -> None:
         """Call ``callback(drone_id, alive)`` on joins and leaves, alive tokens first."""

@@ -18,18 +18,11 @@ import atexit
 import json
 import logging
 import os
+import sys
 import threading
 import time
 import weakref
 from collections.abc import Callable, Iterable
-
-# Zenoh's runtime starts a thread pool per role (rx, tx, net, acceptor, app): some 15
-# threads a process. Every role runs on one app thread instead, unless the user
-# configured the runtime: fewer threads to wake, about 10 % more lock-step ticks per
-# second with 12 drone processes on 2 cores (bench/distributed.py). Read when the first
-# session opens.
-os.environ.setdefault("ZENOH_RUNTIME", "(app: (worker_threads: 1), acc: (handover: app), "
-                      "net: (handover: app), rx: (handover: app), tx: (handover: app))")
 
 import zenoh
 
@@ -45,8 +38,20 @@ from swarm.link.messages import (
     encode_steer,
     join_tick,
 )
-from swarm.link.transport.bus import Feed, IdInUseError, _BusCore, file_answer, file_index
-from swarm.link.transport.config import DEFAULT_PEER_LISTEN, DEFAULT_ROUTER_LISTEN, Endpoints
+from swarm.link.transport.bus import (
+    Feed,
+    IdInUseError,
+    _BusCore,
+    each_state,
+    file_answer,
+    file_index,
+)
+from swarm.link.transport.config import (
+    DEFAULT_PEER_LISTEN,
+    DEFAULT_ROUTER_LISTEN,
+    Endpoints,
+    plain_listen_warning,
+)
 from swarm.link.transport.keys import (
     addressed_pattern,
     alive_key,
@@ -55,15 +60,36 @@ from swarm.link.transport.keys import (
     gate_key,
     monitor_key,
     monitor_pattern,
+    shard_key,
+    shard_pattern,
     state_key,
     state_pattern,
     steer_key,
     tick_key,
 )
+from swarm.link.transport.security import (
+    access_control,
+    certified_ids,
+    credentials,
+    read_passwords,
+    tls_files,
+)
 
 __all__ = ["ZenohBus", "zenoh_config"]
 
 log = logging.getLogger(__name__)
+
+# Zenoh's runtime starts a thread pool per role (rx, tx, net, acceptor, app): some 15
+# threads a process. Every role runs on one app thread instead, unless the user
+# configured the runtime: fewer threads to wake, about 10 % more lock-step ticks per
+# second with 12 drone processes on 2 cores (bench/distributed.py). Zenoh reads it when
+# a process's first session opens (ZenohBus sets it then, and its child processes
+# inherit it). Not for a router (ZenohBus drops it, if it is this): a router forwards
+# between links on that one thread, and a forward that blocks on a full queue
+# (CongestionControl.BLOCK) stops the thread that would drain it until the links' lease
+# runs out (a --auth launch, whose launcher is a router, stalled at its first tick).
+ONE_THREAD_RUNTIME = ("(app: (worker_threads: 1), acc: (handover: app), "
+                      "net: (handover: app), rx: (handover: app), tx: (handover: app))")
 
 LOOPBACK = Endpoints()
 """The default endpoints: listen on loopback only, connect nowhere (frozen: one object
@@ -86,6 +112,18 @@ def zenoh_config(endpoints: Endpoints = LOOPBACK) -> zenoh.Config:
     ``tcp/127.0.0.1:0`` (loopback, any port: other peers learn it by gossip through the
     hub they share), a router on ``tcp/127.0.0.1:7447``, and a client on nothing.
 
+    With ``tls_dir`` (``swarm.link.transport.security``): ``tls/`` instead of ``tcp/``
+    in those defaults, ``transport/link/tls`` with the folder's CA and the session's
+    certificate and key on both sides, ``enable_mtls``, and the access control by
+    common name. ``verify_name_on_connect`` is off: a peer's address is whatever gossip
+    says (``127.0.0.1``, a LAN address), not a name a certificate could carry; who it
+    is comes from the CA's signature and the common name the access control reads.
+    With ``auth_file``: ``transport/auth/usrpwd`` with the session's user name and
+    password; a session with no drone id that connects nowhere (the launcher) is a
+    router, checks the file's passwords (``dictionary_file``) and carries the access
+    control by user name; every other one is a client of it (unless ``mode`` says
+    otherwise).
+
     Args:
         endpoints: where to listen and connect.
 
@@ -104,6 +142,10 @@ def zenoh_config(endpoints: Endpoints = LOOPBACK) -> zenoh.Config:
         config = zenoh.Config()
     if endpoints.mode is not None:
         _insert(config, "mode", endpoints.mode)
+    elif endpoints.auth_file is not None:  # (the launcher: a session of no drone's that
+        # connects nowhere)
+        router = endpoints.drone_id is None and not endpoints.connect
+        _insert(config, "mode", "router" if router else "client")
     mode = json.loads(config.get_json("mode")) or "peer"
     if endpoints.listen:
         _insert(config, "listen/endpoints", list(endpoints.listen))
@@ -111,13 +153,42 @@ def zenoh_config(endpoints: Endpoints = LOOPBACK) -> zenoh.Config:
         # Zenoh's default: {"router": ["tcp/[::]:7447"], "peer": ["tcp/[::]:0"]}, all
         # interfaces. Never keep it unless the user wrote it.
         default = {"peer": [DEFAULT_PEER_LISTEN], "router": [DEFAULT_ROUTER_LISTEN]}
-        _insert(config, "listen/endpoints", default.get(mode, []))
+        _insert(config, "listen/endpoints", [ep.replace("tcp/", f"{endpoints.protocol}/", 1)
+                                             for ep in default.get(mode, [])])
     if endpoints.connect:
         _insert(config, "connect/endpoints", list(endpoints.connect))
     if endpoints.lease_ms is not None:
         _insert(config, "transport/link/tx/lease", endpoints.lease_ms)
     _insert(config, "scouting/multicast/enabled", False)
+    if endpoints.tls_dir is not None:
+        ca, cert, key = (str(p.resolve()) for p in tls_files(endpoints.tls_dir,
+                                                             endpoints.drone_id))
+        for name, value in (("root_ca_certificate", ca), ("listen_certificate", cert),
+                            ("listen_private_key", key), ("connect_certificate", cert),
+                            ("connect_private_key", key), ("enable_mtls", True),
+                            ("verify_name_on_connect", False)):
+            _insert(config, f"transport/link/tls/{name}", value)
+        _insert(config, "access_control",
+                access_control(certified_ids(endpoints.tls_dir), "cert_common_names"))
+    if endpoints.auth_file is not None:
+        user, password = credentials(endpoints.auth_file, endpoints.drone_id)
+        _insert(config, "transport/auth/usrpwd/user", user)
+        _insert(config, "transport/auth/usrpwd/password", password)
+        if mode == "router":
+            ids = tuple(sorted(int(n) for n in read_passwords(endpoints.auth_file)
+                               if n.isdigit()))
+            _insert(config, "transport/auth/usrpwd/dictionary_file",
+                    os.path.abspath(endpoints.auth_file))
+            _insert(config, "access_control", access_control(ids, "usernames"))
     return config
+
+
+def listen_endpoints(config: zenoh.Config) -> tuple[str, ...]:
+    """The endpoints a session of ``config`` listens on (Zenoh's by-mode form read too)."""
+    listen = json.loads(config.get_json("listen/endpoints"))
+    if isinstance(listen, dict):
+        listen = listen.get(json.loads(config.get_json("mode")) or "peer", [])
+    return tuple(listen or ())
 
 
 
@@ -238,6 +309,14 @@ class ZenohBus(_BusCore):
         self._wake_tokens: set[bytes] = set()
         self._alarm: threading.Thread | None = None
         config = zenoh_config(endpoints)
+        warning = plain_listen_warning(listen_endpoints(config),
+                                       passwords=endpoints.auth_file is not None)
+        if warning is not None:
+            print(warning, file=sys.stderr, flush=True)
+        if json.loads(config.get_json("mode")) != "router":
+            os.environ.setdefault("ZENOH_RUNTIME", ONE_THREAD_RUNTIME)  # (see its comment)
+        elif os.environ.get("ZENOH_RUNTIME") == ONE_THREAD_RUNTIME:
+            del os.environ["ZENOH_RUNTIME"]  # (inherited from a process that set it above)
         try:
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
@@ -380,6 +459,19 @@ class ZenohBus(_BusCore):
         self._check_open()
         self._put(tick_key(self.run_id), join_tick(self.run_id, tick, payloads))
 
+    def publish_shard(self, first_id: int, tick: int, payloads: list[bytes],
+                      monitor: bool = False) -> None:
+        """As :meth:`publish_tick`, for a shard's drones, on ``shard_key(run, first_id,
+        monitor)``."""
+        self._check_open()
+        self._put(shard_key(self.run_id, first_id, monitor),
+                  join_tick(self.run_id, tick, payloads))
+
+    def shard_feed(self, keep: Callable[[int, int], bool] | None = None) -> Feed:
+        """As :meth:`tick_feed`, for every other shard's combined messages."""
+        return self._feed(shard_pattern(self.run_id), shard_key(self.run_id, 0),
+                          self._states_of_tick(keep))
+
     def subscribe_ticks(self, callback: Callable[[int, list[StateMessage]], None],
                         keep: Callable[[int, int], bool] | None = None) -> None:
         """Call ``callback(tick, states)`` (on a Zenoh thread) for every valid combined
@@ -446,6 +538,9 @@ class ZenohBus(_BusCore):
         """Call ``callback`` (on a Zenoh thread) for every valid state on the run's
         monitor keys from another session."""
         self._subscribe_decoded(monitor_pattern(self.run_id), callback)
+        self._declare_subscriber(
+            shard_pattern(self.run_id, monitor=True),
+            lambda _key, payload: self._on_tick(payload, each_state(callback), None))
 
     def subscribe_control(self, callback: Callable[[ControlMessage], None]) -> None:
         """Call ``callback`` (on a Zenoh thread) for every valid control message from
@@ -528,6 +623,13 @@ class ZenohBus(_BusCore):
             )
         with self._lock:
             self._tokens[drone_id] = self._session.liveliness().declare_token(key)
+
+    def withdraw_alive(self, drone_id: int) -> None:
+        """Undeclare this bus's token for ``drone_id`` (none held: nothing)."""
+        with self._lock:
+            token = self._tokens.pop(drone_id, None)
+        if token is not None and not self._closed:
+            token.undeclare()
 
     def watch_alive(self, callback: Callable[[int, bool], None]) -> None:
         """Call ``callback(drone_id, alive)`` (on a Zenoh thread) on every join and leave,
