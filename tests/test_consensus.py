@@ -16,10 +16,20 @@ from swarm.formation.consensus import (
     consensus_matrix,
     hops,
     laplacian,
+    talker_lists,
     talker_means,
+    talker_weights,
     unreachable,
 )
-from swarm.scenario import DroneSpec, Formation, ScenarioError, parse_scenario
+from swarm.scenario import (
+    DroneSpec,
+    Formation,
+    ScenarioError,
+    load_scenario,
+    parse_scenario,
+    scenario_path,
+    shipped_scenarios,
+)
 
 CHAIN = """
 name = "chain"
@@ -207,3 +217,21 @@ def test_talkers_listeners_neighbours_and_the_topology():
     assert all(len(neighbours(build_graph(everyone), i)) == len(ids) - 1
                for i in range(len(ids)))
     assert choose_topology(everyone) == "star"
+
+
+@pytest.mark.parametrize("name", shipped_scenarios())
+def test_a_drone_s_own_talker_row_is_its_row_of_the_whole_lists(name):
+    """``talker_weights`` (a drone process's: its row alone) gives, to the bit, row
+    ``i`` of ``talker_lists`` (the in-process engine's), for every graph a shipped
+    scenario has after any one loss, every drone hearing all or a random few."""
+    g = build_graph(load_scenario(scenario_path(name)))
+    rng = np.random.default_rng(7)
+    for graph in [g, *(g.without(i) for i in range(g.n) if i != g.leader)]:
+        for heard in [None, *(tuple(bool(b) for b in rng.random(g.n) < 0.7)
+                              for _ in range(4))]:
+            start, talker, weight = talker_lists(graph, heard)
+            for i in range(g.n):
+                js, wi = talker_weights(graph, i, heard)
+                lo, hi = start[i], start[i + 1]
+                assert np.array_equal(js, talker[lo:hi]) and np.array_equal(
+                    wi, weight[lo:hi]), (name, i, heard)

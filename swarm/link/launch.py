@@ -531,6 +531,11 @@ def _sim_time(s: Scenario, tick: int | None) -> float | None:
     return None if tick is None else tick * s.comm_every * s.dt_s
 
 
+EXIT_GRACE_S = 30.0
+"""How long the launcher waits for drone processes to exit once every drone has flown its
+last tick, before it ends them (``_reap``: each a "killed" event)."""
+
+
 def _watch(opts: LaunchOptions, s: Scenario, bus: Bus, run_id: str, rec: Recorder,
            procs: dict[int, subprocess.Popen], lost_at: dict[int, float],
            events: rundir.EventLog, control: RunControl | None = None,
@@ -540,7 +545,8 @@ def _watch(opts: LaunchOptions, s: Scenario, bus: Bus, run_id: str, rec: Recorde
     members = members or {i: (i,) for i in procs}
     owner = {i: first for first, group in members.items() for i in group}
     reported: set[int] = set()
-    progress_tick, progress_at = -1, time.monotonic()
+    progress, progress_at = -1, time.monotonic()
+    ended_at: float | None = None  # when every drone had flown its last tick
     while True:
         for i, p in procs.items():
             code = p.poll()
@@ -556,11 +562,27 @@ def _watch(opts: LaunchOptions, s: Scenario, bus: Bus, run_id: str, rec: Recorde
         if all(p.poll() is not None for p in procs.values()) and (procs or all(
                 i in rec.finished or i in rec.crashed or i in lost_at for i in s.drone_ids)):
             return "completed" if all(p.returncode == 0 for p in procs.values()) else "faults"
+        running = [i for first, p in procs.items() if p.poll() is None for i in members[first]]
+        if running and all(i in rec.finished or i in rec.crashed for i in running) and all(
+                i in rec.finished or i in rec.crashed or i in lost_at for i in s.drone_ids):
+            # Every drone has flown its last tick: the processes still running are
+            # exiting (25 of them on 2 cores can take seconds), not stalled; _reap ends
+            # those that have not once EXIT_GRACE_S is over.
+            ended_at = time.monotonic() if ended_at is None else ended_at
+            if time.monotonic() - ended_at > EXIT_GRACE_S:
+                return "completed" if all(p.returncode == 0 for p in procs.values()) else "faults"
+            time.sleep(0.05)
+            continue
         alive = [i for i in s.drone_ids if i not in lost_at]
         ticks = [rec.last_tick.get(i, -1) for i in alive]
         low = min(ticks, default=-1)
-        if low != progress_tick or (control is not None and control.paused):
-            progress_tick, progress_at = low, time.monotonic()
+        # Progress is any drone's newer tick: a lock-step drone that stops holds every
+        # other within a few ticks (they wait for it, or it paces them), so the swarm
+        # stops as a whole. (The slowest drone's tick alone would call a stall when the
+        # launcher hears a busy machine's monitor copies late, the flight going on.)
+        heard = sum(rec.last_tick.values())
+        if heard != progress or (control is not None and control.paused):
+            progress, progress_at = heard, time.monotonic()
         elif not opts.realtime and time.monotonic() - progress_at > opts.stall_timeout_s:
             # The stalled drone is the one that went silent: the ones waiting on it keep
             # re-sending their states. If every drone is silent, the ones furthest behind;
