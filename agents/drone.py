@@ -18,6 +18,9 @@ code in ``swarm.link.lockstep``; the drone runs them on any ``swarm.link.transpo
 session of its own (a process per drone) or an in-process bus shared with other drones
 on threads (:func:`main`'s ``bus``), where tests fly the same protocol with no socket.
 
+Several drones can share one process, each still a :class:`Drone`: ``agents.shard``
+(``swarm launch --processes``, ``swarm agent --ids``).
+
 Its logs are ``.npy`` files that the kernel writes in place, so a SIGKILL loses nothing
 already logged. Run it through ``swarm agent``, ``swarm launch`` or
 ``python -m agents.drone`` (the same flags as ``swarm agent``).

@@ -113,7 +113,6 @@ class Shard:
         self._wants()
         self.feed = bus.shard_feed(keep=self._keep)
         self.controls: queue.SimpleQueue[ControlMessage] = queue.SimpleQueue()
-        self.stop = False
         # A gated shard (a cockpit): the newest gate message, and when one last came
         self._gate: GateMessage | None = None
         self._gate_lock = threading.Lock()
@@ -243,13 +242,17 @@ class Shard:
 
     # ------------------------------------------------------------------ the loop
     def leave(self, d: Drone, code: int) -> None:
-        """Drone ``d`` stops: its summary is written, and its token goes once its last
-        state is out."""
+        """Drone ``d`` stops: its summary is written; a crashed drone's token goes once
+        its last state is out (the launcher reports the loss then). A drone that ended
+        well keeps its token until the shard ends, as a process's lasts until it exits:
+        a token gone before its last state is heard would read as a loss (liveliness
+        and states take different paths)."""
         self.flush()
         d.finish(code, flush=False)  # (the logs go to the disk at the end: run)
         self.active.remove(d)
         self.codes[d.opts.drone_id] = code
-        self.bus.withdraw_alive(d.opts.drone_id)
+        if code == EXIT_CRASHED:
+            self.bus.withdraw_alive(d.opts.drone_id)
 
     def _handle(self) -> bool:
         """Every drone's losses and controls; whether the run is to stop."""
@@ -362,7 +365,7 @@ class Shard:
             if done_now:  # (every drone has flown the same steps: all of them)
                 ok = self.opts.realtime or self.gather_lockstep(tick, last=True) is not None
                 for d in done_now:
-                    self.leave(d, EXIT_OK if ok or self.stop else EXIT_STALLED)
+                    self.leave(d, EXIT_OK if ok or d.stop else EXIT_STALLED)
                 break
             if not self.active:
                 break
