@@ -11,8 +11,8 @@ logs and events under ``drones/<id>/``. What they share is the process and its l
 - one message a tick leaves the shard: its drones' states, combined as the star's tick
   messages are, on ``shard_key(run, first id)``; every other shard hears it and keeps
   the states its drones read (no per-drone addressing: a launch has few shards);
-- one Zenoh session holds every drone's liveliness token; a drone that stops before
-  the others (its ``[[loss]]``, a crash) gives its token up then.
+- one Zenoh session holds every drone's liveliness token; a drone that crashes gives
+  its token up at once, one that ends well keeps it until the shard ends.
 
 So a lock-step run is the same for any split of the drones over shards: each drone
 computes what it would in a process of its own, from the same states. A shard speaks

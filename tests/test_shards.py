@@ -129,6 +129,7 @@ def test_a_launch_in_shards_refuses_what_it_cannot_fly(tmp_path, changes, refusa
 # ---------------------------------------------------------------------- in one process
 
 
+@pytest.mark.slow  # (five flights of seconds each: the fast loop keeps under 3 minutes)
 @pytest.mark.parametrize("name,seconds,parts,seed", [
     ("triangle_wind", 4.0, 2, 1),
     ("v7_lemniscate", 4.0, 3, 2),  # (a path-frame V: headings on the wire)
