@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import math
 import os
 import queue
 import sys
@@ -55,6 +54,7 @@ from swarm.formation.consensus import Coupling
 from swarm.formation.references import References, as_told
 from swarm.formation.steering import Steering, SteerStats, check
 from swarm.link.agent_flags import DroneExit, add_agent_arguments
+from swarm.link.cockpit import GateBox
 from swarm.link.lockstep import (
     KEEP_SENT,
     RESEND_S,
@@ -67,7 +67,6 @@ from swarm.link.messages import (
     Command,
     ControlMessage,
     Flags,
-    GateMessage,
     StateMessage,
     SteerMessage,
     own_state,
@@ -114,7 +113,6 @@ class DroneOptions:
     serve_logs_s: float = 0.0  # [s]; 0: the launcher reads them from the disk
     steer: Path | None = None  # a steering.jsonl whose setpoints for this drone it replays
     events: Path | None = None  # an events.jsonl whose actions it flies (swarm.actions)
-    gated: bool = False  # lock-step: flies no tick past the launcher's gate (a cockpit)
     # A shard: these drones in this one process (agents.shard), drone_id the first of
     # them; empty: drone_id alone, as a process of its own
     shard_ids: tuple[int, ...] = ()
@@ -170,12 +168,10 @@ class Drone:
         self.stats = {"deadline_misses": 0, "stale_neighbour_states": 0,
                       "resends": 0, "wait_s": 0.0, "compute_s": 0.0, "id_conflicts": 0}
         self.stop = False
-        # A gated drone: the newest gate message, and how many of its actions it took
-        self._gate: GateMessage | None = None
-        self._gate_lock = threading.Lock()
-        self._gate_moved = threading.Event()
+        # A gated drone (Command.START_GATED): the gate it heard, and how many of its
+        # actions it took
+        self.gate = GateBox()
         self._actions_taken = 0
-        self._gate_heard = math.inf  # monotonic time of the last gate message (none yet)
         self._monitor_due = 0.0  # monotonic time the next state goes to the monitor key
         self._cpu0: tuple[os.times_result, float] | None = None  # CPU clocks at "start"
         # Flags.SATURATED if a rotor limit bound in the last period, Flags.FILTERED if the
@@ -292,15 +288,7 @@ class Drone:
     def on_control(self, msg: ControlMessage) -> None:
         self.controls.put(msg)
         self.inbox.wake()
-        self._gate_moved.set()
-
-    def on_gate(self, msg: GateMessage) -> None:
-        """The launcher's gate (transport thread): the newest is kept."""
-        with self._gate_lock:
-            if self._gate is None or msg.seq > self._gate.seq:
-                self._gate = msg
-            self._gate_heard = time.monotonic()
-        self._gate_moved.set()
+        self.gate.moved.set()
 
     def wait_gate(self, tick: int) -> tuple[bool, float]:
         """Take the gate's new actions, and wait until it lets tick ``tick`` fly
@@ -312,9 +300,8 @@ class Drone:
         means it is gone, and the drone stops (a stall), rather than wait for ever."""
         told, held_since = False, None
         while True:
-            self._gate_moved.clear()
-            with self._gate_lock:
-                gate = self._gate
+            self.gate.moved.clear()
+            gate = self.gate.newest()
             if gate is not None:
                 self.take_actions(gate.actions, tick)
             self.handle_losses()
@@ -324,7 +311,7 @@ class Drone:
                 return False, held
             if gate is not None and gate.gate >= tick:
                 return True, held
-            if time.monotonic() - self._gate_heard > self.opts.stall_timeout_s:
+            if self.gate.silent_s() > self.opts.stall_timeout_s:
                 self.events.add("stall", t=tick * self.s.comm_every * self.s.dt_s,
                                 drone_id=self.opts.drone_id,
                                 detail=f"at tick {tick}, no gate from the launcher for "
@@ -335,7 +322,7 @@ class Drone:
             if not told and self.sent and not self.opts.star:
                 self.bus.publish_monitor(self.sent[-1])  # (the launcher: where it stopped)
                 told = True
-            self._gate_moved.wait(0.2)
+            self.gate.moved.wait(0.2)
 
     def take_actions(self, told: Sequence[dict], tick: int) -> None:
         """Fly the actions of ``told`` not taken yet (:mod:`swarm.actions`) from their
@@ -420,8 +407,8 @@ class Drone:
             elif c.command == Command.DROP and c.drone_id >= 0:
                 self.lost_q.put(c.drone_id)
 
-    def wait_start(self) -> float | None:
-        """Block until "start"; returns its wall-clock start time, None on stop/timeout."""
+    def wait_start(self) -> Start | None:
+        """Block until "start" (:func:`wait_start`); None on stop or timeout."""
         return wait_start(self.controls, self.opts.start_timeout_s)
 
     # ------------------------------------------------------------------ the loop
@@ -506,17 +493,18 @@ class Drone:
 
     def run(self) -> int:
         s = self.s
-        wall0 = self.wait_start()
-        if wall0 is None:
+        start = self.wait_start()
+        if start is None:
             self.events.add("no_start", detail="stopped or timed out before start")
             return EXIT_NO_START
-        self._gate_heard = min(self._gate_heard, time.monotonic())  # (from the start)
+        wall0 = start.wall
+        self.gate.started()
         self.events.add("start", t=0.0, drone_id=self.opts.drone_id,
-                        detail="real-time" if self.opts.realtime else "lock-step")
+                        detail=start.describe(self.opts.realtime))
         self._cpu0 = (os.times(), time.thread_time())
         tick, total, code = 0, s.steps, EXIT_OK
         while True:
-            if self.opts.gated:
+            if start.gated:
                 passed, held_s = self.wait_gate(tick)
                 if not passed:
                     code = EXIT_OK if self.stop else EXIT_STALLED
@@ -626,7 +614,19 @@ class Drone:
         self.events.close()
 
 
-def wait_start(controls: queue.SimpleQueue[ControlMessage], timeout_s: float) -> float | None:
+@dataclass(frozen=True)
+class Start:
+    """The launch's start, as a drone heard it."""
+
+    wall: float  # the wall-clock start time (Unix) [s]
+    gated: bool  # fly no tick past the launcher's gate (a cockpit: Command.START_GATED)
+
+    def describe(self, realtime: bool) -> str:
+        """The "start" event's detail."""
+        return ("real-time" if realtime else "lock-step") + (", gated" if self.gated else "")
+
+
+def wait_start(controls: queue.SimpleQueue[ControlMessage], timeout_s: float) -> Start | None:
     """Take control messages until "start" (its wall-clock start time, or now if it
     names none); None on "stop" or after ``timeout_s`` [s]."""
     deadline = time.monotonic() + timeout_s
@@ -635,8 +635,9 @@ def wait_start(controls: queue.SimpleQueue[ControlMessage], timeout_s: float) ->
             c = controls.get(timeout=0.1)
         except queue.Empty:
             continue
-        if c.command == Command.START:
-            return c.value if c.value > 0 else time.time()
+        if c.command in (Command.START, Command.START_GATED):
+            return Start(c.value if c.value > 0 else time.time(),
+                         c.command == Command.START_GATED)
         if c.command == Command.STOP:
             return None
     return None
@@ -739,8 +740,7 @@ def fly(opts: DroneOptions, scenario: Scenario, bus: Bus,
     drone = Drone(opts, scenario, bus, replayed)
     bus.subscribe_states(drone.on_own_id, sender=opts.drone_id)
     bus.subscribe_control(drone.on_control)
-    if opts.gated:
-        bus.subscribe_gate(drone.on_gate)
+    bus.subscribe_gate(drone.gate.put)  # (only a launch that starts gated sends any)
     if drone.pilot is not None or drone.index == scenario.leader_index:
         bus.subscribe_steer(drone.on_steer)
     bus.watch_alive(drone.on_alive)
@@ -806,7 +806,7 @@ def options_from_args(ns: argparse.Namespace) -> DroneOptions:
         kind=ns.controller, stall_timeout_s=ns.stall_timeout, star=ns.star,
         probe_s=ns.probe, serve_logs_s=ns.serve_logs,
         steer=None if ns.steer is None else Path(ns.steer),
-        events=None if ns.events is None else Path(ns.events), gated=ns.gated)
+        events=None if ns.events is None else Path(ns.events))
 
 
 def cli(argv: list[str] | None = None) -> int:

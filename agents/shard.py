@@ -22,11 +22,9 @@ are either all in shards or all one a process.
 
 from __future__ import annotations
 
-import math
 import os
 import queue
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from dataclasses import replace
@@ -42,12 +40,12 @@ from agents.drone import (
     serve_logs,
     wait_start,
 )
+from swarm.link.cockpit import GateBox
 from swarm.link.lockstep import RESEND_S, wait_turn
 from swarm.link.messages import (
     Command,
     ControlMessage,
     Flags,
-    GateMessage,
     StateMessage,
     SteerMessage,
     encode_state,
@@ -113,11 +111,7 @@ class Shard:
         self._wants()
         self.feed = bus.shard_feed(keep=self._keep)
         self.controls: queue.SimpleQueue[ControlMessage] = queue.SimpleQueue()
-        # A gated shard (a cockpit): the newest gate message, and when one last came
-        self._gate: GateMessage | None = None
-        self._gate_lock = threading.Lock()
-        self._gate_moved = threading.Event()
-        self._gate_heard = math.inf
+        self.gate = GateBox()  # a gated shard's (Command.START_GATED: a cockpit)
 
     # ------------------------------------------------------------------ messages
     def post(self, msg: StateMessage) -> None:
@@ -182,22 +176,14 @@ class Shard:
         if msg.command != Command.DROP:
             self.controls.put(msg)
         self.feed.wake()
-        self._gate_moved.set()
+        self.gate.moved.set()
 
     def on_alive(self, drone_id: int, alive: bool) -> None:
         for d in self.drones:
             d.on_alive(drone_id, alive)
         if not alive:
             self.feed.wake()
-            self._gate_moved.set()
-
-    def on_gate(self, msg: GateMessage) -> None:
-        """The launcher's gate (transport thread): the newest is kept."""
-        with self._gate_lock:
-            if self._gate is None or msg.seq > self._gate.seq:
-                self._gate = msg
-            self._gate_heard = time.monotonic()
-        self._gate_moved.set()
+            self.gate.moved.set()
 
     def on_steer(self, msg: SteerMessage) -> None:
         for d in self.drones:
@@ -210,9 +196,8 @@ class Shard:
         the monitor key once (the launcher sees where they stopped)."""
         told, held_since = False, None
         while True:
-            self._gate_moved.clear()
-            with self._gate_lock:
-                gate = self._gate
+            self.gate.moved.clear()
+            gate = self.gate.newest()
             if gate is not None:
                 for d in self.active:
                     d.take_actions(gate.actions, tick)
@@ -222,7 +207,7 @@ class Shard:
                 return False, held
             if gate is not None and gate.gate >= tick:
                 return True, held
-            if time.monotonic() - self._gate_heard > self.opts.stall_timeout_s:
+            if self.gate.silent_s() > self.opts.stall_timeout_s:
                 for d in self.active:
                     d.events.add("stall", t=tick * self.s.comm_every * self.s.dt_s,
                                  drone_id=d.opts.drone_id,
@@ -238,7 +223,7 @@ class Shard:
                 self._watched_due = 0.0
                 self.flush()
                 told = True
-            self._gate_moved.wait(0.2)
+            self.gate.moved.wait(0.2)
 
     # ------------------------------------------------------------------ the loop
     def leave(self, d: Drone, code: int) -> None:
@@ -323,19 +308,20 @@ class Shard:
         """Fly every drone of the shard to the end; the exit code (the first drone's
         that did not end well, else OK)."""
         s = self.s
-        wall0 = wait_start(self.controls, self.opts.start_timeout_s)
-        if wall0 is None:
+        start = wait_start(self.controls, self.opts.start_timeout_s)
+        if start is None:
             for d in self.drones:
                 d.events.add("no_start", detail="stopped or timed out before start")
             return EXIT_NO_START
-        self._gate_heard = min(self._gate_heard, time.monotonic())  # (from the start)
+        wall0 = start.wall
+        self.gate.started()
         for d in self.drones:
             d.events.add("start", t=0.0, drone_id=d.opts.drone_id,
-                         detail="real-time" if self.opts.realtime else "lock-step")
+                         detail=start.describe(self.opts.realtime))
             d._cpu0 = (os.times(), time.thread_time())
         tick, total = 0, s.steps
         while self.active:
-            if self.opts.gated:
+            if start.gated:
                 passed, held_s = self.wait_gate(tick)
                 if not passed:
                     stopped = any(d.stop for d in self.active)
@@ -399,8 +385,7 @@ def fly_shard(opts: DroneOptions, scenario: Scenario, bus: Bus,
     shard = Shard(opts, scenario, bus, replayed)
     bus.subscribe_control(shard.on_control)
     bus.subscribe_steer(shard.on_steer)
-    if opts.gated:
-        bus.subscribe_gate(shard.on_gate)
+    bus.subscribe_gate(shard.gate.put)  # (only a launch that starts gated sends any)
     bus.watch_alive(shard.on_alive)
     try:
         for i in opts.shard_ids:

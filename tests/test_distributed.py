@@ -782,6 +782,55 @@ def test_the_cockpit_pauses_steps_and_acts_and_the_session_replays(tmp_path, top
         (s.drone_ids[-1], lost.tick * s.comm_every * s.dt_s)]  # (logged as a fault)
 
 
+def test_a_remote_agent_joins_a_cockpit_launch_with_no_flag_and_waits_at_its_gate(tmp_path):
+    """The launch's start says it is gated (Command.START_GATED): a drone that joins
+    with a plain 'swarm agent' is held at the gate with the launcher's own, where
+    without the gate it would wait on its held neighbours until it stalled."""
+    import threading
+
+    from swarm.link.launch import LaunchOptions, launch
+    from swarm.link.transport import free_tcp_endpoint
+
+    path = scenario_file(tmp_path, 5.0)
+    s = load_scenario(path)
+    hub, seen = free_tcp_endpoint(), {}
+    pause_s = 7.0  # longer than the agent's stall timeout
+
+    def drive(control):
+        wait_until(lambda: control.status()["t"] > 1.0, 60.0, "the drones to fly 1 s")
+        control.pause()
+        held = control.gate
+        wait_until(lambda: control.ticks() == {i: held for i in s.drone_ids}, 10.0,
+                   "every drone, the remote one too, at the gate")
+        end = time.monotonic() + pause_s
+        while time.monotonic() < end:
+            assert control.ticks() == {i: held for i in s.drone_ids}
+            time.sleep(0.1)
+        control.resume()
+
+    def on_bus(bus, scenario, run_id, control, monitor):
+        seen["agent"] = subprocess.Popen(
+            [sys.executable, "-m", "swarm.cli", "agent", "--scenario", str(path), "--id", "2",
+             "--run-id", run_id, "--connect", hub, "--out", str(tmp_path / "remote"),
+             "--stall-timeout", "5"],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        threading.Thread(target=_or_end, args=(drive, control, seen), daemon=True).start()
+
+    out = launch(LaunchOptions(scenario=path, out=tmp_path / "run", cockpit=True, speed=None,
+                               local_ids=(0, 1), endpoints=Endpoints(listen=(hub,)),
+                               on_bus=on_bus, plots=False))
+    agent_out, _ = seen["agent"].communicate(timeout=60)
+    assert "error" not in seen, seen["error"]
+    assert seen["agent"].returncode == 0, agent_out
+    run = read_run(out)
+    assert run.manifest["status"] == "completed"
+    assert run.manifest["remote_logs"] == {"2": "fetched"}
+    starts = [e for e in run.events if e["kind"] == "start" and e.get("drone_id") == 2]
+    assert starts and starts[0]["detail"] == "lock-step, gated"
+    ref = simulate(s).logs.state
+    assert np.nanmax(np.abs(run.arrays["state"] - ref)) <= 1e-9
+
+
 def test_the_cockpit_pauses_a_real_time_launch_without_a_catch_up(tmp_path):
     """Real time under the gate: a pause holds every drone at one tick, and the time it
     lasted does not count against their deadlines (no sprint to catch up: the flight

@@ -62,9 +62,6 @@ def add_agent_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--events", default=None, metavar="FILE",
                         help="fly the actions of this events.jsonl (a session's: losses, "
                              "gusts, shapes) at their ticks")
-    parser.add_argument("--gated", action="store_true",
-                        help="lock-step under the launcher's gate: fly no tick past it, "
-                             "and take the actions it sends (a launch with a cockpit)")
     parser.add_argument("--star", action="store_true",
                         help="take neighbours' states from the launcher's combined messages")
     parser.add_argument("--serve-logs", type=float, default=60.0, metavar="S",

@@ -2,8 +2,9 @@
 (lose a drone, throw a gust, change the shape) at a tick every drone agrees on.
 
 It works by a gate. The launcher publishes the last exchange tick a drone may fly
-(:class:`swarm.link.messages.GateMessage`); a drone launched ``--gated`` waits at the
-top of each tick until the gate lets it pass. Running, the gate moves with the wall clock
+(:class:`swarm.link.messages.GateMessage`); each drone, told so by the launch's start
+(``Command.START_GATED``), waits at the top of each tick until the gate lets it pass
+(:class:`GateBox` holds what it heard). Running, the gate moves with the wall clock
 at the chosen speed (or as fast as the drones go), never more than :attr:`RunControl.
 window` ticks ahead of the slowest; paused, it stays where the fastest drone stands, so
 every drone stops at the same tick; a step moves it one exchange. An action takes effect
@@ -29,7 +30,7 @@ from swarm.link.messages import GateMessage
 from swarm.link.transport import Bus
 from swarm.scenario import Scenario
 
-__all__ = ["SPEEDS", "RunControl"]
+__all__ = ["SPEEDS", "GateBox", "RunControl"]
 
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 """The paced speeds the cockpit offers (simulated seconds per wall second); None: as
@@ -40,6 +41,39 @@ STALLED_AFTER_S = 2.0  # running, but the slowest drone has not moved for this l
 HEARTBEAT_S = 0.25  # the gate goes out at least this often, changed or not [s]
 PERIOD_S = 0.01  # how often the gate is worked out [s]
 SELF_PACED_PERIOD_S = 0.04  # ... when the drones pace themselves (real time at 1x) [s]
+
+
+class GateBox:
+    """A drone's (or a shard's) end of the gate: the newest gate message, put on the
+    transport's thread and read on the loop's, and when one last came."""
+
+    def __init__(self) -> None:
+        self._msg: GateMessage | None = None
+        self._lock = threading.Lock()
+        self.moved = threading.Event()  # set by every gate message (and by a control)
+        self._heard = math.inf  # monotonic time of the last gate message (none yet)
+
+    def put(self, msg: GateMessage) -> None:
+        """A gate message (transport thread): the newest is kept."""
+        with self._lock:
+            if self._msg is None or msg.seq > self._msg.seq:
+                self._msg = msg
+            self._heard = time.monotonic()
+        self.moved.set()
+
+    def newest(self) -> GateMessage | None:
+        with self._lock:
+            return self._msg
+
+    def started(self) -> None:
+        """The run started: silence is counted from now if no gate came yet."""
+        with self._lock:
+            self._heard = min(self._heard, time.monotonic())
+
+    def silent_s(self) -> float:
+        """Seconds since the last gate message (or the start)."""
+        with self._lock:
+            return time.monotonic() - self._heard
 
 
 class RunControl:

@@ -221,8 +221,6 @@ def drone_command(opts: LaunchOptions, drone_ids: Sequence[int], run_id: str, hu
         cmd += ["--steer", str(Path(opts.steer).resolve())]
     if opts.events is not None:
         cmd += ["--events", str(Path(opts.events).resolve())]
-    if opts.cockpit:
-        cmd.append("--gated")
     cmd += ["--coupling", opts.coupling]
     # (each drone picks its own certificate, drone-<id>, or password line from these)
     if opts.endpoints.tls_dir is not None:
@@ -389,7 +387,10 @@ def launch(opts: LaunchOptions) -> Path:
             # then; lock-step drones start as the command arrives.
             start = time.time() + (0.2 if opts.realtime else 0.0)
             startup_s = start - spawned
-            bus.publish_control(ControlMessage(run_id, Command.START, -1, 0.0, start))
+            # (a cockpit's drones, and any that join, learn from it to wait at its gate)
+            bus.publish_control(ControlMessage(
+                run_id, Command.START_GATED if control is not None else Command.START, -1,
+                0.0, start))
             if control is not None:
                 control.begin()
             events.add("start", t=0.0, detail=f"{len(ids)} drones, "

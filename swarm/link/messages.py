@@ -173,6 +173,10 @@ class Command(enum.StrEnum):
     """Finish the run gracefully: write results and exit."""
     DROP = "drop"
     """Remove ``drone_id`` from the communication graph (simulated link or drone loss)."""
+    START_GATED = "start_gated"
+    """Begin the run as ``start`` does, every drone flying no tick past the launcher's
+    gate (:class:`GateMessage`: a launch with a cockpit). A drone learns it here, so one
+    that joins from elsewhere (``swarm agent``) needs no flag for it."""
 
 
 _COMMAND_CODES: dict[str, int] = {c.value: i + 1 for i, c in enumerate(Command)}
