@@ -64,9 +64,11 @@ from swarm.link.lockstep import (
     wait_turn,
 )
 from swarm.link.messages import (
+    MAX_REPORTED,
     Command,
     ControlMessage,
     Flags,
+    LinkReport,
     StateMessage,
     SteerMessage,
     own_state,
@@ -74,6 +76,7 @@ from swarm.link.messages import (
 )
 from swarm.link.transport import (
     MONITOR_HZ,
+    REPORT_S,
     Bus,
     Endpoints,
     IdInUseError,
@@ -165,8 +168,10 @@ class Drone:
         # Real time, in wall time: how long a state took from its sender to this drone's
         # inbox, and how old it was when this drone flew on it.
         self.delay, self.staleness = Spread(), Spread()
-        self.stats = {"deadline_misses": 0, "stale_neighbour_states": 0,
+        self.stats = {"deadline_misses": 0, "stale_neighbour_states": 0, "states_sent": 0,
                       "resends": 0, "wait_s": 0.0, "compute_s": 0.0, "id_conflicts": 0}
+        self.flown_on: dict[int, int] = {}  # the tick of each talker's state last flown on
+        self._report_due = 0.0  # monotonic time the next link report goes out
         self.stop = False
         # A gated drone (Command.START_GATED): the gate it heard, and how many of its
         # actions it took
@@ -191,12 +196,28 @@ class Drone:
     def send(self, msg: StateMessage) -> None:
         self.publish(msg)
         self.sent = [*self.sent[1 - KEEP_SENT:], msg]
+        self.stats["states_sent"] += 1
 
     def resend(self) -> None:
         """Every state of :attr:`sent` again, to every neighbour: one a listener lacks
         may have been lost (a late joiner) or addressed elsewhere (the graph changed)."""
         for m in self.sent:
             self.publish(replace(m, flags=m.flags | Flags.RESEND))
+        self.stats["states_sent"] += len(self.sent)
+
+    def report(self, tick: int, now: bool = False) -> None:
+        """The drone's link report (:class:`LinkReport`), every ``REPORT_S`` (``now``:
+        at once, as at its end): what it sent, and what it took and flew on of whom."""
+        wall = time.monotonic()
+        if not now and wall < self._report_due:
+            return
+        self._report_due = wall + REPORT_S
+        taken = self.inbox.taken
+        heard = tuple((i, taken.get(i, 0), self.flown_on.get(i, -1))
+                      for i in sorted(taken.keys() | self.flown_on.keys())[:MAX_REPORTED])
+        self.bus.publish_report(LinkReport(
+            self.opts.run_id, self.opts.drone_id, tick, int(self.stats["states_sent"]),
+            int(self.stats["resends"]), heard))
 
     def publish(self, msg: StateMessage) -> None:
         """To :func:`recipients` (in real time to talkers and listeners every tick: the
@@ -538,6 +559,7 @@ class Drone:
                 break
             self.advance(tick, msgs)
             self.stats["compute_s"] += time.perf_counter() - t1
+            self.report(tick)
             tick += 1
         self.finish(code)
         return code
@@ -552,6 +574,7 @@ class Drone:
         for i, m in msgs.items():
             j = self.ids.index(i)
             kin[j, 0:6], kin[j, 6:9], headings[j] = m.state[0:6], m.acceleration, m.heading
+            self.flown_on[i] = m.tick
         heard = np.isfinite(kin[:, 0])
         n = min(s.comm_every, s.steps - self.set.step)
         self.take_setpoints(tick)
@@ -593,12 +616,14 @@ class Drone:
         disk first; a shard does it once all its drones have stopped)."""
         if flush:
             self.flush_logs()
+        self.report(self.set.step // self.s.comm_every, now=True)
         summary = {"exit_code": code, "ticks": self.set.step // self.s.comm_every,
                    "steps": self.set.step, "saturated_steps": int(self.set.sat_steps[0]),
                    "bus": dataclasses.asdict(self.bus.stats),
                    "dropped_stale": self.inbox.dropped_stale,
                    "conflicting_states": self.inbox.conflicting,
                    "states_too_far_ahead": self.inbox.too_far_ahead,
+                   "states_taken": {str(i): n for i, n in sorted(self.inbox.taken.items())},
                    "crashes": self.set.crashes(),
                    "message_delay_s": self.delay.summary(),
                    "staleness_s": self.staleness.summary(), **self.stats,

@@ -46,6 +46,7 @@ from swarm.link.messages import (
     Command,
     ControlMessage,
     Flags,
+    LinkReport,
     StateMessage,
     SteerMessage,
     encode_state,
@@ -88,6 +89,9 @@ class _MateBus:
 
     def publish_monitor(self, msg: StateMessage) -> None:
         self._shard.monitor(msg)
+
+    def publish_report(self, msg: LinkReport) -> None:
+        self._bus.publish_report(msg)  # (each drone's own, a few a second: not combined)
 
 
 class Shard:
@@ -367,6 +371,7 @@ class Shard:
                 break
             for d in self.active:
                 d.advance(tick, msgs[d.opts.drone_id])
+                d.report(tick)
             t2 = time.perf_counter()
             for d in self.active:  # (the shard's, in every drone's summary)
                 d.stats["wait_s"] += t1 - t0

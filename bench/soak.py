@@ -1,29 +1,30 @@
-"""Soak: twelve drone processes in real time for minutes, their memory sampled as they fly.
+"""Soak: twelve drones in real time for minutes, their processes' memory sampled as they fly.
 
-    python bench/soak.py --minutes 10 [--sample-s 5] [--json]
+    python bench/soak.py --minutes 10 [--processes P] [--sample-s 5] [--json]
 
-It flies ``scenarios/chain12_corners.toml`` (12 drones, each listening to the one
-ahead) with its duration set to ``--minutes``, through ``swarm launch --realtime`` (one
-process a drone, and the launcher), and every ``--sample-s`` seconds reads each
-process's memory from ``/proc/<pid>/status``: ``VmRSS`` and its parts ``RssAnon``
-(heap, stacks: what a leak grows) and ``RssFile`` (mapped files: a drone's logs are
-``.npy`` files mapped in memory and written in place, so their pages become resident
-as the flight goes on, at a fixed rate per logged row; the kernel may drop them once
-written back). After a warm-up (a quarter of the flight, at most 60 s) and until the
-first drone process ends (after it the launcher reads every log and writes the run
-directory, which takes memory once, at the end) it fits a line to each and prints the
-slope in MB per hour, per process; the samples themselves are in the JSON.
+It flies ``scenarios/chain12_corners.toml`` (12 drones, each listening to the one ahead)
+with its duration set to ``--minutes``, through ``swarm launch --realtime`` (one process
+a drone, or with ``--processes`` that many shards, and the launcher), and every
+``--sample-s`` seconds reads each process's memory from ``/proc/<pid>/status``:
+``VmRSS`` and its parts ``RssAnon`` (heap, stacks: what a leak grows) and ``RssFile``
+(mapped files: a drone's logs are ``.npy`` files mapped in memory and written in place,
+so their pages become resident as the flight goes on, at a fixed rate per logged row;
+the kernel may drop them once written back). After a warm-up (a quarter of the flight,
+at most 60 s) and until the first drone process ends (after it the launcher reads every
+log and writes the run directory, which takes memory once, at the end) it fits a line to
+each and prints the slope in MB per hour, per process; the samples themselves are in the
+JSON.
 
-From the run's manifest: each drone's deadline misses, the age of the states it flew
-on, sender to inbox (``message_delay_s``: median, p99, max; the figures below are the
-median of the drones' medians, the largest p99 and the largest max), and what went
-missing. A drone in real time sends every state to its talkers and listeners
+From the run's manifest: each drone's deadline misses, the age of the states it flew on,
+sender to inbox (``message_delay_s``: median, p99, max; the figures below are the median
+of the drones' medians, the largest p99 and the largest max), and what went missing. A
+drone in real time sends every state to its talkers and listeners
 (``swarm.link.lockstep.recipients``), so drone ``i`` should receive ``ticks_j + 1``
-states of each neighbour ``j`` (plus the start command: the stop comes after the
-drones have ended); ``missing`` is the shortfall, less one a neighbour (the last state
-of a neighbour that ends after it does arrives after it stopped listening).
-``refused`` adds up what the buses counted and dropped (malformed, foreign run, wrong
-version, callback errors) and the inboxes refused.
+states of each neighbour ``j``; ``missing`` is the shortfall of what its inbox took of
+each (``states_taken``), less one a neighbour (the last state of a neighbour that ends
+after it does arrives after it stopped listening). ``refused`` adds up what the buses
+counted and dropped (malformed, foreign run, wrong version, callback errors) and the
+inboxes refused.
 
 ``--json`` prints one strict JSON object instead (the launcher's lines go to stderr).
 A benchmark: it prints, it does not fail. The machine's load average is printed with
@@ -47,6 +48,7 @@ from machine import facts
 
 from swarm.analysis.rundir import dumps
 from swarm.formation import consensus
+from swarm.link.launch import split_shards
 from swarm.scenario import load_scenario, scenario_to_toml
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -75,9 +77,14 @@ def slope_mb_per_h(t_s: list[float], kb: list[int]) -> float | None:
     return float(np.polyfit(np.asarray(t_s) / 3600.0, np.asarray(kb) / 1024.0, 1)[0])
 
 
-def soak(minutes: float, sample_s: float, say) -> dict:
+def soak(minutes: float, sample_s: float, say, processes: int | None = None) -> dict:
     s = load_scenario(ROOT / "scenarios" / f"{SCENARIO}.toml")
     s = replace(s, duration_s=minutes * 60.0)
+    # each process by the drones it flies (its first one writes its pid)
+    groups = ([(d.id,) for d in s.drones] if processes is None
+              else split_shards(s.drone_ids, processes))
+    names = {g[0]: f"drone {g[0]}" if len(g) == 1 else f"drones {g[0]}-{g[-1]}"
+             for g in groups}
     warmup_s = min(60.0, 0.25 * s.duration_s)
     with tempfile.TemporaryDirectory() as tmp:
         path, out = Path(tmp) / "soak.toml", Path(tmp) / "run"
@@ -86,20 +93,21 @@ def soak(minutes: float, sample_s: float, say) -> dict:
         load0 = facts()["load_average_1min"]
         launcher = subprocess.Popen(
             [sys.executable, "-m", "swarm.cli", "launch", str(path), "--realtime",
-             "--out", str(out), "--no-plots"], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+             "--out", str(out), "--no-plots",
+             *([] if processes is None else ["--processes", str(processes)])],
+            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
         pids: dict[str, int] = {"launcher": launcher.pid}
         samples: dict[str, list[tuple[float, dict[str, int]]]] = {"launcher": []}
         t_start = None  # when every drone was flying (monotonic)
         flying_until = None  # the last sample at which every drone process still ran [s]
         next_say = 0.0
         while launcher.poll() is None:
-            for d in s.drones:  # (each drone writes its pid once it runs)
-                name = f"drone {d.id}"
-                f = out / "drones" / str(d.id) / "pid"
+            for first, name in names.items():  # (each drone writes its pid once it runs)
+                f = out / "drones" / str(first) / "pid"
                 if name not in pids and f.exists() and f.read_text().strip():
                     pids[name] = int(f.read_text())
                     samples[name] = []
-            if t_start is None and len(pids) == len(s.drones) + 1:
+            if t_start is None and len(pids) == len(groups) + 1:
                 t_start = time.monotonic()
             now = time.monotonic()
             if t_start is not None:
@@ -109,7 +117,7 @@ def soak(minutes: float, sample_s: float, say) -> dict:
                     if m is not None:
                         samples[name].append((now - t_start, m))
                         running += name != "launcher"
-                if running == len(s.drones):
+                if running == len(groups):
                     flying_until = now - t_start
                 if now >= next_say:
                     rss = [v[-1][1]["VmRSS"] for k, v in samples.items() if v and k != "launcher"]
@@ -142,24 +150,25 @@ def soak(minutes: float, sample_s: float, say) -> dict:
             per[str(i)] = {"summary": d}
             continue
         nbrs = {ids[k] for k in (*consensus.talkers(g, j), *consensus.listeners(g, j))}
-        want = sum(drones[str(k)]["ticks"] + 1 for k in nbrs
-                   if isinstance(drones[str(k)], dict))
-        got_states = d["bus"]["received"] - 1  # (less the start command)
-        bus = d["bus"]
+        short = sum(max(0, drones[str(k)]["ticks"] + 1 - d["states_taken"].get(str(k), 0))
+                    for k in nbrs if isinstance(drones[str(k)], dict))
+        bus = d["bus"]  # (a shard's drones share one: its figures count once)
         per[str(i)] = {
             "deadline_misses": d["deadline_misses"],
             "message_delay_s": d["message_delay_s"],
-            "missing": max(0, want - got_states - len(nbrs)),
-            "refused": (bus["malformed"] + bus["foreign_run"] + bus["wrong_version"]
-                        + bus["callback_errors"] + d["conflicting_states"]
-                        + d["states_too_far_ahead"]),
+            "missing": max(0, short - len(nbrs)),
+            "refused": (d["conflicting_states"] + d["states_too_far_ahead"]
+                        + (bus["malformed"] + bus["foreign_run"] + bus["wrong_version"]
+                           + bus["callback_errors"] if i in names else 0)),
             "stale_neighbour_states": d["stale_neighbour_states"]}
     ok = [v for v in per.values() if "deadline_misses" in v]
     delays = [v["message_delay_s"] for v in ok if v["message_delay_s"]["count"]]
     return {
-        "command": f"python bench/soak.py --minutes {minutes:g} --json",
+        "command": f"python bench/soak.py --minutes {minutes:g}"
+                   f"{'' if processes is None else f' --processes {processes}'} --json",
         "machine": facts(), "load_average_1min_at_start": load0,
-        "scenario": SCENARIO, "drones": len(ids), "flight_s": s.duration_s,
+        "scenario": SCENARIO, "drones": len(ids), "drone_processes": len(groups),
+        "flight_s": s.duration_s,
         "status": manifest["status"], "warmup_s": warmup_s, "sample_s": sample_s,
         "fitted_until_s": flying_until,
         "launcher_said": launched.strip().splitlines()[-8:],
@@ -175,7 +184,8 @@ def soak(minutes: float, sample_s: float, say) -> dict:
 
 
 def report(r: dict, say) -> None:
-    say(f"{r['scenario']}: {r['drones']} drone processes in real time for {r['flight_s']:.0f} s, "
+    say(f"{r['scenario']}: {r['drones']} drones in {r['drone_processes']} processes in real "
+        f"time for {r['flight_s']:.0f} s, "
         f"{r['status']}; load average {r['load_average_1min_at_start']} at the start, "
         f"{r['machine']['load_average_1min']} at the end")
     say(f"memory, sampled every {r['sample_s']:g} s, slopes fitted from {r['warmup_s']:.0f} s "
@@ -202,10 +212,10 @@ def report(r: dict, say) -> None:
         f"{r['missing_states']}, refused messages {r['refused_messages']}")
 
 
-def main(minutes: float, sample_s: float, as_json: bool) -> dict:
+def main(minutes: float, sample_s: float, as_json: bool, processes: int | None = None) -> dict:
     say = (lambda line: print(line, file=sys.stderr, flush=True)) if as_json else (
         lambda line: print(line, flush=True))
-    r = soak(minutes, sample_s, say)
+    r = soak(minutes, sample_s, say, processes)
     if as_json:
         print(dumps(r))
     else:
@@ -217,6 +227,9 @@ if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--minutes", type=float, default=10.0, help="the flight [min]")
     p.add_argument("--sample-s", type=float, default=5.0, help="memory every S seconds")
+    p.add_argument("--processes", type=int, default=None, metavar="P",
+                   help="fly the drones in P shards (swarm launch --processes); default: "
+                        "one process a drone")
     p.add_argument("--json", action="store_true", help="print one strict JSON object")
     ns = p.parse_args()
-    main(ns.minutes, ns.sample_s, ns.json)
+    main(ns.minutes, ns.sample_s, ns.json, ns.processes)

@@ -11,18 +11,22 @@ from hypothesis import strategies as st
 
 from swarm.link.messages import (
     MAGIC,
+    MAX_REPORTED,
     SCHEMA_VERSION,
     Command,
     ControlMessage,
     Flags,
+    LinkReport,
     MessageError,
     SchemaVersionError,
     StateMessage,
     decode,
     decode_control,
+    decode_report,
     decode_state,
     encode,
     encode_control,
+    encode_report,
     encode_state,
     validate_run_id,
 )
@@ -349,3 +353,47 @@ def test_own_state_equals_the_checked_constructor_and_copies():
         own_state("r", 1, 0, 0.0, np.zeros(11), *arrays[1:])
     with pytest.raises(ValueError, match="finite"):
         own_state("r", 1, 0, float("nan"), *arrays)
+
+
+reports = st.builds(
+    LinkReport,
+    run_id=run_ids,
+    drone_id=st.integers(0, 65535),
+    tick=st.integers(0, 2**32 - 1),
+    sent=st.integers(0, 2**32 - 1),
+    resends=st.integers(0, 2**32 - 1),
+    heard=st.lists(st.tuples(st.integers(0, 65535), st.integers(0, 2**32 - 1),
+                             st.integers(-1, 2**32 - 1)), max_size=20).map(tuple),
+)
+
+
+@settings(max_examples=50)
+@given(reports, st.data())
+def test_link_report_round_trips_and_rejects_truncation_and_corruption(
+        msg: LinkReport, draw: st.DataObject) -> None:
+    data = encode_report(msg)
+    assert decode_report(data) == msg
+    for n in range(len(data)):
+        with pytest.raises(MessageError):
+            decode_report(data[:n])
+    with pytest.raises(MessageError, match="trailing"):
+        decode_report(data + b"\x00")
+    i = draw.draw(st.integers(0, len(data) - 1))
+    corrupted = data[:i] + bytes([draw.draw(st.integers(0, 255))]) + data[i + 1:]
+    try:
+        decode_report(corrupted)
+    except MessageError:
+        pass
+
+
+def test_link_report_checks_its_fields_and_names_the_age_of_information() -> None:
+    r = LinkReport("r", 4, 100, 10, 0, ((1, 90, 97), (2, 5, -1)))
+    assert r.age_ticks(1) == 3 and r.age_ticks(2) is None and r.age_ticks(9) is None
+    for bad, match in (({"drone_id": 70000}, "drone_id"), ({"sent": -1}, "sent"),
+                       ({"heard": ((1, 2),)}, "triples"), ({"heard": ((1, 2, -2),)}, "tick"),
+                       ({"heard": ((0, 0, 0),) * (MAX_REPORTED + 1)}, "at most")):
+        with pytest.raises(ValueError, match=match):
+            LinkReport(**{"run_id": "r", "drone_id": 4, "tick": 1, "sent": 0, "resends": 0,
+                          **bad})
+    with pytest.raises(MessageError, match="kind"):
+        decode_report(encode_control(ControlMessage("r", Command.STOP)))

@@ -11,6 +11,7 @@ missing).
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -187,7 +188,7 @@ def test_live_page_in_browser(browser: Any) -> None:
         assert source.stats().dropped > 0 and source.stats().late == 0
         publisher.silenced.add(2)
         kill(2)
-        wh.poll(lambda: wh.scene_node_props(page, "/swarm0/label_2").get("text")
+        wh.poll(lambda: wh.scene_node_props(page, "/swarm0/labels/label_2").get("text")
                 == "d2 lost", page, 60, what="the lost drone's label in the client")
         colors = wh.scene_node_props(page, "/swarm0/drones")["batched_colors"]
         assert tuple(colors[6:9]) == DEAD_COLOR
@@ -431,13 +432,17 @@ def test_the_cockpit_in_browser_pauses_reshapes_loses_and_throws_a_gust(
         wh.poll(click_leader, pilot, 20, interval_ms=1000, what="a click on the leader")
         wh.poll(lambda: "**d0** (the scenario's leader), alive" in c.detail.content, pilot, 10,
                 what="the leader's panel")
+        # with the drone's own account of its link: what it sent, and took of its listeners
+        wh.poll(lambda: re.search(r"it sent [1-9]\d* states .*it took: d1 [1-9]",
+                                  c.detail.content, re.S), pilot, 10,
+                what="the leader's own link report in its panel")
         pilot.get_by_role("button", name="Lose this drone").click()
         pilot.get_by_role("button", name="Resume").click()
         wh.poll(lambda: [a.kind for a in control.actions] == ["shape", "lose"], pilot, 10,
                 what="the loss to be taken")
         # the successor (the scenario's: drone 1) leads, and the scene says so
-        wh.poll(lambda: wh.scene_node_props(pilot, "/swarm0/label_1").get("text")
-                == "d1 leader" and wh.scene_node_props(pilot, "/swarm0/label_0").get("text")
+        wh.poll(lambda: wh.scene_node_props(pilot, "/swarm0/labels/label_1").get("text")
+                == "d1 leader" and wh.scene_node_props(pilot, "/swarm0/labels/label_0").get("text")
                 == "d0 lost", pilot, 30, what="the handover in the page")
         assert any(e.kind == "leader_change" and e.drone_id == 1
                    for e in view.source.events())

@@ -125,6 +125,34 @@ def test_live_hears_the_monitor_keys_when_told_and_the_panel_shows_what_was_sent
     assert on_states.stats().received == 1 and on_monitor.stats().received == 1
 
 
+def test_the_panel_shows_the_drone_s_own_link_report() -> None:
+    """A drone's own account of its link (LinkReport) reaches the view's source, the
+    newest kept, and the panel's lines say what it sent and took, and how old the states
+    it flew on were."""
+    from swarm.link.messages import LinkReport, encode_report
+    from swarm.link.transport import InProcessHub
+    from web.cockpit import link_lines
+
+    hub = InProcessHub()
+    drone, bus = hub.bus("unit"), hub.bus("unit")
+    src = LiveSource(bus, monitor=True)
+    sample = wh.formation_at(0.0)
+    drone.publish_monitor(wh.make_message("unit", 2, 40, 0.8, sample, 2, False))
+    assert src.drone_detail(2)["link"] is None
+    assert link_lines(None, 50.0) == ["its own link report: none yet"]
+    newer = LinkReport("unit", 2, 40, 45, 3, ((0, 41, 39), (1, 40, -1)))
+    drone.publish_report(newer)
+    drone.publish_report(LinkReport("unit", 2, 30, 31, 1, ((0, 31, 30),)))  # older: kept out
+    assert src.drone_detail(2)["link"] == newer
+    assert link_lines(newer, 50.0) == [
+        "it sent 45 states (3 re-sends) by tick 40",
+        "it took: d0 41 (20 ms old), d1 40 (not flown on)"]
+    # malformed, or in another drone's name (its key): counted and dropped
+    drone.publish_raw("swarm/unit/drone/5/report", b"\x00" * 30)
+    drone.publish_raw("swarm/unit/drone/5/report", encode_report(replace(newer, tick=99)))
+    assert bus.stats.malformed == 2 and src.drone_detail(2)["link"] == newer
+
+
 def test_live_history_is_resampled_and_windowed() -> None:
     bus = wh.FakeBus()
     src = LiveSource(bus, history_s=5.0, history_dt=0.02)

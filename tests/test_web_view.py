@@ -41,6 +41,67 @@ def test_assign_array_keeps_the_state_and_falls_back_on_a_new_shape(server: Any)
     assert h.points.shape == (3, 2, 3) and np.all(h.points == 2.0)
 
 
+def test_assign_arrays_sends_several_properties_in_one_message(server: Any) -> None:
+    from web.scene import assign_arrays
+
+    verts, faces = np.eye(3, dtype=np.float32), np.array([[0, 1, 2]], dtype=np.uint32)
+    h = server.scene.add_batched_meshes_simple(
+        "/assign_many", verts, faces, np.tile([1.0, 0, 0, 0], (2, 1)), np.zeros((2, 3)))
+    sent: list[Any] = []
+    api = h._impl.api
+    queue = api._queue_scene_message
+    api._queue_scene_message = lambda msg: (sent.append(msg), queue(msg))
+    try:
+        xyz = np.full((2, 3), 4.0, dtype=np.float32)
+        wxyz = np.tile(np.array([0.0, 1.0, 0.0, 0.0], dtype=np.float32), (2, 1))
+        assign_arrays(h, {"batched_positions": xyz, "batched_wxyzs": wxyz})
+        assert len(sent) == 1 and set(sent[0].updates) == {"batched_positions",
+                                                            "batched_wxyzs"}
+        assert np.array_equal(h.batched_positions, xyz)
+        assert np.array_equal(h.batched_wxyzs, wxyz)
+        sent.clear()  # another shape: viser's own setter, a message each
+        assign_arrays(h, {"batched_positions": np.zeros((3, 3), dtype=np.float32),
+                          "batched_wxyzs": np.tile(wxyz[:1], (3, 1))})
+        assert h.batched_positions.shape == (3, 3) and len(sent) == 2
+    finally:
+        api._queue_scene_message = queue
+
+
+def test_labels_follow_a_flying_formation_by_one_frame(run_dir: Path, server: Any) -> None:
+    """A formation that flies on moves the frame the labels hang from, not the labels;
+    a drone that moves within the formation by more than the tolerance gets its label
+    sent again, and only it."""
+    import dataclasses
+
+    from web.scene import LABEL_TOLERANCE
+
+    view = SwarmView(server, ReplaySource(run_dir), playing=False)
+    layer = view.layers[0]
+    view.clock.seek(5.0)
+    view.step()
+    f = ReplaySource(run_dir).frame(5.0)
+    layer.update_labels(f)
+    before = {d: np.array(layer.labels[d].position) for d in layer.ids}
+    where = {d: layer.label_position(d) for d in layer.ids}
+    moved = f.state.copy()
+    moved[:, 0:3] += [3.0, -2.0, 0.5]  # the whole formation, rigidly
+    layer.update_labels(dataclasses.replace(f, state=moved))
+    for d in layer.ids:
+        np.testing.assert_array_equal(layer.labels[d].position, before[d])  # not sent
+        np.testing.assert_allclose(layer.label_position(d), where[d] + [3.0, -2.0, 0.5],
+                                   atol=1e-5)
+    alone = moved.copy()
+    # drone 1 within it: its place moves by 2/3 of that, the others' by 1/3 (the centre)
+    alone[1, 0] += 2 * LABEL_TOLERANCE * layer._label_height
+    layer.update_labels(dataclasses.replace(f, state=alone))
+    np.testing.assert_allclose(layer.label_position(1)[:2], alone[1, 0:2], atol=1e-5)
+    assert not np.allclose(layer.labels[1].position, before[1])
+    for d in (0, 2):  # within the tolerance: kept
+        off = layer.label_position(d)[:2] - alone[d, 0:2]
+        assert np.abs(off).max() <= LABEL_TOLERANCE * layer._label_height
+        np.testing.assert_array_equal(layer.labels[d].position, before[d])
+
+
 def test_view_ghosts_edges_and_dead_drone(run_dir: Path, server: Any) -> None:
     view = SwarmView(server, ReplaySource(run_dir), playing=False)
     layer = view.layers[0]
@@ -62,14 +123,14 @@ def test_view_ghosts_edges_and_dead_drone(run_dir: Path, server: Any) -> None:
                                atol=1e-5)
     assert tuple(layer.drones.batched_colors[2]) == layer.color_of(2)
     assert layer.labels[0].text == "d0 leader"
-    np.testing.assert_allclose(layer.labels[1].position[:2], f.positions[1, :2], atol=1e-6)
+    np.testing.assert_allclose(layer.label_position(1)[:2], f.positions[1, :2], atol=1e-6)
     # labels sized and lifted by the nearest-neighbour distance, so neighbours' stay apart
     nn = min(np.linalg.norm(f.positions[i] - f.positions[j]) for i in range(3)
              for j in range(3) if i != j)
     assert layer.labels[1].font_size_mode == "scene"
     height = layer.labels[1].font_scene_height
     assert height == pytest.approx(min(LABEL_HEIGHT * nn, 0.15 * view.cfg.drone_size))
-    assert layer.labels[1].position[2] - f.positions[1, 2] == pytest.approx(LABEL_LIFT * nn)
+    assert layer.label_position(1)[2] - f.positions[1, 2] == pytest.approx(LABEL_LIFT * nn)
     assert view.txt_drones.value == "3/3 alive, leader d0"
     assert view.plot_err.data[0][-1] == pytest.approx(5.0)
     assert [x["label"] for x in view.plot_err.series] == ["t [s]", "d0", "d1", "d2", "swarm RMS"]

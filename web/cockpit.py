@@ -29,6 +29,7 @@ import viser
 from swarm import actions
 from swarm.formation import consensus, trajectory
 from swarm.link.cockpit import SPEEDS, RunControl
+from swarm.link.messages import LinkReport
 from swarm.scenario import Scenario
 
 SPEED_LABELS = {**{f"{x:g}x": x for x in SPEEDS}, "max": None}
@@ -215,7 +216,8 @@ class Cockpit:
             f"rotors {vec(d['rotor_speed'], '{:.0f}')} rad/s",
             f"LESO estimates (z, pitch, roll, yaw) {est}",
             f"flags {', '.join(d['flags']) or 'none'}",
-            f"its states heard here: {d['received']}; age of information {age}"])
+            f"its states heard here: {d['received']}; age of information {age}",
+            *link_lines(d["link"], self.scenario.comm_hz)])
 
     # ------------------------------------------------------------------ controls
     def toggle_pause(self) -> None:
@@ -333,3 +335,18 @@ class Cockpit:
 
     def close(self) -> None:
         self._stop.set()
+
+
+def link_lines(link: LinkReport | None, comm_hz: float) -> list[str]:
+    """The drone panel's lines of a drone's own account of its link (its newest
+    :class:`LinkReport`): what it sent, and of each drone it hears, the states it took
+    and how old the newest it flew on was (its age of information) [ms]."""
+    if link is None:
+        return ["its own link report: none yet"]
+    heard = []
+    for i, n, _flown in link.heard:
+        ticks = link.age_ticks(i)
+        age = "not flown on" if ticks is None else f"{1000 * ticks / comm_hz:.0f} ms old"
+        heard.append(f"d{i} {n} ({age})")
+    return [f"it sent {link.sent} states ({link.resends} re-sends) by tick {link.tick}",
+            f"it took: {', '.join(heard) or 'nothing'}"]

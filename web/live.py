@@ -74,6 +74,25 @@ def formation_errors_at(scenario: Scenario, t: np.ndarray, positions: np.ndarray
 
 
 
+class _LiveFrame(Frame):
+    """A live :class:`Frame` whose formation error is worked out when it is first read:
+    the view's pose updates, 30 a second, never read it (it was a third of the frame's
+    cost), the panel and the environment do."""
+
+    _formation_of: Callable[[], np.ndarray] | None = None
+
+    @property  # type: ignore[override]
+    def formation(self) -> np.ndarray | None:
+        late = self.__dict__.pop("_formation_of", None)
+        if late is not None:
+            self.__dict__["_formation"] = late()
+        return self.__dict__.get("_formation")
+
+    @formation.setter
+    def formation(self, value: np.ndarray | None) -> None:
+        self.__dict__["_formation"] = value
+
+
 class _Ring:
     """Fixed-capacity ring buffer of rows (oldest overwritten)."""
 
@@ -125,9 +144,11 @@ def _interp_rows(ts: np.ndarray, rows: np.ndarray) -> np.ndarray:
     t = rows[:, 0]
     if len(t) == 1:
         return np.repeat(rows, len(ts), axis=0)
-    j = np.clip(np.searchsorted(t, ts, side="right"), 1, len(t) - 1)
+    # (np.minimum and np.maximum: np.clip costs ten times as much on arrays this small)
+    j = np.minimum(np.maximum(np.searchsorted(t, ts, side="right"), 1), len(t) - 1)
     t0, t1 = t[j - 1], t[j]
-    w = np.clip((ts - t0) / np.where(t1 > t0, t1 - t0, 1.0), 0.0, 1.0)[:, None]
+    w = np.minimum(np.maximum((ts - t0) / np.where(t1 > t0, t1 - t0, 1.0), 0.0), 1.0)
+    w = w[:, None]
     return rows[j - 1] * (1 - w) + rows[j] * w
 
 
@@ -226,8 +247,11 @@ class LiveSource:
         self._version = 0  # bumped by every change a frame shows
         self._frame_cache: tuple[int, Frame] | None = None
         self._t_latest = 0.0
+        self._reports: dict[int, Any] = {}  # each drone's newest LinkReport
         (bus.subscribe_monitor if monitor else bus.subscribe_states)(self._on_state)
         bus.watch_alive(self._on_alive)
+        if hasattr(bus, "subscribe_reports"):  # (a bus of the run's drones)
+            bus.subscribe_reports(self._on_report)
 
     # -- bus callbacks (transport thread)
 
@@ -292,6 +316,13 @@ class LiveSource:
                 row[_H_ROT] = rotor
                 track.ring.append(row)
                 track.last_hist_t = t
+
+    def _on_report(self, msg: Any) -> None:
+        """A drone's own account of its link (transport thread): the newest is kept."""
+        with self._lock:
+            old = self._reports.get(msg.drone_id)
+            if old is None or msg.tick >= old.tick:
+                self._reports[msg.drone_id] = msg
 
     def _on_alive(self, drone_id: int, alive: bool) -> None:
         drone = int(drone_id)
@@ -413,14 +444,14 @@ class LiveSource:
         wind = np.zeros((len(ids), 3))
         if self._wind_field is not None:
             wind = np.asarray(self._wind_field.velocity(t_now, state[:, 0:3]), dtype=float)
-        formation = None
+        frame = _LiveFrame(t=t_now, drone_ids=np.array(ids, dtype=np.int64), state=state,
+                           reference=np.stack([r[2] for r in rows]),
+                           rotor_speed=np.stack([r[3] for r in rows]), wind=wind,
+                           alive=alive, leader=leader)
         if self.scenario is not None:
-            formation = self._formation(np.array([t_now]), state[None, :, 0:3], ids,
-                                        alive[None], np.array([leader]))[0][0]
-        frame = Frame(t=t_now, drone_ids=np.array(ids, dtype=np.int64), state=state,
-                      reference=np.stack([r[2] for r in rows]),
-                      rotor_speed=np.stack([r[3] for r in rows]), wind=wind, alive=alive,
-                      leader=leader, formation=formation)
+            frame.__dict__["_formation_of"] = lambda: self._formation(
+                np.array([t_now]), state[None, :, 0:3], ids, alive[None],
+                np.array([leader]))[0][0]
         with self._lock:
             self._frame_cache = (version, frame)
         return frame
@@ -487,8 +518,9 @@ class LiveSource:
         ``reference``, ``tracking_error``, ``rotor_speed``, ``estimate`` (its LESOs'
         disturbance estimates: z, pitch, roll, yaw; None if not sent), ``flags``
         (names), ``received`` (its states the view took) and ``age_s`` (how old its
-        newest state was by the sender's clock; None without one) and ``heard_s_ago``
-        (since it came, by the view's)."""
+        newest state was by the sender's clock; None without one), ``heard_s_ago``
+        (since it came, by the view's) and ``link`` (the drone's own newest
+        :class:`swarm.link.messages.LinkReport`; None before one came)."""
         with self._lock:
             tr = self._tracks.get(int(drone_id))
             if tr is None or tr.msg is None:
@@ -502,7 +534,8 @@ class LiveSource:
                                 else np.array(tr.estimate, dtype=np.float64)),
                    "flags": [f.name for f in Flags if f.name and flags & f],
                    "received": tr.received, "heard_s_ago": self._clock() - tr.wall,
-                   "age_s": time.time() - tr.sent_wall if tr.sent_wall > 0 else None}
+                   "age_s": time.time() - tr.sent_wall if tr.sent_wall > 0 else None,
+                   "link": self._reports.get(int(drone_id))}
         return out
 
     def seconds_since_last_message(self) -> float | None:

@@ -8,10 +8,14 @@ drones; a coarse grid of wind arrows around the swarm (the true field when the s
 has one, else an inverse-distance interpolation of the winds logged at the drones). Dead
 drones turn grey, their label says "lost", and their formation edges fade. Labels are
 sized in the scene, in proportion to the nearest-neighbour distance
-(:func:`web.geometry.label_layout`), so they do not overlap at any zoom.
+(:func:`web.geometry.label_layout`), so they do not overlap at any zoom. They hang from
+one frame at the swarm's centre: a formation that flies moves that frame alone, and a
+label is sent again only when its drone has moved within the formation by
+``LABEL_TOLERANCE`` of its height (twelve labels sent five times a second were a third
+of a live view's messages).
 
 Load: a layer's drones and ghosts are one batched mesh and its lines one node, so a
-pose update is three messages (four with the wind arrows) for any number of drones.
+pose update is two messages (three with the wind arrows) for any number of drones.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import viser
+from viser import _messages as viser_messages  # (assign_arrays: one update message)
 
 from web.geometry import (
     label_layout,
@@ -42,6 +47,7 @@ __all__ = [
     "SwarmLayer",
     "ViewConfig",
     "assign_array",
+    "assign_arrays",
     "css_color",
     "drone_color",
 ]
@@ -114,23 +120,41 @@ class ViewConfig:
 
 
 def assign_array(handle: Any, name: str, value: np.ndarray) -> None:
-    """``handle.<name> = value`` for a fresh array that the caller will not touch again.
+    """``handle.<name> = value`` for a fresh array the caller will not touch again
+    (:func:`assign_arrays` of one)."""
+    assign_arrays(handle, {name: value})
+
+
+def assign_arrays(handle: Any, values: dict[str, np.ndarray]) -> None:
+    """``handle.<name> = value`` for each of ``values``, fresh arrays that the caller
+    will not touch again, in one message.
 
     viser's generic setter casts by type hint, compares with the stored value and copies
-    twice: about a fifth of the server's CPU at 30 Hz (``bench/web.py``). When the stored array
-    has the same dtype and shape, this copies into it (the state later clients get) and
-    queues ``value`` itself; otherwise, or if viser's internals have moved, it falls back
-    to the setter.
+    twice: about a fifth of the server's CPU at 30 Hz (``bench/web.py``), and each
+    property is a message of its own. When every stored array has the same dtype and
+    shape, this copies into them (the state later clients get) and queues one update of
+    them all (viser's update message is a mapping of properties; a drone batch's
+    positions and orientations together save 30 messages a second); otherwise, or if
+    viser's internals have moved, it falls back to the setter.
     """
     impl = getattr(handle, "_impl", None)
-    current = getattr(getattr(impl, "props", None), name, None)
-    queue = getattr(handle, "_queue_update", None)
-    if (not isinstance(current, np.ndarray) or current.dtype != value.dtype
-            or current.shape != value.shape or getattr(impl, "removed", True) or queue is None):
-        setattr(handle, name, value)
+    props, api = getattr(impl, "props", None), getattr(impl, "api", None)
+    update = getattr(viser_messages, "SceneNodeUpdateMessage", None)
+    current = {name: getattr(props, name, None) for name in values}
+    if (update is None or api is None or getattr(impl, "removed", True)
+            or not all(isinstance(c, np.ndarray) and c.dtype == v.dtype and c.shape == v.shape
+                       for c, v in zip(current.values(), values.values(), strict=True))):
+        for name, value in values.items():
+            setattr(handle, name, value)
         return
-    current[...] = value
-    queue(name, value)
+    for name, value in values.items():
+        current[name][...] = value
+    api._queue_scene_message(update(impl.name, dict(values)))
+
+
+LABEL_TOLERANCE = 0.25
+"""A label is sent again once its place within the formation is this many label heights
+off the one it has (the frame they hang from follows the swarm at every update)."""
 
 
 class SwarmLayer:
@@ -139,7 +163,7 @@ class SwarmLayer:
 
     The drones of a layer and their ghosts are one batched mesh; formation edges and
     reference lines share one line-segment node, trails and the leader's path another.
-    A pose update is then three messages for any number of drones.
+    A pose update is then two messages (:func:`assign_arrays`) for any number of drones.
 
     Args:
         hue: compare mode: the layer's colour (its drones get shades of it) and
@@ -172,6 +196,8 @@ class SwarmLayer:
         self.status: tuple[object, ...] = ()
         self.drones: Any = None
         self.labels: dict[int, Any] = {}
+        self.label_frame: Any = None  # the labels hang from it, at the swarm's centre
+        self._label_at: dict[int, np.ndarray] = {}  # each label's place in it, as sent
         self.lines: Any = None
         self.edge_pairs: list[tuple[int, int]] = []
         self._n_edges = 0
@@ -211,11 +237,11 @@ class SwarmLayer:
             return False
         sc = self.server.scene
         for h in (self.drones, self.lines, self.paths, self.wind_handle,
-                  *self.labels.values()):
+                  *self.labels.values(), self.label_frame):
             if h is not None:
                 h.remove()
         self.ids, self.labels, self.status, self.path_leader = ids, {}, (), None
-        self._label_height = None
+        self._label_height, self._label_at, self.label_frame = None, {}, None
         self.drones = self.lines = self.paths = self.wind_handle = None
         n = len(ids)
         if n == 0:
@@ -230,8 +256,9 @@ class SwarmLayer:
             batched_opacities=np.repeat([1.0, GHOST_OPACITY], n).astype(np.float32),
             lod="off", flat_shading=True)
         self.drones.on_click(self._clicked)
+        self.label_frame = sc.add_frame(f"{self.root}/labels", show_axes=False)
         for d in ids:  # sized in the scene: see update_labels
-            self.labels[d] = sc.add_label(f"{self.root}/label_{d}", f"d{d}",
+            self.labels[d] = sc.add_label(f"{self.root}/labels/label_{d}", f"d{d}",
                                           font_size_mode="scene", font_scene_height=0.1,
                                           anchor="bottom-center",
                                           visible=self.show_drone_labels)
@@ -294,9 +321,8 @@ class SwarmLayer:
         angles = np.zeros((3, 2 * n))
         angles[:, :n] = frame.state[:, 6:9].T
         angles[2, n:] = frame.state[:, 8]
-        assign_array(self.drones, "batched_positions", xyz)
-        assign_array(self.drones, "batched_wxyzs",
-                     quat_wxyz_from_euler(*angles).astype(np.float32))
+        assign_arrays(self.drones, {"batched_positions": xyz, "batched_wxyzs":
+                                    quat_wxyz_from_euler(*angles).astype(np.float32)})
         lines = np.empty((self._n_edges + n, 2, 3), dtype=np.float32)
         lines[: self._n_edges, 0] = pos[self._edge_a]
         lines[: self._n_edges, 1] = pos[self._edge_b]
@@ -308,6 +334,11 @@ class SwarmLayer:
             tip = pos + self.cfg.wind_scale * frame.wind
             assign_array(self.wind_handle, "points",
                          np.stack([pos, tip], axis=1).astype(np.float32))
+
+    def label_position(self, drone_id: int) -> np.ndarray:
+        """(3,) where drone ``drone_id``'s label is, in the layer's frame [m]."""
+        return (np.asarray(self.label_frame.position, dtype=np.float64)
+                + np.asarray(self.labels[drone_id].position, dtype=np.float64))
 
     def update_labels(self, frame: Frame) -> None:
         """Label positions and sizes (at ``chart_hz``): each drone's label above it, its
@@ -322,14 +353,23 @@ class SwarmLayer:
                   or abs(height - self._label_height) > 0.1 * self._label_height)
         if resize:
             self._label_height = height
+        known = np.isfinite(pos).all(axis=1)  # (a lost drone of a swarm run has none)
+        if known.any():
+            centre = pos[known].mean(axis=0)
+            self.label_frame.position = centre
+        tolerance = LABEL_TOLERANCE * self._label_height
         for i, d in enumerate(self.ids):
             label = self.labels[d]
             if label.visible != self.show_drone_labels:
                 label.visible = self.show_drone_labels
             if resize:
                 label.font_scene_height = height
-            if np.isfinite(pos[i]).all():  # a lost drone of a swarm run has no position
-                label.position = pos[i] + np.array([0.0, 0.0, lift])
+            if known[i]:
+                at = pos[i] + np.array([0.0, 0.0, lift]) - centre
+                sent = self._label_at.get(d)
+                if resize or sent is None or np.abs(at - sent).max() > tolerance:
+                    label.position = at
+                    self._label_at[d] = at
         if self.name_label is not None:
             pts = frame.alive_positions
             if len(pts):

@@ -6,9 +6,10 @@ replay controls (play/pause, speed 0.25x..8x, seek slider, loop); compare layout
 (side by side in a grid, or overlaid); the error measure and the charts
 (:mod:`web.charts`); the camera follows the swarm (:mod:`web.camera`).
 
-Load (``bench/web.py``): a pose update is three messages per layer (four with the wind
+Load (``bench/web.py``): a pose update is two messages per layer (three with the wind
 arrows) in one ``server.atomic()`` batch, at ``pose_hz``; the error chart, trails,
-labels, camera and time at ``chart_hz``; altitude and rotor charts and the wind grid at
+labels (their frame, and a label whose drone moved within the formation), camera and
+time at ``chart_hz``; altitude and rotor charts and the wind grid at
 half that, alternately; the other texts every ``text_every`` chart updates. Nothing but
 the camera is sent while a replay is paused or the bus is silent.
 """

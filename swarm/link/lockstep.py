@@ -112,6 +112,8 @@ class StateInbox:
         """States of a sender and tick already filed that said something else (dropped)."""
         self.too_far_ahead = 0
         """States for a tick past ``ahead_limit`` (dropped)."""
+        self.taken: dict[int, int] = {}
+        """States taken, by sender: every one not refused above, late ones included."""
 
     def put(self, msg: StateMessage) -> None:
         """Queue ``msg`` (any thread; only with the default :class:`QueueFeed`). When
@@ -136,6 +138,7 @@ class StateInbox:
         if filed is not None and not _same_state(filed, msg):
             self.conflicting += 1
             return
+        self.taken[msg.drone_id] = self.taken.get(msg.drone_id, 0) + 1
         prev = self._latest.get(msg.drone_id)
         newest = prev is None or msg.tick > prev.msg.tick
         if newest:

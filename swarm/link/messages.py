@@ -57,6 +57,7 @@ __all__ = [
     "ControlMessage",
     "Flags",
     "GateMessage",
+    "LinkReport",
     "MessageError",
     "MessageKind",
     "SchemaVersionError",
@@ -67,12 +68,14 @@ __all__ = [
     "decode",
     "decode_control",
     "decode_gate",
+    "decode_report",
     "decode_state",
     "decode_steer",
     "decode_tick",
     "encode",
     "encode_control",
     "encode_gate",
+    "encode_report",
     "encode_state",
     "encode_steer",
     "encode_tick",
@@ -138,6 +141,7 @@ class MessageKind(enum.IntEnum):
     TICK = 3
     STEER = 4
     GATE = 5
+    REPORT = 6
 
 
 class Flags(enum.IntFlag):
@@ -613,6 +617,89 @@ def decode_gate(data: bytes | bytearray | memoryview) -> GateMessage:
         raise MessageError("gate message: actions must be a JSON array of objects")
     try:
         return GateMessage(run_id, seq, gate, tuple(actions))
+    except ValueError as exc:
+        raise MessageError(str(exc)) from None
+
+
+@dataclass(frozen=True, slots=True)
+class LinkReport:
+    """A drone's own account of its link, a few times a second (the cockpit's drone
+    panel): what it sent, and for each drone it hears, how many of that drone's states
+    it took and the tick of the newest it flew on."""
+
+    run_id: str
+    drone_id: int
+    """The reporting drone, 0..65535."""
+    tick: int
+    """Its communication tick when it reported (>= 0)."""
+    sent: int
+    """States it published, re-sends included (0..2^32 - 1)."""
+    resends: int
+    """Times it re-sent its recent states (lock-step, while it waited)."""
+    heard: tuple[tuple[int, int, int], ...] = ()
+    """``(sender, states taken, tick of the newest flown on or -1)``, by sender; at most
+    ``MAX_REPORTED`` of them."""
+
+    def __post_init__(self) -> None:
+        validate_run_id(self.run_id)
+        _check_int("drone_id", self.drone_id, 0, MAX_DRONE_ID)
+        _check_int("tick", self.tick, 0, _UINT32_MAX)
+        _check_int("sent", self.sent, 0, _UINT32_MAX)
+        _check_int("resends", self.resends, 0, _UINT32_MAX)
+        heard = tuple(tuple(h) for h in self.heard)
+        if len(heard) > MAX_REPORTED:
+            raise ValueError(f"heard: at most {MAX_REPORTED} senders, got {len(heard)}")
+        for h in heard:
+            if len(h) != 3:
+                raise ValueError(f"heard: expected (sender, taken, tick) triples, got {h!r}")
+            _check_int("heard sender", h[0], 0, MAX_DRONE_ID)
+            _check_int("heard count", h[1], 0, _UINT32_MAX)
+            _check_int("heard tick", h[2], -1, _UINT32_MAX)
+        object.__setattr__(self, "heard", heard)
+
+    def age_ticks(self, sender: int) -> int | None:
+        """How many ticks old the newest state of ``sender`` it flew on is, at its
+        :attr:`tick` (its age of information); None: it flew on none of its."""
+        for i, _n, flown in self.heard:
+            if i == sender:
+                return None if flown < 0 else max(self.tick - flown, 0)
+        return None
+
+
+MAX_REPORTED = 1024  # senders in one LinkReport (a drone that hears everyone, a big swarm)
+_REPORT_HEAD = struct.Struct("<HIIIH")  # drone_id, tick, sent, resends, number heard
+_REPORT_ITEM = struct.Struct("<HIq")  # sender, states taken, tick flown on (-1: none)
+
+
+def encode_report(msg: LinkReport) -> bytes:
+    """Serialise a link report: ``24 + len(run_id)`` bytes, and 14 per sender heard."""
+    if not isinstance(msg, LinkReport):
+        raise ValueError(f"expected a LinkReport, got {type(msg).__name__}")
+    return (_header(msg.run_id, MessageKind.REPORT)
+            + _REPORT_HEAD.pack(msg.drone_id, msg.tick, msg.sent, msg.resends, len(msg.heard))
+            + b"".join(_REPORT_ITEM.pack(*h) for h in msg.heard))
+
+
+def decode_report(data: bytes | bytearray | memoryview) -> LinkReport:
+    """Parse a link report.
+
+    Raises:
+        SchemaVersionError: the header carries another schema version.
+        MessageError: anything else wrong (magic, kind, length, run id, a field out of
+            range).
+    """
+    data = _as_bytes(data)
+    kind, run_id, off = _parse_header(data)
+    _check_kind(kind, MessageKind.REPORT)
+    if len(data) < off + _REPORT_HEAD.size:
+        raise MessageError(f"link report too short: {len(data)} bytes")
+    drone_id, tick, sent, resends, n = _REPORT_HEAD.unpack_from(data, off)
+    off += _REPORT_HEAD.size
+    _check_length(data, off + n * _REPORT_ITEM.size)
+    heard = tuple(_REPORT_ITEM.unpack_from(data, off + k * _REPORT_ITEM.size)
+                  for k in range(n))
+    try:
+        return LinkReport(run_id, drone_id, tick, sent, resends, heard)
     except ValueError as exc:
         raise MessageError(str(exc)) from None
 

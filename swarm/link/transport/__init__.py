@@ -35,6 +35,7 @@ from swarm.link.transport.config import (
 )
 from swarm.link.transport.keys import (
     MONITOR_HZ,
+    REPORT_S,
     addressed_pattern,
     alive_key,
     alive_pattern,
@@ -42,6 +43,8 @@ from swarm.link.transport.keys import (
     logs_key,
     monitor_key,
     monitor_pattern,
+    report_key,
+    report_pattern,
     shard_key,
     shard_pattern,
     state_key,
@@ -57,6 +60,7 @@ if TYPE_CHECKING:
 __all__ = [
     "MODES",
     "MONITOR_HZ",
+    "REPORT_S",
     "Bus",
     "BusStats",
     "Endpoints",
@@ -76,6 +80,8 @@ __all__ = [
     "logs_key",
     "monitor_key",
     "monitor_pattern",
+    "report_key",
+    "report_pattern",
     "shard_key",
     "shard_pattern",
     "state_key",

@@ -25,6 +25,7 @@ from typing import Any, Protocol, Self, runtime_checkable
 from swarm.link.messages import (
     ControlMessage,
     GateMessage,
+    LinkReport,
     MessageError,
     SchemaVersionError,
     StateHead,
@@ -32,6 +33,7 @@ from swarm.link.messages import (
     SteerMessage,
     decode_control,
     decode_gate,
+    decode_report,
     decode_state,
     decode_steer,
     peek_state,
@@ -220,6 +222,15 @@ class Bus(Protocol):
 
     def subscribe_gate(self, callback: Callable[[GateMessage], None]) -> None:
         """Call ``callback`` for every valid gate message of this run from another bus."""
+        ...
+
+    def publish_report(self, msg: LinkReport) -> None:
+        """Publish a drone's link report on ``report_key(run, msg.drone_id)``."""
+        ...
+
+    def subscribe_reports(self, callback: Callable[[LinkReport], None]) -> None:
+        """Call ``callback`` for every valid link report of this run from another bus
+        (one whose drone id disagrees with its key is counted malformed)."""
         ...
 
     def publish_raw(self, key: str, payload: bytes) -> None:
@@ -416,6 +427,12 @@ class _BusCore:
             self._count("received")
             self._call(callback, msg)
 
+    def _on_report(self, key: str, payload: bytes,
+                   callback: Callable[[LinkReport], None]) -> None:
+        msg = self._state_of(key, payload, decode_report)
+        if msg is not None:
+            self._call(callback, msg)
+
     def _on_tick(self, payload: bytes, callback: Callable[[int, list[StateMessage]], None],
                  keep: Callable[[int, int], bool] | None) -> None:
         got = self._tick_states(payload, keep)
@@ -444,7 +461,8 @@ class _BusCore:
         if self._closed:
             raise RuntimeError("bus is closed")
 
-    def _check_outgoing(self, msg: StateMessage | ControlMessage | SteerMessage | GateMessage,
+    def _check_outgoing(self, msg: StateMessage | ControlMessage | SteerMessage | GateMessage
+                        | LinkReport,
                         ) -> None:
         self._check_open()
         if msg.run_id != self.run_id:

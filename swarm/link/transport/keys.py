@@ -8,6 +8,7 @@ Keys (``<run>`` is a run id, ``[A-Za-z0-9_-]{1,32}``; ``<id>`` a drone id)::
                                     addressed to them (neighbours' traffic only)
     swarm/<run>/drone/<id>/monitor  the same messages, at most MONITOR_HZ (the launcher's)
     swarm/<run>/drone/<id>/logs/**  a drone's log files, served after its run
+    swarm/<run>/drone/<id>/report   LinkReport, a few a second (the cockpit's drone panel)
     swarm/<run>/tick                the star coordinator's combined tick messages
     swarm/<run>/shard/<id>/states   a shard's combined tick messages (its drones' states;
                                     ``<id>`` its first drone's), to every other shard
@@ -32,6 +33,9 @@ from swarm.link.messages import MAX_DRONE_ID, validate_run_id
 MONITOR_HZ = 60.0
 """A drone puts at most this many states a second on its monitor key (and always its
 last): enough for a watcher's progress and stall checks, whatever the lock-step speed."""
+
+REPORT_S = 0.5
+"""A drone puts its link report on its report key this often [s] (and at its end)."""
 
 
 def _check_drone_id(drone_id: int) -> int:
@@ -79,6 +83,16 @@ def monitor_key(run_id: str, drone_id: int) -> str:
 def monitor_pattern(run_id: str) -> str:
     """``swarm/<run>/drone/*/monitor``: every drone's monitor key in the run."""
     return f"swarm/{validate_run_id(run_id)}/drone/*/monitor"
+
+
+def report_key(run_id: str, drone_id: int) -> str:
+    """``swarm/<run>/drone/<id>/report``: drone ``drone_id``'s own account of its link."""
+    return f"swarm/{validate_run_id(run_id)}/drone/{_check_drone_id(drone_id)}/report"
+
+
+def report_pattern(run_id: str) -> str:
+    """``swarm/<run>/drone/*/report``: every drone's link reports in the run."""
+    return f"swarm/{validate_run_id(run_id)}/drone/*/report"
 
 
 def logs_key(run_id: str, drone_id: int) -> str:

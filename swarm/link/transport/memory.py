@@ -28,11 +28,13 @@ from collections.abc import Callable, Iterable
 from swarm.link.messages import (
     ControlMessage,
     GateMessage,
+    LinkReport,
     StateHead,
     StateMessage,
     SteerMessage,
     encode_control,
     encode_gate,
+    encode_report,
     encode_state,
     encode_steer,
     join_tick,
@@ -54,6 +56,8 @@ from swarm.link.transport.keys import (
     key_matches,
     monitor_key,
     monitor_pattern,
+    report_key,
+    report_pattern,
     shard_key,
     shard_pattern,
     state_key,
@@ -309,6 +313,17 @@ class InProcessBus(_BusCore):
         """Call ``callback`` for every valid gate message of this run from another bus."""
         self._subscribe(gate_key(self.run_id),
                         lambda _key, payload: self._on_gate(payload, callback))
+
+    def publish_report(self, msg: LinkReport) -> None:
+        """Publish ``msg`` on ``report_key(run, msg.drone_id)``."""
+        self._check_outgoing(msg)
+        self._put(report_key(self.run_id, msg.drone_id), encode_report(msg))
+
+    def subscribe_reports(self, callback: Callable[[LinkReport], None]) -> None:
+        """Call ``callback`` for every valid link report of this run from another
+        bus."""
+        self._subscribe(report_pattern(self.run_id),
+                        lambda key, payload: self._on_report(key, payload, callback))
 
     def subscribe_ticks(self, callback: Callable[[int, list[StateMessage]], None],
                         keep: Callable[[int, int], bool] | None = None) -> None:

@@ -23,12 +23,14 @@ each name may put only its own keys and subscribe only to what it reads
 =========== ==================================================================
 subject     ingress (what a node accepts from a link whose remote is it)
 =========== ==================================================================
-``"<id>"``  put ``drone/<id>/state/**`` and ``drone/<id>/monitor``; its liveliness
+``"<id>"``  put ``drone/<id>/state/**``, ``drone/<id>/monitor`` and
+            ``drone/<id>/report``; its liveliness
             token ``alive/<id>``; a queryable and replies on ``drone/<id>/logs/**``;
             subscribe to its own states, the states addressed to it, ``ctl``,
             ``gate``, ``steer`` and ``tick``; watch and query ``alive/*``
 launcher    put ``ctl``, ``gate``, ``steer`` and ``tick``; query ``drone/*/logs/**``;
-            subscribe to ``drone/*/state/**`` and ``drone/*/monitor``; watch and query
+            subscribe to ``drone/*/state/**``, ``drone/*/monitor`` and
+            ``drone/*/report``; watch and query
             ``alive/*``
 =========== ==================================================================
 
@@ -150,10 +152,11 @@ def access_control(drone_ids: tuple[int, ...], by: str) -> dict:
         if name == LAUNCHER:
             writes = {"put": ["swarm/*/ctl", "swarm/*/gate", "swarm/*/steer", "swarm/*/tick"],
                       "query": ["swarm/*/drone/*/logs/**"]}
-            reads = ["swarm/*/drone/*/state/**", "swarm/*/drone/*/monitor"]
+            reads = ["swarm/*/drone/*/state/**", "swarm/*/drone/*/monitor",
+                     "swarm/*/drone/*/report"]
         else:
             own = f"swarm/*/drone/{name}"
-            writes = {"put": [f"{own}/state/**", f"{own}/monitor"],
+            writes = {"put": [f"{own}/state/**", f"{own}/monitor", f"{own}/report"],
                       "liveliness_token": [f"swarm/*/alive/{name}"],
                       "declare_queryable": [f"{own}/logs/**"], "reply": [f"{own}/logs/**"]}
             reads = [f"{own}/state/**", f"swarm/*/drone/*/state/$*_{name}_$*",

@@ -29,11 +29,13 @@ import zenoh
 from swarm.link.messages import (
     ControlMessage,
     GateMessage,
+    LinkReport,
     StateHead,
     StateMessage,
     SteerMessage,
     encode_control,
     encode_gate,
+    encode_report,
     encode_state,
     encode_steer,
     join_tick,
@@ -60,6 +62,8 @@ from swarm.link.transport.keys import (
     gate_key,
     monitor_key,
     monitor_pattern,
+    report_key,
+    report_pattern,
     shard_key,
     shard_pattern,
     state_key,
@@ -582,6 +586,17 @@ class ZenohBus(_BusCore):
         self._declare_subscriber(
             gate_key(self.run_id), lambda _key, payload: self._on_gate(payload, callback)
         )
+
+    def publish_report(self, msg: LinkReport) -> None:
+        """Publish ``msg`` on ``report_key(run, msg.drone_id)``."""
+        self._check_outgoing(msg)
+        self._put(report_key(self.run_id, msg.drone_id), encode_report(msg))
+
+    def subscribe_reports(self, callback: Callable[[LinkReport], None]) -> None:
+        """Call ``callback`` for every valid link report of this run from another
+        session (on a Zenoh thread)."""
+        self._declare_subscriber(report_pattern(self.run_id),
+                                 lambda key, payload: self._on_report(key, payload, callback))
 
     def declare_alive(self, drone_id: int, timeout_s: float = 1.0) -> None:
         """Declare the liveliness token ``alive_key(run, drone_id)``.
