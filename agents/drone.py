@@ -65,6 +65,7 @@ from swarm.link.lockstep import (
 )
 from swarm.link.messages import (
     MAX_REPORTED,
+    Bit,
     Command,
     ControlMessage,
     Flags,
@@ -171,6 +172,8 @@ class Drone:
         self.stats = {"deadline_misses": 0, "stale_neighbour_states": 0, "states_sent": 0,
                       "resends": 0, "wait_s": 0.0, "compute_s": 0.0, "id_conflicts": 0}
         self.flown_on: dict[int, int] = {}  # the tick of each talker's state last flown on
+        self._exchanged: tuple[int, np.ndarray] = (-1, np.empty(9))  # (step, exchanged())
+        self._outage: tuple[float, float | None] | None = None  # real time: (since, worst age)
         self._report_due = 0.0  # monotonic time the next link report goes out
         self.stop = False
         # A gated drone (Command.START_GATED): the gate it heard, and how many of its
@@ -187,11 +190,19 @@ class Drone:
     def message(self, tick: int, flags: int = 0) -> StateMessage:
         lg, row = self.set.views, max(self.set.step - 1, 0) // self.s.log_every
         if self.refs.graph.leader == self.index:
-            flags |= Flags.LEADER
+            flags |= Bit.LEADER
         return own_state(self.opts.run_id, self.opts.drone_id, tick, self.set.step * self.s.dt_s,
                          self.set.x[0], lg.disturbance_estimate[row, 0], lg.reference[row, 0],
-                         lg.rotor_speed[row, 0], self.set.exchanged()[0, 6:9], flags,
+                         lg.rotor_speed[row, 0], self.exchanged()[6:9], flags,
                          time.time(), self.refs.frame_heading(self.index, self.set.step))
+
+    def exchanged(self) -> np.ndarray:
+        """``(9,)`` what this drone tells its neighbours now (its row of
+        :meth:`DroneSet.exchanged`), worked out once a step (its message and its
+        references both read it)."""
+        if self._exchanged[0] != self.set.step:
+            self._exchanged = (self.set.step, self.set.exchanged()[0])
+        return self._exchanged[1]
 
     def send(self, msg: StateMessage) -> None:
         self.publish(msg)
@@ -229,7 +240,7 @@ class Drone:
         if self.opts.star:
             self.bus.publish_state(msg)
             return
-        last = msg.flags & Flags.STOPPING
+        last = msg.flags & Bit.STOPPING
         to = (self.everyone_else if last else
               recipients(msg.tick, msg.flags, self.talkers(), self.listeners(),
                          paced=not self.opts.realtime))
@@ -244,7 +255,7 @@ class Drone:
         neighbours', and any drone's last (see :meth:`finished`)."""
         return drone_id != self.opts.drone_id and (drone_id in self._talk
                                                    or drone_id in self._listen
-                                                   or bool(flags & Flags.STOPPING))
+                                                   or bool(flags & Bit.STOPPING))
 
     def on_own_id(self, msg: StateMessage) -> None:
         """A state with our id (transport thread): our own never come back (the bus
@@ -494,10 +505,12 @@ class Drone:
         self.handle_controls()
         out = {}
         t_now = tick * self.s.comm_every * self.s.dt_s
-        for i in sorted(self.talkers()):
+        talkers, newest = sorted(self.talkers()), None
+        for i in talkers:
             got = self.inbox.latest(i)
             if got is None:
                 continue
+            newest = got.msg.t if newest is None else max(newest, got.msg.t)
             if self.drop_crashed({i: got.msg}):
                 continue
             if got.msg.wall_s > 0 and got.msg.tick != self._used.get(i):  # once a state
@@ -510,7 +523,32 @@ class Drone:
                 out[i] = got.msg
             else:
                 self.stats["stale_neighbour_states"] += 1
+        # (a drone that has heard nobody yet is not cut off before the staleness bound)
+        cut = bool(talkers) and not out and (newest is not None
+                                             or t_now >= self.s.formation.staleness_s)
+        self._follow_outage(t_now, cut, None if newest is None else t_now - newest)
         return out
+
+    def _follow_outage(self, t_now: float, cut: bool, age: float | None) -> None:
+        """Real time: a spell in which the drone has talkers but flies on none of their
+        states (``cut``: each older than ``formation.staleness_s``, or none heard) is
+        logged once it ends, or at the drone's end, as an ``outage`` event: from
+        ``t`` to ``t_end`` (simulated [s]), ``age_max_s`` the newest state's age at its
+        worst (``age``: now, None if it has none). The manifest's ``outages``."""
+        if cut:
+            if self._outage is None:
+                self._outage = (t_now, age)
+            elif age is not None:
+                self._outage = (self._outage[0], max(self._outage[1] or 0.0, age))
+            return
+        if self._outage is not None:
+            t0, worst = self._outage
+            self._outage = None
+            self.events.add("outage", t=t0, drone_id=self.opts.drone_id, t_end=t_now,
+                            age_max_s=worst,
+                            detail=f"flew on no talker's state for {t_now - t0:.2f} s"
+                                   + ("" if worst is None else
+                                      f" (the newest {worst:.2f} s old at worst)"))
 
     def run(self) -> int:
         s = self.s
@@ -536,8 +574,8 @@ class Drone:
             self.refs.begin(self.set.step)  # (a shape change's graph: whom to wait for)
             crashed = self.set.crash_step[0] >= 0
             done = self.set.step >= total or crashed
-            flags = self.period_flags | (Flags.STOPPING if done else 0) | (
-                Flags.CRASHED if crashed else 0)
+            flags = self.period_flags | (Bit.STOPPING if done else 0) | (
+                Bit.CRASHED if crashed else 0)
             self.send(self.message(tick, flags))
             if crashed:  # its neighbours drop it: nobody waits for its last state
                 c = self.set.crashes()[0]
@@ -569,7 +607,7 @@ class Drone:
         the plant stepped over the tick (events and setpoints logged on the way)."""
         s = self.s
         kin = np.full((len(self.ids), 9), np.nan)  # as DroneSet.exchanged() rows
-        kin[self.index] = self.set.exchanged()[0]
+        kin[self.index] = self.exchanged()
         headings = np.zeros((len(self.ids), 2))  # (References.frame_heading's)
         for i, m in msgs.items():
             j = self.ids.index(i)
@@ -591,8 +629,8 @@ class Drone:
         sat0 = self.set.sat_steps[0]
         self.set.advance(traj[None], mode, base)
         changed = int(self.refs.guarded.changed[self.index])
-        self.period_flags = ((Flags.SATURATED if self.set.sat_steps[0] > sat0 else 0)
-                             | (Flags.FILTERED if changed > self._changed else 0))
+        self.period_flags = ((Bit.SATURATED if self.set.sat_steps[0] > sat0 else 0)
+                             | (Bit.FILTERED if changed > self._changed else 0))
         self._changed = changed
 
     def cpu_since_start(self) -> dict[str, float]:
@@ -617,6 +655,7 @@ class Drone:
         if flush:
             self.flush_logs()
         self.report(self.set.step // self.s.comm_every, now=True)
+        self._follow_outage(self.set.step * self.s.dt_s, False, None)  # (one to its end)
         summary = {"exit_code": code, "ticks": self.set.step // self.s.comm_every,
                    "steps": self.set.step, "saturated_steps": int(self.set.sat_steps[0]),
                    "bus": dataclasses.asdict(self.bus.stats),

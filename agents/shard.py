@@ -43,9 +43,9 @@ from agents.drone import (
 from swarm.link.cockpit import GateBox
 from swarm.link.lockstep import RESEND_S, wait_turn
 from swarm.link.messages import (
+    Bit,
     Command,
     ControlMessage,
-    Flags,
     LinkReport,
     StateMessage,
     SteerMessage,
@@ -65,8 +65,7 @@ from swarm.setpoints import Setpoint
 
 __all__ = ["Shard", "fly_shard"]
 
-_STOPPING = int(Flags.STOPPING)  # (an int: IntFlag's operators cost a call per state)
-_LAST = int(Flags.STOPPING | Flags.CRASHED)
+_LAST = Bit.STOPPING | Bit.CRASHED
 
 
 class _MateBus:
@@ -122,7 +121,7 @@ class Shard:
         """A drone's state (the loop's thread): to its mates that read it, now; to the
         other shards with the tick's message (:meth:`flush`)."""
         self._out.setdefault(msg.tick, []).append(encode_state(msg))
-        for d in self.active if msg.flags & _STOPPING else self._readers.get(
+        for d in self.active if msg.flags & Bit.STOPPING else self._readers.get(
                 msg.drone_id, ()):
             if d.opts.drone_id != msg.drone_id:
                 d.inbox.put(msg)
@@ -162,14 +161,14 @@ class Shard:
     def _keep(self, drone_id: int, flags: int) -> bool:
         """Which states of another shard's message to decode (the loop's thread)."""
         return drone_id not in self.ids and (drone_id in self._wanted
-                                             or bool(flags & _STOPPING))
+                                             or bool(flags & Bit.STOPPING))
 
     def receive(self, timeout_s: float) -> None:
         """Hand the states that came from other shards (waiting up to ``timeout_s``
         for the first) to the drones that read them."""
         got, _ = self.feed.get(timeout_s)
         for msg, _at in got:
-            for d in self.active if msg.flags & _STOPPING else self._readers.get(
+            for d in self.active if msg.flags & Bit.STOPPING else self._readers.get(
                     msg.drone_id, ()):
                 d.inbox.put(msg)
 
@@ -342,8 +341,8 @@ class Shard:
                 d.refs.begin(d.set.step)
                 crashed = d.set.crash_step[0] >= 0
                 done = d.set.step >= total or crashed
-                d.send(d.message(tick, d.period_flags | (Flags.STOPPING if done else 0)
-                                 | (Flags.CRASHED if crashed else 0)))
+                d.send(d.message(tick, d.period_flags | (Bit.STOPPING if done else 0)
+                                 | (Bit.CRASHED if crashed else 0)))
                 if crashed:
                     c = d.set.crashes()[0]
                     d.events.add("crashed", t=c["t"], drone_id=i,

@@ -401,6 +401,7 @@ def test_realtime_mode_paces_to_the_wall_clock_and_counts_message_ages(tmp_path)
     stops = [e["wall"] for e in run.events if e["kind"] == "stop" and e.get("source")]
     assert max(stops) - min(starts) >= 3.0 * 0.95  # paced: no faster than real time
     assert time.monotonic() - t0 < 60
+    assert run.manifest["outages"] == []  # (nobody flew on stale states alone, even at first)
     for i, summary in run.manifest["drones"].items():
         assert {"deadline_misses", "stale_neighbour_states"} <= set(summary)
         if int(i) == 0:  # the leader reads nobody

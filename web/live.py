@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from swarm.analysis import report as swarm_report
-from swarm.link.messages import Flags
+from swarm.link.messages import Bit, Flags
 from swarm.scenario import Scenario
 from web.geometry import default_edges, drawn_edges
 from web.model import Event, Frame, History, SourceStats, WindField, follower_rms, swarm_rms
@@ -115,9 +115,6 @@ class _Ring:
         age = np.arange(n - 1, -1, -step)[::-1]  # 0 = the oldest of the n
         return self.data[(self.count - n + age) % len(self.data)]
 
-
-# the wire's status bits as plain ints (an enum operation on every state costs more)
-_CRASHED, _FILTERED, _LEADER = int(Flags.CRASHED), int(Flags.FILTERED), int(Flags.LEADER)
 
 # history row layout: t, x, y, z, error, rotor x4
 _H_T, _H_POS, _H_ERR, _H_ROT, _H_WIDTH = 0, slice(1, 4), 4, slice(5, 9), 9
@@ -295,15 +292,15 @@ class LiveSource:
             track.msg = (t, state, ref, rotor, flags)
             track.wall = self._clock()
             self._t_latest = max(self._t_latest, t)
-            if flags & _CRASHED and track.alive:
+            if flags & Bit.CRASHED and track.alive:
                 track.alive = False
                 self._events.append(Event(t, "drone_lost", drone, "crashed flag"))
-            filtering = bool(flags & _FILTERED)
+            filtering = bool(flags & Bit.FILTERED)
             if filtering and not track.filtering:  # (once a spell, not every state)
                 self._events.append(Event(t, "safety_filter", drone,
                                           "the safety filter changes its command"))
             track.filtering = filtering
-            if flags & _LEADER and self._leader != drone:
+            if flags & Bit.LEADER and self._leader != drone:
                 if self._leader is not None:
                     self._events.append(Event(t, "leader_change", drone, "leader flag"))
                 self._leader = drone

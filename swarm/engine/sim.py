@@ -209,12 +209,15 @@ class DroneSet:
             base: ``(M, N_BASE)`` what the mode reads (see the modes).
         """
         args = self.kernel_args(traj, mode, base)
-        outer = numba.get_num_threads()
-        threads = self.threads(outer)
-        if threads == 0:
+        if len(self.rows) == 1 and self.parallel_threads is None:  # (see threads)
             crashed = advance_kernel(*args)
         else:
-            crashed = on_threads(threads, outer, advance_parallel_kernel, *args)
+            outer = numba.get_num_threads()
+            threads = self.threads(outer)
+            if threads == 0:
+                crashed = advance_kernel(*args)
+            else:
+                crashed = on_threads(threads, outer, advance_parallel_kernel, *args)
         self.step += traj.shape[1]
         return int(crashed)
 
@@ -238,11 +241,16 @@ class DroneSet:
 
         On one thread the parallel kernel is faster than the serial one (``bench/engine.py``
         prints both), by more than narrowing numba's thread count for the call costs,
-        even on a three-drone chunk of 20 ticks."""
+        even on a three-drone chunk of 20 ticks. A set of one drone (a drone process's)
+        has nothing to share out, and the serial kernel's call costs less than the
+        parallel one's (``bench/engine.py``'s one-drone row prints both), so it runs that
+        (and :meth:`advance` reads no thread count for it)."""
         if self.python_loops:
             return 0
         if self.parallel_threads is not None:
             return self.parallel_threads
+        if len(self.rows) == 1:
+            return 0
         outer = numba.get_num_threads() if outer is None else outer
         return outer if len(self.rows) >= PARALLEL_MIN_DRONES else 1
 

@@ -61,6 +61,7 @@ REF_FREE_TURNING = 5  # its offset base[12:15] from a point (base[0:9] as REF_FR
 B_DEVIATION = 3  # REF_CONSENSUS: base[3:12] the deviation D, D', D'' (a detour's d, d', d'')
 B_SAFETY = 15  # every mode: base[15:18] an acceleration the safety filter adds [m/s^2]
 N_BASE = 18
+_FIRST = np.zeros(1, dtype=np.int64)  # (pva_follow's "which" for a formation of one)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -384,9 +385,14 @@ class References:
                 self.graph = self._slot_graph(self.graph.leader)
             elif change.edges is not None:
                 self.graph = self._graph_of(self._edges)
-        heading = self.trajectory_rows(step0, 1)[0, T_HEADING:T_HEADING + 3]
-        self._rel, self._blend = self.shapes.at(step0, heading)
-        self._blending = bool(self._blend.any())
+        if self.shapes.blends:
+            heading = self.trajectory_rows(step0, 1)[0, T_HEADING:T_HEADING + 3]
+            self._rel, self._blend = self.shapes.at(step0, heading)
+            self._blending = bool(self._blend.any())
+        else:  # (what shapes.at says then, without the work: a drone's every tick)
+            self._rel = self.shapes.target
+            if self._blending:
+                self._blend, self._blending = np.zeros_like(self._blend), False
         self._shaped = step0
 
     def _framed(self, traj: np.ndarray) -> np.ndarray:
@@ -594,14 +600,11 @@ class References:
             slot = self._slots(traj[0], [index])[0]
             self._follow_pv(index, slot, mean, js.size > 0, mode, base[0])
             return traj, mode, base
-        nd = len(self.scenario.drones)
-        means, has = np.full((1, nd, 9), np.nan), np.zeros(nd, dtype=np.bool_)
-        if mean is not None:
-            means[0, index], has[index] = mean, True
-        modes, bases = np.empty((1, nd), dtype=np.int64), np.empty((1, nd, N_BASE))
-        pva_follow(self._held[None], means, has, self._rel, self._start,
-                   np.array([index], dtype=np.int64), modes, bases)
-        mode[0], base[0] = modes[0, index], bases[0, index]
+        # its row alone, as a formation of one (no array as long as the swarm)
+        at = slice(index, index + 1)
+        pva_follow(self._held[None, at], (np.full(9, np.nan) if mean is None else mean)[None, None],
+                   np.array([mean is not None]), self._rel[at], self._start[at], _FIRST,
+                   mode[None], base[None])
         return traj, mode, base
 
     def _off_slots(self, exchanged: np.ndarray) -> np.ndarray:

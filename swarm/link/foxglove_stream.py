@@ -28,14 +28,13 @@ from swarm.analysis.export import (
     json_number,
     json_xyz,
 )
-from swarm.link.messages import Flags, StateMessage
+from swarm.link.messages import Bit, StateMessage
 from swarm.link.transport import Bus
 from swarm.model.dynamics import quat_wxyz_from_euler
 from swarm.scenario import Scenario
 
 __all__ = ["FoxgloveStream"]
 
-_LEADER = int(Flags.LEADER)
 
 
 class FoxgloveStream:
@@ -114,8 +113,8 @@ class FoxgloveStream:
                 position=m.Vector3(x=px, y=py, z=pz),
                 orientation=m.Quaternion(x=qx, y=qy, z=qz, w=w))), log_time=stamp)
             self._series[d].log({
-                "t": float(msg.t), "alive": not msg.flags & Flags.CRASHED,
-                "leader": bool(msg.flags & _LEADER), "position": json_xyz(x[0:3]),
+                "t": float(msg.t), "alive": not msg.flags & Bit.CRASHED,
+                "leader": bool(msg.flags & Bit.LEADER), "position": json_xyz(x[0:3]),
                 "velocity": json_xyz(x[3:6]), "reference": json_xyz(ref),
                 "attitude": json_attitude(x),
                 "tracking_error_m": json_number(float(np.linalg.norm(x[0:3] - ref))),

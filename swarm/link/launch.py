@@ -35,7 +35,7 @@ import numpy as np
 
 from swarm import actions, setpoints
 from swarm.actions import Action
-from swarm.analysis import rundir
+from swarm.analysis import outage, rundir
 from swarm.analysis.report import write_run
 from swarm.engine import warmup
 from swarm.engine.logs import Logs
@@ -418,13 +418,15 @@ def launch(opts: LaunchOptions) -> Path:
                        detail=f"{status}; wall {time.time() - wall0:.2f} s, "
                               f"{rec.received} states heard")
             events.close()
-            faults = fault_summary(scenario, rundir.read_events(out / "events.jsonl"))
+            flown_events = rundir.read_events(out / "events.jsonl")
+            faults = fault_summary(scenario, flown_events)
             write_run(result, out, plots=opts.plots, engine="distributed", events=[],
                       alive=np.isfinite(result.logs.state[:, :, 0]), run_id=run_id,
                       status=status, realtime=opts.realtime,
                       drones=(drones := _drone_summaries(out, ids)),
                       refused_states=refused_states(drones), wall_s=time.time() - wall0,
                       stats={"received": rec.received}, faults=faults,
+                      outages=outage.outages(result, flown_events),
                       remote_logs=remote_logs, kernels_s=kernels_s, startup_s=startup_s,
                       shards=[list(g) for g in members.values()] if sharded else None)
     return out

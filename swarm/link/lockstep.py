@@ -21,7 +21,7 @@ from collections.abc import Iterable
 from dataclasses import replace
 from typing import NamedTuple
 
-from swarm.link.messages import Flags, StateMessage
+from swarm.link.messages import Bit, Flags, StateMessage
 from swarm.link.transport.bus import Feed, QueueFeed
 
 __all__ = [
@@ -229,7 +229,7 @@ def recipients(tick: int, flags: int, talk: set[int], listen: set[int],
     re-sent) the talkers too, which only learn from it how far the sender is; with
     ``paced`` False (real time) both, every tick. (A last state goes to every drone:
     the caller sees to that.)"""
-    if not paced or tick % PACE_TICKS == 0 or flags & Flags.RESEND:
+    if not paced or tick % PACE_TICKS == 0 or flags & Bit.RESEND:
         return talk | listen
     return listen
 

@@ -53,6 +53,7 @@ __all__ = [
     "MAX_DRONE_ID",
     "RUN_ID_PATTERN",
     "SCHEMA_VERSION",
+    "Bit",
     "Command",
     "ControlMessage",
     "Flags",
@@ -161,6 +162,14 @@ class Flags(enum.IntFlag):
     FILTERED = 32
     """The safety filter (``formation.safety``) changed the sender's command during the
     last communication period."""
+
+
+class Bit:
+    """The :class:`Flags` as plain ints, for what runs every tick: an ``IntFlag``'s
+    operators cost a Python call each (a few microseconds of a drone's tick)."""
+
+    LEADER, STOPPING, CRASHED = int(Flags.LEADER), int(Flags.STOPPING), int(Flags.CRASHED)
+    SATURATED, RESEND, FILTERED = int(Flags.SATURATED), int(Flags.RESEND), int(Flags.FILTERED)
 
 
 class Command(enum.StrEnum):
