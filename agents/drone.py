@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import gc
 import os
 import queue
 import sys
@@ -794,6 +795,10 @@ def main(opts: DroneOptions, bus: Bus | None = None) -> int:
     from swarm.link.transport import ZenohBus  # (zenoh loads only for a drone on the network)
 
     with ZenohBus(opts.run_id, opts.endpoints) as zenoh_bus:
+        # What is loaded by now (numba's compiled kernels, Zenoh, the scenario) lives as
+        # long as the process: out of the collector's sight, a full collection takes
+        # microseconds instead of some 30 ms (one real-time deadline and more).
+        gc.freeze()
         return fly_it(opts, scenario, zenoh_bus, replayed)
 
 

@@ -1,10 +1,10 @@
 """Soak: twelve drones in real time for minutes, their processes' memory sampled as they fly.
 
-    python bench/soak.py --minutes 10 [--processes P] [--sample-s 5] [--json]
+    python bench/soak.py --minutes 10 [--processes 2] [--sample-s 5] [--json]
 
 It flies ``scenarios/chain12_corners.toml`` (12 drones, each listening to the one ahead)
-with its duration set to ``--minutes``, through ``swarm launch --realtime`` (one process
-a drone, or with ``--processes`` that many shards, and the launcher), and every
+with its duration set to ``--minutes``, through ``swarm launch --realtime --processes P``
+(two shards of six drones by default; ``--processes 12``: a process a drone), and every
 ``--sample-s`` seconds reads each process's memory from ``/proc/<pid>/status``:
 ``VmRSS`` and its parts ``RssAnon`` (heap, stacks: what a leak grows) and ``RssFile``
 (mapped files: a drone's logs are ``.npy`` files mapped in memory and written in place,
@@ -77,12 +77,11 @@ def slope_mb_per_h(t_s: list[float], kb: list[int]) -> float | None:
     return float(np.polyfit(np.asarray(t_s) / 3600.0, np.asarray(kb) / 1024.0, 1)[0])
 
 
-def soak(minutes: float, sample_s: float, say, processes: int | None = None) -> dict:
+def soak(minutes: float, sample_s: float, say, processes: int = 2) -> dict:
     s = load_scenario(ROOT / "scenarios" / f"{SCENARIO}.toml")
     s = replace(s, duration_s=minutes * 60.0)
     # each process by the drones it flies (its first one writes its pid)
-    groups = ([(d.id,) for d in s.drones] if processes is None
-              else split_shards(s.drone_ids, processes))
+    groups = split_shards(s.drone_ids, processes)
     names = {g[0]: f"drone {g[0]}" if len(g) == 1 else f"drones {g[0]}-{g[-1]}"
              for g in groups}
     warmup_s = min(60.0, 0.25 * s.duration_s)
@@ -93,8 +92,7 @@ def soak(minutes: float, sample_s: float, say, processes: int | None = None) -> 
         load0 = facts()["load_average_1min"]
         launcher = subprocess.Popen(
             [sys.executable, "-m", "swarm.cli", "launch", str(path), "--realtime",
-             "--out", str(out), "--no-plots",
-             *([] if processes is None else ["--processes", str(processes)])],
+             "--out", str(out), "--no-plots", "--processes", str(processes)],
             cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
         pids: dict[str, int] = {"launcher": launcher.pid}
         samples: dict[str, list[tuple[float, dict[str, int]]]] = {"launcher": []}
@@ -164,8 +162,7 @@ def soak(minutes: float, sample_s: float, say, processes: int | None = None) -> 
     ok = [v for v in per.values() if "deadline_misses" in v]
     delays = [v["message_delay_s"] for v in ok if v["message_delay_s"]["count"]]
     return {
-        "command": f"python bench/soak.py --minutes {minutes:g}"
-                   f"{'' if processes is None else f' --processes {processes}'} --json",
+        "command": f"python bench/soak.py --minutes {minutes:g} --processes {processes} --json",
         "machine": facts(), "load_average_1min_at_start": load0,
         "scenario": SCENARIO, "drones": len(ids), "drone_processes": len(groups),
         "flight_s": s.duration_s,
@@ -212,7 +209,7 @@ def report(r: dict, say) -> None:
         f"{r['missing_states']}, refused messages {r['refused_messages']}")
 
 
-def main(minutes: float, sample_s: float, as_json: bool, processes: int | None = None) -> dict:
+def main(minutes: float, sample_s: float, as_json: bool, processes: int = 2) -> dict:
     say = (lambda line: print(line, file=sys.stderr, flush=True)) if as_json else (
         lambda line: print(line, flush=True))
     r = soak(minutes, sample_s, say, processes)
@@ -227,9 +224,9 @@ if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--minutes", type=float, default=10.0, help="the flight [min]")
     p.add_argument("--sample-s", type=float, default=5.0, help="memory every S seconds")
-    p.add_argument("--processes", type=int, default=None, metavar="P",
-                   help="fly the drones in P shards (swarm launch --processes); default: "
-                        "one process a drone")
+    p.add_argument("--processes", type=int, default=2, metavar="P",
+                   help="fly the drones in P processes (swarm launch --processes; 12: one "
+                        "a drone); default 2")
     p.add_argument("--json", action="store_true", help="print one strict JSON object")
     ns = p.parse_args()
     main(ns.minutes, ns.sample_s, ns.json, ns.processes)

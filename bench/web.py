@@ -274,7 +274,7 @@ def run_once(mode: str, seconds: float = 20.0, rate: float | None = None,
     if pw is not None:
         pw.stop()
     try:
-        proc.wait(timeout=90)
+        proc.communicate(timeout=90)  # (read to the end: a child on a full pipe never exits)
     finally:
         watchdog.cancel()
         if proc.poll() is None:
@@ -396,6 +396,10 @@ def main(seconds: float = 20.0, rate: float | None = None, pose_hz: float = 30.0
 
 if __name__ == "__main__":
     if len(sys.argv) == 8 and sys.argv[1] == "--child":
+        # The child ends its launch as Ctrl-C does (a SIGINT to itself): a bench started
+        # in the background of a shell (``... &``) inherits SIGINT ignored, and Python
+        # then never raises KeyboardInterrupt, so the launch would run on to its end.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         mode, warm, secs, hz, pose = sys.argv[2], *(float(a) for a in sys.argv[3:7])
         if mode == "floor":
             child_floor(warm, secs, pose)

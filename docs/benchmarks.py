@@ -17,7 +17,7 @@ from pathlib import Path
 import readme_blocks
 
 MEASURED = Path(__file__).resolve().parent / "bench"
-SCRIPTS = ("engine", "env", "distributed", "web", "controllers", "export")
+SCRIPTS = ("engine", "env", "distributed", "web", "controllers", "export", "soak")
 MACHINE = ("cores", "platform", "python", "load_average_1min")  # every script's facts
 # What each renderer reads, beside "command" and "machine".
 NEEDS = {
@@ -28,11 +28,15 @@ NEEDS = {
             "median", "target_view_cpu_fraction_of_one_core"),
     "export": ("scenario", "drones", "duration_s", "log_hz", "target_s", "foxglove", "ros2"),
     "controllers": ("calls", "repeat", "interpreted_calls", "kinds", "ladrc_over_pd"),
+    "soak": ("scenario", "drones", "drone_processes", "flight_s", "status", "warmup_s",
+             "fitted_until_s", "processes", "deadline_misses", "message_delay_s",
+             "missing_states", "refused_messages"),
 }
 # The issues' targets, which the blocks hold the figures against.
 ENGINE_TARGET_DRONE_STEPS_PER_S = 1.0e6  # simulate(triangle_wind), one thread
 DISTRIBUTED_TARGET_REAL_TIME_X = {3: 20.0, 12: 3.0}  # lock-step, mesh
 SHARDS_TARGET_REAL_TIME_X = {(24, 2): 10.0, (100, 4): 1.0}  # (drones, processes): lock-step
+SOAK_TARGET_RSS_SLOPE_MB_PER_H = 5.0  # every process
 ENV_TARGET_DECISIONS_PER_S = 5_000.0  # parallel, 3 agents
 ENV_TARGET_BATCHED_AGENT_STEPS_PER_S = 100_000.0  # batched, the best case
 
@@ -233,9 +237,39 @@ def export(r: dict) -> str:
         table, f"Target: under {r['target_s']:g} s: {_met(worst < r['target_s'])} in this run."])
 
 
+def soak(r: dict) -> str:
+    return "\n\n".join([_head("soak", r), *_soak(r)])
+
+
+def _soak(r: dict) -> list[str]:
+    """The soak's figures: each process's memory slope, then the link's, and the
+    targets."""
+    rows = [(name, _n(p["rss_first_mb"], 1), _n(p["rss_last_mb"], 1),
+             _n(p["vmrss_slope_mb_per_h"], 2), _n(p["rssanon_slope_mb_per_h"], 2))
+            for name, p in r["processes"].items()]
+    table = _table(("process", "RSS first [MB]", "RSS last [MB]", "VmRSS slope [MB/h]",
+                    "RssAnon slope [MB/h]"), rows)
+    slopes = [p["vmrss_slope_mb_per_h"] for p in r["processes"].values()]
+    worst = max((x for x in slopes if x is not None), default=None)
+    age = {k: None if v is None else 1e3 * v for k, v in r["message_delay_s"].items()}
+    ok_rss = worst is not None and None not in slopes and worst < SOAK_TARGET_RSS_SLOPE_MB_PER_H
+    lost = r["missing_states"] + r["refused_messages"]
+    return [f"`{r['scenario']}`: {r['drones']} drones in {r['drone_processes']} processes "
+            f"in real time for {r['flight_s'] / 60:g} minutes ({r['status']}); memory "
+            f"slopes fitted from {r['warmup_s']:g} s to {_n(r['fitted_until_s'])} s:",
+            table,
+            f"Deadline misses {r['deadline_misses']}; message age p50 {_n(age['median'], 2)} "
+            f"ms, p99 {_n(age['p99'], 2)} ms, max {_n(age['max'], 2)} ms; missing states "
+            f"{r['missing_states']}, refused messages {r['refused_messages']}.",
+            f"Targets: every process's RSS slope under "
+            f"{SOAK_TARGET_RSS_SLOPE_MB_PER_H:g} MB/h: {_n(worst, 2)} MB/h at most, "
+            f"{_met(ok_rss)}; no deadline miss: {_met(r['deadline_misses'] == 0)}; no "
+            f"message dropped: {_met(lost == 0)}."]
+
+
 RENDERERS: dict[str, Callable[[dict], str]] = {
     "engine": engine, "env": env, "distributed": distributed, "web": web,
-    "controllers": controllers, "export": export}
+    "controllers": controllers, "export": export, "soak": soak}
 
 
 def render(script: str, r: dict) -> str:
@@ -254,9 +288,20 @@ def readme_shards(r: dict) -> str:
         f"{r['seconds']:g} s of a V, lock-step:", *_shards(r.get("shards", []))[1:]])
 
 
+README_SOAK = "readme-soak"
+"""The README's block: the soak's figures."""
+
+
+def readme_soak(r: dict) -> str:
+    """The README's figures of the soak, from its saved run."""
+    return "\n\n".join([f"`{r['command']}` on a {r['machine']['cores']}-core machine:",
+                         *_soak(r)])
+
+
 def generate() -> dict[str, str]:
     return {**{block_name(s): render(s, measured(s)) for s in SCRIPTS},
-            README_SHARDS: readme_shards(measured("distributed"))}
+            README_SHARDS: readme_shards(measured("distributed")),
+            README_SOAK: readme_soak(measured("soak"))}
 
 
 def main() -> None:

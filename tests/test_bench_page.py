@@ -32,6 +32,11 @@ def test_the_readme_shows_the_shards_figures_the_bench_printed():
     assert r["shards"] and readme_blocks.shown(gen.README_SHARDS) == gen.readme_shards(r)
 
 
+def test_the_readme_shows_the_soak_figures_the_bench_printed():
+    r = strict("soak")
+    assert r["processes"] and readme_blocks.shown(gen.README_SOAK) == gen.readme_soak(r)
+
+
 def test_every_saved_json_is_one_the_page_shows():
     assert {p.stem for p in gen.MEASURED.glob("*.json")} == set(gen.SCRIPTS)
 

@@ -73,11 +73,10 @@ def formation_errors_at(scenario: Scenario, t: np.ndarray, positions: np.ndarray
     return out
 
 
-
 class _LiveFrame(Frame):
     """A live :class:`Frame` whose formation error is worked out when it is first read:
-    the view's pose updates, 30 a second, never read it (it was a third of the frame's
-    cost), the panel and the environment do."""
+    the view's pose updates, 30 a second, never read it (it was most of a frame's work),
+    the panel and the environment do."""
 
     _formation_of: Callable[[], np.ndarray] | None = None
 
