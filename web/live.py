@@ -80,7 +80,7 @@ class _LiveFrame(Frame):
 
     _formation_of: Callable[[], np.ndarray] | None = None
 
-    @property  # type: ignore[override]
+    @property
     def formation(self) -> np.ndarray | None:
         late = self.__dict__.pop("_formation_of", None)
         if late is not None:

@@ -137,10 +137,10 @@ def assign_arrays(handle: Any, values: dict[str, np.ndarray]) -> None:
     positions and orientations together save 30 messages a second); otherwise, or if
     viser's internals have moved, it falls back to the setter.
     """
-    impl = getattr(handle, "_impl", None)
+    impl: Any = getattr(handle, "_impl", None)
     props, api = getattr(impl, "props", None), getattr(impl, "api", None)
     update = getattr(viser_messages, "SceneNodeUpdateMessage", None)
-    current = {name: getattr(props, name, None) for name in values}
+    current: dict[str, Any] = {name: getattr(props, name, None) for name in values}
     if (update is None or api is None or getattr(impl, "removed", True)
             or not all(isinstance(c, np.ndarray) and c.dtype == v.dtype and c.shape == v.shape
                        for c, v in zip(current.values(), values.values(), strict=True))):
@@ -351,13 +351,14 @@ class SwarmLayer:
         # resend the size only when it has changed noticeably
         resize = (self._label_height is None
                   or abs(height - self._label_height) > 0.1 * self._label_height)
-        if resize:
+        if resize or self._label_height is None:
             self._label_height = height
+        shown_height = self._label_height
         known = np.isfinite(pos).all(axis=1)  # (a lost drone of a swarm run has none)
         if known.any():
             centre = pos[known].mean(axis=0)
             self.label_frame.position = centre
-        tolerance = LABEL_TOLERANCE * self._label_height
+        tolerance = LABEL_TOLERANCE * shown_height
         for i, d in enumerate(self.ids):
             label = self.labels[d]
             if label.visible != self.show_drone_labels:
