@@ -817,7 +817,8 @@ def test_a_remote_agent_joins_a_cockpit_launch_with_no_flag_and_waits_at_its_gat
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         threading.Thread(target=_or_end, args=(drive, control, seen), daemon=True).start()
 
-    out = launch(LaunchOptions(scenario=path, out=tmp_path / "run", cockpit=True, speed=None,
+    # (paced: as fast as it goes, a loaded machine's drones could end before the pause)
+    out = launch(LaunchOptions(scenario=path, out=tmp_path / "run", cockpit=True, speed=1.0,
                                local_ids=(0, 1), endpoints=Endpoints(listen=(hub,)),
                                on_bus=on_bus, plots=False))
     agent_out, _ = seen["agent"].communicate(timeout=60)
