@@ -169,14 +169,16 @@ def test_real_time_flies_on_through_a_partition_and_rejoins(tmp_path):
     rejoined = formation_error_between(run, t1 + 1.0, s.duration_s)[FOLLOWER]
     assert rejoined.max_m < 0.35, rejoined
     # The drone logged the spell it flew on nothing fresh, and the manifest has it: from
-    # the staleness bound after the cut to the heal (its loop trails the wall by up to
-    # some 0.6 s then), the newest state about the partition's age, and the errors.
+    # the staleness bound after the cut to about the heal (its loop trails the wall by up
+    # to some 0.6 s then; the states flow again a moment after the link: 1 s was seen on
+    # a loaded machine), the newest state about the partition's age, and the errors.
     spells = [o for o in run.manifest["outages"] if o["drone_id"] == FOLLOWER]
     assert len(spells) == 1, run.manifest["outages"]
     (spell,) = spells
-    assert t0 + s.formation.staleness_s - 0.1 <= spell["t0_s"] <= t0 + s.formation.staleness_s + 0.3
-    assert t1 - 0.8 <= spell["t1_s"] <= t1 + 0.3
-    assert PARTITION_S * 0.7 <= spell["newest_state_age_max_s"] <= PARTITION_S + 0.3
+    bound = t0 + s.formation.staleness_s
+    assert bound - 0.1 <= spell["t0_s"] <= bound + 0.3
+    assert t1 - 0.8 <= spell["t1_s"] <= t1 + 2.0
+    assert PARTITION_S * 0.7 <= spell["newest_state_age_max_s"] <= PARTITION_S + 2.0
     mine = spell["formation_error_m"][str(FOLLOWER)]
     inside = formation_error_between(run, spell["t0_s"], spell["t1_s"])[FOLLOWER]
     assert (mine["rms"], mine["max"]) == (inside.rms_m, inside.max_m)
