@@ -164,7 +164,7 @@ class Drone:
         self.lost_q: queue.SimpleQueue[int] = queue.SimpleQueue()
         (self.folder / "events.jsonl").unlink(missing_ok=True)
         self.events = EventLog(self.folder / "events.jsonl")
-        (self.folder / "pid").write_text(str(os.getpid()))
+        rundir.write_text(self.folder / "pid", str(os.getpid()))
         self.sent: list[StateMessage] = []
         self._used: dict[int, int] = {}  # the tick of each talker's state last flown on
         # Real time, in wall time: how long a state took from its sender to this drone's
@@ -673,7 +673,7 @@ class Drone:
                    **({} if self.refs.barrier is None else
                       {"safety": self.refs.guarded.as_dict(self.ids, [self.index])["drones"]}),
                    **self.cpu_since_start()}
-        (self.folder / "done.json").write_text(rundir.dumps(summary))
+        rundir.write_json(self.folder / "done.json", summary)
         self.events.add("stop", t=self.set.step * self.s.dt_s, drone_id=self.opts.drone_id,
                         detail=f"exit {code}")
         self.events.close()

@@ -9,8 +9,8 @@ logs and events under ``drones/<id>/``. What they share is the process and its l
   the shard waits until every drone has the tick-``k`` states of its talkers (its shard
   mates' are there at once) with no listener elsewhere too far behind, then steps each;
 - one message a tick leaves the shard: its drones' states, combined as the star's tick
-  messages are, on ``shard_key(run, first id)``; every other shard hears it and keeps
-  the states its drones read (no per-drone addressing: a launch has few shards);
+  messages are, on ``shard_key(run, its drones' ids)``; every other shard hears it and
+  keeps the states its drones read (no per-drone addressing: a launch has few shards);
 - one Zenoh session holds every drone's liveliness token; a drone that crashes gives
   its token up at once, one that ends well keeps it until the shard ends.
 
@@ -137,7 +137,7 @@ class Shard:
         """Send what was posted: one message a tick (re-sends are of earlier ticks), and
         the monitor copies when due."""
         for tick in sorted(self._out):
-            self.bus.publish_shard(self.first, tick, self._out[tick])
+            self.bus.publish_shard(self.opts.shard_ids, tick, self._out[tick])
         self._out.clear()
         now = time.monotonic()
         if self._watched and now >= self._watched_due:
@@ -145,7 +145,7 @@ class Shard:
             for m in self._watched.values():
                 by_tick.setdefault(m.tick, []).append(encode_state(m))
             for tick, payloads in sorted(by_tick.items()):
-                self.bus.publish_shard(self.first, tick, payloads, monitor=True)
+                self.bus.publish_shard(self.opts.shard_ids, tick, payloads, monitor=True)
             self._watched.clear()
             self._watched_due = now + 1.0 / MONITOR_HZ
 

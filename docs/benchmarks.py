@@ -290,18 +290,36 @@ def readme_shards(r: dict) -> str:
 
 README_SOAK = "readme-soak"
 """The README's block: the soak's figures."""
+LONG_SOAK = "soak-60min"
+"""The saved run of a longer soak (``bench/soak.py --minutes 60``), beside the 10-minute
+one whose targets the blocks check: the README's figure over an hour."""
 
 
-def readme_soak(r: dict) -> str:
-    """The README's figures of the soak, from its saved run."""
+def readme_soak(r: dict, long: dict) -> str:
+    """The README's figures of the soak, from its saved runs: the one the targets are
+    set for, and the longer one."""
     return "\n\n".join([f"`{r['command']}` on a {r['machine']['cores']}-core machine:",
-                         *_soak(r)])
+                         *_soak(r), long_soak(long)])
+
+
+def long_soak(r: dict) -> str:
+    """One paragraph of a longer soak's figures."""
+    slopes = [p["vmrss_slope_mb_per_h"] for p in r["processes"].values()]
+    each = [d["deadline_misses"] for d in r["by_drone"].values()]
+    return (f"Over {r['flight_s'] / 60:g} minutes (`{r['command']}`, "
+            f"{r['drone_processes']} drone processes, {r['status']}, the 1-minute load "
+            f"average {_n(r['load_average_1min_at_start'], 2)} at the start and "
+            f"{_n(r['machine']['load_average_1min'], 2)} at the end): every process's RSS "
+            f"slope {_n(max(slopes), 2)} MB/h at most; {r['deadline_misses']} deadline "
+            f"misses ({min(each)}-{max(each)} a drone); "
+            f"message age max {_n(1e3 * r['message_delay_s']['max'], 1)} ms; missing states "
+            f"{r['missing_states']}, refused messages {r['refused_messages']}.")
 
 
 def generate() -> dict[str, str]:
     return {**{block_name(s): render(s, measured(s)) for s in SCRIPTS},
             README_SHARDS: readme_shards(measured("distributed")),
-            README_SOAK: readme_soak(measured("soak"))}
+            README_SOAK: readme_soak(measured("soak"), measured(LONG_SOAK))}
 
 
 def main() -> None:

@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import signal
 import sys
 import time
 import typing
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -294,6 +296,15 @@ def _load_controller_modules(modules: list[str]) -> None:
         raise CliError(str(exc)) from None
 
 
+def _stop_on_signals() -> None:
+    """SIGINT and SIGTERM stop a launch as Ctrl-C does (every drone stopped, what was
+    flown written): ``kill PID`` too, and Ctrl-C of a launch a shell started in the
+    background (``swarm launch ... &``), which inherits SIGINT ignored and so would
+    never raise KeyboardInterrupt."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.default_int_handler)
+
+
 def launch_main(args: argparse.Namespace) -> Path:
     """``swarm launch``: one process per drone over Zenoh; writes the run directory."""
     from swarm.link.launch import LaunchError, LaunchOptions, launch
@@ -352,6 +363,7 @@ def launch_main(args: argparse.Namespace) -> Path:
                          events=Path(args.events) if args.events else None,
                          cockpit=cockpit, speed=speed, paused=args.paused,
                          processes=args.processes)
+    _stop_on_signals()
     try:
         path = launch(opts)
     except LaunchError as exc:
@@ -443,17 +455,24 @@ def agent_main(args: argparse.Namespace) -> int:
     return drone_main(opts)
 
 
-def certs_main(folder: str, drones: str, days: int = 365, passwords: bool = False,
-               force: bool = False) -> list[Path]:
-    """``swarm certs``: the CA, the launcher's and each drone's certificate and key (and
-    with ``passwords`` a ``--auth`` file) in ``folder``; returns the files written."""
+def certs_main(folder: str, drones: str | None, days: int = 365, passwords: bool = False,
+               force: bool = False, shards: Sequence[str] = ()) -> list[Path]:
+    """``swarm certs``: the CA, the launcher's and each drone's and shard's certificate
+    and key (and with ``passwords`` a ``--auth`` file) in ``folder``, adding to a CA that
+    is there; returns the files written."""
     from swarm.link.certs import CertError, write_certs
-    from swarm.ranges import parse_ids
+    from swarm.ranges import format_ids, parse_ids
 
     try:
-        ids = parse_ids(drones)
+        ids = parse_ids(drones) if drones is not None else ()
     except ValueError as exc:
         raise CliError(f"--drones: {exc}") from None
+    try:
+        groups = [parse_ids(g) for g in shards]
+    except ValueError as exc:
+        raise CliError(f"--shards: {exc}") from None
+    if not ids and not groups:
+        raise CliError("swarm certs: --drones IDS, --shards IDS [IDS ...] or both")
     if days <= 0:
         raise CliError(f"--days: must be > 0, got {days}")
     try:
@@ -462,11 +481,18 @@ def certs_main(folder: str, drones: str, days: int = 365, passwords: bool = Fals
         raise CliError("swarm certs needs the cryptography package: "
                        "pip install 'ladrc-swarm[secure]'") from None
     try:
-        written = write_certs(folder, ids, days=days, force=force, passwords=passwords)
+        written = write_certs(folder, ids, groups, days=days, force=force,
+                              passwords=passwords)
     except CertError as exc:
         raise CliError(str(exc)) from None
-    print(f"{folder}: a CA, the launcher and {len(ids)} drones ({drones}); private keys at "
-          f"mode 0600 (a drone's machine needs ca.pem, every .pem and only its own .key)")
+    whom = ", ".join([*([f"drones {format_ids(ids)}"] if ids else []),
+                      *(f"shard {format_ids(g)}" for g in groups)])
+    certs = sum(p.suffix == ".pem" and p.stem != "ca" for p in written)
+    made = (f"a new CA and {certs} certificates (the launcher, {whom})"
+            if Path(folder) / "ca.pem" in written else
+            f"{certs} certificates added, signed by the CA there ({whom}; those there kept)")
+    print(f"{folder}: {made}; private keys at mode 0600 (a drone's or a shard's machine "
+          "needs ca.pem, every .pem and only its own .key)")
     return written
 
 
@@ -691,7 +717,11 @@ def web_main(args: argparse.Namespace) -> None:
     from web.app import live_main
 
     scenario = load_scenario(args.scenario) if args.scenario else None
-    with ZenohBus(args.run_id, endpoints_from_args(args)) as bus:
+    try:
+        bus = ZenohBus(args.run_id, endpoints_from_args(args))
+    except (ValueError, ConnectionError) as exc:  # (--tls with a tcp/ endpoint, no such
+        raise CliError(str(exc)) from None  # certificate, a malformed run id, no router)
+    with bus:
         live_main(bus, args.host, args.port, scenario=scenario, kind=args.controller,
                   coupling=args.coupling)
 
@@ -928,12 +958,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "for --tls DIR (the secure extra)")
     ce.add_argument("dir", help="the folder to write (ca.pem, launcher.pem, drone-<id>.pem, "
                                 "each with its .key)")
-    ce.add_argument("--drones", required=True, metavar="IDS",
-                    help="the drone ids, e.g. 0-11 or 0,2,5-7")
+    ce.add_argument("--drones", default=None, metavar="IDS",
+                    help="a certificate for each of these drones, e.g. 0-11 or 0,2,5-7")
+    ce.add_argument("--shards", nargs="+", default=[], metavar="IDS",
+                    help="a certificate for each shard, a process of these drones: "
+                         "--shards 0-5 6-11 (as swarm launch --processes 2 splits 0-11)")
     ce.add_argument("--days", type=int, default=365, help="validity [days] (default 365)")
     ce.add_argument("--passwords", action="store_true",
                     help="also DIR/passwords.txt, a name:password line each, for --auth")
-    ce.add_argument("--force", action="store_true", help="replace a CA that is there")
+    ce.add_argument("--force", action="store_true",
+                    help="a new CA and every certificate anew (the default adds to a CA "
+                         "that is there, and keeps its certificates)")
     return p
 
 
@@ -977,7 +1012,8 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "agent":
             return agent_main(args)
         elif args.command == "certs":
-            certs_main(args.dir, args.drones, args.days, args.passwords, args.force)
+            certs_main(args.dir, args.drones, args.days, args.passwords, args.force,
+                       args.shards)
         elif args.command == "steer":
             steer_main(args)
         elif args.command == "scenarios":

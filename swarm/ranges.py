@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import numbers
 import typing
+from collections.abc import Iterable
 from decimal import Decimal
 from typing import Any
 
@@ -52,6 +53,21 @@ def parse_ids(text: str) -> tuple[int, ...]:
             raise ValueError(f"{part.strip()!r}: expected lo <= hi <= {MAX_DRONE_ID}")
         ids.update(range(a, b + 1))
     return tuple(sorted(ids))
+
+
+def format_ids(ids: Iterable[int]) -> str:
+    """The shortest :func:`parse_ids` text of ``ids``: runs of consecutive ids as
+    ``lo-hi``, ``"0-5,8,10-11"`` (``parse_ids`` reads it back sorted, once each)."""
+    parts: list[list[int]] = []
+    run: list[int] = []
+    for i in sorted(set(ids)):
+        if run and i != run[-1] + 1:
+            parts.append(run)
+            run = []
+        run.append(i)
+    if run:
+        parts.append(run)
+    return ",".join(str(r[0]) if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in parts)
 
 
 def names_drone(drones: tuple[int, ...], drone_id: int) -> bool:

@@ -33,12 +33,14 @@ def test_the_readme_shows_the_shards_figures_the_bench_printed():
 
 
 def test_the_readme_shows_the_soak_figures_the_bench_printed():
-    r = strict("soak")
-    assert r["processes"] and readme_blocks.shown(gen.README_SOAK) == gen.readme_soak(r)
+    r, long = strict("soak"), strict(gen.LONG_SOAK)
+    assert long["command"].startswith("python bench/soak.py --minutes 60 ")
+    assert long["command"].endswith(" --json") and long["flight_s"] == 3600.0
+    assert r["processes"] and readme_blocks.shown(gen.README_SOAK) == gen.readme_soak(r, long)
 
 
-def test_every_saved_json_is_one_the_page_shows():
-    assert {p.stem for p in gen.MEASURED.glob("*.json")} == set(gen.SCRIPTS)
+def test_every_saved_json_is_one_the_page_or_the_readme_shows():
+    assert {p.stem for p in gen.MEASURED.glob("*.json")} == {*gen.SCRIPTS, gen.LONG_SOAK}
 
 
 def test_the_machine_the_prose_names_is_the_one_that_measured():

@@ -60,15 +60,21 @@ def _interruptible() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+def _ignoring_sigint() -> None:
+    """As a shell starts a background job with job control off: SIGINT ignored."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class Launch:
     """A ``swarm launch`` subprocess, with what it printed."""
 
-    def __init__(self, scenario: Path, out: Path, *args: str) -> None:
+    def __init__(self, scenario: Path, out: Path, *args: str,
+                 ignore_sigint: bool = False) -> None:
         self.out = out
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "swarm.cli", "launch", str(scenario), "--out", str(out),
              "--no-plots", *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True, preexec_fn=_interruptible)
+            text=True, preexec_fn=_ignoring_sigint if ignore_sigint else _interruptible)
         seen = []  # (a cold cache's compile lines come first)
         while not (m := re.search(r"run (\S+): \d+ drones in \d+ processes, hub (\S+),",
                                   line := self.proc.stdout.readline())) and line:
@@ -420,11 +426,17 @@ def test_realtime_mode_paces_to_the_wall_clock_and_counts_message_ages(tmp_path)
     assert np.nanmax(err) < 0.2
 
 
-def test_ctrl_c_stops_every_drone_and_still_writes_the_run(tmp_path):
-    launch = Launch(scenario_file(tmp_path, 60.0), tmp_path / "run", "--realtime")
+@pytest.mark.parametrize(("sent", "started_ignoring_sigint"), [
+    (signal.SIGINT, False),
+    (signal.SIGINT, True),  # (a shell's background job: 'swarm launch ... &')
+    (signal.SIGTERM, False)])  # ('kill PID')
+def test_ctrl_c_stops_every_drone_and_still_writes_the_run(tmp_path, sent,
+                                                           started_ignoring_sigint):
+    launch = Launch(scenario_file(tmp_path, 60.0), tmp_path / "run", "--realtime",
+                    ignore_sigint=started_ignoring_sigint)
     pids = [launch.pid(i) for i in (0, 1, 2)]
     wait_until(lambda: launch.logged_rows(0) >= 100, 60, "one second of flight")
-    launch.proc.send_signal(signal.SIGINT)
+    launch.proc.send_signal(sent)
     launch.finish(timeout=60)
     run = read_run(tmp_path / "run")
     assert run.manifest["status"] == "interrupted"

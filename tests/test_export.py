@@ -133,6 +133,7 @@ def test_a_run_round_trips_through_mcap(run_dir: Path, tmp_path: Path) -> None:
     assert metadata["swarm.run"]["epoch_ns"] == str(epoch)
 
 
+@pytest.mark.slow  # (it starts a swarm process: not the fast loop's)
 def test_a_compare_directory_puts_each_controller_under_its_prefix(tmp_path: Path) -> None:
     s = replace(load_scenario(ROOT / "scenarios" / "triangle_wind.toml"), duration_s=2.0)
     path = tmp_path / "s.toml"
@@ -233,6 +234,7 @@ def test_the_shipped_foxglove_layout_plots_what_an_export_writes(run_dir: Path,
         assert value is None or isinstance(value, int | float), path
 
 
+@pytest.mark.slow  # (it starts a swarm process: not the fast loop's)
 def test_swarm_run_mcap_writes_the_export_of_the_run(tmp_path: Path) -> None:
     s = replace(load_scenario(ROOT / "scenarios" / "triangle_wind.toml"), duration_s=1.0)
     path = tmp_path / "s.toml"

@@ -28,7 +28,7 @@ from swarm.engine.sim import simulate
 from swarm.formation.shapes import scheduled_losses
 from swarm.link.launch import LaunchError, LaunchOptions, launch, split_shards
 from swarm.link.messages import Command, ControlMessage
-from swarm.link.transport import Endpoints, InProcessHub
+from swarm.link.transport import InProcessHub
 from swarm.model.envelope import Envelope
 from swarm.scenario import Loss, Scenario, load_scenario, scenario_path, scenario_to_toml
 
@@ -117,7 +117,6 @@ def test_split_shards_refuses_no_process():
 @pytest.mark.parametrize("changes,refusal", [
     ({"processes": 0}, "at least 1"),
     ({"processes": 2, "topology": "star"}, "neither mesh nor star"),
-    ({"processes": 2, "endpoints": Endpoints(tls_dir="pki")}, "a shard process flies several"),
 ])
 def test_a_launch_in_shards_refuses_what_it_cannot_fly(tmp_path, changes, refusal):
     path, _ = shortened(tmp_path, "triangle_wind", 1.0)

@@ -245,6 +245,44 @@ def test_the_view_s_target_sends_where_it_is_dragged_to_the_leader():
     assert target.sent == 2
 
 
+@pytest.mark.network  # a viser server
+def test_the_view_s_target_follows_the_leader_s_reference_until_it_is_dragged():
+    import viser
+
+    from swarm.link.transport import InProcessHub
+    from web.model import Frame
+    from web.steer_target import SteerTarget
+
+    s = short()
+    lead = s.drone_ids.index(s.formation.leader)
+
+    def frame(ref_lead: tuple[float, float, float]) -> Frame:
+        n = len(s.drone_ids)
+        ref = np.zeros((n, 3))
+        ref[lead] = ref_lead
+        return Frame(t=0.0, drone_ids=np.array(s.drone_ids), state=np.zeros((n, 12)),
+                     reference=ref, rotor_speed=np.zeros((n, 4)), wind=np.zeros((n, 3)),
+                     alive=np.ones(n, bool), leader=s.formation.leader)
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        target = SteerTarget(server, InProcessHub().bus("run-1"), "run-1", s)
+        target.follow(frame((3.0, -2.0, 4.5)))  # the plan took the leader on
+        np.testing.assert_allclose(target.handle.position, (3.0, -2.0, 4.5))
+        target.follow(frame((np.nan, 0.0, 0.0)))  # (nothing known: it stays)
+        np.testing.assert_allclose(target.handle.position, (3.0, -2.0, 4.5))
+        others = frame((0.0, 0.0, 0.0))
+        others.drone_ids[:] = 99  # (a frame without the leader: it stays)
+        target.follow(others)
+        np.testing.assert_allclose(target.handle.position, (3.0, -2.0, 4.5))
+        target.handle.position = (5.0, 5.0, 5.0)  # dragged there: it stays where it was sent
+        target.moved(final=True)
+        target.follow(frame((3.0, -2.0, 4.5)))
+        np.testing.assert_allclose(target.handle.position, (5.0, 5.0, 5.0))
+    finally:
+        server.stop()
+
+
 def test_a_scenario_s_recorded_steering_is_found_beside_it_and_checked(tmp_path, monkeypatch):
     from swarm.scenario import ScenarioError, scenario_to_toml
 

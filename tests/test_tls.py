@@ -27,6 +27,7 @@ from test_distributed import ROOT, Launch, _agent, scenario_file, wait_until
 from swarm.cli import main as swarm_main
 from swarm.engine.sim import simulate
 from swarm.link.certs import PASSWORDS, CertError, write_certs, write_passwords
+from swarm.link.launch import split_shards
 from swarm.link.messages import StateMessage
 from swarm.link.transport import Endpoints, ZenohBus, free_tcp_endpoint, zenoh_config
 from swarm.link.transport.config import plain_listen_warning
@@ -34,9 +35,11 @@ from swarm.link.transport.security import (
     LAUNCHER,
     access_control,
     certified_ids,
+    certified_shards,
+    named_ids,
     read_passwords,
 )
-from swarm.ranges import parse_ids
+from swarm.ranges import format_ids, parse_ids
 from swarm.scenario import load_scenario
 
 DEADLINE_S = 30.0  # generous: the machine is shared with other launches
@@ -91,18 +94,41 @@ def test_another_ca_signed_nothing_of_this_one(tmp_path):
             _cert(tmp_path / "a" / "ca.pem"))
 
 
-def test_swarm_certs_refuses_to_replace_a_ca_unless_forced(tmp_path, capsys):
+def test_swarm_certs_adds_to_the_ca_there_and_replaces_it_only_when_forced(tmp_path, capsys):
+    """A second run on a folder signs the new sessions with the CA there and keeps every
+    file that was there, byte for byte; half a CA is refused in one line; --force makes a
+    new CA and every certificate anew."""
     pki = tmp_path / "pki"
     write_certs(pki, [0])
-    before = (pki / "ca.pem").read_bytes()
-    with pytest.raises(CertError, match=r"ca\.(pem|key): a CA is there already"):
-        write_certs(pki, [0, 1])
-    assert swarm_main(["certs", str(pki), "--drones", "0-1"]) == 2
+    before = {p.name: p.read_bytes() for p in pki.iterdir()}
+    assert swarm_main(["certs", str(pki), "--drones", "0-1", "--shards", "0-1", "2,4"]) == 0
+    assert "3 certificates added, signed by the CA there" in capsys.readouterr().out
+    assert {p.name: p.read_bytes() for p in pki.iterdir() if p.name in before} == before
+    ca = _cert(pki / "ca.pem")
+    for stem, cn in (("drone-1", "1"), ("shard-0-1", "shard-0-1"), ("shard-2,4", "shard-2,4")):
+        cert = _cert(pki / f"{stem}.pem")
+        cert.verify_directly_issued_by(ca)
+        assert _cn(cert) == cn
+        assert stat.S_IMODE((pki / f"{stem}.key").stat().st_mode) == 0o600
+    assert certified_ids(pki) == (0, 1) and certified_shards(pki) == ((0, 1), (2, 4))
+    write_certs(tmp_path / "other", [0])
+    (pki / "ca.key").rename(tmp_path / "ca.key")
+    (pki / "ca.key").write_bytes((tmp_path / "other" / "ca.key").read_bytes())
+    with pytest.raises(CertError, match=r"ca\.key: not the key of .*ca\.pem"):
+        write_certs(pki, [3])
+    (pki / "ca.key").unlink()
+    with pytest.raises(CertError, match=r"ca\.pem: a CA without its ca\.key"):
+        write_certs(pki, [3])
+    assert swarm_main(["certs", str(pki), "--drones", "3"]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and str(pki / "ca") in err
-    assert (pki / "ca.pem").read_bytes() == before and not (pki / "drone-1.pem").exists()
+    assert len(err.splitlines()) == 1 and str(pki / "ca.pem") in err
+    assert not (pki / "drone-3.pem").exists()
     assert swarm_main(["certs", str(pki), "--drones", "0-1", "--force"]) == 0
-    assert (pki / "ca.pem").read_bytes() != before and (pki / "drone-1.pem").exists()
+    assert (pki / "ca.pem").read_bytes() != before["ca.pem"]
+    assert (pki / "drone-0.pem").read_bytes() != before["drone-0.pem"]
+    _cert(pki / "drone-0.pem").verify_directly_issued_by(_cert(pki / "ca.pem"))
+    assert swarm_main(["certs", str(pki)]) == 2
+    assert "--drones IDS, --shards" in capsys.readouterr().err
 
 
 def test_swarm_certs_passwords_are_one_line_a_name_at_0600(tmp_path):
@@ -112,8 +138,52 @@ def test_swarm_certs_passwords_are_one_line_a_name_at_0600(tmp_path):
     words = read_passwords(path)
     assert set(words) == {LAUNCHER, "0", "2"}
     assert len(set(words.values())) == 3 and min(map(len, words.values())) >= 16
-    with pytest.raises(CertError, match="exists already"):
-        write_passwords(path, [0])
+    assert write_passwords(path, [0]) is False  # (every name there: nothing written)
+    assert write_passwords(path, [0, 3], [(0, 1, 2)]) is True
+    more = read_passwords(path)
+    assert set(more) == {LAUNCHER, "0", "2", "3", "shard-0-2"}
+    assert {n: more[n] for n in words} == words  # (the passwords there are kept)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert named_ids(more) == ((0, 2, 3), ((0, 1, 2),))
+    assert write_passwords(path, [0], force=True) and set(read_passwords(path)) == {LAUNCHER, "0"}
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_format_ids_is_the_shortest_text_parse_ids_reads_back(seed):
+    rng = np.random.default_rng(seed)
+    ids = tuple(int(i) for i in rng.choice(40, size=rng.integers(1, 20), replace=False))
+    text = format_ids(ids)
+    assert parse_ids(text) == tuple(sorted(ids))
+    runs = 1 + int(np.sum(np.diff(sorted(ids)) > 1))
+    assert text.count(",") == runs - 1  # (one part a run of consecutive ids)
+    assert format_ids(range(3, 9)) == "3-8" and format_ids([5]) == "5"
+
+
+def test_a_shard_key_names_its_drones_and_a_receiver_takes_only_theirs():
+    """The key of the shard of 0-5 is .../shard/0-5/states; a bus drops (and counts) a
+    combined message on it with a state of any other drone, as it drops a drone's state
+    under another drone's key."""
+    from swarm.link.messages import encode_state
+    from swarm.link.transport import InProcessHub, shard_key, shard_members
+
+    assert shard_key("r", (5, 0, 1, 2, 3, 4)) == "swarm/r/shard/0-5/states"
+    assert shard_key("r", (0, 2), monitor=True) == "swarm/r/shard/0,2/monitor"
+    assert shard_members("swarm/r/shard/0-2,7/states") == {0, 1, 2, 7}
+    assert shard_members("swarm/r/shard/x/states") == frozenset()
+    assert shard_members("swarm/r/drone/1/state") is None
+    with pytest.raises(ValueError, match="at least one drone"):
+        shard_key("r", ())
+    hub = InProcessHub()
+    with hub.bus("r") as a, hub.bus("r") as b:
+        feed, heard = b.shard_feed(), []
+        b.subscribe_monitor(heard.append)
+        a.publish_shard((2, 3), 7, [encode_state(_state("r", 0, 7))])  # (a lie)
+        a.publish_shard((2, 3), 7, [encode_state(_state("r", 0, 7))], monitor=True)
+        a.publish_shard((2, 3), 7, [encode_state(_state("r", 2, 7)),
+                                    encode_state(_state("r", 3, 7))])
+        got = [m.drone_id for m, _ in feed.get(1.0)[0]]
+        assert got == [2, 3] and heard == []
+        assert b.stats.malformed == 2
 
 
 @pytest.mark.parametrize(("text", "ids"), [
@@ -140,6 +210,19 @@ def test_zenoh_takes_the_secure_configs(tmp_path):
     acl = access_control((0, 1), "cert_common_names")
     assert acl["default_permission"] == "deny"
     assert [s["cert_common_names"] for s in acl["subjects"]] == [[LAUNCHER], ["0"], ["1"]]
+    write_certs(tmp_path, shards=[(0, 1), (2, 5)])
+    shard = zenoh_config(Endpoints(tls_dir=str(tmp_path), shard_ids=(1, 0)))
+    assert json.loads(shard.get_json("transport/link/tls/listen_certificate")) == str(
+        (tmp_path / "shard-0-1.pem").resolve())
+    acl = json.loads(shard.get_json("access_control"))
+    assert [s["cert_common_names"] for s in acl["subjects"]] == [
+        [LAUNCHER], ["0"], ["1"], ["shard-0-1"], ["shard-2,5"]]
+    puts = {r["id"]: r["key_exprs"] for r in acl["rules"]}
+    assert puts["shard-2,5: put"] == ["swarm/*/drone/2/report", "swarm/*/drone/5/report",
+                                      "swarm/*/shard/2,5/states", "swarm/*/shard/2,5/monitor"]
+    assert puts["shard-2,5: liveliness_token"] == ["swarm/*/alive/2", "swarm/*/alive/5"]
+    with pytest.raises(ValueError, match=r"no shard-0-2\.pem there \(swarm certs .* --shards 0-2"):
+        zenoh_config(Endpoints(tls_dir=str(tmp_path), shard_ids=(0, 1, 2)))
     listen = zenoh_config(Endpoints(tls_dir=str(tmp_path))).get_json("listen/endpoints")
     assert json.loads(listen) == ["tls/127.0.0.1:0"]
     with pytest.raises(ValueError, match="tls/<host>:<port>"):
@@ -157,6 +240,13 @@ def test_zenoh_takes_the_secure_configs(tmp_path):
     assert json.loads(client.get_json("transport/auth/usrpwd/user")) == "0"
     with pytest.raises(ValueError, match="no password for '5'"):
         zenoh_config(Endpoints(auth_file=str(words), drone_id=5))
+    write_passwords(words, [], [(0, 1)])
+    shard = zenoh_config(Endpoints(auth_file=str(words), shard_ids=(0, 1),
+                                   connect=("tcp/127.0.0.1:7447",)))
+    assert json.loads(shard.get_json("transport/auth/usrpwd/user")) == "shard-0-1"
+    acl = json.loads(zenoh_config(Endpoints(auth_file=str(words))).get_json("access_control"))
+    assert [s["usernames"] for s in acl["subjects"]] == [[LAUNCHER], ["0"], ["1"],
+                                                         ["shard-0-1"]]
 
 
 def _secure_commands() -> list[str]:
@@ -188,6 +278,24 @@ def test_the_documented_secure_commands_parse():
         if ns.command != "certs":
             endpoints = endpoints_from_args(ns)  # (refuses a tcp/ endpoint with --tls)
             assert (endpoints.tls_dir, endpoints.auth_file) != (None, None), command
+
+
+@pytest.mark.parametrize(("run_id", "flags", "said"), [
+    ("r", ["--connect", "tcp/127.0.0.1:7447"], "tls/<host>:<port>"),
+    ("r", [], r"no launcher\.pem there"),
+    ("bad id!", [], "run id")])
+def test_the_operator_tools_refuse_a_bad_secure_setup_in_one_line(tmp_path, capsys, run_id,
+                                                                   flags, said):
+    """``swarm web`` and ``swarm steer`` say what is wrong, no traceback, before any
+    session opens (the folder has no launcher's certificate)."""
+    pki = tmp_path / "pki"
+    pki.mkdir()
+    (pki / "ca.pem").write_text("")
+    for argv in (["web", "--run-id", run_id, "--port", "0"], ["steer", run_id, "--drone", "0"]):
+        argv += ["--tls", str(pki), *flags]
+        assert swarm_main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and re.search(said, err), err
 
 
 # ------------------------------------------------------------------- plain TCP warning
@@ -230,17 +338,24 @@ def _state(run_id: str, drone_id: int, tick: int) -> StateMessage:
 
 
 def _sessions(kind: str, folder: Path):
-    """A hub (the launcher's identity) and the endpoints of drone ``i``'s session."""
+    """A hub (the launcher's identity) and the endpoints of the session of ``who``: a
+    drone's id (0 to 3) or a shard's ids ((0, 2) or (1, 3))."""
+    shards = [(0, 2), (1, 3)]
     if kind == "tls":
-        write_certs(folder, [0, 1, 2, 3])
+        write_certs(folder, [0, 1, 2, 3], shards)
         hub = free_tcp_endpoint(protocol="tls")
         return (Endpoints(listen=(hub,), tls_dir=str(folder)),
-                lambda i: Endpoints(connect=(hub,), tls_dir=str(folder), drone_id=i))
+                lambda who: Endpoints(connect=(hub,), tls_dir=str(folder),
+                                      **_identity(who)))
     words = folder / "words.txt"
-    write_passwords(words, [0, 1, 2, 3])
+    write_passwords(words, [0, 1, 2, 3], shards)
     hub = free_tcp_endpoint()
     return (Endpoints(listen=(hub,), auth_file=str(words)),
-            lambda i: Endpoints(connect=(hub,), auth_file=str(words), drone_id=i))
+            lambda who: Endpoints(connect=(hub,), auth_file=str(words), **_identity(who)))
+
+
+def _identity(who: int | tuple[int, ...]) -> dict:
+    return {"shard_ids": who} if isinstance(who, tuple) else {"drone_id": who}
 
 
 @pytest.mark.network
@@ -271,6 +386,44 @@ def test_a_drone_3_identity_cannot_publish_as_drone_1(tmp_path, kind):
         wait_until(own_states_arrived, DEADLINE_S, "drone 3's own states")
         assert [m for m in at_one + at_hub if m.drone_id == 1] == []
         assert three.stats.sent >= 40 and one.stats.received >= 20
+
+
+@pytest.mark.network
+@pytest.mark.parametrize("kind", ["tls", "auth"])
+def test_a_shard_identity_speaks_only_for_its_own_drones(tmp_path, kind):
+    """The shard of drones 1 and 3 puts, again and again, drone 0's state on the shard of
+    0 and 2's keys (access control drops it: not its key), then on its own keys (the
+    receivers drop it: a drone its key does not name, counted), then its own drones'
+    states. The shard of 0 and 2 and the launcher get drone 1's and 3's, never drone
+    0's. (Shards of ids that are not consecutive: a comma in their keys and names.)"""
+    from swarm.link.messages import encode_state
+
+    run = "acl"
+    hub_ep, session = _sessions(kind, tmp_path)
+    with ZenohBus(run, hub_ep) as hub, ZenohBus(run, session((0, 2))) as mine, \
+            ZenohBus(run, session((1, 3))) as rogue:
+        feed = mine.shard_feed()
+        at_mine: list[StateMessage] = []
+        at_hub: list[StateMessage] = []
+        hub.subscribe_monitor(at_hub.append)
+        tick = 0
+
+        def own_states_arrived() -> bool:
+            nonlocal tick
+            lie = [encode_state(_state(run, 0, tick))]
+            own = [encode_state(_state(run, 1, tick)), encode_state(_state(run, 3, tick))]
+            for key, states in (((0, 2), lie), ((1, 3), lie), ((1, 3), own)):
+                rogue.publish_shard(key, tick, states)
+                rogue.publish_shard(key, tick, states, monitor=True)
+            tick += 1
+            at_mine.extend(m for m, _ in feed.get(0.01)[0])
+            return (sum(m.drone_id == 1 for m in at_mine) >= 20
+                    and sum(m.drone_id == 1 for m in at_hub) >= 20)
+
+        wait_until(own_states_arrived, DEADLINE_S, "the shard's own states")
+        assert {m.drone_id for m in at_mine} == {m.drone_id for m in at_hub} == {1, 3}
+        # (the lie on its own key went just before each of its own states, on one link)
+        assert mine.stats.malformed >= 10 and hub.stats.malformed >= 10
 
 
 @pytest.mark.network
@@ -532,3 +685,74 @@ def test_a_tls_launch_without_the_certificates_says_what_is_missing(tmp_path, pk
                        env={**os.environ, "PYTHONUNBUFFERED": "1"})
     assert p.returncode == 2, p.stdout + p.stderr
     assert "no drone-1.key there" in p.stderr
+
+
+# ------------------------------------------------------------------- shards, secured
+
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_a_tls_launch_in_shards_with_a_remote_shard_equals_swarm_run(tmp_path):
+    """The secure recipe with shards: drones 0 and 1 in one local shard process, drone
+    2 a shard joining with 'swarm agent --ids 2 --tls' from a folder with every
+    certificate and only its own key. Each flies on its shard's certificate, its logs
+    come back over the access-controlled link, and the run equals swarm run."""
+    from swarm.analysis.rundir import read_run
+
+    pki = tmp_path / "pki"
+    write_certs(pki, shards=[(0, 1), (2,)])
+    path = scenario_file(tmp_path, 6.0)
+    remote = tmp_path / "b-pki"
+    remote.mkdir()
+    for p in pki.iterdir():
+        if p.suffix == ".pem" or p.name == "shard-2.key":
+            (remote / p.name).write_bytes(p.read_bytes())
+    launch = Launch(path, tmp_path / "run", "--local", "0,1", "--processes", "1",
+                    "--tls", str(pki))
+    agent = subprocess.Popen(
+        [sys.executable, "-m", "swarm.cli", "agent", "--scenario", str(path), "--ids", "2",
+         "--run-id", launch.run_id, "--connect", launch.hub, "--out", str(tmp_path / "b"),
+         "--tls", str(remote)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        text=True)
+    text = launch.finish()
+    out, _ = agent.communicate(timeout=60)
+    assert agent.returncode == 0, out
+    run = read_run(tmp_path / "run")
+    assert run.manifest["remote_logs"] == {"2": "fetched"}, text
+    assert run.manifest["shards"] == [[0, 1]]
+    ref = simulate(load_scenario(path))
+    assert np.max(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
+
+
+@pytest.mark.slow
+@pytest.mark.network
+def test_a_password_launch_in_shards_writes_their_passwords_and_equals_swarm_run(tmp_path):
+    from swarm.analysis.rundir import read_run
+
+    path = scenario_file(tmp_path, 6.0)
+    words = tmp_path / "words.txt"
+    text = Launch(path, tmp_path / "run", "--processes", "2", "--auth", str(words)).finish()
+    s = load_scenario(path)
+    shards = split_shards(s.drone_ids, 2)
+    assert set(read_passwords(words)) == {LAUNCHER, *map(str, s.drone_ids),
+                                          *(f"shard-{format_ids(g)}" for g in shards)}
+    run, ref = read_run(tmp_path / "run"), simulate(s)
+    assert run.manifest["status"] == "completed", text
+    assert run.manifest["shards"] == [list(g) for g in shards]
+    assert np.max(np.abs(run.arrays["state"][..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
+
+
+def test_a_tls_launch_in_shards_names_every_shard_certificate_it_lacks(tmp_path, pki):
+    """Before anything starts (no run directory): the command that adds them all."""
+    from swarm.link.launch import LaunchError, LaunchOptions, launch
+
+    path = scenario_file(tmp_path, 1.0)
+    with pytest.raises(LaunchError, match=re.escape(f"swarm certs {pki} --shards 0-1 2 adds")):
+        launch(LaunchOptions(scenario=path, out=tmp_path / "run", processes=2,
+                             endpoints=Endpoints(tls_dir=str(pki))))
+    assert not (tmp_path / "run").exists()
+    write_certs(pki, shards=[(0, 1), (2,)])
+    (pki / "shard-2.key").unlink()
+    with pytest.raises(LaunchError, match=r"no shard-2\.key there"):
+        launch(LaunchOptions(scenario=path, out=tmp_path / "run", processes=2,
+                             endpoints=Endpoints(tls_dir=str(pki))))

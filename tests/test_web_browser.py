@@ -292,6 +292,8 @@ window.Worker = function (...args) {
 };
 window.Worker.prototype = Real.prototype;
 """
+# Resolves once the page has drawn two more frames.
+TWO_FRAMES = "() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))"
 FORGE_CLICK = """(uuid) => {
   for (const w of window.__workers) {
     w.postMessage({type: "send",
@@ -325,8 +327,9 @@ def test_the_cockpit_in_browser_pauses_reshapes_loses_and_throws_a_gust(
     from swarm.scenario import load_scenario, scenario_to_toml
     from web.app import live_on_bus
 
-    # (calm air: the drones' wind arrows show the gust alone)
-    s = replace(load_scenario(REPO / "scenarios" / "triangle_wind.toml"), duration_s=30.0,
+    # (calm air: the drones' wind arrows show the gust alone; 60 s, since under load the
+    # steps below took some 35 s of it at 1x: the rest is flown unpaced)
+    s = replace(load_scenario(REPO / "scenarios" / "triangle_wind.toml"), duration_s=60.0,
                 wind=WindConfig())
     path = tmp_path / "tw.toml"
     path.write_text(scenario_to_toml(s))
@@ -358,7 +361,7 @@ def test_the_cockpit_in_browser_pauses_reshapes_loses_and_throws_a_gust(
         wh.gui_input(pilot, "Control token").fill("let-me-fly")
         pilot.get_by_role("button", name="Unlock controls").click()
         wh.poll(lambda: not pilot.get_by_role("button", name="Resume").is_disabled(), pilot,
-                10, what="the pilot's controls to unlock")
+                30, what="the pilot's controls to unlock")
         # (it starts paused: the pages loaded while the drones waited at the first tick)
         assert control.paused and pilot.get_by_role("button", name="Resume").count() == 1
         pilot.get_by_role("button", name="Resume").click()
@@ -367,7 +370,7 @@ def test_the_cockpit_in_browser_pauses_reshapes_loses_and_throws_a_gust(
         wh.poll(lambda: control.paused and len(set(control.ticks().values())) == 1
                 and control.status()["state"] == "paused", pilot, 30,
                 what="every drone held at one tick")
-        wh.poll(lambda: pilot.get_by_role("button", name="Resume").count() == 1, pilot, 10,
+        wh.poll(lambda: pilot.get_by_role("button", name="Resume").count() == 1, pilot, 30,
                 what="the button to say Resume")
         # the watcher: disabled controls, a wrong token, and a forged click refused
         wh.poll(lambda: watcher.get_by_role("button", name="Resume").count() == 1, watcher,
@@ -376,26 +379,20 @@ def test_the_cockpit_in_browser_pauses_reshapes_loses_and_throws_a_gust(
         assert watcher.get_by_role("button", name="Lose this drone").is_disabled()
         wh.gui_input(watcher, "Control token").fill("a guess")
         watcher.get_by_role("button", name="Unlock controls").click()
-        wh.poll(lambda: cockpit.refused == 1, watcher, 10, what="the wrong token refused")
+        wh.poll(lambda: cockpit.refused == 1, watcher, 30, what="the wrong token refused")
         assert watcher.evaluate(FORGE_CLICK, _pause_uuid(cockpit)) >= 1
-        wh.poll(lambda: cockpit.refused == 2, watcher, 10, what="the forged click refused")
+        wh.poll(lambda: cockpit.refused == 2, watcher, 30, what="the forged click refused")
         assert control.paused  # (it would have resumed the run)
         # paused, the pilot drags the leader's target 1.5 m along x; then resumes
         target = on_bus.targets[0].handle
         start = np.array(target.position)
         client = on_bus.views[0].server.get_clients()[min(cockpit._clients)]  # (the pilot)
+        _drag_along_x(pilot, client, target, 1.5)
+        assert np.array(target.position)[0] - start[0] > 1.0
         box = pilot.locator('canvas[data-engine^="three.js"]').bounding_box()
-        grab, to = (_on_screen(box, client.camera, start + np.array([dx, 0.0, 0.0]))
-                    for dx in (0.4, 1.9))  # (on the gizmo's x arrow, then 1.5 m on)
-        pilot.mouse.move(*grab)
-        pilot.mouse.down()
-        pilot.mouse.move(*to, steps=15)
-        pilot.mouse.up()
-        wh.poll(lambda: np.array(target.position)[0] - start[0] > 1.0, pilot, 10,
-                what="the gizmo to be dragged along x")
         goal = np.array(target.position)
         pilot.get_by_role("button", name="Resume").click()
-        wh.poll(lambda: not control.paused, pilot, 10, what="the run to resume")
+        wh.poll(lambda: not control.paused, pilot, 30, what="the run to resume")
         view = on_bus.views[0]
 
         def apart(i: int, j: int) -> float:  # as the view shows them
@@ -412,7 +409,7 @@ def test_the_cockpit_in_browser_pauses_reshapes_loses_and_throws_a_gust(
         pilot.get_by_role("combobox", name="Shape").click()
         pilot.get_by_role("option", name="line", exact=True).click()
         pilot.get_by_role("button", name="Change shape").click()
-        wh.poll(lambda: [a.kind for a in control.actions] == ["shape"], pilot, 10,
+        wh.poll(lambda: [a.kind for a in control.actions] == ["shape"], pilot, 30,
                 what="the shape to be taken")
         # a line abreast from an equilateral triangle: the wingmen go from 1.5 m apart to 3
         assert apart(1, 2) == pytest.approx(1.5, abs=0.2)
@@ -429,16 +426,16 @@ def test_the_cockpit_in_browser_pauses_reshapes_loses_and_throws_a_gust(
             pilot.mouse.click(*_on_screen(box, client.camera, lead))
             return c.drone.value == "0"
 
-        wh.poll(click_leader, pilot, 20, interval_ms=1000, what="a click on the leader")
-        wh.poll(lambda: "**d0** (the scenario's leader), alive" in c.detail.content, pilot, 10,
+        wh.poll(click_leader, pilot, 30, interval_ms=1000, what="a click on the leader")
+        wh.poll(lambda: "**d0** (the scenario's leader), alive" in c.detail.content, pilot, 30,
                 what="the leader's panel")
         # with the drone's own account of its link: what it sent, and took of its listeners
         wh.poll(lambda: re.search(r"it sent [1-9]\d* states .*it took: d1 [1-9]",
-                                  c.detail.content, re.S), pilot, 10,
+                                  c.detail.content, re.S), pilot, 30,
                 what="the leader's own link report in its panel")
         pilot.get_by_role("button", name="Lose this drone").click()
         pilot.get_by_role("button", name="Resume").click()
-        wh.poll(lambda: [a.kind for a in control.actions] == ["shape", "lose"], pilot, 10,
+        wh.poll(lambda: [a.kind for a in control.actions] == ["shape", "lose"], pilot, 30,
                 what="the loss to be taken")
         # the successor (the scenario's: drone 1) leads, and the scene says so
         wh.poll(lambda: wh.scene_node_props(pilot, "/swarm0/labels/label_1").get("text")
@@ -478,6 +475,40 @@ def test_the_cockpit_in_browser_pauses_reshapes_loses_and_throws_a_gust(
     run = np.load(out / "trajectory.npz")["state"]
     assert np.nanmax(np.abs(run[..., 0:3] - ref.logs.state[..., 0:3])) <= 1e-9
     assert np.array_equal(np.isnan(run), np.isnan(ref.logs.state))
+
+
+def _drag_along_x(page: Any, client: Any, target: Any, metres: float, tries: int = 3) -> None:
+    """Drag the gizmo ``target`` by its x arrow ``metres`` on, as a person does: once the
+    camera is still, hover the arrow, press, move, release. Under load the browser may
+    draw no frame between the hover and the press and miss the arrow: then it grabs
+    again from where the gizmo is (as a person would), up to ``tries`` times."""
+    start = np.array(target.position)[0]
+    seen: list[Any] = [None]
+
+    def camera_still() -> bool:  # (the same as the browser reported half a second ago)
+        now = (tuple(client.camera.position), tuple(client.camera.look_at))
+        still, seen[0] = now == seen[0], now
+        return still
+
+    for _ in range(tries):
+        wh.poll(camera_still, page, 30, what="the camera to settle")
+        here = np.array(target.position)
+        left = start + metres - here[0]
+        box = page.locator('canvas[data-engine^="three.js"]').bounding_box()
+        grab, to = (_on_screen(box, client.camera, here + np.array([dx, 0.0, 0.0]))
+                    for dx in (0.4, 0.4 + left))  # (on the gizmo's x arrow, then on)
+        page.mouse.move(*grab)
+        page.evaluate(TWO_FRAMES)  # (the hover drawn: the press then finds the arrow)
+        page.mouse.down()
+        page.mouse.move(*to, steps=15)
+        page.mouse.up()
+        try:
+            wh.poll(lambda: np.array(target.position)[0] - start > 0.7 * metres, page, 5,
+                    what="the gizmo to be dragged along x")
+            return
+        except AssertionError:
+            continue
+    raise AssertionError(f"the gizmo did not follow {tries} drags along x")
 
 
 def _on_screen(box: dict[str, float], camera: Any, point: np.ndarray) -> tuple[float, float]:

@@ -62,6 +62,28 @@ def test_live_liveliness_and_crash_grey_out() -> None:
     assert src.frame().alive[2] and src.events()[-1].kind == "drone_back"
 
 
+def test_states_are_taken_in_order_when_read_and_never_pile_up() -> None:
+    """The transport's thread only queues a state; whatever reads takes them first. A
+    liveliness loss that comes after a drone's states is stamped with their time, and a
+    source nobody reads keeps at most MAX_PENDING states queued, losing none."""
+    from web.live import MAX_PENDING
+
+    bus = wh.FakeBus()
+    src = LiveSource(bus, drone_ids=[0, 1])
+    n = 2 * MAX_PENDING + 10
+    for k in range(n):
+        bus.publish_state(wh.FakeStateMessage("unit", k % 2, k // 2, 0.02 * (k // 2),
+                                              np.zeros(12), np.zeros(4), np.zeros(3),
+                                              np.zeros(4), 0))
+        assert len(src._pending) <= MAX_PENDING
+    bus.set_alive(1, False)  # (after all of them)
+    last_t = 0.02 * ((n - 1) // 2)
+    assert [(e.kind, e.drone_id, e.t) for e in src.events()] == [("drone_lost", 1, last_t)]
+    got = src.stats()
+    assert (got.received, got.dropped, got.late, got.duplicate) == (n, 0, 0, 0)
+    assert src.drone_detail(1)["tick"] == (n - 1) // 2
+
+
 def test_live_says_when_the_safety_filter_acts() -> None:
     """A spell of states flagged FILTERED is one event, at its first state."""
     bus = wh.FakeBus()
@@ -163,13 +185,34 @@ def test_live_history_is_resampled_and_windowed() -> None:
             if i != 1 or k % 2 == 0:
                 bus.publish_state(wh.make_message("unit", i, k, t, sample, i, i == 0))
     h = src.history(None, window=3.0, max_points=61)
-    assert h.t.shape == (61,) and h.t[-1] == pytest.approx(7.98) and h.t[0] == pytest.approx(4.98)
+    # (on the grid of 0.05 s steps: from the first step past 7.98 - 3 to the last before 7.98)
+    np.testing.assert_allclose(h.t, np.arange(100, 160) * 0.05, rtol=0, atol=1e-9)
     truth = wh.formation_at(h.t)
     expect = error_norm(truth["state"][:, :, :3], truth["reference"])
     np.testing.assert_allclose(h.tracking, expect, atol=0.01)
     np.testing.assert_allclose(h.tracking_rms, swarm_rms(h.tracking))
     assert len(src.path(0)) <= 400
     assert src.path(0)[0] == pytest.approx(wh.formation_at(8 - 5.0)["state"][0, 0, :3], abs=0.1)
+
+
+def test_drones_heard_at_the_same_ticks_keep_history_rows_at_the_same_times() -> None:
+    """A history row is the first state in each history_dt-wide bin: drones first heard
+    at different ticks (a view opened mid-run, a drone that joined late) keep their rows
+    at the same times from then on, so the history interpolates them as one."""
+    bus = wh.FakeBus()
+    src = LiveSource(bus, history_s=5.0, history_dt=0.05)
+    for k in range(200):  # 4 s at 50 Hz (the ring keeps 5); drone i first heard at tick i
+        t = k * 0.02
+        sample = wh.formation_at(t)
+        for i in range(3):
+            if k >= i:
+                bus.publish_state(wh.make_message("unit", i, k, t, sample, i, i == 0))
+    with src._lock:  # (which takes the states heard)
+        rows = [src._tracks[i].ring.rows()[:, 0] for i in range(3)]
+    np.testing.assert_array_equal(rows[0][1:], rows[1][1:])  # (after drone 2's first)
+    np.testing.assert_array_equal(rows[0][1:], rows[2][1:])
+    assert rows[1][0] != rows[2][0]  # (each drone's own first row)
+    assert np.all(np.diff(np.floor(rows[0] / 0.05 + 1e-9)) == 1)  # one row a bin
 
 
 @pytest.mark.network  # a viser server
@@ -228,3 +271,74 @@ def test_live_on_bus_takes_the_scenario() -> None:
     finally:
         view.close()
     assert scenario_settings(None) == {}
+
+
+@pytest.mark.parametrize("rows_of", ["same times", "shifted", "ragged"])
+def test_each_drone_s_rings_are_interpolated_as_its_own(rows_of) -> None:
+    """_interp_rings gives every drone the numbers of its own interpolation, at and
+    between its samples, and held flat outside them: drones whose rows share their times
+    (one pass), drones heard at other times, and rings of other lengths (down to one
+    row)."""
+    from web.live import _interp_rings, _interp_rows
+
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.04, 0.08, 50))
+    rings = []
+    for i, k in enumerate([50, 50, 50, 2, 1] if rows_of == "ragged" else [50] * 5):
+        ti = t[50 - k:] if rows_of == "same times" else t[50 - k:] + 0.007 * i
+        rings.append(np.column_stack([ti, rng.normal(size=(k, 8))]))
+    ts = np.concatenate([[t[0] - 1.0], np.linspace(t[0], t[-1], 77), t[10:13], [t[-1] + 1.0]])
+    got = _interp_rings(ts, rings)
+    assert got.shape == (len(ts), 5, 9)
+    for i, r in enumerate(rings):
+        np.testing.assert_allclose(got[:, i], _interp_rows(ts, r), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(got[0, :, 1:], np.stack([r[0, 1:] for r in rings]))
+    np.testing.assert_array_equal(got[-1, :, 1:], np.stack([r[-1, 1:] for r in rings]))
+
+
+def test_the_history_kept_between_calls_is_the_history_worked_out_afresh() -> None:
+    """A live view asks for the history again and again as states arrive: the rows it
+    keeps from one call to the next (the settled grid points) give what a fresh
+    computation of the same window gives, through a drone heard at half the rate, a
+    leader change and a drone lost."""
+    report = pytest.importorskip("swarm.analysis.report")  # noqa: F841  (the scenario's)
+    scenario = wh.synthetic_scenario()
+    bus = wh.FakeBus()
+    src = LiveSource(bus, scenario=scenario, history_dt=0.02)
+    calls = 0
+    for k in range(500):  # 10 s at 50 Hz
+        t = k * 0.02
+        sample = wh.formation_at(t)
+        leader = 0 if k < 240 else 2
+        for i in range(3):
+            if (i != 1 or k % 2 == 0) and not (i == 2 and k > 400):
+                bus.publish_state(wh.make_message("unit", i, k, t, sample, i, i == leader))
+        if k == 420:
+            src._on_alive(2, False)  # (drone 2 silent since tick 400: lost)
+        if k % 7 == 3:
+            kept = src.history(None, window=4.0, max_points=81)
+            src._grid = None  # (the same window, nothing kept)
+            fresh = src.history(None, window=4.0, max_points=81)
+            calls += 1
+            for name in ("t", "positions", "tracking", "tracking_rms", "formation",
+                         "formation_rms", "rotor_speed"):
+                np.testing.assert_allclose(getattr(kept, name), getattr(fresh, name),
+                                           rtol=0, atol=1e-12, equal_nan=True, err_msg=name)
+            src.history(None, window=4.0, max_points=81)  # (keeps the grid again)
+    assert calls > 60 and src._grid is not None
+
+
+@pytest.mark.parametrize("appended", [3, 40, 250])
+def test_a_ring_gives_the_rows_an_interpolation_from_a_time_needs(appended) -> None:
+    """_Ring.since(t): from the newest row at or before t (the oldest kept if none is)
+    to the newest, oldest first, also once the ring has wrapped round."""
+    from web.live import _Ring
+
+    ring = _Ring(100, 2)
+    for k in range(appended):
+        ring.append(np.array([0.1 * k, k]))
+    kept = np.array([[0.1 * k, k] for k in range(max(0, appended - 100), appended)])
+    for t in (-1.0, kept[0, 0], kept[len(kept) // 2, 0] + 0.05, kept[-1, 0], 1e9):
+        j = max(int(np.searchsorted(kept[:, 0], t, side="right")) - 1, 0)
+        np.testing.assert_array_equal(ring.since(t), kept[j:])
+    assert ring.first_t() == kept[0, 0] and ring.last_t() == kept[-1, 0]

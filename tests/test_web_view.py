@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+import viser
+import viser.uplot
 import web_helpers as wh
 
 from web.geometry import LABEL_HEIGHT, LABEL_LIFT
@@ -65,6 +67,35 @@ def test_assign_arrays_sends_several_properties_in_one_message(server: Any) -> N
         assert h.batched_positions.shape == (3, 3) and len(sent) == 2
     finally:
         api._queue_scene_message = queue
+
+
+def test_assign_plot_data_stores_and_sends_what_the_setter_would(server: Any) -> None:
+    """One update message of the chart's data, float64 and contiguous (viser's setter
+    casts each series to float64; a column of a history is a strided view), kept as the
+    chart's state for a client that connects later."""
+    from viser.infra._messages import Message
+
+    from web.scene import assign_plot_data
+
+    h = server.gui.add_uplot((np.zeros(1), np.zeros(1)), (viser.uplot.Series(label="x"),
+                                                          viser.uplot.Series(label="y")))
+    sent: list[Any] = []
+    ws = h._impl.gui_api._websock_interface
+    queue = ws.queue_message
+    ws.queue_message = lambda msg: (sent.append(msg), queue(msg))
+    try:
+        table = np.arange(12.0).reshape(6, 2)
+        assign_plot_data(h, (np.arange(6, dtype=np.float32), table[:, 1]))
+    finally:
+        ws.queue_message = queue
+    assert len(sent) == 1 and isinstance(sent[0], Message)
+    x, y = sent[0].updates["data"]
+    assert x.dtype == y.dtype == np.float64 and y.flags.c_contiguous
+    np.testing.assert_array_equal(y, table[:, 1])
+    assert h.data[1] is y  # (the state a later client gets)
+    h.remove()
+    with pytest.raises(RuntimeError, match="removed"):  # (viser's setter says so)
+        assign_plot_data(h, (np.zeros(2), np.zeros(2)))
 
 
 def test_labels_follow_a_flying_formation_by_one_frame(run_dir: Path, server: Any) -> None:

@@ -213,6 +213,7 @@ def live_on_bus(host: str = "127.0.0.1", port: int = 0, *, kind: str | None = No
             allow = cockpits[-1].allowed
         # The leader's target, to drag: its position goes to the leader as setpoints.
         targets.append(SteerTarget(view.server, bus, run_id, scenario, allow=allow))
+        view.frame_hooks.append(targets[-1].follow)
         views.append(view)  # keeps it referenced for the launch's lifetime
         announce(f"live view of run {run_id}: {view.url}")
         return view
@@ -247,5 +248,7 @@ def live_main(bus: Any, host: str = "127.0.0.1", port: int = 8080, *,
                  host, port)
     # The leader's target, to drag (it needs the scenario: where it starts, whom it steers).
     target = None if scenario is None else SteerTarget(view.server, bus, bus.run_id, scenario)
+    if target is not None:
+        view.frame_hooks.append(target.follow)
     _block(view, announce)
     del target

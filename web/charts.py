@@ -15,7 +15,7 @@ import viser.uplot
 
 from web.model import FORMATION, TRACKING, History
 from web.names import short_label
-from web.scene import css_color
+from web.scene import assign_plot_data, css_color
 
 __all__ = ["ERROR_CHOICES", "ROTOR_ALL", "ChartsMixin"]
 
@@ -158,27 +158,29 @@ class ChartsMixin:
         def on_axis(h: History, y: np.ndarray) -> np.ndarray:
             return y if h.t is ts else np.interp(ts, h.t, y)
 
-        errs, alts, rmss, rotors = [], [], [], []
+        errs, rmss = [], []
         for h in hists:
             err, rms = h.errors(self.metric)
-            n = err.shape[1]
-            errs += [on_axis(h, err[:, i]) for i in range(n)]
-            alts += [on_axis(h, h.altitude[:, i]) for i in range(n)]
+            errs += [on_axis(h, err[:, i]) for i in range(err.shape[1])]
             rmss.append(on_axis(h, rms))
-            rotors += [np.stack([on_axis(h, h.rotor_speed[:, i, r]) for r in range(4)], axis=1)
-                       for i in range(n)]
         if self.plot_rms is None:
-            self.plot_err.data = (ts, *errs, *rmss)
+            assign_plot_data(self.plot_err, (ts, *errs, *rmss))
         else:
-            self.plot_err.data = (ts, *errs)
-            self.plot_rms.data = (ts, *rmss)
+            assign_plot_data(self.plot_err, (ts, *errs))
+            assign_plot_data(self.plot_rms, (ts, *rmss))
         if not secondary:
             return
-        self.plot_alt.data = (ts, *alts)
+        alts, rotors = [], []  # (only on the updates that send them)
+        for h in hists:
+            n = h.altitude.shape[1]
+            alts += [on_axis(h, h.altitude[:, i]) for i in range(n)]
+            rotors += [np.stack([on_axis(h, h.rotor_speed[:, i, r]) for r in range(4)], axis=1)
+                       for i in range(n)]
+        assign_plot_data(self.plot_alt, (ts, *alts))
         if self._rotor_choice == ROTOR_ALL:
             allr = np.concatenate(rotors, axis=1)
-            self.plot_rotor.data = (ts, allr.min(axis=1), allr.max(axis=1))
+            assign_plot_data(self.plot_rotor, (ts, allr.min(axis=1), allr.max(axis=1)))
         else:
             labels = [lab for lab, _ in self._series_labels()]
             r = rotors[labels.index(self._rotor_choice)]
-            self.plot_rotor.data = (ts, *(r[:, k] for k in range(4)))
+            assign_plot_data(self.plot_rotor, (ts, *(r[:, k] for k in range(4))))

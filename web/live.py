@@ -22,6 +22,7 @@ import dataclasses
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -29,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from swarm.analysis import report as swarm_report
-from swarm.link.messages import Bit, Flags
+from swarm.link.messages import Bit, Flags, StateMessage
 from swarm.scenario import Scenario
 from web.geometry import default_edges, drawn_edges
 from web.model import Event, Frame, History, SourceStats, WindField, follower_rms, swarm_rms
@@ -59,18 +60,30 @@ def formation_errors_at(scenario: Scenario, t: np.ndarray, positions: np.ndarray
     sids = list(scenario.drone_ids)
     # Scatter into the scenario's drone order, NaN for drones not heard.
     full = np.full((len(t), len(sids), 3), np.nan)
-    cols = [sids.index(d) if d in sids else -1 for d in ids]
-    for j, c in enumerate(cols):
-        if c >= 0:
-            full[:, c] = pos[:, j]
-    lead_ids = np.asarray(leader, dtype=np.int64).reshape(-1)
-    lead = np.array([sids.index(int(d)) if int(d) in sids else -1 for d in lead_ids])
+    where = _index(sids)
+    cols = np.array([where.get(d, -1) for d in ids], dtype=np.intp)
+    known = cols >= 0
+    full[:, cols[known]] = pos[:, known]
+    lead = _columns(np.asarray(leader, dtype=np.int64).reshape(-1), where)
     err = swarm_report.formation_errors(scenario, t, full, leader=lead)
     out = np.full((len(t), len(ids)), np.nan)
-    for j, c in enumerate(cols):
-        if c >= 0:
-            out[:, j] = err[:, c]
+    out[:, known] = err[:, cols[known]]
     return out
+
+
+def _index(order: Sequence[int]) -> dict[int, int]:
+    """Each drone id's column in ``order``."""
+    return {int(d): j for j, d in enumerate(order)}
+
+
+def _columns(drone_ids: np.ndarray, where: dict[int, int]) -> np.ndarray:
+    """(K,) the column of each of ``drone_ids`` (K,) by ``where`` (:func:`_index`), -1
+    where it is not there (looked up once per distinct id: a leader's id is the same for
+    most samples)."""
+    if len(drone_ids) and (drone_ids == drone_ids[0]).all():  # (np.unique costs more)
+        return np.full(len(drone_ids), where.get(int(drone_ids[0]), -1), dtype=np.int64)
+    distinct, back = np.unique(drone_ids, return_inverse=True)
+    return np.array([where.get(int(d), -1) for d in distinct], dtype=np.int64)[back]
 
 
 class _LiveFrame(Frame):
@@ -106,6 +119,30 @@ class _Ring:
     def __len__(self) -> int:
         return min(self.count, len(self.data))
 
+    def first_t(self) -> float | None:
+        """Column 0 of the oldest row kept (None: none yet)."""
+        if not self.count:
+            return None
+        return float(self.data[(self.count - len(self)) % len(self.data), 0])
+
+    def last_t(self) -> float | None:
+        """Column 0 of the newest row (None: none yet)."""
+        return float(self.data[(self.count - 1) % len(self.data), 0]) if self.count else None
+
+    def since(self, t: float) -> np.ndarray:
+        """(K, width) copies of the rows from the newest one at or before ``t`` (the
+        oldest kept, if none is) to the newest: every row an interpolation from ``t``
+        on needs. Column 0 is increasing time."""
+        n, back = len(self), 8
+        while True:  # (from the newest back: a live view asks for the last few rows)
+            k = min(back, n)
+            idx = (self.count - k + np.arange(k)) % len(self.data)
+            if k == n or self.data[idx[0], 0] <= t:
+                break
+            back *= 4
+        j = max(int(np.searchsorted(self.data[idx, 0], t, side="right")) - 1, 0)
+        return self.data[idx[j:]]
+
     def rows(self, last: int | None = None, max_rows: int | None = None) -> np.ndarray:
         """(K, width) copies of the newest ``last`` rows (None: all kept), oldest first,
         thinned to at most ``max_rows`` (always keeping the newest)."""
@@ -128,10 +165,64 @@ class _DroneTrack:
     wall: float = 0.0
     ring: _Ring = field(default_factory=lambda: _Ring(1, _H_WIDTH))
     last_hist_t: float = -math.inf
+    hist_bin: int | None = None  # the history_dt-wide bin of its newest history row
     received: int = 0  # its states accepted
     estimate: np.ndarray | None = None  # (4,) its LESOs' disturbance estimates, if sent
     sent_wall: float = 0.0  # the sender's wall clock on its newest state [s] (0: unknown)
     filtering: bool = False  # its last state said the safety filter changed its command
+
+
+MAX_PENDING = 4096  # states queued before the transport's thread takes them itself
+
+
+class _TakingLock:
+    """The live source's lock: entered, it first takes the states that came since
+    (``take()``, with the lock held), so whatever reads under it sees every state that
+    arrived before, in order. The transport's thread only queues a state: the work on it
+    is done in batches by the thread that reads (the view's, 30 times a second), where
+    it costs less than on the transport's thread between that thread's other work."""
+
+    def __init__(self, take: Callable[[], None]) -> None:
+        self._lock = threading.Lock()
+        self._take = take
+
+    def __enter__(self) -> None:
+        self._lock.acquire()
+        try:
+            self._take()
+        except BaseException:
+            self._lock.release()
+            raise
+
+    def __exit__(self, *exc: object) -> None:
+        self._lock.release()
+
+
+def _interp_rings(ts: np.ndarray, rings: list[np.ndarray]) -> np.ndarray:
+    """(M, N, W): each of N drones' rows (K_i, W) interpolated at ``ts`` (M,) by
+    :func:`_interp_rows`. Drones heard at the same ticks keep rows at the same times
+    (:meth:`LiveSource._take`): then they are interpolated as one; else each drone
+    finds its rows around ``ts`` and one gather takes them all."""
+    t0 = rings[0][:, 0]
+    if all(len(r) == len(t0) and np.array_equal(r[:, 0], t0) for r in rings[1:]):
+        width = rings[0].shape[1]
+        side = _interp_rows(ts, np.concatenate(rings, axis=1))  # (column 0: t0, as each)
+        return side.reshape(len(ts), len(rings), width)
+    rows = np.concatenate(rings)
+    lo = np.empty((len(ts), len(rings)), dtype=np.intp)  # (rows' index, each drone's)
+    hi = np.empty_like(lo)
+    start = 0
+    for i, r in enumerate(rings):
+        k = len(r)
+        j = np.minimum(np.maximum(np.searchsorted(r[:, 0], ts, side="right"), 1),
+                       max(k - 1, 1))
+        lo[:, i] = start + j - 1
+        hi[:, i] = lo[:, i] + (k > 1)  # (one row: held flat)
+        start += k
+    t_lo, t_hi = rows[lo, 0], rows[hi, 0]
+    w = (ts[:, None] - t_lo) / np.where(t_hi > t_lo, t_hi - t_lo, 1.0)
+    w = np.minimum(np.maximum(w, 0.0), 1.0)[:, :, None]
+    return rows[lo] * (1 - w) + rows[hi] * w
 
 
 def _interp_rows(ts: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -229,7 +320,11 @@ class LiveSource:
         self._capacity = math.ceil(history_s / history_dt) + 1
         self._history_dt = history_dt
         self._clock = clock
-        self._lock = threading.Lock()
+        # states heard and not yet taken: (state, wall clock when it came); appended on
+        # the transport's thread, taken under the lock (deque: append and popleft are
+        # atomic)
+        self._pending: deque[tuple[Any, float]] = deque()
+        self._lock = _TakingLock(self._take_pending)
         self._tracks: dict[int, _DroneTrack] = {}
         self._dead: set[int] = set()  # liveliness lost, possibly before any message
         self._stats = SourceStats()
@@ -244,74 +339,100 @@ class LiveSource:
         self._frame_cache: tuple[int, Frame] | None = None
         self._t_latest = 0.0
         self._reports: dict[int, Any] = {}  # each drone's newest LinkReport
+        # history's settled grid rows: (key, first grid index, rows, raw formation errors)
+        self._grid: tuple[tuple, int, np.ndarray, np.ndarray] | None = None
+        self._epoch = 0  # bumped by restart(): the grid kept is of another run
         (bus.subscribe_monitor if monitor else bus.subscribe_states)(self._on_state)
         bus.watch_alive(self._on_alive)
         if hasattr(bus, "subscribe_reports"):  # (a bus of the run's drones)
             bus.subscribe_reports(self._on_report)
 
-    # -- bus callbacks (transport thread)
+    # -- bus callbacks (transport thread; the states are taken by the reader's)
 
     def _on_state(self, msg: Any) -> None:
-        try:
-            drone = int(msg.drone_id)
-            tick = int(msg.tick)
-            t = float(msg.t)
-            flags = int(getattr(msg, "flags", 0))
-            state = _vector(msg.state, 12)
-            ref = _vector(msg.reference, 3)
-            rotor = _vector(msg.rotor_speed, 4)
-        except (AttributeError, TypeError, ValueError):
-            with self._lock:
+        self._pending.append((msg, self._clock()))
+        if len(self._pending) > MAX_PENDING:  # nobody reads: take them here
+            with self._lock:  # (entering the lock is what takes them)
+                pass
+
+    def _take_pending(self) -> None:
+        """Take every state heard since the last call, in order (with the lock held)."""
+        pending = self._pending
+        while pending:
+            msg, wall = pending.popleft()
+            self._take(msg, wall)
+
+    def _take(self, msg: Any, wall: float) -> None:
+        """One state heard at ``wall``: counted, kept, in the history (lock held)."""
+        estimate: np.ndarray | None
+        if type(msg) is StateMessage:  # (checked when it was made: no need to again)
+            drone, tick, t, flags = msg.drone_id, msg.tick, msg.t, msg.flags
+            state, ref, rotor = msg.state, msg.reference, msg.rotor_speed
+            estimate, sent_wall = msg.disturbance, msg.wall_s
+        else:  # (any object with those fields: a test's, another bus's)
+            try:
+                drone = int(msg.drone_id)
+                tick = int(msg.tick)
+                t = float(msg.t)
+                flags = int(getattr(msg, "flags", 0))
+                state = _vector(msg.state, 12)
+                ref = _vector(msg.reference, 3)
+                rotor = _vector(msg.rotor_speed, 4)
+                estimate = getattr(msg, "disturbance", None)
+                sent_wall = float(getattr(msg, "wall_s", 0.0) or 0.0)
+            except (AttributeError, TypeError, ValueError):
                 self._stats.malformed += 1
-            return
+                return
         if self._wanted is not None and drone not in self._wanted:
             return
-        with self._lock:
-            track = self._tracks.get(drone)
-            if track is None:
-                track = _DroneTrack(msg=None, tick=tick, ring=_Ring(self._capacity, _H_WIDTH))
-                track.alive = drone not in self._dead
-                self._tracks[drone] = track
-            else:
-                if tick < track.tick:
-                    self._stats.late += 1
-                    return
-                if tick == track.tick:
-                    self._stats.duplicate += 1
-                    return
-                gap = tick - track.tick
-                track.stride = gap if track.stride == 0 else min(track.stride, gap)
-                self._stats.dropped += max(0, round(gap / track.stride) - 1)
-            self._stats.received += 1
-            track.received += 1
-            track.estimate = getattr(msg, "disturbance", None)  # (copied when read)
-            track.sent_wall = float(getattr(msg, "wall_s", 0.0) or 0.0)
-            self._version += 1
-            track.tick = tick
-            track.msg = (t, state, ref, rotor, flags)
-            track.wall = self._clock()
-            self._t_latest = max(self._t_latest, t)
-            if flags & Bit.CRASHED and track.alive:
-                track.alive = False
-                self._events.append(Event(t, "drone_lost", drone, "crashed flag"))
-            filtering = bool(flags & Bit.FILTERED)
-            if filtering and not track.filtering:  # (once a spell, not every state)
-                self._events.append(Event(t, "safety_filter", drone,
-                                          "the safety filter changes its command"))
-            track.filtering = filtering
-            if flags & Bit.LEADER and self._leader != drone:
-                if self._leader is not None:
-                    self._events.append(Event(t, "leader_change", drone, "leader flag"))
-                self._leader = drone
-                self._leader_changes.append((t, drone))
-            if t >= track.last_hist_t + self._history_dt * 0.999 or t < track.last_hist_t:
-                row = np.empty(_H_WIDTH)
-                row[_H_T] = t
-                row[_H_POS] = state[0:3]
-                row[_H_ERR] = math.dist(state[0:3], ref)  # tracking error
-                row[_H_ROT] = rotor
-                track.ring.append(row)
-                track.last_hist_t = t
+        track = self._tracks.get(drone)
+        if track is None:
+            track = _DroneTrack(msg=None, tick=tick, ring=_Ring(self._capacity, _H_WIDTH))
+            track.alive = drone not in self._dead
+            self._tracks[drone] = track
+        else:
+            if tick < track.tick:
+                self._stats.late += 1
+                return
+            if tick == track.tick:
+                self._stats.duplicate += 1
+                return
+            gap = tick - track.tick
+            track.stride = gap if track.stride == 0 else min(track.stride, gap)
+            self._stats.dropped += max(0, round(gap / track.stride) - 1)
+        self._stats.received += 1
+        track.received += 1
+        track.estimate = estimate  # (copied when read)
+        track.sent_wall = sent_wall
+        self._version += 1
+        track.tick = tick
+        track.msg = (t, state, ref, rotor, flags)
+        track.wall = wall
+        self._t_latest = max(self._t_latest, t)
+        if flags & Bit.CRASHED and track.alive:
+            track.alive = False
+            self._events.append(Event(t, "drone_lost", drone, "crashed flag"))
+        filtering = bool(flags & Bit.FILTERED)
+        if filtering and not track.filtering:  # (once a spell, not every state)
+            self._events.append(Event(t, "safety_filter", drone,
+                                      "the safety filter changes its command"))
+        track.filtering = filtering
+        if flags & Bit.LEADER and self._leader != drone:
+            if self._leader is not None:
+                self._events.append(Event(t, "leader_change", drone, "leader flag"))
+            self._leader = drone
+            self._leader_changes.append((t, drone))
+        # A history row a bin of history_dt, the first state in it: drones heard at
+        # the same ticks keep rows at the same times, whenever each was first heard
+        hist_bin = math.floor(t / self._history_dt + 1e-9)
+        if hist_bin != track.hist_bin or t < track.last_hist_t:
+            row = np.empty(_H_WIDTH)
+            row[_H_T] = t
+            row[_H_POS] = state[0:3]
+            row[_H_ERR] = math.dist(state[0:3], ref)  # tracking error
+            row[_H_ROT] = rotor
+            track.ring.append(row)
+            track.last_hist_t, track.hist_bin = t, hist_bin
 
     def _on_report(self, msg: Any) -> None:
         """A drone's own account of its link (transport thread): the newest is kept."""
@@ -352,6 +473,8 @@ class LiveSource:
             self._leader = None
             self._leader_changes.clear()
             self._frame_cache = None
+            self._grid = None
+            self._epoch += 1
             self._t_latest = 0.0
             self._version += 1
 
@@ -410,14 +533,21 @@ class LiveSource:
         """``(K, N)`` formation errors and ``(K,)`` their RMS over the alive followers
         at ``ts`` (K,) for ``positions`` (K, N, 3) and ``alive`` (K, N); NaN without a
         scenario."""
-        k, n = positions.shape[:2]
+        if self.scenario is None:
+            return self._masked(np.full(positions.shape[:2], np.nan), alive, leaders, ids)
+        return self._masked(formation_errors_at(self.scenario, ts, positions, ids, leaders),
+                            alive, leaders, ids)
+
+    def _masked(self, err: np.ndarray, alive: np.ndarray, leaders: np.ndarray,
+                ids: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Formation errors ``err`` (K, N) NaN where a drone is not ``alive`` (K, N), and
+        ``(K,)`` their RMS over the alive followers of ``leaders`` (K,); NaN without a
+        scenario."""
+        k, n = err.shape
         if self.scenario is None:
             return np.full((k, n), np.nan), np.full(k, np.nan)
-        err = formation_errors_at(self.scenario, ts, positions, ids, leaders)
         err = np.where(alive, err, np.nan)
-        cols = {int(d): j for j, d in enumerate(ids)}
-        lead = np.array([cols.get(int(d), -1) for d in leaders], dtype=np.int64)
-        return err, follower_rms(err, alive, lead)
+        return err, follower_rms(err, alive, _columns(leaders, _index(ids)))
 
     def frame(self, t: float | None = None) -> Frame | None:
         """The newest message of every drone (``t`` is ignored); None before any.
@@ -435,14 +565,15 @@ class LiveSource:
             alive = np.array([self._tracks[d].alive for d in ids], dtype=bool)
             leader = next((x for x in (self._leader, self._leader_default) if x is not None),
                           ids[0])
-        state = np.stack([r[1] for r in rows])
+        # (np.array, not np.stack: a third of the time for a dozen short rows, 30 a second)
+        state = np.array([r[1] for r in rows])
         t_now = max(r[0] for r in rows)
         wind = np.zeros((len(ids), 3))
         if self._wind_field is not None:
             wind = np.asarray(self._wind_field.velocity(t_now, state[:, 0:3]), dtype=float)
         frame = _LiveFrame(t=t_now, drone_ids=np.array(ids, dtype=np.int64), state=state,
-                           reference=np.stack([r[2] for r in rows]),
-                           rotor_speed=np.stack([r[3] for r in rows]), wind=wind,
+                           reference=np.array([r[2] for r in rows]),
+                           rotor_speed=np.array([r[3] for r in rows]), wind=wind,
                            alive=alive, leader=leader)
         if self.scenario is not None:
             frame.__dict__["_formation_of"] = lambda: self._formation(
@@ -457,37 +588,92 @@ class LiveSource:
         """The last ``window`` seconds, resampled onto one time axis.
 
         Drones publish on their own clocks, so each drone's samples are interpolated
-        linearly onto ``max_points`` evenly spaced times ending at the newest sample
-        (held flat outside a drone's own samples).
+        linearly (held flat outside a drone's own samples) at the times of a fixed grid,
+        the multiples of ``window / (max_points - 1)``, from the newest sample back:
+        ``max_points`` of them at most, the last within one step of the newest sample.
+
+        A grid point every drone has samples past is settled: its row is kept and not
+        worked out again at the next call (the view asks five times a second, for a
+        window of 200 points of which one or two are new).
         """
-        last = math.ceil(window / self._history_dt) + 2  # rows are >= history_dt apart
+        dt = window / max(max_points - 1, 1)
         with self._lock:
             ids = sorted(d for d, tr in self._tracks.items() if tr.msg is not None)
-            rings = {d: self._tracks[d].ring.rows(last) for d in ids}
+            rings = [self._tracks[d].ring for d in ids]
+            heard = [(r.first_t(), r.last_t()) for r in rings]
             alive = np.array([self._tracks[d].alive for d in ids], dtype=bool)
+            epoch = self._epoch
         n = len(ids)
-        rings = {d: r for d, r in rings.items() if len(r)}
-        if len(rings) < n or n == 0:
+        spans = [(a, b) for a, b in heard if a is not None and b is not None]
+        if n == 0 or len(spans) < n:
             return History.empty(n)
-        newest = max(r[-1, _H_T] for r in rings.values()) if t_end is None else float(t_end)
-        oldest = min(r[0, _H_T] for r in rings.values())
-        lo = max(oldest, newest - window)
-        k = max_points if newest > lo else 1
-        ts = np.linspace(lo, newest, k)
-        cols = np.stack([_interp_rows(ts, rings[d]) for d in ids], axis=1)  # (k, n, width)
+        newest = max(b for _, b in spans) if t_end is None else float(t_end)
+        oldest = min(a for a, _ in spans)
+        # (a lost drone's rows are final; a flying one's only up to its newest)
+        flying = [b for (_, b), up in zip(spans, alive, strict=True) if up]
+        settled_t = min(flying) if flying else newest
+        m_lo = math.ceil(max(oldest, newest - window) / dt - 1e-9)
+        m_hi = math.floor(newest / dt + 1e-9)
+        fallback = next((x for x in (self._leader, self._leader_default) if x is not None),
+                        ids[0])
+        if m_hi < m_lo:  # (less than a grid step of history: its newest sample)
+            ts = np.array([newest])
+            cols, raw = self._resample(ts, ids, fallback)
+        else:
+            # (a drone lost or back, a new leader, a restart: its kept rows are of another
+            # view of the run, and all are worked out anew once)
+            key = (dt, tuple(ids), tuple(alive.tolist()), len(self._leader_changes), epoch)
+            cols, raw = self._on_grid(key, m_lo, m_hi, dt, ids, fallback,
+                                      math.floor(settled_t / dt + 1e-9))
+            ts = np.arange(m_lo, m_hi + 1) * dt
         tracking = cols[:, :, _H_ERR]
         alive_k = np.broadcast_to(alive, tracking.shape)
         positions = cols[:, :, _H_POS]
-        # Formation error from the resampled positions: all drones on one time axis, so
-        # each is measured against where the leader was at that same time.
-        fallback = next((x for x in (self._leader, self._leader_default) if x is not None),
-                        ids[0])
-        formation, formation_rms = self._formation(ts, positions, ids, alive_k,
-                                                   self._leaders_at(ts, fallback))
+        formation, formation_rms = self._masked(raw, alive_k, self._leaders_at(ts, fallback),
+                                                ids)
         return History(t=ts, positions=positions, formation=formation,
                        formation_rms=formation_rms, tracking=tracking,
                        tracking_rms=swarm_rms(tracking, alive_k),
                        rotor_speed=cols[:, :, _H_ROT])
+
+    def _on_grid(self, key: tuple, m_lo: int, m_hi: int, dt: float, ids: list[int],
+                 fallback: int, m_settled: int) -> tuple[np.ndarray, np.ndarray]:
+        """The rows (and raw formation errors) of grid points ``m_lo..m_hi``: the kept
+        ones, and the rest worked out now; the settled ones (up to ``m_settled``) kept
+        for the next call."""
+        grid = self._grid  # (read once: another thread may replace it, never change it)
+        kept = grid if grid is not None and grid[0] == key else None
+        parts: list[tuple[np.ndarray, np.ndarray]] = []
+        start = m_lo
+        if kept is not None and kept[1] <= m_lo:
+            _, m0, k_cols, k_raw = kept
+            upto = min(m0 + len(k_cols) - 1, m_hi)
+            if upto >= m_lo:
+                parts.append((k_cols[m_lo - m0: upto - m0 + 1], k_raw[m_lo - m0: upto - m0 + 1]))
+                start = upto + 1
+        if start <= m_hi:
+            parts.append(self._resample(np.arange(start, m_hi + 1) * dt, ids, fallback))
+        cols = np.concatenate([c for c, _ in parts]) if len(parts) > 1 else parts[0][0]
+        raw = np.concatenate([r for _, r in parts]) if len(parts) > 1 else parts[0][1]
+        settled = min(m_settled, m_hi) - m_lo + 1
+        self._grid = (key, m_lo, cols[:settled], raw[:settled]) if settled > 0 else None
+        return cols, raw
+
+    def _resample(self, ts: np.ndarray, ids: list[int], fallback: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """(K, N, width) the drones' rows interpolated at ``ts`` (K,), from the rows
+        around them, and (K, N) their formation errors (NaN without a scenario; no
+        alive mask)."""
+        first = float(ts[0])
+        with self._lock:
+            rings = [self._tracks[d].ring.since(first) for d in ids]
+        cols = _interp_rings(ts, rings)
+        if self.scenario is None:
+            return cols, np.full(cols.shape[:2], np.nan)
+        # Formation error from the resampled positions: all drones on one time axis, so
+        # each is measured against where the leader was at that same time.
+        return cols, formation_errors_at(self.scenario, ts, cols[:, :, _H_POS], ids,
+                                         self._leaders_at(ts, fallback))
 
     def path(self, drone_id: int, t_end: float | None = None, max_points: int = 400
              ) -> np.ndarray:

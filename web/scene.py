@@ -152,6 +152,27 @@ def assign_arrays(handle: Any, values: dict[str, np.ndarray]) -> None:
     api._queue_scene_message(update(impl.name, dict(values)))
 
 
+def assign_plot_data(handle: Any, series: Sequence[np.ndarray]) -> None:
+    """``handle.data = series`` for a uPlot chart: the x axis and each series, as
+    float64 arrays.
+
+    viser's generic setter casts a tuple element by element by its type hint, building
+    typing aliases each time: most of a chart update's CPU, at 5 Hz for four charts.
+    This stores and queues what it would (fresh contiguous float64 arrays, which the
+    caller will not touch again); it falls back to the setter if viser's internals have
+    moved.
+    """
+    data = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in series)
+    impl: Any = getattr(handle, "_impl", None)
+    queue = getattr(handle, "_queue_update", None)
+    props: Any = getattr(impl, "props", None)
+    if queue is None or getattr(impl, "removed", True) or not hasattr(props, "data"):
+        handle.data = data
+        return
+    props.data = data
+    queue("data", data)
+
+
 LABEL_TOLERANCE = 0.25
 """A label is sent again once its place within the formation is this many label heights
 off the one it has (the frame they hang from follows the swarm at every update)."""

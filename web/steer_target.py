@@ -3,7 +3,9 @@ drags; where it is, the leader is sent, as position setpoints of the steering st
 (:mod:`swarm.formation.steering` checks and limits them in the drone, and logs each one applied).
 
 While it is dragged it sends at most one setpoint every ``min_interval_s``, and always
-one where the drag ends.
+one where the drag ends. Until it is first dragged it shows where the drone is sent: it
+follows the drone's reference (:meth:`SteerTarget.follow`, on each of the view's frames),
+so a person finds it at the drone however far the plan has taken the swarm.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ class SteerTarget:
             position=start + offset)
         self.min_interval_s = min_interval_s
         self.sent = 0
+        self.taken = False  # dragged once: it stays where the drone was sent
         self._last = -np.inf
         self._lock = threading.Lock()
         # (one callback for the whole drag: phases "start", "update" and "end")
@@ -63,10 +66,24 @@ class SteerTarget:
             return  # (counted by allow; the gizmo stays where the drone was sent)
         self.moved(final=getattr(event, "phase", "") == "end")
 
+    def follow(self, frame: Any) -> None:
+        """Until the gizmo is first dragged, put it at the steered drone's reference in
+        ``frame`` (a :class:`~web.model.Frame`), if that moved by more than a millimetre
+        (a paused swarm sends nothing)."""
+        if self.taken:
+            return
+        rows = np.flatnonzero(np.asarray(frame.drone_ids) == self.drone_id)
+        if rows.size == 0:
+            return
+        ref = np.asarray(frame.reference[rows[0]], dtype=float)
+        if np.isfinite(ref).all() and np.abs(ref - np.asarray(self.handle.position)).max() > 1e-3:
+            self.handle.position = ref
+
     def moved(self, final: bool = False) -> None:
         """Send the gizmo's position as a setpoint (counted in :attr:`sent`), unless one
         went less than ``min_interval_s`` ago and the drag goes on."""
         now = time.monotonic()
+        self.taken = True
         with self._lock:
             if not final and now - self._last < self.min_interval_s:
                 return

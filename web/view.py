@@ -24,6 +24,7 @@ import threading
 import time
 import warnings
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -103,6 +104,8 @@ class SwarmView(CameraMixin, ChartsMixin):
         self._rotor_choice = ROTOR_ALL
         self._rotor_rebuild = False
         self.step_errors = 0
+        # called with the first source's frame at chart_hz (the steering gizmo follows it)
+        self.frame_hooks: list[Callable[[Frame], None]] = []
         self._slow_count = 0
         self._half_key: object = None
         self._status: object = None
@@ -312,6 +315,8 @@ class SwarmView(CameraMixin, ChartsMixin):
                 self._set_camera()
             if slow:  # the camera too: it may still be gliding onto a paused swarm
                 self._follow(frames)
+                for hook in self.frame_hooks:
+                    hook(frames[0])
             status = tuple((tuple(f.alive.tolist()), f.leader) for f in frames)
             key = (tuple(f.t for f in frames), status)
             if key == self._last_key:  # a paused replay or a silent bus: nothing more to send

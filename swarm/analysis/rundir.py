@@ -115,8 +115,14 @@ def write_trajectory(path: Path, **arrays: np.ndarray) -> None:
 
 
 def write_json(path: Path, obj: object) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(dumps(obj) + "\n")
+    write_text(path, dumps(obj) + "\n")
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write a file whole or not at all: a process polling for it never reads it empty or
+    half written (``Path.write_text`` truncates first, then writes)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
     tmp.replace(path)
 
 

@@ -40,7 +40,10 @@ RunState = Literal["starting", "running", "paused", "stalled", "finished"]
 STALLED_AFTER_S = 2.0  # running, but the slowest drone has not moved for this long [s]
 HEARTBEAT_S = 0.25  # the gate goes out at least this often, changed or not [s]
 PERIOD_S = 0.01  # how often the gate is worked out [s]
-SELF_PACED_PERIOD_S = 0.04  # ... when the drones pace themselves (real time at 1x) [s]
+# ... when the drones pace themselves (real time at 1x): the gate runs half a second
+# ahead of them, so ten times a second keeps it ahead (every wake-up is CPU that the
+# --web launcher spends)
+SELF_PACED_PERIOD_S = 0.1
 
 
 class GateBox:

@@ -48,6 +48,7 @@ from swarm.link.agent_flags import DroneExit
 from swarm.link.cockpit import RunControl
 from swarm.link.messages import Command, ControlMessage, Flags, StateHead, StateMessage
 from swarm.link.transport import Bus, Endpoints, ZenohBus, free_tcp_endpoint, logs_key
+from swarm.ranges import format_ids
 from swarm.scenario import Scenario, load_scenario, scenario_path
 
 
@@ -222,7 +223,8 @@ def drone_command(opts: LaunchOptions, drone_ids: Sequence[int], run_id: str, hu
     if opts.events is not None:
         cmd += ["--events", str(Path(opts.events).resolve())]
     cmd += ["--coupling", opts.coupling]
-    # (each drone picks its own certificate, drone-<id>, or password line from these)
+    # (each drone picks its own certificate, drone-<id> or shard-<ids>, or password line
+    # from these)
     if opts.endpoints.tls_dir is not None:
         cmd += ["--tls", str(Path(opts.endpoints.tls_dir).resolve())]
     if opts.endpoints.auth_file is not None:
@@ -232,34 +234,54 @@ def drone_command(opts: LaunchOptions, drone_ids: Sequence[int], run_id: str, hu
     return cmd
 
 
-def check_credentials(endpoints: Endpoints, ids: Iterable[int], local: Iterable[int]) -> None:
-    """Before a drone starts: with ``--tls`` the launcher's and every local drone's
-    certificate and key are there and every drone of the run has a certificate (the
-    access control knows only those); with ``--auth`` every drone and the launcher have
-    a password, and a missing file is written with new ones for them (mode 0600).
+def check_credentials(endpoints: Endpoints, ids: Iterable[int],
+                      local: Iterable[int | tuple[int, ...]]) -> None:
+    """Before a drone starts: with ``--tls`` the launcher's and every local process's
+    certificate and key are there (a drone's, or a shard's for a process of several
+    drones: ``local`` holds an id or a shard's ids each) and every drone of the run has
+    a certificate, its own or a shard's (the access control knows only those); with
+    ``--auth`` the same of the passwords, and a missing file is written with new ones for
+    the launcher, every drone and the local shards (mode 0600).
 
     Raises:
         LaunchError: what is missing, naming the file.
     """
     from swarm.link.transport import security
 
+    local, ids = list(local), sorted(ids)
     try:
         if endpoints.tls_dir is not None:
+            unsigned = [g for g in local if isinstance(g, tuple) and not (
+                Path(endpoints.tls_dir) / f"{security.file_stem(g)}.pem").exists()]
+            if unsigned:  # (all of them at once: a launch's split is its own)
+                raise ValueError(
+                    f"--tls {endpoints.tls_dir}: no certificate for the shards of this "
+                    f"launch (swarm certs {endpoints.tls_dir} --shards "
+                    f"{' '.join(map(format_ids, unsigned))} adds them)")
             for who in [None, *local]:
                 security.tls_files(endpoints.tls_dir, who)
-            missing = sorted(set(ids) - set(security.certified_ids(endpoints.tls_dir)))
-            if missing:
-                raise ValueError(f"--tls {endpoints.tls_dir}: no certificate for drones "
-                                 f"{missing} (swarm certs DIR --drones IDS makes them)")
-        if endpoints.auth_file is not None:
+            drones = security.certified_ids(endpoints.tls_dir)
+            shards = security.certified_shards(endpoints.tls_dir)
+            lacking = (f"--tls {endpoints.tls_dir}: no certificate", "swarm certs DIR "
+                       "--drones IDS makes them")
+        elif endpoints.auth_file is not None:
             if not Path(endpoints.auth_file).exists():
                 from swarm.link.certs import write_passwords
 
-                write_passwords(endpoints.auth_file, ids)
+                write_passwords(endpoints.auth_file, ids,
+                                [g for g in local if isinstance(g, tuple)])
                 print(f"wrote a password for the launcher and each drone to "
                       f"{endpoints.auth_file} (mode 0600)", flush=True)
-            for who in [None, *ids]:
+            for who in [None, *local]:
                 security.credentials(endpoints.auth_file, who)
+            drones, shards = security.named_ids(security.read_passwords(endpoints.auth_file))
+            lacking = (f"--auth {endpoints.auth_file}: no password", "a line '<id>:...' each")
+        else:
+            return
+        missing = sorted(set(ids) - set(drones) - {i for g in shards for i in g})
+        if missing:
+            raise ValueError(f"{lacking[0]} for drones {missing}, neither their own nor a "
+                             f"shard's ({lacking[1]})")
     except ValueError as exc:
         raise LaunchError(str(exc)) from None
 
@@ -283,12 +305,16 @@ def launch(opts: LaunchOptions) -> Path:
         raise LaunchError(f"--events: {exc}") from None
     if opts.processes is not None and opts.processes < 1:
         raise LaunchError(f"--processes: expected at least 1, got {opts.processes}")
-    if opts.processes is not None and (opts.endpoints.tls_dir or opts.endpoints.auth_file):
-        raise LaunchError("--processes with --tls/--auth: a certificate or password is one "
-                          "drone's, and a shard process flies several")
     if opts.processes is not None and opts.topology != "auto":
         raise LaunchError(f"--topology {opts.topology}: shards (--processes) send one "
                           "message a tick to one another, neither mesh nor star")
+    ids = scenario.drone_ids
+    local = ids if opts.local_ids is None else opts.local_ids
+    sharded = opts.processes is not None  # (shards speak to shards only: no star)
+    # The local processes by their first drone's id, and the drones each flies
+    shards = (split_shards(local, opts.processes) if opts.processes is not None and local
+              else [(i,) for i in local])
+    check_credentials(opts.endpoints, ids, shards if sharded else local)
     # Compile once, here: the drones then load the machine code from the cache.
     kernels_s = warmup.ensure(["drone"], scenario, opts.coupling, opts.kind)
     run_id = make_run_id(scenario.name)
@@ -301,17 +327,11 @@ def launch(opts: LaunchOptions) -> Path:
         events.add(**actions.as_event(scenario, a, f"replayed from {opts.events}"))
     listen = opts.endpoints.listen or (free_tcp_endpoint(protocol=opts.endpoints.protocol),)
     hub = next((ep.replace("0.0.0.0", "127.0.0.1") for ep in listen), listen[0])
-    endpoints = dataclasses.replace(opts.endpoints, listen=listen, drone_id=None)
-    ids = scenario.drone_ids
-    local = ids if opts.local_ids is None else opts.local_ids
-    check_credentials(endpoints, ids, local)
+    endpoints = dataclasses.replace(opts.endpoints, listen=listen, drone_id=None,
+                                    shard_ids=())
     remote = [i for i in ids if i not in local]  # joined with 'swarm agent' from elsewhere
     rec = Recorder()
-    sharded = opts.processes is not None  # (shards speak to shards only: no star)
     star = not sharded and choose_topology(scenario, opts.topology) == "star"
-    # The local processes by their first drone's id, and the drones each flies
-    shards = (split_shards(local, opts.processes) if opts.processes is not None and local
-              else [(i,) for i in local])
     members = {group[0]: group for group in shards}
     owner = {i: first for first, group in members.items() for i in group}
     lost_at: dict[int, float] = {}

@@ -40,7 +40,7 @@ from swarm.link.messages import (
     split_tick,
     validate_run_id,
 )
-from swarm.link.transport.keys import _id_from_key
+from swarm.link.transport.keys import _id_from_key, shard_members
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +58,8 @@ class BusStats:
     received: int = 0
     """Valid messages handed to a callback or a feed."""
     malformed: int = 0
-    """Payloads that did not decode, or whose drone id disagrees with their key."""
+    """Payloads that did not decode, or whose drone id disagrees with their key (a
+    shard's message: a drone its key does not name)."""
     foreign_run: int = 0
     """Valid messages of another run id (on this run's keys)."""
     wrong_version: int = 0
@@ -177,11 +178,11 @@ class Bus(Protocol):
         the reader's thread)."""
         ...
 
-    def publish_shard(self, first_id: int, tick: int, payloads: list[bytes],
+    def publish_shard(self, drone_ids: tuple[int, ...], tick: int, payloads: list[bytes],
                       monitor: bool = False) -> None:
-        """Publish one tick's state payloads of a shard's drones as one message on
-        ``shard_key(run, first_id)``, to every other shard; ``monitor``: their monitor
-        copies, on ``shard_key(run, first_id, monitor=True)``."""
+        """Publish one tick's state payloads of the shard of ``drone_ids`` as one
+        message on ``shard_key(run, drone_ids)``, to every other shard; ``monitor``:
+        their monitor copies, on ``shard_key(run, drone_ids, monitor=True)``."""
         ...
 
     def shard_feed(self, keep: Callable[[int, int], bool] | None = None) -> Feed:
@@ -375,11 +376,17 @@ class _BusCore:
         self._count("received")
         return msg
 
-    def _tick_states(self, payload: bytes, keep: Callable[[int, int], bool] | None
+    def _tick_states(self, key: str, payload: bytes, keep: Callable[[int, int], bool] | None
                      ) -> tuple[int, list[StateMessage]] | None:
-        """The tick and the kept states of a combined tick message, or None (counted)."""
+        """The tick and the kept states of a combined tick message, or None (counted).
+        On a shard's key every state must be of a drone the key names
+        (:func:`shard_members`), as a drone's state must be of the drone its key names."""
         got = self._decode(payload, split_tick)
         if got is None:
+            return None
+        members = shard_members(key)
+        if members is not None and any(e.drone_id not in members for e in got[2]):
+            self._count("malformed")
             return None
         self._count("received")
         return got[1], [decode_state(e.payload) for e in got[2]
@@ -393,8 +400,8 @@ class _BusCore:
     def _states_of_tick(self, keep: Callable[[int, int], bool] | None
                         ) -> Callable[[str, bytes], list[StateMessage]]:
         """What a tick feed takes from one sample: the states ``keep`` keeps."""
-        def states(_key: str, payload: bytes) -> list[StateMessage]:
-            got = self._tick_states(payload, keep)
+        def states(key: str, payload: bytes) -> list[StateMessage]:
+            got = self._tick_states(key, payload, keep)
             return [] if got is None else got[1]
         return states
 
@@ -433,9 +440,10 @@ class _BusCore:
         if msg is not None:
             self._call(callback, msg)
 
-    def _on_tick(self, payload: bytes, callback: Callable[[int, list[StateMessage]], None],
+    def _on_tick(self, key: str, payload: bytes,
+                 callback: Callable[[int, list[StateMessage]], None],
                  keep: Callable[[int, int], bool] | None) -> None:
-        got = self._tick_states(payload, keep)
+        got = self._tick_states(key, payload, keep)
         if got is not None:
             self._call(callback, *got)
 

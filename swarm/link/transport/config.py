@@ -48,6 +48,9 @@ class Endpoints:
     drone_id: int | None = None
     """Who this session is, with :attr:`tls_dir` or :attr:`auth_file`: a drone's id, or
     None for the launcher (and the operator's tools)."""
+    shard_ids: tuple[int, ...] = ()
+    """Or a shard's drones (one process of several: ``swarm agent --ids``); it is then
+    the shard, whatever :attr:`drone_id` says."""
 
     def __post_init__(self) -> None:
         for name in ("listen", "connect"):
@@ -77,6 +80,12 @@ class Endpoints:
                     if not ep.startswith("tls/"):
                         raise ValueError(f"--tls: {name} endpoints are tls/<host>:<port>, "
                                          f"got {ep!r}")
+
+    @property
+    def who(self) -> int | tuple[int, ...] | None:
+        """Whom the session speaks for (``swarm.link.transport.security.Who``): the
+        shard's ids, else the drone's id, else None (the launcher)."""
+        return tuple(sorted(set(self.shard_ids))) if self.shard_ids else self.drone_id
 
     @property
     def protocol(self) -> str:
@@ -196,16 +205,20 @@ def add_endpoint_arguments(parser: argparse.ArgumentParser) -> None:
 
 def endpoints_from_args(ns: argparse.Namespace) -> Endpoints:
     """The :class:`Endpoints` of flags added by :func:`add_endpoint_arguments`; the
-    session is drone ``ns.id``'s where the command has ``--id`` (``swarm agent``), else
-    the launcher's.
+    session is drone ``ns.id``'s where the command has ``--id`` (``swarm agent``), the
+    shard ``ns.ids``'s where it has ``--ids`` (a shard's certificate or password then),
+    else the launcher's.
 
     Raises:
-        ValueError: ``--tls`` or ``--auth`` for a process of several drones (``--ids``):
-            a certificate or password names one drone.
+        ValueError: ``--ids`` that do not parse (the message names the flag).
     """
-    if (ns.tls_dir or ns.auth_file) and getattr(ns, "ids", None) is not None:
-        raise ValueError("--tls/--auth: a certificate or password is one drone's; run each "
-                         "drone in its own process (--id)")
+    from swarm.ranges import parse_ids
+
+    ids = getattr(ns, "ids", None)
+    try:
+        shard = () if ids is None else parse_ids(ids)
+    except ValueError as exc:
+        raise ValueError(f"--ids: {exc}") from None
     return Endpoints(
         listen=tuple(ns.listen or ()),
         connect=tuple(ns.connect or ()),
@@ -215,4 +228,5 @@ def endpoints_from_args(ns: argparse.Namespace) -> Endpoints:
         tls_dir=ns.tls_dir,
         auth_file=ns.auth_file,
         drone_id=getattr(ns, "id", None),
+        shard_ids=shard,
     )

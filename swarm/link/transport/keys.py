@@ -10,9 +10,9 @@ Keys (``<run>`` is a run id, ``[A-Za-z0-9_-]{1,32}``; ``<id>`` a drone id)::
     swarm/<run>/drone/<id>/logs/**  a drone's log files, served after its run
     swarm/<run>/drone/<id>/report   LinkReport, a few a second (the cockpit's drone panel)
     swarm/<run>/tick                the star coordinator's combined tick messages
-    swarm/<run>/shard/<id>/states   a shard's combined tick messages (its drones' states;
-                                    ``<id>`` its first drone's), to every other shard
-    swarm/<run>/shard/<id>/monitor  the same, at most MONITOR_HZ (its drones' monitor
+    swarm/<run>/shard/<ids>/states  a shard's combined tick messages (its drones' states;
+                                    ``<ids>`` its drones', ``0-5``), to every other shard
+    swarm/<run>/shard/<ids>/monitor the same, at most MONITOR_HZ (its drones' monitor
                                     copies, which subscribe_monitor hears with the rest)
     swarm/<run>/ctl                 ControlMessage
     swarm/<run>/alive/<id>          liveliness token of a running drone
@@ -29,6 +29,7 @@ import re
 from collections.abc import Iterable
 
 from swarm.link.messages import MAX_DRONE_ID, validate_run_id
+from swarm.ranges import format_ids, parse_ids
 
 MONITOR_HZ = 60.0
 """A drone puts at most this many states a second on its monitor key (and always its
@@ -116,11 +117,37 @@ def tick_key(run_id: str) -> str:
     return f"swarm/{validate_run_id(run_id)}/tick"
 
 
-def shard_key(run_id: str, first_id: int, monitor: bool = False) -> str:
-    """``swarm/<run>/shard/<id>/states``: the combined tick messages of the shard whose
-    first drone is ``first_id`` (``.../monitor``: its monitor copies)."""
-    return (f"swarm/{validate_run_id(run_id)}/shard/{_check_drone_id(first_id)}/"
+def shard_key(run_id: str, drone_ids: Iterable[int], monitor: bool = False) -> str:
+    """``swarm/<run>/shard/<ids>/states``: the combined tick messages of the shard of
+    ``drone_ids`` (``<ids>`` as ``format_ids`` writes them, ``0-5``; ``.../monitor``: its
+    monitor copies). The key names every drone the shard speaks for: a receiver drops a
+    message with any other drone's state in it (:func:`shard_members`), and access
+    control lets only that shard's identity put on it."""
+    return _shard_key(run_id, tuple(sorted(set(drone_ids))), monitor)
+
+
+@functools.lru_cache(maxsize=64)  # (called for every publication)
+def _shard_key(run_id: str, drone_ids: tuple[int, ...], monitor: bool) -> str:
+    if not drone_ids:
+        raise ValueError("shard key: a shard has at least one drone")
+    for i in drone_ids:
+        _check_drone_id(i)
+    return (f"swarm/{validate_run_id(run_id)}/shard/{format_ids(drone_ids)}/"
             + ("monitor" if monitor else "states"))
+
+
+@functools.lru_cache(maxsize=256)  # (called for every message received)
+def shard_members(key: str) -> frozenset[int] | None:
+    """The drones a shard key speaks for (:func:`shard_key`), None for a key that is no
+    shard's, and none (an empty set: nothing it carries is taken) for a shard key whose
+    ids do not parse."""
+    chunks = key.split("/")
+    if len(chunks) != 5 or chunks[2] != "shard":
+        return None
+    try:
+        return frozenset(parse_ids(chunks[3]))
+    except ValueError:
+        return frozenset()
 
 
 def shard_pattern(run_id: str, monitor: bool = False) -> str:

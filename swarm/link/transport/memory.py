@@ -251,12 +251,12 @@ class InProcessBus(_BusCore):
         self._check_open()
         self._put(tick_key(self.run_id), join_tick(self.run_id, tick, payloads))
 
-    def publish_shard(self, first_id: int, tick: int, payloads: list[bytes],
+    def publish_shard(self, drone_ids: tuple[int, ...], tick: int, payloads: list[bytes],
                       monitor: bool = False) -> None:
-        """As :meth:`publish_tick`, for a shard's drones, on ``shard_key(run, first_id,
+        """As :meth:`publish_tick`, for a shard's drones, on ``shard_key(run, drone_ids,
         monitor)``."""
         self._check_open()
-        self._put(shard_key(self.run_id, first_id, monitor),
+        self._put(shard_key(self.run_id, drone_ids, monitor),
                   join_tick(self.run_id, tick, payloads))
 
     def publish_raw(self, key: str, payload: bytes) -> None:
@@ -286,7 +286,7 @@ class InProcessBus(_BusCore):
         self._subscribe(monitor_pattern(self.run_id),
                         lambda key, payload: self._on_state(key, payload, callback))
         self._subscribe(shard_pattern(self.run_id, monitor=True),
-                        lambda _key, payload: self._on_tick(payload, each_state(callback),
+                        lambda key, payload: self._on_tick(key, payload, each_state(callback),
                                                             None))
 
     def subscribe_control(self, callback: Callable[[ControlMessage], None]) -> None:
@@ -330,7 +330,7 @@ class InProcessBus(_BusCore):
         """Call ``callback(tick, states)`` for every valid combined tick message;
         ``keep(drone_id, flags)`` says which states to decode (None: all)."""
         self._subscribe(tick_key(self.run_id),
-                        lambda _key, payload: self._on_tick(payload, callback, keep))
+                        lambda key, payload: self._on_tick(key, payload, callback, keep))
 
     def state_feed(self, for_id: int | None = None) -> Feed:
         """The run's states from other buses, decoded on the reader's thread; with

@@ -74,7 +74,9 @@ from swarm.link.transport.keys import (
 from swarm.link.transport.security import (
     access_control,
     certified_ids,
+    certified_shards,
     credentials,
+    named_ids,
     read_passwords,
     tls_files,
 )
@@ -148,7 +150,7 @@ def zenoh_config(endpoints: Endpoints = LOOPBACK) -> zenoh.Config:
         _insert(config, "mode", endpoints.mode)
     elif endpoints.auth_file is not None:  # (the launcher: a session of no drone's that
         # connects nowhere)
-        router = endpoints.drone_id is None and not endpoints.connect
+        router = endpoints.who is None and not endpoints.connect
         _insert(config, "mode", "router" if router else "client")
     mode = json.loads(config.get_json("mode")) or "peer"
     if endpoints.listen:
@@ -166,24 +168,24 @@ def zenoh_config(endpoints: Endpoints = LOOPBACK) -> zenoh.Config:
     _insert(config, "scouting/multicast/enabled", False)
     if endpoints.tls_dir is not None:
         ca, cert, key = (str(p.resolve()) for p in tls_files(endpoints.tls_dir,
-                                                             endpoints.drone_id))
+                                                             endpoints.who))
         for name, value in (("root_ca_certificate", ca), ("listen_certificate", cert),
                             ("listen_private_key", key), ("connect_certificate", cert),
                             ("connect_private_key", key), ("enable_mtls", True),
                             ("verify_name_on_connect", False)):
             _insert(config, f"transport/link/tls/{name}", value)
         _insert(config, "access_control",
-                access_control(certified_ids(endpoints.tls_dir), "cert_common_names"))
+                access_control(certified_ids(endpoints.tls_dir), "cert_common_names",
+                               certified_shards(endpoints.tls_dir)))
     if endpoints.auth_file is not None:
-        user, password = credentials(endpoints.auth_file, endpoints.drone_id)
+        user, password = credentials(endpoints.auth_file, endpoints.who)
         _insert(config, "transport/auth/usrpwd/user", user)
         _insert(config, "transport/auth/usrpwd/password", password)
         if mode == "router":
-            ids = tuple(sorted(int(n) for n in read_passwords(endpoints.auth_file)
-                               if n.isdigit()))
+            ids, shards = named_ids(read_passwords(endpoints.auth_file))
             _insert(config, "transport/auth/usrpwd/dictionary_file",
                     os.path.abspath(endpoints.auth_file))
-            _insert(config, "access_control", access_control(ids, "usernames"))
+            _insert(config, "access_control", access_control(ids, "usernames", shards))
     return config
 
 
@@ -463,17 +465,17 @@ class ZenohBus(_BusCore):
         self._check_open()
         self._put(tick_key(self.run_id), join_tick(self.run_id, tick, payloads))
 
-    def publish_shard(self, first_id: int, tick: int, payloads: list[bytes],
+    def publish_shard(self, drone_ids: tuple[int, ...], tick: int, payloads: list[bytes],
                       monitor: bool = False) -> None:
-        """As :meth:`publish_tick`, for a shard's drones, on ``shard_key(run, first_id,
+        """As :meth:`publish_tick`, for a shard's drones, on ``shard_key(run, drone_ids,
         monitor)``."""
         self._check_open()
-        self._put(shard_key(self.run_id, first_id, monitor),
+        self._put(shard_key(self.run_id, drone_ids, monitor),
                   join_tick(self.run_id, tick, payloads))
 
     def shard_feed(self, keep: Callable[[int, int], bool] | None = None) -> Feed:
         """As :meth:`tick_feed`, for every other shard's combined messages."""
-        return self._feed(shard_pattern(self.run_id), shard_key(self.run_id, 0),
+        return self._feed(shard_pattern(self.run_id), shard_key(self.run_id, (0,)),
                           self._states_of_tick(keep))
 
     def subscribe_ticks(self, callback: Callable[[int, list[StateMessage]], None],
@@ -488,7 +490,7 @@ class ZenohBus(_BusCore):
         """
         self._declare_subscriber(
             tick_key(self.run_id),
-            lambda _key, payload: self._on_tick(payload, callback, keep))
+            lambda key, payload: self._on_tick(key, payload, callback, keep))
 
     def state_feed(self, for_id: int | None = None) -> Feed:
         """The run's states from other sessions, for a :class:`StateInbox` whose thread
@@ -544,7 +546,7 @@ class ZenohBus(_BusCore):
         self._subscribe_decoded(monitor_pattern(self.run_id), callback)
         self._declare_subscriber(
             shard_pattern(self.run_id, monitor=True),
-            lambda _key, payload: self._on_tick(payload, each_state(callback), None))
+            lambda key, payload: self._on_tick(key, payload, each_state(callback), None))
 
     def subscribe_control(self, callback: Callable[[ControlMessage], None]) -> None:
         """Call ``callback`` (on a Zenoh thread) for every valid control message from
