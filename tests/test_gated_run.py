@@ -103,6 +103,23 @@ def test_held_stepped_steered_and_acted_on_it_equals_the_engine(tmp_path: Path) 
     assert result.scenario == actions.amend(s, control.actions)
 
 
+def test_the_gate_thread_ends_quietly_when_the_bus_closes_under_it(monkeypatch) -> None:
+    s = load_scenario(ROOT / "scenarios" / "triangle_wind.toml")
+    bus = InProcessHub().bus("gated")
+    raised: list[BaseException | None] = []
+    monkeypatch.setattr(threading, "excepthook", lambda a: raised.append(a.exc_value))
+    control = RunControl(s, bus, "gated", lambda: {}, _Said(), speed=None)
+    control.begin()
+    thread = control._thread
+    assert thread is not None
+    bus.close()  # (a launch's teardown after a failure: the bus goes before the cockpit)
+    _poll(lambda: not thread.is_alive(), 10.0, "the gate thread to end")
+    assert raised == []
+    control.close()  # (and closing it afterwards says nothing either)
+    with pytest.raises(ValueError, match="the run is over"):
+        control.act(lambda sc, k: actions.lose(k, sc.drone_ids[-1]))
+
+
 def _start(args: list[str]) -> tuple[subprocess.Popen, list[str]]:
     proc = subprocess.Popen([sys.executable, "-m", "swarm.cli", "run", *args], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,

@@ -200,7 +200,7 @@ class RunControl:
         with self._lock:
             tick = self._issued + 1
             try:
-                if self._closed:
+                if self._closed or self.bus.closed:
                     raise ValueError("the run is over")
                 a = make(self.flown, tick)
                 flown = actions.amend(self.flown, [a])
@@ -274,6 +274,8 @@ class RunControl:
 
     def _loop(self) -> None:
         while not self._stop.wait(SELF_PACED_PERIOD_S if self._self_paced() else PERIOD_S):
+            if self.bus.closed:
+                return  # (the run ended under it, a launch's teardown: nobody to gate)
             with self._lock:
                 self._track()
                 gate = self._gate_now()
@@ -282,7 +284,12 @@ class RunControl:
                 step = max(1, self.window // 4) if self._self_paced() else 1
                 if (gate >= self._current() + step
                         or time.monotonic() - self._sent_at > HEARTBEAT_S):
-                    self._publish(gate)
+                    try:
+                        self._publish(gate)
+                    except RuntimeError:
+                        if not self.bus.closed:
+                            raise
+                        return  # (it closed since the check above)
 
     def _self_paced(self) -> bool:
         """Running in real time at 1x: the drones' own clocks set the pace."""
@@ -305,7 +312,7 @@ class RunControl:
 
     def _publish(self, gate: int) -> None:
         """Send the gate ``gate`` with every action so far (call with the lock held)."""
-        if self._closed:
+        if self._closed or self.bus.closed:  # (the run is over: the gate has no drones)
             return
         gate = min(max(gate, 0), self.last_tick)
         if not self._paused:

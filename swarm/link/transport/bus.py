@@ -277,6 +277,11 @@ class Bus(Protocol):
         """Release everything; idempotent."""
         ...
 
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` was called: every publication then raises RuntimeError."""
+        ...
+
     def __enter__(self) -> Bus: ...
 
     def __exit__(self, *exc: object) -> None: ...
@@ -336,6 +341,11 @@ class _BusCore:
         """A snapshot of the counters."""
         with self._count_lock:
             return BusStats(**self._counts)
+
+    @property
+    def closed(self) -> bool:
+        """Whether the bus was closed (every publication then raises RuntimeError)."""
+        return self._closed
 
     # inbound -------------------------------------------------------------------------
     def _call(self, callback: Callable[..., None], *args: object) -> None:
