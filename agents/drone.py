@@ -89,6 +89,10 @@ from swarm.ranges import parse_ids
 from swarm.scenario import Scenario, load_scenario
 from swarm.setpoints import Setpoint
 
+MISSES_KEPT = 1000
+"""A real-time drone keeps when and how late its first this many deadline misses were
+(``done.json``'s ``deadline_missed``; ``deadline_misses`` counts them all)."""
+
 EXIT_OK, EXIT_ID_IN_USE, EXIT_STALLED, EXIT_NO_START, EXIT_BAD_INPUT, EXIT_CRASHED = (
     DroneExit.OK, DroneExit.ID_IN_USE, DroneExit.STALLED, DroneExit.NO_START,
     DroneExit.BAD_INPUT, DroneExit.CRASHED)
@@ -170,6 +174,7 @@ class Drone:
         # Real time, in wall time: how long a state took from its sender to this drone's
         # inbox, and how old it was when this drone flew on it.
         self.delay, self.staleness = Spread(), Spread()
+        self.missed: list[tuple[float, float]] = []  # (the tick's time, how late) [s]
         self.stats = {"deadline_misses": 0, "stale_neighbour_states": 0, "states_sent": 0,
                       "resends": 0, "wait_s": 0.0, "compute_s": 0.0, "id_conflicts": 0}
         self.flown_on: dict[int, int] = {}  # the tick of each talker's state last flown on
@@ -500,6 +505,8 @@ class Drone:
         now = time.time()
         if now > due + period:
             self.stats["deadline_misses"] += 1
+            if len(self.missed) < MISSES_KEPT:  # (when: a machine's stall hits every drone)
+                self.missed.append((round(tick * period, 3), round(now - due, 4)))
         elif now < due:  # file the states as they come: their arrival times are true
             self.inbox.poll(due - now)
         self.handle_losses()
@@ -667,6 +674,7 @@ class Drone:
                    "crashes": self.set.crashes(),
                    "message_delay_s": self.delay.summary(),
                    "staleness_s": self.staleness.summary(), **self.stats,
+                   "deadline_missed": [list(m) for m in self.missed],
                    "steering": {**(self.pilot.stats.as_dict() if self.pilot else {}),
                                 **{k: v for k, v in self.refusals.as_dict().items() if v},
                                 "delay_s": self.steer_delay.summary()},

@@ -28,7 +28,12 @@ inboxes refused.
 
 ``--json`` prints one strict JSON object instead (the launcher's lines go to stderr).
 A benchmark: it prints, it does not fail. The machine's load average is printed with
-the figures: on a shared 2-core machine other work shows as deadline misses.
+the figures: on a shared 2-core machine other work shows as deadline misses. So that a
+miss can be told from its cause, each drone keeps when and how late its misses were
+(``agents.drone.MISSES_KEPT``), the soak groups them into spells (misses of any drone
+less than ``SPELL_GAP_S`` apart: a stall of the machine hits every drone at once), and
+it samples the machine each minute: its load average and the shares of CPU time stolen
+by the hypervisor (``steal``) and spent waiting for the disk (``iowait``).
 """
 
 from __future__ import annotations
@@ -77,6 +82,53 @@ def slope_mb_per_h(t_s: list[float], kb: list[int]) -> float | None:
     return float(np.polyfit(np.asarray(t_s) / 3600.0, np.asarray(kb) / 1024.0, 1)[0])
 
 
+SPELL_GAP_S = 1.0
+"""Deadline misses less than this apart, of any drones, are one spell."""
+
+
+def miss_spells(missed: list[tuple[float, float, int]], gap_s: float = SPELL_GAP_S
+                ) -> list[dict]:
+    """The spells of deadline misses ``(t [s], late [s], drone id)``: runs of misses each
+    less than ``gap_s`` after the one before, of any drone, with when each began and
+    ended, how many misses and drones it took in, and how late the latest was."""
+    spells: list[dict] = []
+    for t, late, drone in sorted(missed):
+        if not spells or t - spells[-1]["to_s"] >= gap_s:
+            spells.append({"from_s": t, "to_s": t, "misses": 0, "drones": set(),
+                           "worst_late_s": 0.0})
+        sp = spells[-1]
+        sp["to_s"] = t
+        sp["misses"] += 1
+        sp["drones"].add(drone)
+        sp["worst_late_s"] = max(sp["worst_late_s"], late)
+    return [{**sp, "drones": len(sp["drones"])} for sp in spells]
+
+
+def cpu_times() -> dict[str, int]:
+    """The machine's CPU time so far by kind, in clock ticks (``/proc/stat``'s ``cpu``
+    line): ``steal`` is what a hypervisor gave to other guests, ``iowait`` idle waiting
+    for the disk."""
+    names = ("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal")
+    try:
+        first = Path("/proc/stat").read_text().splitlines()[0].split()
+    except (OSError, IndexError):
+        return {}
+    return dict(zip(names, map(int, first[1:1 + len(names)]), strict=False))
+
+
+def machine_sample(t_s: float, before: dict[str, int], now: dict[str, int]) -> list:
+    """``[t, 1-minute load average, steal share, iowait share]`` of the machine's CPU
+    time between two :func:`cpu_times` (shares None where ``/proc/stat`` says nothing)."""
+    spent = sum(now.values()) - sum(before.values())
+
+    def share(kind: str) -> float | None:
+        if kind not in now or kind not in before or spent <= 0:
+            return None
+        return round((now[kind] - before[kind]) / spent, 4)
+
+    return [round(t_s, 1), round(os.getloadavg()[0], 2), share("steal"), share("iowait")]
+
+
 def soak(minutes: float, sample_s: float, say, processes: int = 2) -> dict:
     s = load_scenario(ROOT / "scenarios" / f"{SCENARIO}.toml")
     s = replace(s, duration_s=minutes * 60.0)
@@ -97,6 +149,8 @@ def soak(minutes: float, sample_s: float, say, processes: int = 2) -> dict:
         pids: dict[str, int] = {"launcher": launcher.pid}
         samples: dict[str, list[tuple[float, dict[str, int]]]] = {"launcher": []}
         t_start = None  # when every drone was flying (monotonic)
+        machine: list[list] = []  # a machine_sample each minute
+        cpu_before = cpu_times()
         flying_until = None  # the last sample at which every drone process still ran [s]
         next_say = 0.0
         while launcher.poll() is None:
@@ -118,6 +172,9 @@ def soak(minutes: float, sample_s: float, say, processes: int = 2) -> dict:
                 if running == len(groups):
                     flying_until = now - t_start
                 if now >= next_say:
+                    cpu_now = cpu_times()
+                    machine.append(machine_sample(now - t_start, cpu_before, cpu_now))
+                    cpu_before = cpu_now
                     rss = [v[-1][1]["VmRSS"] for k, v in samples.items() if v and k != "launcher"]
                     say(f"  t = {now - t_start:6.0f} s: drones' RSS {min(rss) / 1024:.1f}-"
                         f"{max(rss) / 1024:.1f} MB, load {os.getloadavg()[0]:.2f}")
@@ -160,6 +217,8 @@ def soak(minutes: float, sample_s: float, say, processes: int = 2) -> dict:
                            + bus["callback_errors"] if i in names else 0)),
             "stale_neighbour_states": d["stale_neighbour_states"]}
     ok = [v for v in per.values() if "deadline_misses" in v]
+    missed = [(t, late, i) for i in ids if isinstance(drones[str(i)], dict)
+              for t, late in drones[str(i)].get("deadline_missed", [])]
     delays = [v["message_delay_s"] for v in ok if v["message_delay_s"]["count"]]
     return {
         "command": f"python bench/soak.py --minutes {minutes:g} --processes {processes} --json",
@@ -171,6 +230,10 @@ def soak(minutes: float, sample_s: float, say, processes: int = 2) -> dict:
         "launcher_said": launched.strip().splitlines()[-8:],
         "processes": procs,
         "deadline_misses": sum(v["deadline_misses"] for v in ok),
+        # (of the first MISSES_KEPT misses of each drone: done.json keeps no more)
+        "deadline_miss_spells": miss_spells(missed),
+        # each minute: [t (s), 1-minute load average, steal share, iowait share]
+        "machine_series": machine,
         "message_delay_s": {
             "median": float(np.median([d["median"] for d in delays])) if delays else None,
             "p99": max((d["p99"] for d in delays), default=None),
@@ -207,6 +270,9 @@ def report(r: dict, say) -> None:
     say(f"deadline misses {r['deadline_misses']}; message age p50 {f(ms['median'])} ms, "
         f"p99 {f(ms['p99'])} ms, max {f(ms['max'])} ms; missing states "
         f"{r['missing_states']}, refused messages {r['refused_messages']}")
+    for sp in r.get("deadline_miss_spells", []):
+        say(f"  missed from t = {sp['from_s']:.2f} s to {sp['to_s']:.2f} s: {sp['misses']} "
+            f"misses of {sp['drones']} drones, the latest {1e3 * sp['worst_late_s']:.0f} ms late")
 
 
 def main(minutes: float, sample_s: float, as_json: bool, processes: int = 2) -> dict:

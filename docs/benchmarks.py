@@ -311,9 +311,26 @@ def long_soak(r: dict) -> str:
             f"average {_n(r['load_average_1min_at_start'], 2)} at the start and "
             f"{_n(r['machine']['load_average_1min'], 2)} at the end): every process's RSS "
             f"slope {_n(max(slopes), 2)} MB/h at most; {r['deadline_misses']} deadline "
-            f"misses ({min(each)}-{max(each)} a drone); "
+            f"misses ({min(each)}-{max(each)} a drone){_spells(r)}; "
             f"message age max {_n(1e3 * r['message_delay_s']['max'], 1)} ms; missing states "
             f"{r['missing_states']}, refused messages {r['refused_messages']}.")
+
+
+def _spells(r: dict) -> str:
+    """When a soak's deadline misses came, and what the machine did meanwhile (a run
+    saved before the soak kept them says nothing)."""
+    spells, machine = r.get("deadline_miss_spells"), r.get("machine_series")
+    if not spells:
+        return ""
+    longest = max(sp["to_s"] - sp["from_s"] for sp in spells)
+    said = (f", in {len(spells)} spells of misses (at most {_n(longest, 1)} s long; up to "
+            f"{max(sp['drones'] for sp in spells)} drones at once; the latest tick "
+            f"{_n(1e3 * max(sp['worst_late_s'] for sp in spells), 0)} ms late)")
+    steal = [m[2] for m in machine or [] if m[2] is not None]
+    if steal:
+        said += (f", the hypervisor's steal at most {_n(100 * max(steal), 1)} % of the CPU "
+                 "in a minute")
+    return said
 
 
 def generate() -> dict[str, str]:

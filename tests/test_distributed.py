@@ -426,6 +426,29 @@ def test_realtime_mode_paces_to_the_wall_clock_and_counts_message_ages(tmp_path)
     assert np.nanmax(err) < 0.2
 
 
+def test_a_real_time_drone_says_when_and_how_late_it_missed_its_deadlines(tmp_path):
+    """Drone 1's process stopped for 0.4 s (SIGSTOP, SIGCONT): it wakes behind the wall
+    clock and misses ticks until it has caught up; its summary keeps each miss's tick
+    time and lateness, every one more than a period late, the worst about the stop."""
+    from agents.drone import MISSES_KEPT
+
+    path = scenario_file(tmp_path, 4.0)
+    period = 1.0 / load_scenario(path).comm_hz
+    launch = Launch(path, tmp_path / "run", "--realtime")
+    pid = launch.pid(1)
+    wait_until(lambda: launch.logged_rows(1) >= 100, 60, "one second of flight")
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(0.4)  # (the fault itself, not a wait for anything)
+    os.kill(pid, signal.SIGCONT)
+    launch.finish()
+    d = read_run(tmp_path / "run").manifest["drones"]["1"]
+    missed = d["deadline_missed"]
+    assert d["deadline_misses"] >= 1 and len(missed) == min(d["deadline_misses"], MISSES_KEPT)
+    assert all(0.0 <= t <= 4.0 and late > period for t, late in missed), missed
+    assert max(late for _, late in missed) >= 0.4 - 2 * period, missed
+    assert [t for t, _ in missed] == sorted(t for t, _ in missed)
+
+
 @pytest.mark.parametrize(("sent", "started_ignoring_sigint"), [
     (signal.SIGINT, False),
     (signal.SIGINT, True),  # (a shell's background job: 'swarm launch ... &')
