@@ -323,8 +323,9 @@ def _spells(r: dict) -> str:
     if not spells:
         return ""
     longest = max(sp["to_s"] - sp["from_s"] for sp in spells)
-    said = (f", in {len(spells)} spells of misses (at most {_n(longest, 1)} s long; up to "
-            f"{max(sp['drones'] for sp in spells)} drones at once; the latest tick "
+    said = (f", in {len(spells)} spells (the longest {_n(longest, 2)} s from its first "
+            f"missed tick to its last; up to {max(sp['drones'] for sp in spells)} drones "
+            f"at once; the latest tick "
             f"{_n(1e3 * max(sp['worst_late_s'] for sp in spells), 0)} ms late)")
     steal = [m[2] for m in machine or [] if m[2] is not None]
     if steal:

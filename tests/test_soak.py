@@ -12,11 +12,17 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "bench"))  # (soak.py imports bench/machine.py as 'machine')
 _spec = importlib.util.spec_from_file_location("soak", ROOT / "bench" / "soak.py")
 assert _spec is not None and _spec.loader is not None
 soak = sys.modules["soak"] = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(soak)  # (bench/ is no package: the script, imported)
+# (bench/ is no package: the script, imported; it imports bench/machine.py as 'machine',
+# so bench/ is on the path while it loads, and only then: its distributed.py would hide
+# the dask package of that name from every later test)
+sys.path.insert(0, str(ROOT / "bench"))
+try:
+    _spec.loader.exec_module(soak)
+finally:
+    sys.path.remove(str(ROOT / "bench"))
 
 misses = st.lists(st.tuples(st.floats(0, 600, allow_nan=False), st.floats(0.02, 5.0),
                             st.integers(0, 11)), max_size=60)
