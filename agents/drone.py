@@ -505,7 +505,7 @@ class Drone:
         now = time.time()
         if now > due + period:
             self.stats["deadline_misses"] += 1
-            if len(self.missed) < MISSES_KEPT:  # (when: a machine's stall hits every drone)
+            if len(self.missed) < MISSES_KEPT:  # (when: to tell a stall's cause)
                 self.missed.append((round(tick * period, 3), round(now - due, 4)))
         elif now < due:  # file the states as they come: their arrival times are true
             self.inbox.poll(due - now)
