@@ -24,6 +24,7 @@ from swarm.link.transport.security import (
     CA_CERT,
     CA_KEY,
     file_stem,
+    read_passwords,
     subject_name,
 )
 
@@ -166,8 +167,6 @@ def write_passwords(path: str | Path, drone_ids: Iterable[int],
     the launcher, each of ``drone_ids`` and each shard of ``shards``, each password 128
     random bits. A file there keeps its lines, and gets one for each name it lacks
     (``force``: it is written anew). Returns whether anything was written."""
-    from swarm.link.transport.security import read_passwords
-
     path = Path(path)
     names = [subject_name(who) for who in [None, *sorted(set(drone_ids)),
                                            *sorted({tuple(sorted(set(g))) for g in shards})]]
